@@ -1,0 +1,275 @@
+"""Typed configuration of the posture environment (PostureEnv).
+
+Every field is documented on the line below it; ``python train.py --help-config``
+prints them. Units: metres, radians, seconds, kilograms unless a field says otherwise.
+Ranges are (low, high) pairs sampled uniformly per env at every reset.
+"""
+from __future__ import annotations
+
+import dataclasses
+from typing import Literal
+
+from jaxemg.config import check_range, require
+
+
+@dataclasses.dataclass(frozen=True)
+class PhysicsConfig:
+    """Simulation and servo settings."""
+
+    ctrl_dt: float = 0.02
+    """Control period, s (50 Hz). Must be a whole multiple of ``timestep``."""
+    timestep: float = 0.004
+    """Physics step, s (5 substeps per control step at the defaults)."""
+    solver_iterations: int = 1
+    """Constraint solver iterations (MJX cost grows linearly)."""
+    ls_iterations: int = 5
+    """Newton line-search iterations."""
+    leg_kp: float = 40.0
+    """Leg servo stiffness, Nm/rad."""
+    leg_kd: float = 1.0
+    """Leg servo damping, Nm s/rad."""
+    backend: Literal["mjx"] = "mjx"
+    """Physics engine: "mjx" (MuJoCo-MJX, JAX; the GPU engine)."""
+
+    @property
+    def n_substeps(self) -> int:
+        return int(round(self.ctrl_dt / self.timestep))
+
+    def validate(self) -> None:
+        require(self.timestep > 0 and self.ctrl_dt > 0, "physics: timestep and ctrl_dt must be > 0")
+        ratio = self.ctrl_dt / self.timestep
+        require(abs(ratio - round(ratio)) < 1e-6, f"physics.ctrl_dt={self.ctrl_dt} is not a multiple of timestep={self.timestep}")
+        require(self.solver_iterations >= 1 and self.ls_iterations >= 1, "physics: solver iterations must be >= 1")
+        require(self.leg_kp > 0 and self.leg_kd >= 0, "physics: leg_kp must be > 0 and leg_kd >= 0")
+
+
+@dataclasses.dataclass(frozen=True)
+class ActionConfig:
+    """How the 13 action channels become servo targets."""
+
+    residual_scale: float = 0.3
+    """Leg joint residual per unit action, rad: target = nominal(mode) + scale * a[:12] (a clipped to [-1, 1])."""
+    switch_threshold: float = 0.0
+    """Channel 12 > threshold selects crouch, otherwise stand (a PPO Bernoulli sample is passed as +-1)."""
+    mode_transition_time: float = 0.6
+    """Seconds to blend the nominal pose from one mode to the other after a switch."""
+
+    def validate(self) -> None:
+        require(self.residual_scale > 0, "action.residual_scale must be > 0")
+        require(self.mode_transition_time > 0, "action.mode_transition_time must be > 0")
+
+
+@dataclasses.dataclass(frozen=True)
+class TargetConfig:
+    """Where the target object appears (footprint frame of the initial base pose)."""
+
+    platform_levels: tuple[float, ...] = (0.0, 0.30, 0.60, 0.75)
+    """Platform heights of the paper's height-shift settings (0 -> 30, 60, 75 cm), m."""
+    level_prob: float = 0.7
+    """Probability that a platform height is one of ``platform_levels`` (else uniform in ``height_range``)."""
+    height_range: tuple[float, float] = (0.0, 0.85)
+    """Uniform platform-height range for the remaining episodes, m."""
+    object_height: tuple[float, float] = (0.03, 0.10)
+    """Object centre above the platform top, m."""
+    ahead: tuple[float, float] = (0.30, 0.45)
+    """Posture task: object x ahead of the base (footprint frame), m (the stance offset d_x is 0.35)."""
+    lateral: tuple[float, float] = (0.12, 0.25)
+    """Posture task: |object y| (side random), m (the stance offset d_y is 0.20)."""
+    stance_distance: tuple[float, float] = (0.4, 1.3)
+    """Stance task: object distance from the initial base, m (the stance is then up to ~1 m away)."""
+    stance_bearing: tuple[float, float] = (-1.2, 1.2)
+    """Stance task: object bearing from the initial heading, rad."""
+    shift_prob: float = 0.9
+    """Probability that the target moves to a new platform height during the episode."""
+    shift_time: tuple[float, float] = (1.5, 4.0)
+    """When the height shift happens, s after reset."""
+
+    def validate(self) -> None:
+        require(0 <= self.level_prob <= 1 and 0 <= self.shift_prob <= 1, "target: probabilities must be in [0, 1]")
+        require(len(self.platform_levels) >= 1, "target.platform_levels must not be empty")
+        for name in ("height_range", "object_height", "ahead", "lateral", "stance_distance", "stance_bearing", "shift_time"):
+            check_range(f"target.{name}", getattr(self, name))
+
+
+@dataclasses.dataclass(frozen=True)
+class ArmMotionConfig:
+    """Scripted arm motion that moves the payload while the base must hold still."""
+
+    enabled: bool = True
+    """Move the arm during episodes (False keeps it at the stow pose)."""
+    move_time: tuple[float, float] = (0.8, 2.0)
+    """Duration of one arm move (smoothstep between joint configurations), s."""
+    amplitude: tuple[float, float, float, float, float, float] = (1.2, 0.8, 0.9, 1.0, 0.8, 1.0)
+    """Per-joint half-range of random arm goals around the ready pose, rad."""
+
+    def validate(self) -> None:
+        check_range("arm_motion.move_time", self.move_time, lo=1e-3)
+
+
+@dataclasses.dataclass(frozen=True)
+class RewardScales:
+    """Weight of each reward term (reward = dt * sum(weight * term)); 0 disables a term."""
+
+    reach: float = 3.0
+    """Arm reachability score of the target from the current base pose, in (0, 1)."""
+    mode_height: float = 1.5
+    """exp(-(z_base - h_mode)^2 / height_sigma^2): base at the active mode's height."""
+    mode_rule: float = 0.5
+    """1 when the active mode equals the paper's rule h* (crouch if z_obj < 0.30 m)."""
+    stance: float = 0.0
+    """exp(-|p_xy - p*_xy|^2 / stance_sigma^2) * exp(-dpsi^2 / yaw_sigma^2); the stance task turns it on."""
+    drift: float = -2.0
+    """|p_xy - p_xy(start)|^2 (posture task: the base stays in place)."""
+    upright: float = -5.0
+    """|projected gravity_xy|^2."""
+    lin_vel: float = -1.0
+    """|base linear velocity|^2 (world frame)."""
+    ang_vel: float = -0.05
+    """|base angular velocity_xy|^2 (base frame)."""
+    torque: float = -2e-4
+    """sum tau^2 over the 12 leg actuators."""
+    energy: float = -1e-3
+    """sum |tau * qdot| over the leg joints."""
+    action_rate: float = -0.01
+    """|a_t - a_{t-1}|^2 over the 12 residual channels."""
+    joint_limit: float = -2.0
+    """sum of leg-joint excursions beyond the soft limits, rad."""
+    foot_slip: float = -0.1
+    """sum over feet in contact of |foot velocity_xy|^2."""
+    switch: float = -0.2
+    """1 on a control step where the mode switches (discourages chattering)."""
+    termination: float = -50.0
+    """1 on the step the robot falls (not on time-outs)."""
+    alive: float = 0.5
+    """1 every step (keeps the return positive while learning)."""
+
+
+@dataclasses.dataclass(frozen=True)
+class RewardConfig:
+    """Reward terms and their shape parameters (terms: :mod:`jaxemg.posture.rewards`)."""
+
+    scales: RewardScales = RewardScales()
+    """Weights of the terms."""
+    height_sigma: float = 0.04
+    """Width of the mode-height kernel, m."""
+    reach_softness: float = 0.03
+    """Sigmoid softness of the reachability score, m."""
+    stance_sigma: float = 0.25
+    """Width of the stance position kernel, m."""
+    yaw_sigma: float = 0.4
+    """Width of the stance heading kernel, rad."""
+    soft_limit_factor: float = 0.95
+    """Soft joint limits as a fraction of the joint range around its centre."""
+    contact_height: float = 0.01
+    """A foot is in contact when its sphere bottom is below this height, m."""
+
+
+@dataclasses.dataclass(frozen=True)
+class TerminationConfig:
+    """When an episode ends early (a fall)."""
+
+    max_tilt: float = 0.8
+    """Fall when the base tilts more than this from upright, rad."""
+    min_base_height: float = 0.10
+    """Fall when the base origin drops below this height, m."""
+
+
+@dataclasses.dataclass(frozen=True)
+class ObsNoiseConfig:
+    """Uniform observation noise half-widths (actor observation only; 0 = clean)."""
+
+    gravity: float = 0.05
+    """Projected gravity, unitless."""
+    gyro: float = 0.2
+    """Base angular velocity, rad/s."""
+    joint_pos: float = 0.02
+    """Leg and arm joint positions, rad."""
+    joint_vel: float = 1.0
+    """Leg joint velocities, rad/s."""
+    target: float = 0.02
+    """Target position in the base frame, m."""
+
+
+@dataclasses.dataclass(frozen=True)
+class RandomizationConfig:
+    """Domain randomization ranges, sampled per env at every reset (see :mod:`jaxemg.posture.randomization`)."""
+
+    enabled: bool = True
+    """Master switch; False gives the nominal robot and no pushes, noise or latency."""
+    floor_friction: tuple[float, float] = (0.4, 1.2)
+    """Floor sliding friction (the floor has contact priority)."""
+    mass_scale: tuple[float, float] = (0.9, 1.1)
+    """Per-body mass (and inertia) scale of robot links."""
+    payload_mass: tuple[float, float] = (0.0, 0.6)
+    """Extra mass held in the gripper, kg."""
+    payload_com: tuple[float, float] = (-0.03, 0.03)
+    """Payload centre-of-mass offset per axis in the gripper frame, m."""
+    kp_scale: tuple[float, float] = (0.85, 1.15)
+    """Leg servo stiffness scale (one per env)."""
+    kd_scale: tuple[float, float] = (0.7, 1.3)
+    """Leg servo damping scale (one per env)."""
+    motor_strength: tuple[float, float] = (0.9, 1.1)
+    """Per-joint leg torque scale (actuator gear)."""
+    damping_scale: tuple[float, float] = (0.5, 2.0)
+    """Leg joint passive damping scale."""
+    armature_scale: tuple[float, float] = (0.9, 1.2)
+    """Leg joint armature scale."""
+    joint_offset: tuple[float, float] = (-0.03, 0.03)
+    """Leg joint zero (encoder) offset, rad, through qpos0."""
+    init_joint_noise: float = 0.08
+    """Initial leg joint noise half-width, rad."""
+    init_xy: float = 0.05
+    """Initial base xy noise half-width, m."""
+    init_yaw: float = 3.14159
+    """Initial base yaw half-width, rad."""
+    push_interval: tuple[float, float] = (2.0, 5.0)
+    """Seconds between random base pushes."""
+    push_velocity: tuple[float, float] = (0.0, 0.4)
+    """Horizontal velocity kick of a push, m/s."""
+    max_latency: int = 2
+    """Action latency drawn from {0, ..., max_latency} control steps."""
+    obs_noise: ObsNoiseConfig = ObsNoiseConfig()
+    """Observation noise."""
+
+    def validate(self) -> None:
+        for name in ("floor_friction", "mass_scale", "payload_mass", "kp_scale", "kd_scale", "motor_strength",
+                     "damping_scale", "armature_scale", "push_interval", "push_velocity"):
+            check_range(f"randomization.{name}", getattr(self, name), lo=0.0)
+        check_range("randomization.payload_com", self.payload_com)
+        check_range("randomization.joint_offset", self.joint_offset)
+        require(self.push_interval[0] > 0, "randomization.push_interval must be > 0 s")
+        require(0 <= self.max_latency <= 4, "randomization.max_latency must be in 0..4 control steps")
+
+
+@dataclasses.dataclass(frozen=True)
+class PostureEnvConfig:
+    """The posture environment."""
+
+    task: Literal["posture", "stance"] = "posture"
+    """"posture": base stays in place, choose stand/crouch and hold still under arm motion;
+    "stance": additionally walk to the paper's stance (x*, y*, psi*) up to ~1 m away."""
+    episode_length: int = 300
+    """Control steps per episode (6 s at 50 Hz)."""
+    physics: PhysicsConfig = PhysicsConfig()
+    """Simulation and servos."""
+    action: ActionConfig = ActionConfig()
+    """Action interpretation."""
+    target: TargetConfig = TargetConfig()
+    """Target sampling."""
+    arm_motion: ArmMotionConfig = ArmMotionConfig()
+    """Scripted payload motion."""
+    reward: RewardConfig = RewardConfig()
+    """Reward terms."""
+    termination: TerminationConfig = TerminationConfig()
+    """Fall detection."""
+    randomization: RandomizationConfig = RandomizationConfig()
+    """Domain randomization."""
+    stance_dx: float = 0.35
+    """Paper's stance offset d_x, m."""
+    stance_dy: float = 0.20
+    """Paper's stance offset d_y, m."""
+    crouch_below: float = 0.30
+    """Paper's rule: crouch when the object is below this height (footprint frame), m."""
+
+    def validate(self) -> None:
+        require(self.episode_length >= 1, "episode_length must be >= 1")

@@ -1,0 +1,72 @@
+"""Physics backends of the posture env.
+
+The env logic (observations, rewards, termination, reset) is written against a
+backend-neutral :class:`Readout` (qpos, qvel, foot positions, actuator forces); only
+stepping differs between backends. ``MjxPhysics`` runs MuJoCo-MJX (JAX; the GPU
+engine). A C-MuJoCo backend behind ``jax.pure_callback`` (faster on small CPUs,
+see docs/architecture.md) plugs in through the same four methods.
+"""
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+import mujoco
+from flax import struct
+from mujoco import mjx
+
+from jaxemg.posture.model_info import ModelInfo
+
+
+@struct.dataclass
+class Readout:
+    """What the env reads from physics after a step.
+
+    Attributes:
+      qpos: (nq,) generalized positions (free base pos world m + quat wxyz, joints rad).
+      qvel: (nv,) generalized velocities (base linear world m/s, base angular body-frame rad/s, joints).
+      foot_pos: (4, 3) foot sphere centres, world frame, m (FL, FR, RL, RR).
+      actuator_force: (nu,) actuator forces before gear, N or Nm.
+      joint_torque: (12,) leg joint torques from the actuators (after gear), Nm.
+    """
+
+    qpos: jax.Array
+    qvel: jax.Array
+    foot_pos: jax.Array
+    actuator_force: jax.Array
+    joint_torque: jax.Array
+
+
+class MjxPhysics:
+    """MuJoCo-MJX backend. ``model`` is the nominal ``mjx.Model``; per-env randomized
+    models are derived from it by :func:`jaxemg.posture.randomization.apply`."""
+
+    name = "mjx"
+
+    def __init__(self, mj_model: mujoco.MjModel, info: ModelInfo):
+        self.mj_model = mj_model
+        self.info = info
+        self.model = mjx.put_model(mj_model, impl="jax")
+        self._data0 = mjx.make_data(self.model)
+
+    def init(self, model: mjx.Model, qpos: jax.Array, qvel: jax.Array, ctrl: jax.Array) -> mjx.Data:
+        """Physics state at (qpos, qvel) with positions (kinematics) computed; the first
+        ``step`` runs the full forward dynamics, so a costly ``mjx.forward`` is skipped."""
+        d = self._data0.replace(qpos=qpos, qvel=qvel, ctrl=ctrl)
+        return mjx.kinematics(model, d)
+
+    def step(self, model: mjx.Model, data: mjx.Data, ctrl: jax.Array, n_substeps: int) -> mjx.Data:
+        """``n_substeps`` physics steps holding ``ctrl`` (servo targets)."""
+        data = data.replace(ctrl=ctrl)
+        return jax.lax.fori_loop(0, n_substeps, lambda _, d: mjx.step(model, d), data)
+
+    @staticmethod
+    def set_qvel(data: mjx.Data, qvel: jax.Array) -> mjx.Data:
+        return data.replace(qvel=qvel)
+
+    def readout(self, data: mjx.Data) -> Readout:
+        return Readout(
+            qpos=data.qpos, qvel=data.qvel,
+            foot_pos=data.site_xpos[jnp.asarray(self.info.foot_sites)],
+            actuator_force=data.actuator_force,
+            joint_torque=data.qfrc_actuator[6:18],
+        )

@@ -1,0 +1,133 @@
+"""Domain randomization of the posture env: per-env parameters and their effect on the model.
+
+``sample(key, cfg, info)`` draws one :class:`DRParams` (vmap it for many envs);
+``apply(mx, params, info)`` returns the MJX model with those parameters written in.
+Both are pure; the env calls ``apply`` inside its vmapped step, so every env runs
+its own physics parameters while the state carries only the small parameter struct.
+"""
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+from flax import struct
+from mujoco import mjx
+
+from jaxemg.posture.config import RandomizationConfig
+from jaxemg.posture.model_info import ModelInfo
+
+
+@struct.dataclass
+class DRParams:
+    """Randomized physical parameters of one env (all float32 unless noted).
+
+    Attributes:
+      floor_friction: () floor sliding friction.
+      mass_scale: (nbody,) per-body mass and inertia scale (1 for non-robot bodies).
+      payload_mass: () kg added to the gripper body.
+      payload_com: (3,) payload position in the gripper frame, m.
+      kp_scale, kd_scale: () leg servo gain scales.
+      motor_strength: (12,) leg actuator gear scales.
+      damping_scale, armature_scale: (12,) leg joint passive damping / armature scales.
+      joint_offset: (12,) leg encoder zero offsets, rad (added to qpos0).
+      latency: () int32 action latency in control steps.
+      push_interval: () int32 control steps between pushes.
+      push_velocity: () max horizontal velocity kick, m/s.
+    """
+
+    floor_friction: jax.Array
+    mass_scale: jax.Array
+    payload_mass: jax.Array
+    payload_com: jax.Array
+    kp_scale: jax.Array
+    kd_scale: jax.Array
+    motor_strength: jax.Array
+    damping_scale: jax.Array
+    armature_scale: jax.Array
+    joint_offset: jax.Array
+    latency: jax.Array
+    push_interval: jax.Array
+    push_velocity: jax.Array
+
+
+def nominal(info: ModelInfo, nbody: int, ctrl_dt: float, floor_friction: float = 0.8) -> DRParams:
+    """The un-randomized parameters (what ``enabled=False`` gives)."""
+    f32 = jnp.float32
+    return DRParams(
+        floor_friction=jnp.asarray(floor_friction, f32), mass_scale=jnp.ones(nbody, f32),
+        payload_mass=jnp.zeros((), f32), payload_com=jnp.zeros(3, f32),
+        kp_scale=jnp.ones((), f32), kd_scale=jnp.ones((), f32), motor_strength=jnp.ones(12, f32),
+        damping_scale=jnp.ones(12, f32), armature_scale=jnp.ones(12, f32), joint_offset=jnp.zeros(12, f32),
+        latency=jnp.zeros((), jnp.int32), push_interval=jnp.asarray(10**6, jnp.int32),
+        push_velocity=jnp.zeros((), f32),
+    )
+
+
+def sample(key: jax.Array, cfg: RandomizationConfig, info: ModelInfo, nbody: int, ctrl_dt: float) -> DRParams:
+    """Draws one env's parameters from the ranges in ``cfg`` (nominal if disabled)."""
+    if not cfg.enabled:
+        return nominal(info, nbody, ctrl_dt)
+    ks = jax.random.split(key, 13)
+
+    def u(k, rng, shape=()):
+        return jax.random.uniform(k, shape, jnp.float32, rng[0], rng[1])
+
+    robot = jnp.asarray(info.robot_bodies)
+    mass_scale = jnp.where(robot, u(ks[1], cfg.mass_scale, (nbody,)), 1.0)
+    lo = max(1, int(round(cfg.push_interval[0] / ctrl_dt)))
+    hi = max(lo + 1, int(round(cfg.push_interval[1] / ctrl_dt)) + 1)
+    return DRParams(
+        floor_friction=u(ks[0], cfg.floor_friction),
+        mass_scale=mass_scale,
+        payload_mass=u(ks[2], cfg.payload_mass),
+        payload_com=u(ks[3], cfg.payload_com, (3,)),
+        kp_scale=u(ks[4], cfg.kp_scale),
+        kd_scale=u(ks[5], cfg.kd_scale),
+        motor_strength=u(ks[6], cfg.motor_strength, (12,)),
+        damping_scale=u(ks[7], cfg.damping_scale, (12,)),
+        armature_scale=u(ks[8], cfg.armature_scale, (12,)),
+        joint_offset=u(ks[9], cfg.joint_offset, (12,)),
+        latency=jax.random.randint(ks[10], (), 0, cfg.max_latency + 1, jnp.int32),
+        push_interval=jax.random.randint(ks[11], (), lo, hi, jnp.int32),
+        push_velocity=u(ks[12], cfg.push_velocity),
+    )
+
+
+def apply(mx: mjx.Model, p: DRParams, info: ModelInfo) -> mjx.Model:
+    """Writes ``p`` into the MJX model (pure; returns a new model)."""
+    g = info.gripper_body
+    legs = slice(6, 18)
+    mass = mx.body_mass * p.mass_scale
+    inertia = mx.body_inertia * p.mass_scale[:, None]
+    # Payload: a point mass at payload_com in the gripper frame merges into the gripper body.
+    m0, c0 = mass[g], mx.body_ipos[g]
+    m1 = m0 + p.payload_mass
+    com = (m0 * c0 + p.payload_mass * p.payload_com) / m1
+    mass = mass.at[g].set(m1)
+    ipos = mx.body_ipos.at[g].set(com)
+    gain = mx.actuator_gainprm.at[:12, 0].set(info.leg_kp * p.kp_scale)
+    bias = mx.actuator_biasprm.at[:12, 1].set(-info.leg_kp * p.kp_scale)
+    bias = bias.at[:12, 2].set(-info.leg_kd * p.kd_scale)
+    gear = mx.actuator_gear.at[:12, 0].set(p.motor_strength)
+    return mx.tree_replace({
+        "geom_friction": mx.geom_friction.at[info.floor_geom, 0].set(p.floor_friction),
+        "body_mass": mass,
+        "body_inertia": inertia,
+        "body_ipos": ipos,
+        "actuator_gainprm": gain,
+        "actuator_biasprm": bias,
+        "actuator_gear": gear,
+        "dof_damping": mx.dof_damping.at[legs].multiply(p.damping_scale),
+        "dof_armature": mx.dof_armature.at[legs].multiply(p.armature_scale),
+        "qpos0": mx.qpos0.at[7:19].add(p.joint_offset),
+    })
+
+
+def as_vector(p: DRParams) -> jax.Array:
+    """Compact (16,) summary for the privileged critic observation (roughly unit scale)."""
+    return jnp.concatenate([
+        jnp.stack([p.floor_friction, p.payload_mass, p.kp_scale, p.kd_scale,
+                   jnp.mean(p.motor_strength), jnp.mean(p.damping_scale), jnp.mean(p.armature_scale),
+                   jnp.mean(p.mass_scale), p.latency.astype(jnp.float32), p.push_velocity]),
+        p.payload_com * 10.0,
+        jnp.array([jnp.mean(p.joint_offset) * 10.0, jnp.std(p.joint_offset) * 10.0, 0.0]),
+    ])
