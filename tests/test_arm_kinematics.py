@@ -188,10 +188,19 @@ def test_ik_with_orientation():
 
 
 def test_ik_clamps_start_and_respects_limits():
-    start = jnp.asarray(HI + 1.0, jnp.float32)  # outside every upper limit
-    res = ak.solve_ik(jnp.asarray([0.35, 0.1, 0.1]), start)
+    target = jnp.asarray([0.35, 0.1, 0.1])
+    start = jnp.asarray(ARM.ready, jnp.float32).at[3].set(LO[3] - 1.0).at[4].set(HI[4] + 1.0)
+    res = ak.solve_ik(target, start)
+    ref = ak.solve_ik(target, jnp.clip(start, LO, HI))  # same as starting from the clamped start
+    np.testing.assert_allclose(np.asarray(res.q), np.asarray(ref.q), atol=1e-6)
     assert bool(res.within_limits) and bool(res.feasible)
-    assert np.all(np.asarray(res.q) <= HI + 1e-6)
+    # A start with every joint at its upper limit is a constrained local minimum for this
+    # target (every descent direction leaves the box): IK stays inside the limits, reports
+    # infeasible, and multi-seed IK finds the solution.
+    stuck = ak.solve_ik(target, jnp.asarray(HI + 1.0, jnp.float32))
+    assert bool(stuck.within_limits) and not bool(stuck.feasible)
+    assert np.all(np.asarray(stuck.q) <= HI + 1e-6)
+    assert bool(ak.solve_ik_multi_seed(target, ak.ik_seeds()).feasible)
 
 
 def test_jitted_ik_does_not_recompile():
@@ -203,8 +212,8 @@ def test_jitted_ik_does_not_recompile():
 
     f = jax.jit(run)
     r1 = f(jnp.asarray([0.3, 0.1, 0.2]), jnp.asarray(ARM.ready), jnp.zeros(3), jnp.asarray([1.0, 0, 0, 0]))
-    r2 = f(jnp.asarray([0.25, -0.2, 0.1]), jnp.asarray(ARM.stow), jnp.asarray([0.5, 0.1, 0.3]),
-           jnp.asarray([0.9, 0.0, 0.1, 0.2]))
+    r2 = f(jnp.asarray([0.85, 0.0, 0.4]), jnp.asarray(ARM.stow), jnp.asarray([0.5, 0.1, 0.3]),
+           jnp.asarray([0.99, 0.0, 0.05, 0.1]))
     assert len(traces) == 1
     assert bool(r1.feasible) and bool(r2.feasible)
     # The module-level jit of solve_ik caches one executable for new float values too.

@@ -117,7 +117,7 @@ class PostureEnv:
         return (target_pos[2] < self.cfg.crouch_below).astype(jnp.int32)
 
     def _observe(self, ro: Readout, info: EnvInfo, key: jax.Array):
-        """(actor obs (56,), privileged obs (87,), quantities for rewards)."""
+        """(actor obs (56,), privileged obs (86,), quantities for rewards)."""
         cfg = self.cfg
         pos, quat = ro.qpos[0:3], ro.qpos[3:7]
         R = quat_to_rot(quat)

@@ -12,7 +12,7 @@ Actor observation (56,), float32, SI units, in this order:
   target        3   target object position in the base frame, m
   stance_err    3   stance goal minus base: dx, dy in the base heading frame (m), dpsi (rad)
 
-Privileged critic observation (87,) = clean actor observation (56) followed by:
+Privileged critic observation (86,) = clean actor observation (56) followed by:
 
   lin_vel       3   base linear velocity, base frame, m/s
   height        1   base height above the floor, m

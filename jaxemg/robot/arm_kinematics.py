@@ -34,6 +34,7 @@ from flax import struct
 from jaxemg.robot.arm_params import ARM, ArmParams
 
 NUM_JOINTS = 6
+_ACTIVE_SET_PASSES = 3
 F32 = jnp.float32
 
 
@@ -322,10 +323,14 @@ def solve_ik(target_pos: jax.Array, q_init: jax.Array, base_pos: jax.Array | Non
         better = cost < best_cost
         best_q = jnp.where(better, q, best_q)
         best_cost = jnp.where(better, cost, best_cost)
+        # Active set: joints at a limit that the step pushes outwards are frozen for this
+        # step, and the step is recomputed with the others (a few passes, fixed count).
+        at_lo, at_hi = q <= lo + 1e-6, q >= hi - 1e-6
+        free = jnp.ones(NUM_JOINTS, F32)
         dq = dls(J, e)
-        # Active set: joints at a limit that the step pushes outwards are frozen for this step.
-        blocked = ((q <= lo + 1e-6) & (dq < 0)) | ((q >= hi - 1e-6) & (dq > 0))
-        dq = dls(J * (~blocked)[None, :].astype(F32), e) * (~blocked).astype(F32)
+        for _ in range(_ACTIVE_SET_PASSES):
+            free = free * (1.0 - ((at_lo & (dq < 0)) | (at_hi & (dq > 0))).astype(F32))
+            dq = dls(J * free[None, :], e) * free
         norm = jnp.linalg.norm(dq)
         dq = dq * jnp.minimum(1.0, max_step / jnp.maximum(norm, 1e-12))
         return (jnp.clip(q + dq, lo, hi), best_q, best_cost), None
@@ -345,26 +350,30 @@ def solve_ik(target_pos: jax.Array, q_init: jax.Array, base_pos: jax.Array | Non
     return IKResult(q=q, pos_err=pos_err, rot_err=rot_err, within_limits=within, feasible=feasible)
 
 
+@functools.partial(jax.jit, static_argnames=("arm", "iterations"))
 def solve_ik_multi_seed(target_pos: jax.Array, seeds: jax.Array, base_pos: jax.Array | None = None,
                         base_quat: jax.Array | None = None, target_rot: jax.Array | None = None,
-                        arm: ArmParams = ARM, **ik_kwargs) -> IKResult:
-    """IK from several start configurations (vmapped); returns the best one.
+                        arm: ArmParams = ARM, iterations: int = 80, damping: float = 0.03,
+                        rot_weight: float = 0.3, pos_tol: float = 1e-3, rot_tol: float = 1e-2,
+                        max_step: float = 0.5) -> IKResult:
+    """IK from several start configurations (vmapped over the seeds); returns the best one.
 
     The best result is the feasible one with the lowest ``pos_err + rot_weight * rot_err``;
-    if none is feasible, the one with the lowest such error.
+    if none is feasible, the one with the lowest such error. For full-pose targets use
+    more seeds, e.g. ``ik_seeds(num_random=16)``.
 
     Args:
       target_pos: (3,) TCP target, metres (world, or base frame if no base pose).
       seeds: (S, 6) start configurations, radians (e.g. :func:`ik_seeds`).
-      base_pos, base_quat, target_rot, arm: as in :func:`solve_ik`.
-      **ik_kwargs: other :func:`solve_ik` keywords (iterations, damping, rot_weight, tolerances).
+      base_pos, base_quat, target_rot, arm, iterations, damping, rot_weight, pos_tol,
+        rot_tol, max_step: as in :func:`solve_ik` (shared by all seeds).
     Returns:
       :class:`IKResult` of the chosen seed (shapes as for a single solve).
     """
     seeds = jnp.asarray(seeds, F32)
     results = jax.vmap(lambda s: solve_ik(target_pos, s, base_pos, base_quat, target_rot, arm,
-                                          **ik_kwargs))(seeds)
-    rot_weight = ik_kwargs.get("rot_weight", 0.3)
+                                          iterations, damping, rot_weight, pos_tol, rot_tol,
+                                          max_step))(seeds)
     err = results.pos_err + rot_weight * results.rot_err
     best = jnp.argmin(jnp.where(results.feasible, err, err + 1e6))
     return jax.tree_util.tree_map(lambda x: x[best], results)
@@ -389,12 +398,10 @@ def ik_seeds(arm: ArmParams = ARM, num_random: int = 0, seed: int = 0) -> jax.Ar
         (-1.2, -0.3, 1.0, 0.0, 0.5, 0.0),   # to the right
         (0.0, -0.2, 0.3, 1.2, 0.6, -1.2),   # nearly stretched, wrist rolled
     ]
+    lo = np.asarray([l.range[0] for l in arm.links])
+    hi = np.asarray([l.range[1] for l in arm.links])
     seeds = np.asarray(fixed, np.float64)
     if num_random > 0:
         rng = np.random.default_rng(seed)
-        lo = np.asarray([l.range[0] for l in arm.links])
-        hi = np.asarray([l.range[1] for l in arm.links])
         seeds = np.concatenate([seeds, rng.uniform(lo, hi, size=(num_random, NUM_JOINTS))])
-    lo = np.asarray([l.range[0] for l in arm.links])
-    hi = np.asarray([l.range[1] for l in arm.links])
     return jnp.asarray(np.clip(seeds, lo, hi), F32)

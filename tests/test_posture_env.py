@@ -1,0 +1,145 @@
+"""PostureEnv behaviour: shapes, determinism, stability under full DR, falls, mode switching,
+no recompilation.
+
+Compiling MJX on CPU is the expensive part, so the module compiles exactly two functions:
+a vmapped reset and a vmapped 50-step rollout, both for 64 envs with full domain
+randomization. Tests that need the nominal robot overwrite the randomization parameters
+in the state (they are data, not static config) and reuse the same executables.
+"""
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from jaxemg.posture import randomization, tasks
+from jaxemg.posture.env import PostureEnv
+from jaxemg.posture.observations import ACTOR_SIZE, PRIVILEGED_SIZE
+
+B, T = 64, 50
+
+
+@pytest.fixture(scope="module")
+def env():
+    return PostureEnv()
+
+
+@pytest.fixture(scope="module")
+def fns(env):
+    reset = jax.jit(jax.vmap(env.reset))
+
+    @jax.jit
+    def rollout(state, actions):
+        def body(s, a):
+            s = jax.vmap(env.step_autoreset)(s, a)
+            return s, dict(qpos=s.physics.qpos, obs=s.obs, priv=s.privileged_obs, reward=s.reward, done=s.done,
+                           fell=s.metrics["fell"], mode=s.info.mode, step=s.info.step)
+        return jax.lax.scan(body, state, actions)
+
+    return reset, rollout
+
+
+def _keys(seed):
+    return jax.random.split(jax.random.PRNGKey(seed), B)
+
+
+def _nominal(env, state):
+    """State with the nominal robot: no randomization, no pushes or latency, arm held at stow."""
+    nom = randomization.nominal(env.info, env.mj_model.nbody, env.dt)
+    nom = jax.tree.map(lambda x: jnp.broadcast_to(x, (B,) + x.shape), nom)
+    stow = jnp.broadcast_to(jnp.asarray(env.info.arm_stow), (B, 6))
+    arm = tasks.ArmPlan(q_from=stow, q_to=stow, t0=jnp.zeros(B, jnp.int32), duration=jnp.full(B, 10**6, jnp.int32))
+    return state.replace(info=state.info.replace(dr=nom, arm=arm))
+
+
+def _random_actions(seed, n=T):
+    return jax.random.uniform(jax.random.PRNGKey(seed), (n, B, 13), minval=-1, maxval=1)
+
+
+def test_shapes_and_dtypes(env, fns):
+    reset, rollout = fns
+    s = reset(_keys(0))
+    assert s.obs.shape == (B, ACTOR_SIZE) == (B, 56) and s.obs.dtype == jnp.float32
+    assert s.privileged_obs.shape == (B, PRIVILEGED_SIZE) == (B, 86)
+    assert s.privileged_obs.dtype == jnp.float32
+    s, out = rollout(s, _random_actions(1))
+    assert out["obs"].shape == (T, B, 56) and out["reward"].shape == (T, B) and out["done"].shape == (T, B)
+    assert out["reward"].dtype == jnp.float32
+    assert set(s.metrics) == set(env.metric_names())
+    for k, v in s.metrics.items():
+        assert v.shape == (B,), k
+    with pytest.raises(ValueError, match="action must have shape"):
+        env.step(jax.tree.map(lambda x: x[0], s), jnp.zeros(12))
+
+
+def test_same_key_same_trajectory_and_no_recompile(env, fns):
+    reset, rollout = fns
+    acts = _random_actions(3)
+    _, a = rollout(reset(_keys(1)), acts)
+    _, b = rollout(reset(_keys(1)), acts)
+    for k in a:
+        np.testing.assert_array_equal(np.asarray(a[k]), np.asarray(b[k]), err_msg=k)
+    _, c = rollout(reset(_keys(2)), acts)
+    assert not np.array_equal(np.asarray(a["qpos"]), np.asarray(c["qpos"]))
+    # Calls with new values reused one executable each.
+    assert rollout._cache_size() == 1
+    assert reset._cache_size() == 1
+
+
+def test_no_nan_1000_steps_full_dr_64_envs(env, fns):
+    reset, rollout = fns
+    s = reset(_keys(4))
+    dones = 0.0
+    for chunk in range(1000 // T):
+        s, out = rollout(s, _random_actions(100 + chunk))
+        for k in ("qpos", "obs", "priv", "reward"):
+            assert np.all(np.isfinite(np.asarray(out[k]))), (k, chunk)
+        dones += float(out["done"].sum())
+    assert float(s.info.nan.max()) == 0.0
+    assert dones > 0  # episodes ended (falls under random actions, time-outs) and restarted
+
+
+def test_falls_terminate(env, fns):
+    reset, rollout = fns
+    s = _nominal(env, reset(_keys(6)))
+    # A hard shove (3 m/s kick every 0.2 s) knocks the robot over.
+    dr = s.info.dr.replace(push_velocity=jnp.full(B, 3.0), push_interval=jnp.full(B, 10, jnp.int32))
+    s = s.replace(info=s.info.replace(dr=dr))
+    fell = np.zeros(B, bool)
+    for _ in range(3):
+        s, out = rollout(s, jnp.zeros((T, B, 13)))
+        fell |= np.asarray(out["fell"]).max(0) > 0
+        # A fall ends the episode on that step, and the env restarts at step 0.
+        f = np.asarray(out["fell"]) > 0
+        np.testing.assert_array_equal(np.asarray(out["done"])[f], 1.0)
+        np.testing.assert_array_equal(np.asarray(out["step"])[f], 0)
+    assert fell.mean() > 0.9, f"only {fell.mean():.0%} of envs fell under 3 m/s shoves"
+
+
+def test_tilted_base_terminates(env, fns):
+    reset, rollout = fns
+    s = _nominal(env, reset(_keys(7)))
+    q = s.physics.qpos.at[:, 3:7].set(jnp.array([np.cos(0.6), np.sin(0.6), 0.0, 0.0]))  # 1.2 rad roll
+    s = s.replace(physics=s.physics.replace(qpos=q))
+    _, out = rollout(s, jnp.zeros((T, B, 13)))
+    np.testing.assert_array_equal(np.asarray(out["fell"][0]), 1.0)
+    np.testing.assert_array_equal(np.asarray(out["done"][0]), 1.0)
+
+
+def test_switch_moves_pose_and_height_settles(env, fns):
+    """Zero residuals, nominal robot: after each switch the base settles within 1 cm of the
+    mode's kinematic height and the legs reach the mode's nominal pose."""
+    reset, rollout = fns
+    s = _nominal(env, reset(_keys(8)))
+    heights = env.info.heights
+    for mode, sign in ((1, 1.0), (0, -1.0)):  # 2.5 s each, inside one 6 s episode
+        zs = []
+        for _ in range(3):
+            s, out = rollout(s, jnp.zeros((T, B, 13)).at[..., 12].set(sign))
+            zs.append(np.asarray(out["qpos"][:, :, 2]))
+            assert float(out["done"].max()) == 0.0
+        assert np.all(np.asarray(s.info.mode) == mode)
+        z = np.concatenate(zs)[-25:]  # last 0.5 s
+        np.testing.assert_allclose(z, heights[mode], atol=0.01)
+        legs = np.asarray(s.physics.qpos[:, 7:19])
+        np.testing.assert_allclose(legs, np.broadcast_to(env.info.nominal[mode], legs.shape), atol=0.05)
+    assert heights[0] - heights[1] > 0.12
