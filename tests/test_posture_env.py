@@ -131,9 +131,9 @@ def test_switch_moves_pose_and_height_settles(env, fns):
     reset, rollout = fns
     s = _nominal(env, reset(_keys(8)))
     heights = env.info.heights
-    for mode, sign in ((1, 1.0), (0, -1.0)):  # 2.5 s each, inside one 6 s episode
+    for mode, sign, chunks in ((1, 1.0, 2), (0, -1.0, 3)):  # 2 s + 3 s, inside one 6 s episode
         zs = []
-        for _ in range(3):
+        for _ in range(chunks):
             s, out = rollout(s, jnp.zeros((T, B, 13)).at[..., 12].set(sign))
             zs.append(np.asarray(out["qpos"][:, :, 2]))
             assert float(out["done"].max()) == 0.0
@@ -143,3 +143,4 @@ def test_switch_moves_pose_and_height_settles(env, fns):
         legs = np.asarray(s.physics.qpos[:, 7:19])
         np.testing.assert_allclose(legs, np.broadcast_to(env.info.nominal[mode], legs.shape), atol=0.05)
     assert heights[0] - heights[1] > 0.12
+    assert rollout._cache_size() == 1

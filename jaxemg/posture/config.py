@@ -28,8 +28,9 @@ class PhysicsConfig:
     """Leg servo stiffness, Nm/rad."""
     leg_kd: float = 1.0
     """Leg servo damping, Nm s/rad."""
-    backend: Literal["mjx"] = "mjx"
-    """Physics engine: "mjx" (MuJoCo-MJX, JAX; the GPU engine)."""
+    backend: Literal["mjx", "mujoco"] = "mjx"
+    """Physics engine: "mjx" (MuJoCo-MJX, JAX; the GPU engine) or "mujoco" (C MuJoCo behind
+    jax.pure_callback; about 5x faster than MJX on small CPUs, host-bound on GPUs)."""
 
     @property
     def n_substeps(self) -> int:

@@ -25,7 +25,7 @@ from jaxemg.posture import observations as obs_layout
 from jaxemg.posture import randomization, rewards, stance as stance_mod, tasks
 from jaxemg.posture.config import PostureEnvConfig
 from jaxemg.posture.model_info import ModelInfo, model_info
-from jaxemg.posture.physics import MjxPhysics, Readout
+from jaxemg.posture.physics import Readout, make_physics
 from jaxemg.robot import builder
 from jaxemg.robot.transforms import quat_to_rot, rot_z, wrap_angle, yaw_of_quat, yaw_quat
 
@@ -95,7 +95,7 @@ class PostureEnv:
             raise ValueError(f"model timestep {mj_model.opt.timestep} != physics.timestep {p.timestep}")
         self.mj_model = mj_model
         self.info: ModelInfo = model_info(mj_model)
-        self.physics = MjxPhysics(mj_model, self.info)
+        self.physics = make_physics(p.backend, mj_model, self.info)
         self.dt = p.ctrl_dt
         self.n_substeps = p.n_substeps
         lo, hi = self.info.leg_range[:, 0], self.info.leg_range[:, 1]
@@ -103,9 +103,6 @@ class PostureEnv:
         self._soft = (jnp.asarray(mid - half), jnp.asarray(mid + half))
 
     # ------------------------------------------------------------------ helpers
-    def _model(self, dr: randomization.DRParams):
-        return randomization.apply(self.physics.model, dr, self.info)
-
     def _nominal(self, blend):
         i = self.info
         t = jnp.asarray(i.targets[0]) * (1 - blend) + jnp.asarray(i.targets[1]) * blend
@@ -164,7 +161,7 @@ class PostureEnv:
         ks = jax.random.split(key, 9)
         nbody = self.mj_model.nbody
         dr = randomization.sample(ks[0], cfg.randomization, i, nbody, self.dt)
-        model = self._model(dr)
+        model = self.physics.randomized(dr)
         mode = jax.random.bernoulli(ks[1]).astype(jnp.int32)
         rc = cfg.randomization
         qpos = jnp.asarray(i.keyframe_qpos, jnp.float32)[mode]
@@ -224,7 +221,7 @@ class PostureEnv:
         arm_plan = tasks.arm_advance(k_arm, info.arm, info.step, cfg, i)
         ctrl = jnp.concatenate([leg_t, tasks.arm_target(arm_plan, info.step), jnp.zeros(2)])
 
-        model = self._model(info.dr)
+        model = self.physics.randomized(info.dr)
         phys = state.physics
         push = (info.step > 0) & (info.step % info.dr.push_interval == 0)
         ang = jax.random.uniform(k_push, (), jnp.float32, 0.0, 2 * jnp.pi)

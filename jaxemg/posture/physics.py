@@ -2,9 +2,17 @@
 
 The env logic (observations, rewards, termination, reset) is written against a
 backend-neutral :class:`Readout` (qpos, qvel, foot positions, actuator forces); only
-stepping differs between backends. ``MjxPhysics`` runs MuJoCo-MJX (JAX; the GPU
-engine). A C-MuJoCo backend behind ``jax.pure_callback`` (faster on small CPUs,
-see docs/architecture.md) plugs in through the same four methods.
+stepping differs between backends. A backend has five pure methods:
+
+  randomized(dr) -> handle            the per-env physical parameters, in the backend's form
+  init(handle, qpos, qvel, ctrl) -> physics state
+  step(handle, state, ctrl, n_substeps) -> physics state
+  set_qvel(state, qvel) -> physics state
+  readout(state) -> Readout
+
+``MjxPhysics`` runs MuJoCo-MJX (JAX; the GPU engine): its handle is the randomized
+``mjx.Model``. A C-MuJoCo backend behind ``jax.pure_callback`` (faster on small CPUs)
+plugs in through the same methods.
 """
 from __future__ import annotations
 
@@ -14,6 +22,7 @@ import mujoco
 from flax import struct
 from mujoco import mjx
 
+from jaxemg.posture import randomization
 from jaxemg.posture.model_info import ModelInfo
 
 
@@ -48,6 +57,10 @@ class MjxPhysics:
         self.model = mjx.put_model(mj_model, impl="jax")
         self._data0 = mjx.make_data(self.model)
 
+    def randomized(self, dr: randomization.DRParams) -> mjx.Model:
+        """The nominal MJX model with one env's randomized parameters written in."""
+        return randomization.apply(self.model, dr, self.info)
+
     def init(self, model: mjx.Model, qpos: jax.Array, qvel: jax.Array, ctrl: jax.Array) -> mjx.Data:
         """Physics state at (qpos, qvel) with positions (kinematics) computed; the first
         ``step`` runs the full forward dynamics, so a costly ``mjx.forward`` is skipped."""
@@ -70,3 +83,13 @@ class MjxPhysics:
             actuator_force=data.actuator_force,
             joint_torque=data.qfrc_actuator[6:18],
         )
+
+
+def make_physics(name: str, mj_model: mujoco.MjModel, info: ModelInfo):
+    """Backend by config name: "mjx" (MuJoCo-MJX) or "mujoco" (C MuJoCo via pure_callback)."""
+    if name == "mjx":
+        return MjxPhysics(mj_model, info)
+    if name == "mujoco":
+        from jaxemg.posture.physics_c import CMujocoPhysics
+        return CMujocoPhysics(mj_model, info)
+    raise ValueError(f"unknown physics backend {name!r}; use 'mjx' or 'mujoco'")
