@@ -1,0 +1,62 @@
+"""Shared helpers of the bench scripts: machine description, timing, markdown tables."""
+from __future__ import annotations
+
+import datetime
+import os
+import platform
+import subprocess
+import time
+
+import jax
+
+
+def cpu_model() -> str:
+    try:
+        with open("/proc/cpuinfo") as f:
+            for line in f:
+                if line.startswith("model name"):
+                    return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return platform.processor() or "unknown CPU"
+
+
+def commit() -> str:
+    if os.environ.get("JAXEMG_COMMIT"):
+        return os.environ["JAXEMG_COMMIT"]
+    try:
+        return subprocess.check_output(["git", "rev-parse", "--short", "HEAD"], text=True,
+                                       stderr=subprocess.DEVNULL).strip()
+    except (OSError, subprocess.CalledProcessError):
+        return "unknown"
+
+
+def machine() -> dict:
+    dev = jax.devices()[0]
+    return {
+        "device": f"{dev.platform}: {getattr(dev, 'device_kind', '')}",
+        "cpu": f"{cpu_model()} ({os.cpu_count()} cores)",
+        "jax": jax.__version__,
+        "date": datetime.date.today().isoformat(),
+        "commit": commit(),
+    }
+
+
+def timed(fn, *args, repeats: int = 3) -> tuple[float, float, object]:
+    """(compile+first-run seconds, best of ``repeats`` seconds, last output)."""
+    t0 = time.perf_counter()
+    out = jax.block_until_ready(fn(*args))
+    first = time.perf_counter() - t0
+    best = float("inf")
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        out = jax.block_until_ready(fn(*args))
+        best = min(best, time.perf_counter() - t0)
+    return first, best, out
+
+
+def table(headers: list[str], rows: list[list]) -> str:
+    lines = ["| " + " | ".join(headers) + " |", "|" + "---|" * len(headers)]
+    for r in rows:
+        lines.append("| " + " | ".join(str(x) for x in r) + " |")
+    return "\n".join(lines)

@@ -1,0 +1,89 @@
+"""Domain randomization: samples stay inside their ranges, differ across envs, and land in
+the right MJX model fields."""
+import dataclasses
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+from mujoco import mjx
+
+from jaxemg.posture import randomization as R
+from jaxemg.posture.config import RandomizationConfig
+from jaxemg.posture.model_info import model_info
+
+N = 256
+
+
+@pytest.fixture(scope="module")
+def setup(model):
+    info = model_info(model)
+    cfg = RandomizationConfig()
+    params = jax.jit(jax.vmap(lambda k: R.sample(k, cfg, info, model.nbody, 0.02)))(
+        jax.random.split(jax.random.PRNGKey(0), N))
+    return info, cfg, params
+
+
+@pytest.mark.parametrize("name", ["floor_friction", "payload_mass", "payload_com", "kp_scale", "kd_scale",
+                                  "motor_strength", "damping_scale", "armature_scale", "joint_offset",
+                                  "push_velocity"])
+def test_inside_ranges_and_different_across_envs(setup, name):
+    _, cfg, p = setup
+    lo, hi = getattr(cfg, name)
+    x = np.asarray(getattr(p, name))
+    assert x.min() >= lo and x.max() <= hi, name
+    assert np.unique(x.reshape(N, -1)[:, 0]).size > N * 0.9, f"{name} barely varies across envs"
+    # Samples cover the range (not stuck in a corner).
+    assert x.min() < lo + 0.2 * (hi - lo) and x.max() > hi - 0.2 * (hi - lo)
+
+
+def test_discrete_and_mass_params(setup, model):
+    info, cfg, p = setup
+    lat = np.asarray(p.latency)
+    assert set(np.unique(lat)) == set(range(cfg.max_latency + 1))
+    steps = np.asarray(p.push_interval)
+    assert steps.min() >= round(cfg.push_interval[0] / 0.02) and steps.max() <= round(cfg.push_interval[1] / 0.02)
+    ms = np.asarray(p.mass_scale)
+    robot = info.robot_bodies
+    assert np.all(ms[:, ~robot] == 1.0)
+    assert ms[:, robot].min() >= cfg.mass_scale[0] and ms[:, robot].max() <= cfg.mass_scale[1]
+
+
+def test_disabled_gives_nominal(model):
+    info = model_info(model)
+    cfg = dataclasses.replace(RandomizationConfig(), enabled=False)
+    p = R.sample(jax.random.PRNGKey(1), cfg, info, model.nbody, 0.02)
+    assert float(p.kp_scale) == 1.0 and float(p.payload_mass) == 0.0 and int(p.latency) == 0
+    np.testing.assert_array_equal(np.asarray(p.mass_scale), 1.0)
+
+
+def test_apply_writes_model_fields(setup, model):
+    info, _, p = setup
+    mx = mjx.put_model(model, impl="jax")
+    one = jax.tree.map(lambda x: x[3], p)
+    out = R.apply(mx, one, info)
+    g = info.gripper_body
+    np.testing.assert_allclose(out.geom_friction[info.floor_geom, 0], one.floor_friction, rtol=1e-6)
+    np.testing.assert_allclose(out.actuator_gainprm[:12, 0], info.leg_kp * one.kp_scale, rtol=1e-6)
+    np.testing.assert_allclose(out.actuator_biasprm[:12, 1], -info.leg_kp * one.kp_scale, rtol=1e-6)
+    np.testing.assert_allclose(out.actuator_biasprm[:12, 2], -info.leg_kd * one.kd_scale, rtol=1e-6)
+    np.testing.assert_allclose(out.actuator_gear[:12, 0], one.motor_strength, rtol=1e-6)
+    np.testing.assert_allclose(out.qpos0[7:19], model.qpos0[7:19] + np.asarray(one.joint_offset), atol=1e-7)
+    np.testing.assert_allclose(out.dof_damping[6:18], model.dof_damping[6:18] * np.asarray(one.damping_scale), rtol=1e-6)
+    # Arm actuators and non-leg dofs are untouched.
+    np.testing.assert_array_equal(np.asarray(out.actuator_gainprm[12:]), model.actuator_gainprm[12:].astype(np.float32))
+    # Payload: gripper mass grows by the payload; the combined centre of mass is the weighted mean.
+    m_grip = model.body_mass[g] * float(one.mass_scale[g])
+    assert float(out.body_mass[g]) == pytest.approx(m_grip + float(one.payload_mass), rel=1e-6)
+    com = (m_grip * model.body_ipos[g] + float(one.payload_mass) * np.asarray(one.payload_com)) / (m_grip + float(one.payload_mass))
+    np.testing.assert_allclose(np.asarray(out.body_ipos[g]), com, atol=1e-6)
+    # Total robot mass moves by mass scaling + payload only.
+    total = float(np.sum(np.asarray(out.body_mass)[info.robot_bodies]))
+    expect = float(np.sum(model.body_mass[info.robot_bodies] * np.asarray(one.mass_scale)[info.robot_bodies])) + float(one.payload_mass)
+    assert total == pytest.approx(expect, rel=1e-5)
+
+
+def test_vector_summary_shape(setup):
+    _, _, p = setup
+    v = jax.vmap(R.as_vector)(p)
+    assert v.shape == (N, 16) and np.all(np.isfinite(np.asarray(v)))
