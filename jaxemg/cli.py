@@ -1,0 +1,22 @@
+"""Shared command-line pieces of train.py and evaluate.py."""
+from __future__ import annotations
+
+import argparse
+import os
+
+from jaxemg import config as C
+
+DEFAULT_CONFIG = os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))), "configs", "posture_cpu.py")
+
+
+def add_config_args(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--config", default=DEFAULT_CONFIG, help="config file defining CONFIG (default: configs/posture_cpu.py)")
+    p.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
+                   help="override a config field, e.g. --set reward.scales.reach=2.0 (repeatable)")
+    p.add_argument("--help-config", action="store_true", help="list every config field with its value and doc, then exit")
+
+
+def resolve_config(args: argparse.Namespace):
+    """Loads ``--config`` and applies ``--set``; raises ConfigError/FileNotFoundError with the bad name."""
+    cfg = C.load_config_file(args.config)
+    return C.apply_overrides(cfg, args.overrides)

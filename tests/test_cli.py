@@ -1,0 +1,44 @@
+"""train.py / evaluate.py: config errors are named, help lists fields, and the not-yet-built
+training exits non-zero with a message saying so."""
+import os
+import subprocess
+import sys
+
+ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+
+
+def run(*args):
+    return subprocess.run([sys.executable, *args], cwd=ROOT, capture_output=True, text=True, timeout=600)
+
+
+def test_train_rejects_unknown_key():
+    r = run("train.py", "--set", "reward.scales.reech=1")
+    assert r.returncode == 2 and "reech" in r.stderr and "did you mean reach" in r.stderr
+
+
+def test_train_missing_config_file():
+    r = run("train.py", "--config", "configs/nope.py")
+    assert r.returncode == 2 and "configs/nope.py" in r.stderr
+
+
+def test_train_help_config_lists_documented_fields():
+    r = run("train.py", "--help-config", "--set", "episode_length=123")
+    assert r.returncode == 0
+    assert "episode_length = 123" in r.stdout and "reward.scales.reach = 3.0  # " in r.stdout
+
+
+def test_train_says_training_is_not_there_yet_and_fails():
+    r = run("train.py")
+    assert r.returncode == 2
+    assert "config OK: task=posture" in r.stdout and "PPO issue" in r.stderr
+
+
+def test_gpu_config_loads():
+    from jaxemg import config as C
+    cfg = C.load_config_file(os.path.join(ROOT, "configs", "posture_gpu.py"))
+    assert cfg.task == "stance" and cfg.reward.scales.stance > 0
+
+
+def test_evaluate_missing_run_dir():
+    r = run("evaluate.py", "runs/does-not-exist")
+    assert r.returncode == 2 and "does-not-exist" in r.stderr
