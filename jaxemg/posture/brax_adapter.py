@@ -10,6 +10,10 @@ the env thresholds it at ``action.switch_threshold``.
 
 brax's own wrappers do the episode counting and auto-reset, so use ``env.step`` (not
 ``step_autoreset``) underneath: ``brax.envs.training.wrap(BraxPostureEnv(env), episode_length=...)``.
+brax's AutoResetWrapper restores only the physics and the observation of the cached first
+state; the adapter keeps that first state's EnvInfo under ``info["first_env"]`` and restores
+it when brax's episode counter ``info["steps"]`` is 0, so a reset episode replays its env's
+first episode (same randomization and target), as brax and Playground auto-reset do.
 """
 from __future__ import annotations
 
@@ -53,12 +57,17 @@ class BraxPostureEnv(brax_base.Env):
 
     def _unwrap(self, state: brax_base.State) -> EnvState:
         names = self.env.metric_names()
+        info = state.info["env"]
+        if "steps" in state.info and "first_env" in state.info:  # episode start after brax's auto-reset
+            start = state.info["steps"] == 0
+            info = jax.tree.map(lambda a, b: jax.numpy.where(start, a, b), state.info["first_env"], info)
         return EnvState(physics=state.pipeline_state, obs=state.obs["state"],
                         privileged_obs=state.obs["privileged_state"], reward=state.reward, done=state.done,
-                        metrics={k: state.metrics[k] for k in names}, info=state.info["env"])
+                        metrics={k: state.metrics[k] for k in names}, info=info)
 
     def reset(self, rng: jax.Array) -> brax_base.State:
-        return self._wrap(self.env.reset(rng), {}, {})
+        s = self.env.reset(rng)
+        return self._wrap(s, {"first_env": s.info}, {})
 
     def step(self, state: brax_base.State, action: jax.Array) -> brax_base.State:
         nxt = self.env.step(self._unwrap(state), action)
