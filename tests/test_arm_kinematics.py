@@ -11,6 +11,7 @@ import mujoco
 import numpy as np
 import pytest
 
+from jaxemg.robot.transforms import quat_to_rot, rot_to_quat
 from jaxemg.robot import arm_kinematics as ak
 from jaxemg.robot import builder
 from jaxemg.robot.arm_params import ARM
@@ -118,15 +119,15 @@ def test_jacobian_matches_autodiff():
 def test_rotation_helpers():
     rng = np.random.default_rng(4)
     quats = _random_quat(rng, 50)
-    R = ak.quat_to_rotmat(quats)
-    q_back = np.asarray(ak.rotmat_to_quat(R))
+    R = quat_to_rot(quats)
+    q_back = np.asarray(rot_to_quat(R))
     same = np.minimum(np.abs(q_back - quats).max(1), np.abs(q_back + quats).max(1))
     assert same.max() < 1e-5
     # Small rotation about a known axis is recovered accurately.
     axis = np.array([0.3, -0.5, 0.8]) / np.linalg.norm([0.3, -0.5, 0.8])
     for angle in (1e-4, 1e-2, 1.0, 3.0):
         qa = np.concatenate([[np.cos(angle / 2)], np.sin(angle / 2) * axis])
-        vec, ang = ak.rotation_error(ak.quat_to_rotmat(qa) @ R[0], R[0])
+        vec, ang = ak.rotation_error(quat_to_rot(qa) @ R[0], R[0])
         np.testing.assert_allclose(np.asarray(vec), angle * axis, rtol=2e-3, atol=2e-6)
         assert abs(float(ang) - angle) < 2e-3 * angle + 2e-6
 

@@ -3,7 +3,6 @@ the right MJX model fields."""
 import dataclasses
 
 import jax
-import jax.numpy as jnp
 import numpy as np
 import pytest
 from mujoco import mjx

@@ -8,6 +8,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
+from jaxemg.robot.transforms import quat_to_rot, yaw_of_quat
 from jaxemg.posture import stance as st
 from jaxemg.robot import arm_kinematics as ak
 from jaxemg.robot import builder, poses
@@ -93,12 +94,12 @@ def test_yaw_and_footprint_round_trip():
     rng = np.random.default_rng(1)
     n = 64
     yaw = rng.uniform(-np.pi, np.pi, n)
-    np.testing.assert_allclose(_angle_diff(st.yaw_from_quat(_yaw_quat(yaw)), yaw), 0.0, atol=1e-5)
+    np.testing.assert_allclose(_angle_diff(yaw_of_quat(_yaw_quat(yaw)), yaw), 0.0, atol=1e-5)
     # Roll/pitch are ignored: tilting about the body x/y axes keeps the yaw of the heading
     # (small tilts; a pure body-x roll never changes the heading).
     roll = rng.uniform(-0.5, 0.5, n)
     q_roll = np.stack([np.cos(roll / 2), np.sin(roll / 2), 0 * roll, 0 * roll], -1)
-    np.testing.assert_allclose(_angle_diff(st.yaw_from_quat(_quat_mul(_yaw_quat(yaw), q_roll)), yaw), 0,
+    np.testing.assert_allclose(_angle_diff(yaw_of_quat(_quat_mul(_yaw_quat(yaw), q_roll)), yaw), 0,
                                atol=1e-5)
 
     p = rng.uniform(-3, 3, (n, 3)).astype(np.float32)
@@ -177,7 +178,7 @@ def test_reachability_consistent_with_ik():
     local = rng.uniform([0.1, -0.55, -0.45], [0.6, 0.55, 0.75], (n, 3)).astype(np.float32)
     bp = np.array([0.3, -0.2, 0.33], np.float32)
     bq = _quat_mul(_yaw_quat(0.7), np.array([np.cos(0.05), np.sin(0.05), 0, 0])).astype(np.float32)  # yaw + 0.1 rad roll
-    R = np.asarray(ak.quat_to_rotmat(bq))
+    R = np.asarray(quat_to_rot(bq))
     world = (bp + local @ R.T).astype(np.float32)
     r = st.reachability(world, bp, bq)
     seeds = ak.ik_seeds()

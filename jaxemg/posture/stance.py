@@ -21,30 +21,12 @@ import jax
 import jax.numpy as jnp
 from flax import struct
 
-from jaxemg.robot.arm_kinematics import quat_to_rotmat
+from jaxemg.robot.transforms import quat_to_rot, wrap_angle, yaw_of_quat
 from jaxemg.robot.arm_params import ARM, ArmParams
 from jaxemg.robot.poses import MODES
 
 F32 = jnp.float32
 STAND, CROUCH = MODES.index("stand"), MODES.index("crouch")
-
-
-def _wrap(angle: jax.Array) -> jax.Array:
-    """Angle wrapped to [-pi, pi), radians."""
-    return (angle + jnp.pi) % (2 * jnp.pi) - jnp.pi
-
-
-def yaw_from_quat(quat: jax.Array) -> jax.Array:
-    """Heading (rotation about world z of the body x axis) of a wxyz quaternion.
-
-    Args:
-      quat: (..., 4) orientation wxyz (need not be normalized).
-    Returns:
-      (...,) yaw in (-pi, pi], radians: atan2 of the body x axis projected on the floor.
-    """
-    quat = jnp.asarray(quat, F32)
-    w, x, y, z = quat[..., 0], quat[..., 1], quat[..., 2], quat[..., 3]
-    return jnp.arctan2(2 * (w * z + x * y), w * w + x * x - y * y - z * z)
 
 
 def _rot_z(yaw: jax.Array, v: jax.Array) -> jax.Array:
@@ -64,13 +46,13 @@ def world_to_footprint(p_world: jax.Array, base_pos: jax.Array, base_quat: jax.A
     """
     p_world, base_pos = jnp.asarray(p_world, F32), jnp.asarray(base_pos, F32)
     d = p_world - base_pos * jnp.asarray([1.0, 1.0, 0.0], F32)
-    return _rot_z(-yaw_from_quat(base_quat), d)
+    return _rot_z(-yaw_of_quat(base_quat), d)
 
 
 def footprint_to_world(p_fp: jax.Array, base_pos: jax.Array, base_quat: jax.Array) -> jax.Array:
     """Inverse of :func:`world_to_footprint`: (..., 3) footprint points to (..., 3) world points, metres."""
     p_fp, base_pos = jnp.asarray(p_fp, F32), jnp.asarray(base_pos, F32)
-    return _rot_z(yaw_from_quat(base_quat), p_fp) + base_pos * jnp.asarray([1.0, 1.0, 0.0], F32)
+    return _rot_z(yaw_of_quat(base_quat), p_fp) + base_pos * jnp.asarray([1.0, 1.0, 0.0], F32)
 
 
 @struct.dataclass
@@ -131,7 +113,7 @@ def stance_in_world(p_obj_world: jax.Array, base_pos: jax.Array, base_quat: jax.
     p_fp = world_to_footprint(p_obj_world, base_pos, base_quat)
     s = stance(p_fp, d_x, d_y, crouch_below)
     xy = footprint_to_world(jnp.stack([s.x, s.y, jnp.zeros_like(s.x)], axis=-1), base_pos, base_quat)
-    psi = _wrap(yaw_from_quat(base_quat) + s.psi)
+    psi = wrap_angle(yaw_of_quat(base_quat) + s.psi)
     return Stance(x=xy[..., 0], y=xy[..., 1], psi=psi, mode=s.mode)
 
 
@@ -157,7 +139,7 @@ def shoulder_position(base_pos: jax.Array, base_quat: jax.Array, arm: ArmParams 
 
     ``base_pos + R(base_quat) @ arm.shoulder_pos``; independent of the joint angles.
     """
-    R = quat_to_rotmat(base_quat)
+    R = quat_to_rot(base_quat)
     return jnp.asarray(base_pos, F32) + jnp.einsum("...ij,j->...i", R, jnp.asarray(arm.shoulder_pos, F32))
 
 

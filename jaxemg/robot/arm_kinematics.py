@@ -24,7 +24,6 @@ and ``solve_ik`` are jitted with the arm table (and the IK iteration count) stat
 from __future__ import annotations
 
 import functools
-import math
 
 import jax
 import jax.numpy as jnp
@@ -32,6 +31,7 @@ import numpy as np
 from flax import struct
 
 from jaxemg.robot.arm_params import ARM, ArmParams
+from jaxemg.robot.transforms import camera_rotation, quat_to_rot, rot_to_quat
 
 NUM_JOINTS = 6
 _ACTIVE_SET_PASSES = 3
@@ -39,52 +39,6 @@ F32 = jnp.float32
 
 
 # ----------------------------------------------------------------------------- rotations
-
-
-def quat_to_rotmat(quat: jax.Array) -> jax.Array:
-    """Rotation matrix of a quaternion.
-
-    Args:
-      quat: (..., 4) quaternion wxyz (normalized here, so any non-zero scale is fine).
-    Returns:
-      (..., 3, 3) rotation matrix (local-to-world when ``quat`` is a body orientation).
-    """
-    quat = jnp.asarray(quat, F32)
-    quat = quat / jnp.linalg.norm(quat, axis=-1, keepdims=True)
-    w, x, y, z = quat[..., 0], quat[..., 1], quat[..., 2], quat[..., 3]
-    rows = [
-        [1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
-        [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
-        [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)],
-    ]
-    return jnp.stack([jnp.stack(r, axis=-1) for r in rows], axis=-2)
-
-
-def rotmat_to_quat(rot: jax.Array) -> jax.Array:
-    """Quaternion of a rotation matrix (numerically robust branch selection).
-
-    Args:
-      rot: (..., 3, 3) rotation matrix.
-    Returns:
-      (..., 4) unit quaternion wxyz with w >= 0.
-    """
-    R = jnp.asarray(rot, F32)
-    r00, r01, r02 = R[..., 0, 0], R[..., 0, 1], R[..., 0, 2]
-    r10, r11, r12 = R[..., 1, 0], R[..., 1, 1], R[..., 1, 2]
-    r20, r21, r22 = R[..., 2, 0], R[..., 2, 1], R[..., 2, 2]
-    # Four candidate formulas, each well conditioned when its "pivot" is the largest.
-    t = jnp.stack([1 + r00 + r11 + r22, 1 + r00 - r11 - r22, 1 - r00 + r11 - r22,
-                   1 - r00 - r11 + r22], axis=-1)
-    cand = jnp.stack([
-        jnp.stack([t[..., 0], r21 - r12, r02 - r20, r10 - r01], axis=-1),
-        jnp.stack([r21 - r12, t[..., 1], r10 + r01, r02 + r20], axis=-1),
-        jnp.stack([r02 - r20, r10 + r01, t[..., 2], r21 + r12], axis=-1),
-        jnp.stack([r10 - r01, r02 + r20, r21 + r12, t[..., 3]], axis=-1),
-    ], axis=-2)  # (..., 4, 4)
-    idx = jnp.argmax(t, axis=-1)
-    q = jnp.take_along_axis(cand, idx[..., None, None], axis=-2)[..., 0, :]
-    q = q / jnp.linalg.norm(q, axis=-1, keepdims=True)
-    return jnp.where(q[..., :1] < 0, -q, q)
 
 
 def rotation_error(target_rot: jax.Array, rot: jax.Array) -> tuple[jax.Array, jax.Array]:
@@ -99,7 +53,7 @@ def rotation_error(target_rot: jax.Array, rot: jax.Array) -> tuple[jax.Array, ja
       small angles (computed from the quaternion, not from the trace).
     """
     R_err = jnp.einsum("...ij,...kj->...ik", jnp.asarray(target_rot, F32), jnp.asarray(rot, F32))
-    q = rotmat_to_quat(R_err)
+    q = rot_to_quat(R_err)
     w, v = q[..., 0], q[..., 1:]
     n = jnp.linalg.norm(v, axis=-1)
     angle = 2.0 * jnp.arctan2(n, w)
@@ -113,19 +67,6 @@ def _axis_angle_rotmat(axis: np.ndarray, angle: jax.Array) -> jax.Array:
     K = np.array([[0.0, -axis[2], axis[1]], [axis[2], 0.0, -axis[0]], [-axis[1], axis[0], 0.0]])
     K = jnp.asarray(K, F32)
     return jnp.eye(3, dtype=F32) + jnp.sin(angle) * K + (1.0 - jnp.cos(angle)) * (K @ K)
-
-
-def camera_rotation_cv(pitch: float) -> np.ndarray:
-    """(3, 3) OpenCV camera axes (columns: x right, y down, z forward) in the last link frame.
-
-    The camera looks along the link's +x, pitched down (towards -z) by ``pitch`` radians;
-    same convention as ``builder.camera_rotation(pitch)[1]``.
-    """
-    c, s = math.cos(pitch), math.sin(pitch)
-    fwd = np.array([c, 0.0, -s])
-    up = np.array([s, 0.0, c])
-    right = np.cross(fwd, up)
-    return np.stack([right, -up, fwd], axis=1)
 
 
 # ----------------------------------------------------------------------------- table access
@@ -150,7 +91,7 @@ def _unit_axes(arm: ArmParams) -> np.ndarray:
 
 def _base_frame(base_pos, base_quat) -> tuple[jax.Array, jax.Array]:
     p = jnp.zeros(3, F32) if base_pos is None else jnp.asarray(base_pos, F32)
-    R = jnp.eye(3, dtype=F32) if base_quat is None else quat_to_rotmat(base_quat)
+    R = jnp.eye(3, dtype=F32) if base_quat is None else quat_to_rot(base_quat)
     return p, R
 
 
@@ -210,7 +151,7 @@ def forward_kinematics(q: jax.Array, base_pos: jax.Array | None = None,
         rotations.append(R)
     tcp_pos = p + R @ jnp.asarray(arm.tcp_pos, F32)
     cam_pos = p + R @ jnp.asarray(arm.camera_pos, F32)
-    cam_rot = R @ jnp.asarray(camera_rotation_cv(arm.camera_pitch), F32)
+    cam_rot = R @ jnp.asarray(camera_rotation(arm.camera_pitch)[1], F32)
     return ArmFK(link_pos=jnp.stack(positions), link_rot=jnp.stack(rotations),
                  joint_axis=jnp.stack(world_axes), tcp_pos=tcp_pos, tcp_rot=R,
                  cam_pos=cam_pos, cam_rot=cam_rot)

@@ -19,13 +19,12 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
-import math
-
 import mujoco
 import numpy as np
 
 from jaxemg.robot.arm_params import ARM, ArmParams
 from jaxemg.robot.go2_params import GO2, LEG_JOINTS, LEGS, Go2Params, Inertial
+from jaxemg.robot.transforms import camera_rotation
 
 ROBOT_CONTYPE, ROBOT_CONAFFINITY = 1, 2
 WORLD_CONTYPE, WORLD_CONAFFINITY = 2, 1
@@ -181,23 +180,6 @@ def _rot_to_quat(R: np.ndarray) -> list[float]:
     q = np.zeros(4)
     mujoco.mju_mat2Quat(q, np.asarray(R, np.float64).reshape(9))
     return q.tolist()
-
-
-def camera_rotation(pitch: float) -> tuple[np.ndarray, np.ndarray]:
-    """Wrist camera orientation in the last arm link frame.
-
-    Returns (R_mujoco, R_opencv): (3, 3) rotation matrices whose columns are the camera
-    axes in the link frame. MuJoCo cameras look along their -z with +y up; OpenCV
-    cameras look along +z with +y down and +x right. Both look along the link's +x,
-    pitched down by ``pitch`` radians.
-    """
-    c, s = math.cos(pitch), math.sin(pitch)
-    fwd = np.array([c, 0.0, -s])
-    up = np.array([s, 0.0, c])
-    right = np.cross(fwd, up)
-    R_mj = np.stack([right, up, -fwd], axis=1)
-    R_cv = np.stack([right, -up, fwd], axis=1)
-    return R_mj, R_cv
 
 
 def _add_arm(spec, base, arm: ArmParams):
