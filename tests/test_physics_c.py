@@ -291,3 +291,20 @@ def test_env_jit_vmap_scan_no_recompile():
     for x in a + c:
         assert np.all(np.isfinite(x))
     assert env.physics.stats["step_calls"] == 3 * t  # one host call per control step for the whole batch
+
+
+def test_mj_step_loop_fallback_matches_batch(setup, monkeypatch):
+    """Without mujoco.batch (older mujoco), a model pool and an mj_step loop give the same bits."""
+    import jaxemg.posture.physics_c as physics_c
+    model, info = setup
+    dr = _sample_dr(info, model.nbody, 3, seed=5)
+    qpos, qvel, ctrl0 = _start(info, model.nv, 3)
+    ctrls = _ctrls(ctrl0, 10, 3)
+    outs = []
+    for batch_module in (physics_c._mj_batch, None):
+        monkeypatch.setattr(physics_c, "_mj_batch", batch_module)
+        ph = CMujocoPhysics(model, info)
+        s = jax.jit(jax.vmap(ph.init, in_axes=(0, 0, 0, None)))(dr, qpos, qvel, ctrl0)
+        outs.append((s.foot_pos, _scan_fn(ph)(dr, s, ctrls)[1]))
+    for a, b in zip(jax.tree.leaves(outs[0]), jax.tree.leaves(outs[1])):
+        np.testing.assert_array_equal(np.asarray(a), np.asarray(b))

@@ -21,7 +21,7 @@ import jax
 import jax.numpy as jnp
 from flax import struct
 
-from jaxemg.robot.transforms import quat_to_rot, wrap_angle, yaw_of_quat
+from jaxemg.robot.transforms import highest_precision, quat_to_rot, wrap_angle, yaw_of_quat
 from jaxemg.robot.arm_params import ARM, ArmParams
 from jaxemg.robot.poses import MODES
 
@@ -134,6 +134,7 @@ class Reachability:
     score: jax.Array
 
 
+@highest_precision
 def shoulder_position(base_pos: jax.Array, base_quat: jax.Array, arm: ArmParams = ARM) -> jax.Array:
     """(..., 3) world position of the shoulder point (on the J1 axis, at the J2 axis), metres.
 

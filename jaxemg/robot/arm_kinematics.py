@@ -31,7 +31,7 @@ import numpy as np
 from flax import struct
 
 from jaxemg.robot.arm_params import ARM, ArmParams
-from jaxemg.robot.transforms import camera_rotation, quat_to_rot, rot_to_quat
+from jaxemg.robot.transforms import camera_rotation, highest_precision, quat_to_rot, rot_to_quat
 
 NUM_JOINTS = 6
 _ACTIVE_SET_PASSES = 3
@@ -41,6 +41,7 @@ F32 = jnp.float32
 # ----------------------------------------------------------------------------- rotations
 
 
+@highest_precision
 def rotation_error(target_rot: jax.Array, rot: jax.Array) -> tuple[jax.Array, jax.Array]:
     """Rotation that takes ``rot`` to ``target_rot``, as a world-frame rotation vector.
 
@@ -123,6 +124,7 @@ class ArmFK:
 
 
 @functools.partial(jax.jit, static_argnames=("arm",))
+@highest_precision
 def forward_kinematics(q: jax.Array, base_pos: jax.Array | None = None,
                        base_quat: jax.Array | None = None, arm: ArmParams = ARM) -> ArmFK:
     """Forward kinematics of the arm.
@@ -168,6 +170,7 @@ def jacobian_from_fk(fk: ArmFK) -> jax.Array:
     return jnp.concatenate([lin.T, fk.joint_axis.T], axis=0)
 
 
+@highest_precision
 def tcp_jacobian(q: jax.Array, base_pos: jax.Array | None = None, base_quat: jax.Array | None = None,
                  arm: ArmParams = ARM) -> jax.Array:
     """(6, 6) geometric Jacobian of the TCP at ``q`` (see :func:`jacobian_from_fk`)."""
@@ -205,6 +208,7 @@ def _ik_errors(fk: ArmFK, target_pos, target_rot):
 
 
 @functools.partial(jax.jit, static_argnames=("arm", "iterations"))
+@highest_precision
 def solve_ik(target_pos: jax.Array, q_init: jax.Array, base_pos: jax.Array | None = None,
              base_quat: jax.Array | None = None, target_rot: jax.Array | None = None,
              arm: ArmParams = ARM, iterations: int = 80, damping: float = 0.03,
@@ -292,6 +296,7 @@ def solve_ik(target_pos: jax.Array, q_init: jax.Array, base_pos: jax.Array | Non
 
 
 @functools.partial(jax.jit, static_argnames=("arm", "iterations"))
+@highest_precision
 def solve_ik_multi_seed(target_pos: jax.Array, seeds: jax.Array, base_pos: jax.Array | None = None,
                         base_quat: jax.Array | None = None, target_rot: jax.Array | None = None,
                         arm: ArmParams = ARM, iterations: int = 80, damping: float = 0.03,
