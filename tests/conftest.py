@@ -2,7 +2,9 @@
 posture env's jitted functions are not)."""
 import os
 
-os.environ.setdefault("XLA_FLAGS", "--xla_cpu_multi_thread_eigen=true")
+# Deterministic GPU reductions: "same key, same trajectory" holds bitwise on CPU by default; on
+# GPUs XLA's scatter/segment sums (MJX contacts) use atomics unless this flag is set.
+os.environ.setdefault("XLA_FLAGS", "--xla_gpu_deterministic_ops=true")
 os.environ.setdefault("JAX_PLATFORMS", "cpu")
 
 import pathlib

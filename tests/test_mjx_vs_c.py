@@ -7,6 +7,10 @@ mujoco-mjx 3.17.0): max differences 6e-7 m in base height, 2e-6 m in base xy, 5e
 leg joints; MJX runs in float32, so this is float32 round-off. The tolerances below are
 about 50x that, tight enough to catch any modelling or option mismatch (e.g. a different
 cone, solver iteration count, or contact parameter moves the base by millimetres).
+
+The MJX side runs with full-precision float32 matmuls: on an H100 with JAX's default (TF32)
+matmul precision the same rollout drifts by 5.4e-4 m in base position over the second, with
+"highest" it passes these tolerances there too (measured 2026-12-14).
 """
 import jax
 import jax.numpy as jnp
@@ -48,7 +52,8 @@ def test_mjx_matches_c_mujoco(model):
             return d, d.qpos
         return jax.lax.scan(body, dx, ctrl)
 
-    _, qj = roll(dx, jnp.asarray(ctrl, jnp.float32))
+    with jax.default_matmul_precision("highest"):
+        _, qj = roll(dx, jnp.asarray(ctrl, jnp.float32))
     qj = np.asarray(qj)
     err = np.abs(qj - qc)
     assert err[:, 0:3].max() < 1e-4, f"base position differs by {err[:, 0:3].max():.2e} m"

@@ -43,7 +43,12 @@ def _keys(seed):
 
 
 def _nominal(env, state):
-    """State with the nominal robot: no randomization, no pushes or latency, arm held at stow."""
+    """State with the nominal robot: no randomization, no pushes or latency, arm held at stow.
+    (Built under jit so the arrays have the same form as rollout outputs: no recompile.)"""
+    return jax.jit(_nominal_impl, static_argnums=0)(env, state)
+
+
+def _nominal_impl(env, state):
     nom = randomization.nominal(env.info, env.mj_model.nbody, env.dt)
     nom = jax.tree.map(lambda x: jnp.broadcast_to(x, (B,) + x.shape), nom)
     stow = jnp.broadcast_to(jnp.asarray(env.info.arm_stow), (B, 6))

@@ -36,7 +36,8 @@ simulations, into which it writes each row's ``qpos0``: of the randomized fields
 ``qpos0`` enters the site positions (MuJoCo's kinematics uses ``qpos - qpos0`` for hinges).
 It has no row cache: ``step_autoreset`` calls it every step with freshly sampled parameters.
 Autoreset of unstable simulations is disabled, so a blow-up shows as NaN (as in MJX) and
-the env's NaN guard handles it.
+the env's NaN guard handles it. The callbacks have no derivatives (``jax.grad`` through the
+physics needs MJX).
 """
 from __future__ import annotations
 
@@ -159,7 +160,7 @@ class _Sims:
             self.state = {k: b.bind(k) for k in ("time", "qpos", "qvel", "act", "qacc_warmstart", "ctrl")}
             self.out = {k: b.bind(k) for k in ("site_xpos", "actuator_force", "qfrc_actuator")}
             self.fields = {k: b.expand(k) for k in expand}
-        else:  # pragma: no cover
+        else:  # tests/test_physics_c.py runs this path too
             self.batch = None
             self.models = [copy.copy(model) for _ in range(n)]
             self.data = mujoco.MjData(model)
@@ -173,7 +174,7 @@ class _Sims:
     def write_fields(self, rows: np.ndarray, values: dict[str, np.ndarray]) -> None:
         for k, v in values.items():
             self.fields[k][rows] = v
-        if self.batch is None:  # pragma: no cover
+        if self.batch is None:
             for j, r in enumerate(rows):
                 for k, v in values.items():
                     getattr(self.models[r], k)[...] = v[j]
@@ -186,7 +187,7 @@ class _Sims:
             else:
                 self.batch.step(nstep=nstep)
             return
-        d = self.data  # pragma: no cover
+        d = self.data
         for i, m in enumerate(self.models):
             d.time = self.state["time"][i]
             for k in ("qpos", "qvel", "act", "qacc_warmstart", "ctrl"):
@@ -228,7 +229,7 @@ class CMujocoPhysics:
         self._sizes = (1, nq, nv, na, nv)  # time, qpos, qvel, act, qacc_warmstart
         self._nx = sum(self._sizes)
         self._nominal = {k: np.array(getattr(m, k), np.float64) for k in DR_FIELDS}
-        self._nparam = 1 + m.nbody + 1 + 3 + 1 + 1 + 4 * 12
+        self._nparam = int(_param_cuts(m.nbody)[-1]) + 12
         self._feet = np.asarray(info.foot_sites)
         f32 = jnp.float32
         self._state_spec = CMujocoState(
