@@ -1,0 +1,78 @@
+"""Self-describing checkpoints: one orbax step directory per save under ``RUN_DIR/checkpoints``.
+
+Each checkpoint holds the full training state pytree (parameters, optimizer state,
+normalizer statistics, rng, step counters, env state) under ``state`` and a JSON ``meta``
+(resolved config, step, versions, observation layout), so evaluation and export need
+nothing but the run directory. Orbax writes every save into a temporary directory and
+renames it when complete, so an interrupted write never replaces or corrupts the last good
+checkpoint; ``latest_step`` only sees finished ones.
+"""
+from __future__ import annotations
+
+import os
+from typing import Any
+
+import jax
+import orbax.checkpoint as ocp
+
+
+def _dir(run_dir: str | os.PathLike) -> str:
+    return os.path.join(os.path.abspath(os.fspath(run_dir)), "checkpoints")
+
+
+def manager(run_dir: str | os.PathLike, max_to_keep: int | None = 3, create: bool = True) -> ocp.CheckpointManager:
+    """Checkpoint manager of a run (keeps the newest ``max_to_keep`` checkpoints)."""
+    path = _dir(run_dir)
+    if not create and not os.path.isdir(path):
+        raise FileNotFoundError(f"no checkpoints directory at {path!r}")
+    return ocp.CheckpointManager(path, options=ocp.CheckpointManagerOptions(max_to_keep=max_to_keep, create=create))
+
+
+def save(run_dir: str | os.PathLike, step: int, state: Any, meta: dict, max_to_keep: int | None = 3) -> str:
+    """Writes checkpoint ``step`` (blocking until it is complete); returns its directory."""
+    with manager(run_dir, max_to_keep) as mgr:
+        mgr.save(int(step), args=ocp.args.Composite(state=ocp.args.StandardSave(state), meta=ocp.args.JsonSave(meta)))
+        mgr.wait_until_finished()
+    return os.path.join(_dir(run_dir), str(int(step)))
+
+
+def steps(run_dir: str | os.PathLike) -> list[int]:
+    """Finished checkpoint steps of a run, oldest first ([] if none)."""
+    if not os.path.isdir(_dir(run_dir)):
+        return []
+    with manager(run_dir, create=False) as mgr:
+        return sorted(mgr.all_steps())
+
+
+def latest_step(run_dir: str | os.PathLike) -> int | None:
+    s = steps(run_dir)
+    return s[-1] if s else None
+
+
+def _resolve(run_dir, step):
+    available = steps(run_dir)
+    if not available:
+        raise FileNotFoundError(f"run {os.fspath(run_dir)!r} has no finished checkpoint under {_dir(run_dir)!r}")
+    if step is None:
+        return available[-1]
+    if int(step) not in available:
+        raise FileNotFoundError(f"run {os.fspath(run_dir)!r} has no checkpoint {step}; available: {available}")
+    return int(step)
+
+
+def restore_meta(run_dir: str | os.PathLike, step: int | None = None) -> dict:
+    """The JSON ``meta`` of checkpoint ``step`` (default: latest)."""
+    step = _resolve(run_dir, step)
+    with manager(run_dir, create=False) as mgr:
+        return mgr.restore(step, args=ocp.args.Composite(meta=ocp.args.JsonRestore()))["meta"]
+
+
+def restore(run_dir: str | os.PathLike, like: Any, step: int | None = None) -> tuple[Any, dict]:
+    """(state, meta) of checkpoint ``step`` (default: latest); ``like`` is a pytree with the
+    state's structure, shapes and dtypes (e.g. a freshly initialised state, or its eval_shape)."""
+    step = _resolve(run_dir, step)
+    abstract = jax.tree.map(ocp.utils.to_shape_dtype_struct, like)
+    with manager(run_dir, create=False) as mgr:
+        out = mgr.restore(step, args=ocp.args.Composite(state=ocp.args.StandardRestore(abstract),
+                                                        meta=ocp.args.JsonRestore()))
+    return out["state"], out["meta"]
