@@ -50,9 +50,9 @@ Metrics of one iteration (scalars): ``reward`` (mean step reward), ``episode_ret
 ``episodes`` (their count), ``policy_loss``, ``value_loss``, ``entropy``, ``total_loss``,
 ``approx_kl`` (mean of (r - 1) - log r), ``clip_fraction``, ``grad_norm`` (before clipping),
 ``switch_prob`` (mean P(crouch) in the rollout), ``action_std``, ``value_mean``,
-``explained_variance``, ``learning_rate``, ``env/<name>`` for every env metric, and
-``nonfinite``: True when any loss, gradient norm, parameter or normalizer statistic is not
-finite. Nothing raises inside jit; the caller stops on ``nonfinite``.
+``explained_variance``, ``learning_rate`` (at the iteration's first minibatch), ``env/<name>``
+for every env metric, and ``nonfinite``: True when any loss, gradient norm, parameter or
+normalizer statistic is not finite. Nothing raises inside jit; the caller stops on ``nonfinite``.
 """
 from __future__ import annotations
 
@@ -69,7 +69,7 @@ from jaxemg.config import require
 from jaxemg.rl import distributions as D
 from jaxemg.rl import normalizer as N
 from jaxemg.rl.gae import gae
-from jaxemg.rl.networks import ACTIVATIONS, LOG_STD_MAX, LOG_STD_MIN, Actor, Critic, init_networks
+from jaxemg.rl.networks import ACTIVATIONS, LOG_STD_MAX, LOG_STD_MIN, Actor, Critic
 
 
 @dataclasses.dataclass(frozen=True)
@@ -87,7 +87,7 @@ class PPOConfig:
     learning_rate: float = 3e-4
     """Adam step size (the initial one with ``lr_schedule="linear"``)."""
     lr_schedule: Literal["constant", "linear"] = "constant"
-    """"constant", or "linear": decays to 0 over ``num_iterations`` iterations (then stays 0)."""
+    """Learning-rate schedule: constant, or linear decay to 0 over ``num_iterations`` iterations (then 0)."""
     max_grad_norm: float = 1.0
     """Clip the global gradient norm (actor and critic together) to this value."""
     gamma: float = 0.99
@@ -209,7 +209,8 @@ class Trainer:
       ``n`` defaulting to ``config.num_iterations``; static ``num_iterations`` under jit
       (``jax.jit(trainer.train, static_argnums=1)``); vmap over seeds with
       ``jax.vmap(lambda k: trainer.train(k, n))(keys)``
-    - ``rollout(state) -> (state, Transition)``: step 1 of an iteration alone (for inspection)
+    - ``rollout(state) -> (state, Transition)``: step 1 of an iteration alone, the very rollout
+      ``update(state)`` would collect (for inspection and tests; parameters are not updated)
     - ``policy_fn(state, deterministic=True) -> fn(obs, key=None) -> action`` (see there)
     """
 
@@ -287,9 +288,11 @@ def make_train(env, cfg: PPOConfig = PPOConfig()) -> Trainer:
     # ------------------------------------------------------------------ init
     def init(rng: jax.Array) -> TrainState:
         rng, k_net, k_env = jax.random.split(rng, 3)
-        _, _, actor_params, critic_params = init_networks(
-            k_net, obs_size, priv_size, actor_hidden=cfg.actor_hidden, critic_hidden=cfg.critic_hidden,
-            activation=cfg.activation, init_log_std=cfg.init_log_std)
+        # Same parameters as networks.init_networks(k_net, ...), without its inner jax.jit (which
+        # would recompile on every eager call of init).
+        k_actor, k_critic = jax.random.split(k_net)
+        actor_params = actor.init(k_actor, jnp.zeros((1, obs_size), jnp.float32))
+        critic_params = critic.init(k_critic, jnp.zeros((1, priv_size), jnp.float32))
         opt_state = optimizer.init({"actor": actor_params, "critic": critic_params})
         env_state = v_reset(jax.random.split(k_env, B))
         state = TrainState(
@@ -342,7 +345,7 @@ def make_train(env, cfg: PPOConfig = PPOConfig()) -> Trainer:
                              episode_length=ep_len), traj
 
     def rollout(state: TrainState) -> tuple[TrainState, Transition]:
-        rng, k_roll = jax.random.split(state.rng)
+        rng, k_roll, _ = jax.random.split(state.rng, 3)  # the same keys as update(state) uses
         new, traj = _rollout(state, k_roll)
         return new.replace(rng=rng), traj
 
