@@ -1,12 +1,18 @@
 #!/usr/bin/env python3
-"""Train the posture policy: ``python train.py [--config configs/posture_cpu.py] [--set key=value ...]``.
+"""Train the posture policy with PPO.
 
-Today this validates the config and builds the environment; the PPO trainer arrives with
-the training issue (#3), so the command exits with status 2 after saying so.
+  python train.py [--config configs/posture_cpu.py] [--set key=value ...] [--resume RUN_DIR]
+
+Writes runs/<name>/ (config.json, metrics.csv, tb/, checkpoints/). ``--resume RUN_DIR``
+continues a run from its latest checkpoint with its saved config (``--set`` may still
+override, e.g. ``--set ppo.num_iterations=400`` to extend it). Exit status: 0 done,
+2 bad config or arguments, 3 training diverged (NaN/inf; the last good checkpoint is kept),
+130 interrupted (resume with --resume).
 """
 from __future__ import annotations
 
 import argparse
+import os
 import sys
 
 from jaxemg import config as C
@@ -16,24 +22,51 @@ from jaxemg.cli import add_config_args, resolve_config
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     add_config_args(p)
-    p.add_argument("--resume", default=None, metavar="RUN_DIR", help="continue a run (arrives with the PPO trainer)")
+    p.add_argument("--resume", default=None, metavar="RUN_DIR", help="continue this run from its latest checkpoint")
+    p.add_argument("--stop-after", type=int, default=None, metavar="N",
+                   help="stop after N new iterations (writes a checkpoint; resume later)")
     args = p.parse_args(argv)
+    from jaxemg.posture.train_config import TrainConfig
+
     try:
-        cfg = resolve_config(args)
+        if args.resume:
+            path = os.path.join(args.resume, "config.json")
+            if not os.path.exists(path):
+                raise FileNotFoundError(f"{args.resume!r} is not a run directory (no config.json)")
+            cfg = C.apply_overrides(C.load_json(TrainConfig, path), args.overrides)
+        else:
+            cfg = resolve_config(args)
+        if not isinstance(cfg, TrainConfig):
+            raise C.ConfigError(f"{args.config!r} defines a {type(cfg).__name__}; train.py needs a TrainConfig")
     except (C.ConfigError, FileNotFoundError) as e:
         print(f"train.py: config error: {e}", file=sys.stderr)
         return 2
     if args.help_config:
         print("\n".join(C.describe(cfg)))
         return 0
-    from jaxemg.posture.env import PostureEnv
+    if args.stop_after is not None and args.stop_after < 1:
+        print("train.py: --stop-after must be >= 1", file=sys.stderr)
+        return 2
 
-    env = PostureEnv(cfg)
-    print(f"config OK: task={cfg.task}, episode_length={cfg.episode_length}, obs={env.observation_size}, "
-          f"privileged={env.privileged_observation_size}, actions={env.action_size}, "
-          f"mode heights stand/crouch = {env.info.heights[0]:.3f}/{env.info.heights[1]:.3f} m")
-    print("train.py: training arrives with the PPO issue (#3); nothing was trained.", file=sys.stderr)
-    return 2
+    from jaxemg.posture.env import PostureEnv
+    from jaxemg.rl import runner
+
+    env = PostureEnv(cfg.env)
+    print(f"task={cfg.env.task} backend={cfg.env.physics.backend} envs={cfg.ppo.num_envs} "
+          f"iterations={cfg.ppo.num_iterations} ({cfg.ppo.num_iterations * cfg.ppo.batch_size:,} env steps); "
+          f"obs {env.observation_size}, critic obs {env.privileged_observation_size}, actions {env.action_size}")
+    run_dir = args.resume or runner.new_run_dir(cfg.run.runs_dir, cfg.run.name)
+    try:
+        _, run_dir = runner.train(cfg, env, run_dir=run_dir, resume=bool(args.resume), stop_after=args.stop_after)
+    except runner.TrainingDiverged as e:
+        print(f"train.py: training diverged: {e}", file=sys.stderr)
+        return 3
+    except KeyboardInterrupt:
+        print(f"\ntrain.py: interrupted; continue with: python train.py --resume {run_dir or '<run dir>'}",
+              file=sys.stderr)
+        return 130
+    print(f"run directory: {run_dir}")
+    return 0
 
 
 if __name__ == "__main__":

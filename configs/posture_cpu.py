@@ -1,8 +1,23 @@
-"""Small CPU config of the posture task (2 CPU cores): the `posture` task, short episodes.
+"""Small CPU config (2 CPU cores): the `posture` task on the C MuJoCo backend.
 
-The PPO settings join this file with the training issue; today it holds the env config.
-Override any field from the command line: ``python train.py --set env.reward.scales.reach=2``.
+Override any field: ``python train.py --set ppo.num_iterations=50 --set env.reward.scales.reach=2``.
 """
-from jaxemg.posture.config import PostureEnvConfig
+from jaxemg.config import apply_overrides
+from jaxemg.posture.train_config import TrainConfig
 
-CONFIG = PostureEnvConfig(task="posture", episode_length=300)
+CONFIG = apply_overrides(TrainConfig(), [
+    "run.name=posture_cpu",
+    "env.task=posture",
+    "env.episode_length=300",
+    "env.physics.backend=mujoco",   # ~20x faster than MJX on 2 CPU cores (docs/benchmarks.md)
+    "ppo.num_envs=256",
+    "ppo.unroll_length=32",
+    "ppo.num_minibatches=4",
+    "ppo.update_epochs=4",
+    "ppo.learning_rate=3e-4",
+    "ppo.actor_hidden=[128, 128, 64]",
+    "ppo.critic_hidden=[256, 128, 64]",
+    "ppo.gamma=0.97",
+    "ppo.num_iterations=200",
+    "run.checkpoint_every=25",
+])

@@ -1,11 +1,21 @@
-"""Large GPU config of the posture task: the `stance` task (walk to the paper's stance, then
-choose stand/crouch), longer episodes. Meant for 8,192+ MJX envs on one GPU."""
+"""Large GPU config: the `stance` task (walk to the paper's stance, then choose stand/crouch)
+with 8,192 MJX envs on one GPU."""
 from jaxemg.config import apply_overrides
-from jaxemg.posture.config import PostureEnvConfig
+from jaxemg.posture.train_config import TrainConfig
 
-CONFIG = apply_overrides(PostureEnvConfig(), [
-    "task=stance",
-    "episode_length=500",
-    "reward.scales.stance=2.0",
-    "reward.scales.drift=0.0",
+CONFIG = apply_overrides(TrainConfig(), [
+    "run.name=posture_gpu",
+    "env.task=stance",
+    "env.episode_length=500",
+    "env.reward.scales.stance=2.0",
+    "env.reward.scales.drift=0.0",
+    "env.physics.backend=mjx",
+    "ppo.num_envs=8192",
+    "ppo.unroll_length=20",
+    "ppo.num_minibatches=32",
+    "ppo.update_epochs=4",
+    "ppo.learning_rate=3e-4",
+    "ppo.gamma=0.97",
+    "ppo.num_iterations=1200",
+    "run.checkpoint_every=100",
 ])

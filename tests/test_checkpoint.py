@@ -47,3 +47,13 @@ def test_errors_name_the_problem(tmp_path):
     ckpt.save(tmp_path, 5, _state(1.0), {"step": 5})
     with pytest.raises(FileNotFoundError, match=r"no checkpoint 7; available: \[5\]"):
         ckpt.restore(tmp_path, _state(0.0), step=7)
+
+
+def test_zero_size_leaves_and_structure_mismatch(tmp_path):
+    state = {"a": jnp.ones(3), "empty": jnp.zeros((4, 0)), "b": [jnp.int32(2)]}
+    ckpt.save(tmp_path, 1, state, {"step": 1})
+    back, _ = ckpt.restore(tmp_path, state)
+    assert back["empty"].shape == (4, 0)
+    np.testing.assert_array_equal(np.asarray(back["a"]), 1.0)
+    with pytest.raises(ValueError, match="does not match the expected state"):
+        ckpt.restore(tmp_path, {"a": jnp.ones(5), "b": [jnp.int32(0)]})

@@ -12,7 +12,7 @@ def run(*args):
 
 
 def test_train_rejects_unknown_key():
-    r = run("train.py", "--set", "reward.scales.reech=1")
+    r = run("train.py", "--set", "env.reward.scales.reech=1")
     assert r.returncode == 2 and "reech" in r.stderr and "did you mean reach" in r.stderr
 
 
@@ -22,21 +22,27 @@ def test_train_missing_config_file():
 
 
 def test_train_help_config_lists_documented_fields():
-    r = run("train.py", "--help-config", "--set", "episode_length=123")
+    r = run("train.py", "--help-config", "--set", "env.episode_length=123")
     assert r.returncode == 0
-    assert "episode_length = 123" in r.stdout and "reward.scales.reach = 3.0  # " in r.stdout
+    assert "env.episode_length = 123" in r.stdout and "env.reward.scales.reach = 3.0  # " in r.stdout
 
 
-def test_train_says_training_is_not_there_yet_and_fails():
-    r = run("train.py")
-    assert r.returncode == 2
-    assert "config OK: task=posture" in r.stdout and "PPO issue" in r.stderr
+def test_train_rejects_non_train_config(tmp_path):
+    path = tmp_path / "envonly.py"
+    path.write_text("from jaxemg.posture.config import PostureEnvConfig\nCONFIG = PostureEnvConfig()\n")
+    r = run("train.py", "--config", str(path))
+    assert r.returncode == 2 and "needs a TrainConfig" in r.stderr
+
+
+def test_train_resume_needs_a_run_dir(tmp_path):
+    r = run("train.py", "--resume", str(tmp_path))
+    assert r.returncode == 2 and "not a run directory" in r.stderr
 
 
 def test_gpu_config_loads():
     from jaxemg import config as C
     cfg = C.load_config_file(os.path.join(ROOT, "configs", "posture_gpu.py"))
-    assert cfg.task == "stance" and cfg.reward.scales.stance > 0
+    assert cfg.env.task == "stance" and cfg.env.reward.scales.stance > 0 and cfg.ppo.num_envs >= 8192
 
 
 def test_evaluate_missing_run_dir():

@@ -10,9 +10,11 @@ checkpoint; ``latest_step`` only sees finished ones.
 from __future__ import annotations
 
 import os
+import re
 from typing import Any
 
 import jax
+import numpy as np
 import orbax.checkpoint as ocp
 
 
@@ -28,10 +30,26 @@ def manager(run_dir: str | os.PathLike, max_to_keep: int | None = 3, create: boo
     return ocp.CheckpointManager(path, options=ocp.CheckpointManagerOptions(max_to_keep=max_to_keep, create=create))
 
 
+def _flat(tree: Any) -> dict[str, Any]:
+    """{readable path: leaf} of the non-empty leaves (orbax cannot store zero-size arrays, and
+    MuJoCo states have some, e.g. ``act`` of a model without actuator activations)."""
+    out = {}
+    for path, leaf in jax.tree_util.tree_flatten_with_path(tree)[0]:
+        if np.size(leaf) == 0:
+            continue
+        out[_key(path)] = leaf
+    return out
+
+
+def _key(path) -> str:
+    return re.sub(r"[^A-Za-z0-9_.]+", "_", jax.tree_util.keystr(path)).strip("_.") or "leaf"
+
+
 def save(run_dir: str | os.PathLike, step: int, state: Any, meta: dict, max_to_keep: int | None = 3) -> str:
     """Writes checkpoint ``step`` (blocking until it is complete); returns its directory."""
     with manager(run_dir, max_to_keep) as mgr:
-        mgr.save(int(step), args=ocp.args.Composite(state=ocp.args.StandardSave(state), meta=ocp.args.JsonSave(meta)))
+        mgr.save(int(step), args=ocp.args.Composite(state=ocp.args.StandardSave(_flat(state)),
+                                                    meta=ocp.args.JsonSave(meta)))
         mgr.wait_until_finished()
     return os.path.join(_dir(run_dir), str(int(step)))
 
@@ -71,8 +89,21 @@ def restore(run_dir: str | os.PathLike, like: Any, step: int | None = None) -> t
     """(state, meta) of checkpoint ``step`` (default: latest); ``like`` is a pytree with the
     state's structure, shapes and dtypes (e.g. a freshly initialised state, or its eval_shape)."""
     step = _resolve(run_dir, step)
-    abstract = jax.tree.map(ocp.utils.to_shape_dtype_struct, like)
+    flat_like = _flat(like)
+    abstract = {k: ocp.utils.to_shape_dtype_struct(v) for k, v in flat_like.items()}
     with manager(run_dir, create=False) as mgr:
-        out = mgr.restore(step, args=ocp.args.Composite(state=ocp.args.StandardRestore(abstract),
-                                                        meta=ocp.args.JsonRestore()))
-    return out["state"], out["meta"]
+        try:
+            out = mgr.restore(step, args=ocp.args.Composite(state=ocp.args.StandardRestore(abstract),
+                                                            meta=ocp.args.JsonRestore()))
+        except (ValueError, KeyError) as e:
+            raise ValueError(f"checkpoint {step} of {os.fspath(run_dir)!r} does not match the expected state "
+                             f"structure (different config or code version?): {e}") from e
+    values = out["state"]
+    leaves, treedef = jax.tree_util.tree_flatten_with_path(like)
+    rebuilt = []
+    for path, leaf in leaves:
+        if np.size(leaf) == 0:
+            rebuilt.append(leaf)
+            continue
+        rebuilt.append(values[_key(path)])
+    return jax.tree_util.tree_unflatten(treedef, rebuilt), out["meta"]

@@ -1,0 +1,192 @@
+"""Runs a training job: run directory, resolved config, progress, metrics, checkpoints, resume.
+
+``RUN_DIR`` layout::
+
+  config.json        the resolved TrainConfig (jaxemg.config.save_json)
+  metrics.csv        one row per PPO iteration (appended on resume)
+  tb/                TensorBoard events (optional)
+  checkpoints/<it>/  orbax checkpoints: full TrainState + meta (config, iteration, env steps)
+
+Each PPO iteration is one call of a jitted ``update``, so a run resumed from a checkpoint
+continues exactly as the uninterrupted run would have (same state, same rng stream).
+"""
+from __future__ import annotations
+
+import csv
+import datetime
+import math
+import os
+import sys
+import time
+from typing import Any, Callable
+
+import jax
+import numpy as np
+
+from jaxemg import config as C
+from jaxemg.rl import checkpoint as ckpt
+from jaxemg.rl.ppo import make_train
+
+
+class TrainingDiverged(RuntimeError):
+    """Loss, gradients or parameters became non-finite; the last good checkpoint is kept."""
+
+
+def new_run_dir(runs_dir: str, name: str) -> str:
+    path = os.path.join(runs_dir, name)
+    if os.path.exists(path):
+        path = f"{path}-{datetime.datetime.now().strftime('%Y%m%d-%H%M%S')}"
+    os.makedirs(path, exist_ok=False)
+    return path
+
+
+class Progress:
+    """One-line progress bar on stderr (a newline every ``every`` s when not a terminal)."""
+
+    def __init__(self, total: int, start: int = 0, stream=sys.stderr, every: float = 10.0):
+        self.total, self.start, self.stream, self.every = total, start, stream, every
+        self.t0 = time.perf_counter()
+        self.last = 0.0
+        self.tty = getattr(stream, "isatty", lambda: False)()
+
+    def update(self, it: int, env_steps: int, steps_per_s: float, ret: float, success: float, force=False) -> None:
+        now = time.perf_counter()
+        if not force and not self.tty and now - self.last < self.every:
+            return
+        self.last = now
+        done = it - self.start
+        rate = done / max(now - self.t0, 1e-9)
+        eta = (self.total - it) / rate if rate > 0 else float("inf")
+        frac = it / max(self.total, 1)
+        bar = "#" * int(30 * frac) + "." * (30 - int(30 * frac))
+        eta_s = "--" if not math.isfinite(eta) else str(datetime.timedelta(seconds=int(eta)))
+        line = (f"[{bar}] it {it}/{self.total} | {env_steps:,} steps | {steps_per_s:,.0f} steps/s | "
+                f"return {ret:.2f} | success {success:.2f} | ETA {eta_s}")
+        self.stream.write(("\r" + line) if self.tty else (line + "\n"))
+        self.stream.flush()
+
+    def close(self) -> None:
+        if self.tty:
+            self.stream.write("\n")
+
+
+class MetricsLog:
+    """metrics.csv (+ TensorBoard) writer; the CSV header is fixed by the first row."""
+
+    def __init__(self, run_dir: str, tensorboard: bool):
+        self.path = os.path.join(run_dir, "metrics.csv")
+        self.fields: list[str] | None = None
+        if os.path.exists(self.path):
+            with open(self.path) as f:
+                self.fields = next(csv.reader(f), None)
+        self.tb = None
+        if tensorboard:
+            try:
+                from tensorboardX import SummaryWriter
+                self.tb = SummaryWriter(os.path.join(run_dir, "tb"))
+            except ImportError:  # optional: the CSV is the record
+                self.tb = None
+
+    def write(self, row: dict[str, float]) -> None:
+        if self.fields is None:
+            self.fields = list(row)
+            with open(self.path, "w", newline="") as f:
+                csv.writer(f).writerow(self.fields)
+        with open(self.path, "a", newline="") as f:
+            csv.writer(f).writerow([row.get(k, "") for k in self.fields])
+        if self.tb is not None:
+            for k, v in row.items():
+                if k != "iteration" and isinstance(v, float) and math.isfinite(v):
+                    self.tb.add_scalar(k, v, int(row["iteration"]))
+
+    def close(self) -> None:
+        if self.tb is not None:
+            self.tb.close()
+
+
+def truncate_metrics(run_dir: str, iteration: int) -> None:
+    """Drops CSV rows after ``iteration`` (rows written after the checkpoint we resume from)."""
+    path = os.path.join(run_dir, "metrics.csv")
+    if not os.path.exists(path):
+        return
+    with open(path) as f:
+        rows = list(csv.reader(f))
+    if not rows:
+        return
+    header, body = rows[0], rows[1:]
+    i = header.index("iteration")
+    keep = [r for r in body if r and int(float(r[i])) <= iteration]
+    tmp = path + ".tmp"
+    with open(tmp, "w", newline="") as f:
+        csv.writer(f).writerows([header] + keep)
+    os.replace(tmp, path)
+
+
+def _meta(cfg, state, extra: dict) -> dict:
+    return {"config": C.to_dict(cfg), "config_type": f"{type(cfg).__module__}.{type(cfg).__qualname__}",
+            "iteration": int(state.iteration), "env_steps": int(state.env_steps),
+            "jax": jax.__version__, **extra}
+
+
+def train(cfg, env, run_dir: str | None = None, resume: bool = False, stop_after: int | None = None,
+          meta: dict | None = None, log: Callable[[str], None] = print) -> tuple[Any, str]:
+    """Trains ``env`` with PPO for ``cfg.ppo.num_iterations`` iterations (minus those already
+    done when ``resume``), writing into ``run_dir``. ``stop_after`` ends this call after that
+    many new iterations (a checkpoint is written). Returns (final TrainState, run_dir).
+
+    Raises :class:`TrainingDiverged` on non-finite loss/gradients/parameters (nothing is
+    saved for the bad iteration; the previous checkpoint stays the latest).
+    """
+    meta = dict(meta or {})
+    if run_dir is None:
+        run_dir = new_run_dir(cfg.run.runs_dir, cfg.run.name)
+    os.makedirs(run_dir, exist_ok=True)
+    C.save_json(cfg, os.path.join(run_dir, "config.json"))
+    trainer = make_train(env, cfg.ppo)
+    init = jax.jit(trainer.init)
+    update = jax.jit(trainer.update)
+    state = init(jax.random.PRNGKey(cfg.run.seed))
+    if resume:
+        state, saved = ckpt.restore(run_dir, state)
+        truncate_metrics(run_dir, int(state.iteration))
+        log(f"resumed {run_dir} at iteration {int(state.iteration)} ({int(state.env_steps):,} env steps)")
+    total = cfg.ppo.num_iterations
+    start = int(state.iteration)
+    end = total if stop_after is None else min(total, start + stop_after)
+    if start >= total:
+        log(f"run already complete ({start}/{total} iterations)")
+        return state, run_dir
+    metrics_log = MetricsLog(run_dir, cfg.run.tensorboard)
+    progress = Progress(total, start)
+    batch = cfg.ppo.batch_size
+    it = start
+    last_saved = start if resume else None
+    try:
+        while it < end:
+            t0 = time.perf_counter()
+            new_state, m = update(state)
+            m = jax.device_get(m)
+            dt = time.perf_counter() - t0
+            if bool(m["nonfinite"]):
+                bad = [k for k, v in m.items() if k != "nonfinite" and not np.all(np.isfinite(v))]
+                raise TrainingDiverged(
+                    f"non-finite values at iteration {it + 1} ({', '.join(bad) or 'parameters/gradients'}); "
+                    f"stopped; last good checkpoint: {ckpt.latest_step(run_dir)} in {run_dir}")
+            state = new_state
+            it = int(state.iteration)
+            row = {"iteration": float(it), "env_steps": float(state.env_steps), "seconds": dt,
+                   "steps_per_s": batch / dt}
+            row.update({k: float(v) for k, v in m.items() if k != "nonfinite"})
+            metrics_log.write(row)
+            ret = row.get("episode_return", float("nan"))
+            progress.update(it, int(state.env_steps), batch / dt, ret, row.get("env/reachable", float("nan")),
+                            force=it == end)
+            if it % cfg.run.checkpoint_every == 0 or it == end:
+                ckpt.save(run_dir, it, state, _meta(cfg, state, meta), max_to_keep=cfg.run.keep_checkpoints)
+                last_saved = it
+    finally:
+        progress.close()
+        metrics_log.close()
+    log(f"trained {it - start} iterations ({int(state.env_steps):,} env steps total); checkpoint {last_saved} "
+        f"in {run_dir}")
+    return state, run_dir

@@ -1,0 +1,88 @@
+"""Training runs end to end on a tiny config (C MuJoCo backend: fast to compile): run
+directory contents, exact resume (N + M iterations in two runs = N + M in one), divergence
+stops with the last good checkpoint kept, and the train.py command line."""
+import csv
+import json
+import os
+import subprocess
+import sys
+
+import jax
+import numpy as np
+import pytest
+
+from jaxemg import config as C
+from jaxemg.posture.env import PostureEnv
+from jaxemg.posture.train_config import TrainConfig
+from jaxemg.rl import checkpoint as ckpt
+from jaxemg.rl import runner
+
+ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+TINY = ["env.physics.backend=mujoco", "env.episode_length=20", "ppo.num_envs=4", "ppo.unroll_length=8",
+        "ppo.num_minibatches=2", "ppo.update_epochs=1", "ppo.actor_hidden=[16]", "ppo.critic_hidden=[16]",
+        "ppo.num_iterations=4", "run.checkpoint_every=2", "run.tensorboard=false"]
+
+
+@pytest.fixture(scope="module")
+def tiny():
+    cfg = C.apply_overrides(TrainConfig(), TINY)
+    return cfg, PostureEnv(cfg.env)
+
+
+def _rows(run_dir):
+    with open(os.path.join(run_dir, "metrics.csv")) as f:
+        return list(csv.DictReader(f))
+
+
+def test_resume_equals_uninterrupted(tiny, tmp_path):
+    cfg, env = tiny
+    full, full_dir = runner.train(cfg, env, run_dir=str(tmp_path / "full"), log=lambda *_: None)
+    part_dir = str(tmp_path / "part")
+    runner.train(cfg, env, run_dir=part_dir, stop_after=3, log=lambda *_: None)
+    assert ckpt.steps(part_dir) == [2, 3]
+    resumed, _ = runner.train(cfg, env, run_dir=part_dir, resume=True, log=lambda *_: None)
+    assert int(resumed.iteration) == int(full.iteration) == 4
+    for a, b in zip(jax.tree.leaves(full), jax.tree.leaves(resumed)):
+        np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+    rows_full, rows_part = _rows(full_dir), _rows(part_dir)
+    assert [r["iteration"] for r in rows_part] == ["1.0", "2.0", "3.0", "4.0"]
+    for rf, rp in zip(rows_full, rows_part):
+        assert rf["policy_loss"] == rp["policy_loss"] and rf["env_steps"] == rp["env_steps"]
+    # The run directory describes itself: the resolved config and the checkpoint meta.
+    saved = C.load_json(TrainConfig, os.path.join(full_dir, "config.json"))
+    assert saved == cfg
+    meta = ckpt.restore_meta(full_dir)
+    assert meta["iteration"] == 4 and meta["env_steps"] == 4 * 4 * 8
+    assert meta["config"]["ppo"]["num_envs"] == 4
+
+
+def test_divergence_stops_and_keeps_last_good_checkpoint(tiny, tmp_path):
+    cfg, env = tiny
+    run_dir = str(tmp_path / "nan")
+    runner.train(cfg, env, run_dir=run_dir, stop_after=2, log=lambda *_: None)
+    assert ckpt.latest_step(run_dir) == 2
+    # Continue with an absurd step size: parameters blow up, the loss turns non-finite.
+    bad = C.apply_overrides(cfg, ["ppo.learning_rate=1e30", "ppo.max_grad_norm=1e30", "run.checkpoint_every=1"])
+    with pytest.raises(runner.TrainingDiverged, match="non-finite values at iteration 3"):
+        runner.train(bad, env, run_dir=run_dir, resume=True, log=lambda *_: None)
+    assert ckpt.latest_step(run_dir) == 2
+    state, meta = ckpt.restore(run_dir, jax.jit(runner.make_train(env, cfg.ppo).init)(jax.random.PRNGKey(0)))
+    assert meta["iteration"] == 2
+    assert all(np.all(np.isfinite(np.asarray(x))) for x in jax.tree.leaves(state.actor_params))
+    assert len(_rows(run_dir)) == 2  # no row for the diverged iteration
+
+
+def test_train_cli_and_resume(tmp_path):
+    sets = [a for kv in TINY + [f"run.runs_dir={tmp_path}", "run.name=cli", "ppo.num_iterations=2"]
+            for a in ("--set", kv)]
+    r = subprocess.run([sys.executable, "train.py", *sets], cwd=ROOT, capture_output=True, text=True, timeout=600)
+    assert r.returncode == 0, r.stderr[-2000:]
+    run_dir = os.path.join(tmp_path, "cli")
+    assert f"run directory: {run_dir}" in r.stdout
+    assert "it 2/2" in r.stderr  # progress bar
+    assert json.load(open(os.path.join(run_dir, "config.json")))["config"]["ppo"]["num_envs"] == 4
+    r = subprocess.run([sys.executable, "train.py", "--resume", run_dir, "--set", "ppo.num_iterations=3"],
+                       cwd=ROOT, capture_output=True, text=True, timeout=600)
+    assert r.returncode == 0, r.stderr[-2000:]
+    assert "resumed" in r.stdout and ckpt.latest_step(run_dir) == 3
+    assert len(_rows(run_dir)) == 3
