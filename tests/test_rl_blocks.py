@@ -11,7 +11,7 @@ from scipy import stats as sps
 from jaxemg.rl import distributions as D
 from jaxemg.rl import normalizer as N
 from jaxemg.rl.gae import gae
-from jaxemg.rl.networks import Actor, Critic, init_networks
+from jaxemg.rl.networks import Actor, init_networks
 
 
 # ----------------------------------------------------------------------------------------- GAE
