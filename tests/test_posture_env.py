@@ -107,7 +107,7 @@ def test_falls_terminate(env, fns):
     reset, rollout = fns
     s = _nominal(env, reset(_keys(6)))
     # A hard shove (3 m/s kick every 0.2 s) knocks the robot over.
-    dr = s.info.dr.replace(push_velocity=jnp.full(B, 3.0), push_interval=jnp.full(B, 10, jnp.int32))
+    dr = s.info.dr.replace(push_velocity=jnp.full(B, 3.0, jnp.float32), push_interval=jnp.full(B, 10, jnp.int32))
     s = s.replace(info=s.info.replace(dr=dr))
     fell = np.zeros(B, bool)
     for _ in range(3):
