@@ -1,5 +1,5 @@
-"""train.py / evaluate.py: config errors are named, help lists fields, and the not-yet-built
-training exits non-zero with a message saying so."""
+"""train.py / evaluate.py command lines: config errors are named, help lists fields, bad run
+directories exit 2 naming the problem (evaluate.py's reports: tests/test_evaluate.py)."""
 import os
 import subprocess
 import sys
@@ -46,5 +46,12 @@ def test_gpu_config_loads():
 
 
 def test_evaluate_missing_run_dir():
-    r = run("evaluate.py", "runs/does-not-exist")
-    assert r.returncode == 2 and "does-not-exist" in r.stderr
+    r = run("evaluate.py", "runs/does-not-exist", "--episodes", "2")
+    assert r.returncode == 2 and "run directory 'runs/does-not-exist' does not exist" in r.stderr
+
+
+def test_evaluate_help_lists_options():
+    r = run("evaluate.py", "--help")
+    assert r.returncode == 0
+    for flag in ("--checkpoint", "--episodes", "--seed", "--out", "--set", "--window", "--initial-mode"):
+        assert flag in r.stdout, flag

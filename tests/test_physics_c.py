@@ -53,10 +53,11 @@ def _reference_model(model, info, p):
     m0 = m.body_mass[g]
     m.body_mass[g] = m0 + p.payload_mass
     m.body_ipos[g] = (m0 * model.body_ipos[g] + p.payload_mass * p.payload_com) / (m0 + p.payload_mass)
-    m.actuator_gainprm[:12, 0] = info.leg_kp * p.kp_scale
-    m.actuator_biasprm[:12, 1] = -info.leg_kp * p.kp_scale
-    m.actuator_biasprm[:12, 2] = -info.leg_kd * p.kd_scale
-    m.actuator_gear[:12, 0] = p.motor_strength
+    m.actuator_gainprm[:12, 0] = info.leg_kp * p.kp_scale * p.motor_strength
+    m.actuator_biasprm[:12, 1] = -info.leg_kp * p.kp_scale * p.motor_strength
+    m.actuator_biasprm[:12, 2] = -info.leg_kd * p.kd_scale * p.motor_strength
+    m.actuator_forcerange[:12, 0] = -info.torque_limit * p.motor_strength
+    m.actuator_forcerange[:12, 1] = info.torque_limit * p.motor_strength
     m.dof_damping[6:18] = model.dof_damping[6:18] * p.damping_scale
     m.dof_armature[6:18] = model.dof_armature[6:18] * p.armature_scale
     m.qpos0[7:19] = model.qpos0[7:19] + p.joint_offset

@@ -63,10 +63,12 @@ def test_apply_writes_model_fields(setup, model):
     out = R.apply(mx, one, info)
     g = info.gripper_body
     np.testing.assert_allclose(out.geom_friction[info.floor_geom, 0], one.floor_friction, rtol=1e-6)
-    np.testing.assert_allclose(out.actuator_gainprm[:12, 0], info.leg_kp * one.kp_scale, rtol=1e-6)
-    np.testing.assert_allclose(out.actuator_biasprm[:12, 1], -info.leg_kp * one.kp_scale, rtol=1e-6)
-    np.testing.assert_allclose(out.actuator_biasprm[:12, 2], -info.leg_kd * one.kd_scale, rtol=1e-6)
-    np.testing.assert_allclose(out.actuator_gear[:12, 0], one.motor_strength, rtol=1e-6)
+    s = np.asarray(one.motor_strength)
+    np.testing.assert_allclose(out.actuator_gainprm[:12, 0], info.leg_kp * one.kp_scale * s, rtol=1e-6)
+    np.testing.assert_allclose(out.actuator_biasprm[:12, 1], -info.leg_kp * one.kp_scale * s, rtol=1e-6)
+    np.testing.assert_allclose(out.actuator_biasprm[:12, 2], -info.leg_kd * one.kd_scale * s, rtol=1e-6)
+    np.testing.assert_allclose(out.actuator_forcerange[:12, 1], info.torque_limit * s, rtol=1e-6)
+    np.testing.assert_array_equal(np.asarray(out.actuator_gear[:12, 0]), 1.0)  # the gear would move the PD target
     np.testing.assert_allclose(out.qpos0[7:19], model.qpos0[7:19] + np.asarray(one.joint_offset), atol=1e-7)
     np.testing.assert_allclose(out.dof_damping[6:18], model.dof_damping[6:18] * np.asarray(one.damping_scale), rtol=1e-6)
     # Arm actuators and non-leg dofs are untouched.
@@ -86,3 +88,22 @@ def test_vector_summary_shape(setup):
     _, _, p = setup
     v = jax.vmap(R.as_vector)(p)
     assert v.shape == (N, 16) and np.all(np.isfinite(np.asarray(v)))
+
+
+def test_motor_strength_keeps_the_pd_target(setup, model):
+    """At q = ctrl (and zero velocity) a randomized leg servo exerts no torque, whatever its
+    strength; 0.1 rad away it exerts strength x kp_scale x kp x 0.1, capped by its scaled limit."""
+    info, _, p = setup
+    mx = mjx.put_model(model, impl="jax")
+    one = jax.tree.map(lambda x: x[5], p)
+    m = R.apply(mx, one, info)
+    q = np.asarray(info.keyframe_qpos[0], np.float32)
+    ctrl = np.concatenate([q[7:19], info.arm_stow, np.zeros(2, np.float32)])
+    forces = jax.jit(lambda m, q: mjx.forward(m, mjx.make_data(m).replace(qpos=q, ctrl=ctrl)).qfrc_actuator)
+    np.testing.assert_allclose(np.asarray(forces(m, q))[6:18], 0.0, atol=1e-4)
+    off = q.copy()
+    off[7:19] -= 0.1
+    tau = np.asarray(forces(m, off))[6:18]
+    expect = np.minimum(float(one.kp_scale) * info.leg_kp * np.asarray(one.motor_strength) * 0.1,
+                        info.torque_limit * np.asarray(one.motor_strength))
+    np.testing.assert_allclose(tau, expect, rtol=1e-4)

@@ -210,7 +210,7 @@ class RandomizationConfig:
     kd_scale: tuple[float, float] = (0.7, 1.3)
     """Leg servo damping scale (one per env)."""
     motor_strength: tuple[float, float] = (0.9, 1.1)
-    """Per-joint leg torque scale (actuator gear)."""
+    """Per-joint leg torque scale: multiplies kp, kd and the torque limit of each leg servo."""
     damping_scale: tuple[float, float] = (0.5, 2.0)
     """Leg joint passive damping scale."""
     armature_scale: tuple[float, float] = (0.9, 1.2)

@@ -26,7 +26,8 @@ Per-env domain randomization: ``randomized(dr)`` returns the :class:`DRParams` t
 On the host, each batch size has a ``Batch`` whose per-simulation model fields are written
 exactly as :func:`jaxemg.posture.randomization.apply` writes them into the MJX model (floor
 friction; body mass/inertia scales; payload merged into the gripper body's mass and com;
-kp/kd into gainprm/biasprm; gear; leg damping/armature scales; qpos0 offsets). Derived
+kp/kd x motor strength into gainprm/biasprm; torque limits x motor strength into
+forcerange; leg damping/armature scales; qpos0 offsets). Derived
 constants are not recomputed (no ``mj_setConst``), as in MJX. The parameters of each row
 are cached; a call rewrites only the rows whose parameters differ from the cache (one
 vectorized comparison), which after the first step are the envs that were reset.
@@ -66,7 +67,7 @@ _LEGS_DOF = slice(6, 18)
 _LEGS_QPOS = slice(7, 19)
 # model fields written per env (randomization.apply writes the same set into mjx.Model)
 DR_FIELDS = ("geom_friction", "body_mass", "body_inertia", "body_ipos", "actuator_gainprm",
-             "actuator_biasprm", "actuator_gear", "dof_damping", "dof_armature", "qpos0")
+             "actuator_biasprm", "actuator_forcerange", "dof_damping", "dof_armature", "qpos0")
 
 
 @struct.dataclass
@@ -116,7 +117,7 @@ def write_dr_fields(nominal: dict[str, np.ndarray], params: np.ndarray, info: Mo
     """
     p = params.astype(np.float64)
     n = p.shape[0]
-    fric, ms, pm, pc, kp, kd, gear_s, damp, arm, off = np.split(p, _param_cuts(nbody), axis=1)
+    fric, ms, pm, pc, kp, kd, strength, damp, arm, off = np.split(p, _param_cuts(nbody), axis=1)
     tile = lambda name: np.repeat(nominal[name][None], n, axis=0)  # noqa: E731
     g = info.gripper_body
     out = {}
@@ -132,12 +133,14 @@ def write_dr_fields(nominal: dict[str, np.ndarray], params: np.ndarray, info: Mo
     out["body_ipos"] = tile("body_ipos")
     out["body_ipos"][:, g] = com
     out["actuator_gainprm"] = tile("actuator_gainprm")
-    out["actuator_gainprm"][:, :12, 0] = info.leg_kp * kp
+    out["actuator_gainprm"][:, :12, 0] = info.leg_kp * kp * strength
     out["actuator_biasprm"] = tile("actuator_biasprm")
-    out["actuator_biasprm"][:, :12, 1] = -info.leg_kp * kp
-    out["actuator_biasprm"][:, :12, 2] = -info.leg_kd * kd
-    out["actuator_gear"] = tile("actuator_gear")
-    out["actuator_gear"][:, :12, 0] = gear_s
+    out["actuator_biasprm"][:, :12, 1] = -info.leg_kp * kp * strength
+    out["actuator_biasprm"][:, :12, 2] = -info.leg_kd * kd * strength
+    out["actuator_forcerange"] = tile("actuator_forcerange")
+    limit = np.asarray(info.torque_limit, np.float64)[None, :] * strength
+    out["actuator_forcerange"][:, :12, 0] = -limit
+    out["actuator_forcerange"][:, :12, 1] = limit
     out["dof_damping"] = tile("dof_damping")
     out["dof_damping"][:, _LEGS_DOF] *= damp
     out["dof_armature"] = tile("dof_armature")

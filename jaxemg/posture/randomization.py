@@ -26,7 +26,8 @@ class DRParams:
       payload_mass: () kg added to the gripper body.
       payload_com: (3,) payload position in the gripper frame, m.
       kp_scale, kd_scale: () leg servo gain scales.
-      motor_strength: (12,) leg actuator gear scales.
+      motor_strength: (12,) per-joint leg torque scales: multiply the servo's whole output
+        (kp, kd and the torque limit), so the PD target stays where it is.
       damping_scale, armature_scale: (12,) leg joint passive damping / armature scales.
       joint_offset: (12,) leg encoder zero offsets, rad (added to qpos0).
       latency: () int32 action latency in control steps.
@@ -104,10 +105,16 @@ def apply(mx: mjx.Model, p: DRParams, info: ModelInfo) -> mjx.Model:
     com = (m0 * c0 + p.payload_mass * p.payload_com) / m1
     mass = mass.at[g].set(m1)
     ipos = mx.body_ipos.at[g].set(com)
-    gain = mx.actuator_gainprm.at[:12, 0].set(info.leg_kp * p.kp_scale)
-    bias = mx.actuator_biasprm.at[:12, 1].set(-info.leg_kp * p.kp_scale)
-    bias = bias.at[:12, 2].set(-info.leg_kd * p.kd_scale)
-    gear = mx.actuator_gear.at[:12, 0].set(p.motor_strength)
+    # Motor strength scales the servo's output (gain and bias terms, and the torque limit).
+    # Not the gear: for a position servo the gear also scales the actuator length (q), which
+    # would move the PD target to ctrl / gear and scale the stiffness by gear^2.
+    kp = info.leg_kp * p.kp_scale * p.motor_strength
+    kd = info.leg_kd * p.kd_scale * p.motor_strength
+    gain = mx.actuator_gainprm.at[:12, 0].set(kp)
+    bias = mx.actuator_biasprm.at[:12, 1].set(-kp)
+    bias = bias.at[:12, 2].set(-kd)
+    limit = jnp.asarray(info.torque_limit) * p.motor_strength
+    forcerange = mx.actuator_forcerange.at[:12].set(jnp.stack([-limit, limit], -1))
     return mx.tree_replace({
         "geom_friction": mx.geom_friction.at[info.floor_geom, 0].set(p.floor_friction),
         "body_mass": mass,
@@ -115,7 +122,7 @@ def apply(mx: mjx.Model, p: DRParams, info: ModelInfo) -> mjx.Model:
         "body_ipos": ipos,
         "actuator_gainprm": gain,
         "actuator_biasprm": bias,
-        "actuator_gear": gear,
+        "actuator_forcerange": forcerange,
         "dof_damping": mx.dof_damping.at[legs].multiply(p.damping_scale),
         "dof_armature": mx.dof_armature.at[legs].multiply(p.armature_scale),
         "qpos0": mx.qpos0.at[7:19].add(p.joint_offset),

@@ -1,0 +1,632 @@
+"""Evaluation of a posture policy against the paper's height-shift settings and two baselines.
+
+Protocol (``python evaluate.py RUN_DIR``; every number is a field of :class:`EvalConfig`):
+
+* **Settings** (the paper's table): the target object starts on the floor (platform 0 cm) and
+  at ``shift_time`` = 1.0 s moves onto a platform of 30, 60 or 75 cm ("0->30", "0->60",
+  "0->75"). The object centre is ``object_height`` = 0.05 m above the platform top, so the
+  target is at 0.05 m before the shift and at 0.35 / 0.65 / 0.80 m after it (world z =
+  footprint z = height above the floor). The target xy is the env's own posture-task sample
+  (0.30-0.45 m ahead of the initial base, 0.12-0.25 m to a random side). The rollout lasts
+  ``shift_time + window`` (1 s + 4 s) and is judged at the end of the window.
+* **Episodes**: ``episodes`` fixed-seed episodes per setting. Episode ``i`` is the ``i``-th
+  env reset (keys from ``seed``) whose sampled initial mode is ``initial_mode`` (stand by
+  default; the env draws stand/crouch 50/50 and the other resets are skipped, so the episodes
+  are exactly the env's reset distribution conditioned on the initial mode). Its domain
+  randomization (robot parameters, payload, latency, initial pose noise, pushes, observation
+  noise) and in-episode randomness (push times/directions, scripted arm moves) are what the
+  run's env config draws (``--set env.randomization.enabled=false`` evaluates the nominal
+  robot). Only ``info.target`` (and, for a ``stance``-task run, the stance goal, set to the
+  start pose) is overwritten, and the first observation recomputed. The same episodes, with
+  the same target xy, run for every setting and every method (paired comparison).
+* **Methods**, batched in one vmapped, jitted ``lax.scan`` rollout:
+  ``policy`` (the trained actor, deterministic: mean residuals, switch = crouch iff the
+  switch logit > 0); ``rule_switch`` (zero residuals, switch = crouch iff the current target
+  is below ``env.crouch_below`` = 0.30 m above the floor, read from the env's target plan);
+  ``no_posture_control`` (zero residuals, the initial mode kept: the paper's w/o Base-RL).
+  All act through the env (latency, PD servos, clipping) like the policy.
+
+Per episode, at control step k after the shift, the **success conditions** are:
+  no fall so far (tilt > 0.8 rad, base below 0.10 m or non-finite physics, at any step of the
+  episode, the 0-cm phase included); the target reachable by the arm (the env's analytic shell
+  ``0.10 m < |target - shoulder| < 0.51 m``, metric ``reachable``); the commanded mode equal to
+  the rule's mode for the current target with the stand/crouch blend finished; the base height
+  within ``height_tol`` = 2 cm of that mode's kinematic height (stand 0.335 m, crouch 0.178 m);
+  the base linear speed below ``speed_tol`` = 0.15 m/s.
+**Success** = all conditions hold at the last step of the window (4 s after the shift).
+**Settle time** = time after the shift from which they hold at every step to the end of the
+window (0 if they already hold when the shift happens; NaN if they do not hold at the end).
+**Height error** = |base height - rule mode's height| at the end of the window (episodes that
+did not fall). **Fall rate** = episodes with a fall at any step. Rates carry 95% Wilson
+score intervals (:func:`wilson`).
+
+Geometry of these settings (level base, shoulder at +0.182 m above the base origin and 0.02 m
+ahead, reach 0.51 m; r = horizontal target distance from the shoulder, 0.31-0.50 m here):
+the 0.05 m target is never reachable from stand (shoulder at 0.517 m: distance >= 0.56 m) and
+reachable from crouch (shoulder at 0.36 m) when r < 0.40 m; 0.35 m and 0.65 m targets are
+reachable from stand for r < 0.48 / 0.49 m (almost always); the 0.80 m target from stand only
+for r < 0.42 m, from crouch never. Every post-shift target is at or above 0.30 m, so the rule
+says stand after the shift in all three settings: with the default stand start the rule
+switch (crouch for the 0-cm phase, stand again after the shift) and no posture control (stand
+throughout) end in the same mode; they differ before the shift (only the rule reaches the
+0.05 m target) and in settle time (the rule stands up again after the shift: 0.6 s blend).
+``initial_mode=crouch`` (``--initial-mode crouch``) is the setting where they part: no posture
+control stays crouched, off the rule's mode, and cannot reach the 0.80 m target at all.
+On the nominal robot (``--set env.randomization.enabled=false``, 100 episodes, seed 0) the
+baselines score 96-98 / 100 / 61 % (0->30 / 0->60 / 0->75) from stand, and from crouch the rule
+switch 100 / 100 / 68 % against 0 / 0 / 0 % for no posture control (tests/test_evaluate.py
+checks these outcomes episode by episode against the geometry).
+"""
+from __future__ import annotations
+
+import csv
+import dataclasses
+import json
+import math
+import os
+from typing import Any, Callable, Sequence
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from jaxemg.posture import tasks
+from jaxemg.posture.stance import CROUCH, STAND
+from jaxemg.robot.transforms import yaw_of_quat
+
+METHODS: tuple[str, ...] = ("policy", "rule_switch", "no_posture_control")
+METHOD_LABELS = {"policy": "trained policy", "rule_switch": "rule switch",
+                 "no_posture_control": "no posture control (w/o Base-RL)"}
+POLICY, RULE_SWITCH, NO_POSTURE_CONTROL = range(3)
+MODE_NAMES = ("stand", "crouch")
+
+
+class EvalError(RuntimeError):
+    """A problem with the run directory, checkpoint or arguments; the message names it."""
+
+
+@dataclasses.dataclass(frozen=True)
+class Setting:
+    """One height shift: platform height before and after the shift, m."""
+
+    name: str
+    platform0: float
+    platform1: float
+
+
+SETTINGS: tuple[Setting, ...] = (Setting("0->30", 0.0, 0.30), Setting("0->60", 0.0, 0.60),
+                                 Setting("0->75", 0.0, 0.75))
+
+
+@dataclasses.dataclass(frozen=True)
+class EvalConfig:
+    """The evaluation protocol (module docstring)."""
+
+    episodes: int = 100
+    """Episodes per setting (the same ones for every method)."""
+    seed: int = 0
+    """Seed of the episodes (resets, randomization, target xy)."""
+    shift_time: float = 1.0
+    """When the target moves from platform0 to platform1, s after reset."""
+    window: float = 4.0
+    """Evaluation window (time budget) after the shift, s; judged at its end."""
+    object_height: float = 0.05
+    """Object centre above the platform top, m."""
+    initial_mode: int = STAND
+    """Mode at reset (0 stand, 1 crouch)."""
+    height_tol: float = 0.02
+    """Settled: base height within this of the rule mode's height, m."""
+    speed_tol: float = 0.15
+    """Settled: base linear speed below this, m/s. Under the default randomization a standing base
+    sways at a few cm/s (payload arm moves) and pushes kick it by up to 0.4 m/s; 0.15 accepts the
+    sway and rejects a base still moving from a switch or a push."""
+    settings: tuple[Setting, ...] = SETTINGS
+    methods: tuple[str, ...] = METHODS
+
+    def validate(self) -> None:
+        if self.episodes < 1:
+            raise EvalError(f"--episodes must be >= 1, got {self.episodes}")
+        if self.shift_time < 0 or self.window <= 0:
+            raise EvalError(f"shift_time ({self.shift_time}) must be >= 0 and window ({self.window}) > 0")
+        if self.initial_mode not in (STAND, CROUCH):
+            raise EvalError(f"initial_mode must be {STAND} (stand) or {CROUCH} (crouch)")
+        bad = [m for m in self.methods if m not in METHODS]
+        if bad:
+            raise EvalError(f"unknown methods {bad}; known: {list(METHODS)}")
+
+    def steps(self, ctrl_dt: float) -> tuple[int, int]:
+        """(shift step, total control steps of a rollout)."""
+        shift = int(round(self.shift_time / ctrl_dt))
+        return shift, shift + int(round(self.window / ctrl_dt))
+
+
+# ---------------------------------------------------------------------------- statistics
+def wilson(k: float, n: float, z: float = 1.96) -> tuple[float, float]:
+    """Wilson score interval of a binomial rate k / n (95% for z = 1.96); (0, 1) when n = 0."""
+    if n <= 0:
+        return 0.0, 1.0
+    if not 0 <= k <= n:
+        raise ValueError(f"need 0 <= k <= n, got k={k}, n={n}")
+    p = k / n
+    z2 = z * z
+    denom = 1.0 + z2 / n
+    centre = (p + z2 / (2 * n)) / denom
+    half = z / denom * math.sqrt(p * (1 - p) / n + z2 / (4 * n * n))
+    lo = 0.0 if k == 0 else max(0.0, centre - half)  # exact ends (rounding leaves 1 - 1e-16)
+    hi = 1.0 if k == n else min(1.0, centre + half)
+    return lo, hi
+
+
+def rate(flags: np.ndarray, z: float = 1.96) -> dict:
+    """{k, n, rate, lo, hi} of a boolean array."""
+    flags = np.asarray(flags, bool)
+    k, n = int(flags.sum()), int(flags.size)
+    lo, hi = wilson(k, n, z)
+    return {"k": k, "n": n, "rate": k / n if n else float("nan"), "lo": lo, "hi": hi}
+
+
+# ---------------------------------------------------------------------------- episodes
+_JIT_CACHE: dict[tuple[int, str], tuple[Any, Callable]] = {}
+
+
+def _jitted(env, name: str, make: Callable[[], Callable]) -> Callable:
+    """One jitted function per (env, name), so repeated evaluations reuse their executables."""
+    key = (id(env), name)
+    hit = _JIT_CACHE.get(key)
+    if hit is None or hit[0] is not env:
+        hit = _JIT_CACHE[key] = (env, make())
+    return hit[1]
+
+
+def _concat(trees):
+    return jax.tree.map(lambda *xs: np.concatenate(xs, axis=0), *trees)
+
+
+def _take(tree, idx):
+    """Rows ``idx`` of every leaf, gathered on the host (eager device gathers would compile one
+    small program per leaf shape)."""
+    idx = np.asarray(idx)
+    return jax.tree.map(lambda x: np.asarray(x)[idx], jax.device_get(tree))
+
+
+def initial_states(env, episodes: int, seed: int, initial_mode: int = STAND, max_rounds: int = 64):
+    """The first ``episodes`` env resets (keys from ``seed``) whose initial mode is ``initial_mode``;
+    a batched EnvState (episodes, ...)."""
+    reset = _jitted(env, "reset", lambda: jax.jit(jax.vmap(env.reset)))
+    chunk = 2 * episodes + 16
+    root = jax.random.PRNGKey(seed)
+    got, count = [], 0
+    for r in range(max_rounds):
+        states = reset(jax.random.split(jax.random.fold_in(root, r), chunk))
+        idx = np.nonzero(np.asarray(states.info.mode) == initial_mode)[0][: episodes - count]
+        if idx.size:
+            got.append(_take(states, idx))
+            count += idx.size
+        if count == episodes:
+            return _concat(got) if len(got) > 1 else got[0]
+    raise EvalError(f"found only {count} of {episodes} resets with initial mode {MODE_NAMES[initial_mode]} "
+                    f"in {max_rounds * chunk} resets")
+
+
+def place_target(env, state, platform0, platform1, object_height: float, shift_step: int):
+    """One env's reset state with the target plan of a height-shift setting (pure, vmappable).
+
+    Keeps the reset's target xy (the posture-task sample) and everything else; a stance-task
+    env gets a posture-task xy and the stance goal at the start pose. Recomputes the first
+    observation for the new target.
+    """
+    info = state.info
+    f32 = jnp.float32
+    xy, goal = info.target.xy, info.stance_goal
+    if env.cfg.task != "posture":
+        yaw = yaw_of_quat(env.physics.readout(state.physics).qpos[3:7])
+        posture_cfg = dataclasses.replace(env.cfg, task="posture")
+        xy = tasks.sample_target(jax.random.fold_in(info.rng, 0x7A), posture_cfg, info.start_xy, yaw).xy
+        goal = jnp.concatenate([info.start_xy, yaw[None]]).astype(goal.dtype)
+    p0, p1 = jnp.asarray(platform0, f32), jnp.asarray(platform1, f32)
+    target = tasks.TargetPlan(xy=xy, z0=p0 + object_height, z1=p1 + object_height, platform0=p0,
+                              platform1=p1, shift_step=jnp.asarray(shift_step, jnp.int32))
+    target = jax.tree.map(lambda new, old: new.astype(old.dtype), target, info.target)
+    info = info.replace(target=target, stance_goal=goal)
+    # PostureEnv has no public "observe"; its _observe is pure (readout, info, noise key).
+    obs, priv, _ = env._observe(env.physics.readout(state.physics), info, jax.random.fold_in(info.rng, 0x0B))
+    return state.replace(obs=obs.astype(state.obs.dtype), privileged_obs=priv.astype(state.privileged_obs.dtype),
+                         info=info)
+
+
+def episode_batch(env, ecfg: EvalConfig):
+    """All rollouts of an evaluation as one batch, ordered (method, setting, episode).
+
+    Returns (states (B, ...), method ids (B,), setting ids (B,), episode ids (B,)),
+    B = len(methods) * len(settings) * episodes.
+    """
+    ecfg.validate()
+    base = initial_states(env, ecfg.episodes, ecfg.seed, ecfg.initial_mode)
+    shift, _ = ecfg.steps(env.dt)
+    S, N = len(ecfg.settings), ecfg.episodes
+    p0 = np.repeat([s.platform0 for s in ecfg.settings], N).astype(np.float32)
+    p1 = np.repeat([s.platform1 for s in ecfg.settings], N).astype(np.float32)
+    tiled = _take(base, np.tile(np.arange(N), S))
+    place = _jitted(env, f"place{ecfg.object_height}:{shift}", lambda: jax.jit(jax.vmap(
+        lambda s, a, b: place_target(env, s, a, b, ecfg.object_height, shift))))
+    per_setting = place(tiled, jnp.asarray(p0), jnp.asarray(p1))
+    M = len(ecfg.methods)
+    states = _take(per_setting, np.tile(np.arange(S * N), M))
+    methods = np.repeat([METHODS.index(m) for m in ecfg.methods], S * N).astype(np.int32)
+    settings = np.tile(np.repeat(np.arange(S), N), M).astype(np.int32)
+    episodes = np.tile(np.arange(N), M * S).astype(np.int32)
+    return states, methods, settings, episodes
+
+
+# ---------------------------------------------------------------------------- rollout
+def baseline_action(env, state, method, initial_mode):
+    """(13,) zero residuals with the rule's switch (RULE_SWITCH) or the initial mode's (otherwise)."""
+    target = state.info.target.position(state.info.step)
+    rule = target[2] < env.cfg.crouch_below  # the env's rule_mode (footprint z = world z)
+    crouch = jnp.where(method == RULE_SWITCH, rule, initial_mode == CROUCH)
+    return jnp.zeros(13, jnp.float32).at[12].set(jnp.where(crouch, 1.0, -1.0))
+
+
+def make_rollout(env, policy: Callable[[jax.Array], jax.Array], n_steps: int, ecfg: EvalConfig) -> Callable:
+    """Jitted ``rollout(states (B, ...), methods (B,)) -> records {name: (n_steps, B)}``.
+
+    Record ``t`` describes the state after ``t + 1`` control steps: ``ok`` (all success
+    conditions), ``fallen`` (a fall at any step so far), ``reachable``, ``mode_ok`` (commanded
+    mode = rule mode, blend finished), ``height_err`` (|base z - rule mode height|, m),
+    ``speed`` (|base linear velocity|, m/s), ``mode`` (commanded).
+    """
+    heights = jnp.asarray(env.info.heights, jnp.float32)
+
+    def one(state, fallen, method, initial_mode):
+        a_pol = jnp.asarray(policy(state.obs), jnp.float32)
+        action = jnp.where(method == POLICY, a_pol, baseline_action(env, state, method, initial_mode))
+        nxt = env.step(state, action)
+        ro = env.physics.readout(nxt.physics)
+        m = nxt.metrics
+        fallen = fallen | (m["fell"] > 0)
+        rule = m["rule_mode"].astype(jnp.int32)
+        mode_ok = (nxt.info.mode == rule) & (jnp.abs(nxt.info.blend - rule.astype(jnp.float32)) < 1e-3)
+        height_err = jnp.abs(ro.qpos[2] - heights[rule])
+        speed = jnp.linalg.norm(ro.qvel[0:3])
+        reachable = m["reachable"] > 0
+        ok = ~fallen & reachable & mode_ok & (height_err < ecfg.height_tol) & (speed < ecfg.speed_tol)
+        rec = dict(ok=ok, fallen=fallen, reachable=reachable, mode_ok=mode_ok, height_err=height_err, speed=speed,
+                   mode=nxt.info.mode)
+        return nxt, fallen, rec
+
+    @jax.jit
+    def rollout(states, methods):
+        initial_mode = states.info.mode
+
+        def body(carry, _):
+            s, fallen = carry
+            s, fallen, rec = jax.vmap(one)(s, fallen, methods, initial_mode)
+            return (s, fallen), rec
+
+        fallen0 = jnp.zeros(methods.shape, bool)
+        _, recs = jax.lax.scan(body, (states, fallen0), None, length=n_steps)
+        return recs
+
+    return rollout
+
+
+# ---------------------------------------------------------------------------- metrics
+def episode_outcomes(recs: dict, shift_step: int, ctrl_dt: float) -> dict[str, np.ndarray]:
+    """Per-episode outcomes (B,) from rollout records (T, B) (module docstring definitions)."""
+    r = {k: np.asarray(v) for k, v in recs.items()}
+    first = shift_step - 1  # record index of the state at the shift step (record t = step t + 1)
+    ok = r["ok"][max(first, 0):]
+    if first < 0:  # shift at t = 0: the reset state itself is not judged
+        first = 0
+    # holds_from[j]: the conditions hold at every step from window step j to the end.
+    holds_from = np.flip(np.logical_and.accumulate(np.flip(ok, 0), axis=0), 0)
+    success = ok[-1]
+    j = np.argmax(holds_from, axis=0)
+    settle = np.where(success, (j + (first + 1 - shift_step)) * ctrl_dt, np.nan)
+    settle = np.maximum(settle, 0.0)
+    pre = max(shift_step - 2, 0)  # last state before the shift (0-cm target)
+    return {
+        "success": success, "fell": r["fallen"][-1], "settle_time": settle,
+        "height_error": np.where(r["fallen"][-1], np.nan, r["height_err"][-1]),
+        "reachable_end": r["reachable"][-1] & ~r["fallen"][-1], "mode_ok_end": r["mode_ok"][-1],
+        "speed_end": r["speed"][-1], "reachable_pre_shift": r["reachable"][pre] & ~r["fallen"][pre],
+        "mode_pre_shift": r["mode"][pre], "mode_end": r["mode"][-1],
+    }
+
+
+def _nanstat(x: np.ndarray, fn) -> float:
+    x = np.asarray(x, float)
+    x = x[np.isfinite(x)]
+    return float(fn(x)) if x.size else float("nan")
+
+
+def summarize(out: dict[str, np.ndarray], methods: np.ndarray, settings: np.ndarray, ecfg: EvalConfig) -> dict:
+    """{method: {setting name: numbers}} (rates with Wilson intervals)."""
+    res: dict[str, dict[str, Any]] = {}
+    for m in ecfg.methods:
+        res[m] = {}
+        for si, s in enumerate(ecfg.settings):
+            sel = (methods == METHODS.index(m)) & (settings == si)
+            o = {k: v[sel] for k, v in out.items()}
+            res[m][s.name] = {
+                "episodes": int(sel.sum()),
+                "success": rate(o["success"]),
+                "fall": rate(o["fell"]),
+                "height_error_m": {"mean": _nanstat(o["height_error"], np.mean),
+                                   "median": _nanstat(o["height_error"], np.median)},
+                "settle_time_s": {"mean": _nanstat(o["settle_time"], np.mean),
+                                  "median": _nanstat(o["settle_time"], np.median),
+                                  "settled": int(np.isfinite(o["settle_time"]).sum())},
+                "reachable_end": rate(o["reachable_end"]),
+                "mode_ok_end": rate(o["mode_ok_end"]),
+                "reachable_pre_shift": rate(o["reachable_pre_shift"]),
+                "crouch_pre_shift": rate(o["mode_pre_shift"] == CROUCH),
+                "per_episode": {"success": o["success"].astype(int).tolist(),
+                                "settle_time_s": [None if not np.isfinite(t) else round(float(t), 4)
+                                                  for t in o["settle_time"]]},
+            }
+    return res
+
+
+def evaluate(env, policy: Callable, ecfg: EvalConfig) -> tuple[dict, dict]:
+    """Runs every method on every setting; returns (summary, per-episode outcomes (B,)).
+
+    ``policy(obs (56,)) -> action (13,)`` (only used by the ``policy`` method). The outcomes
+    also carry ``method``, ``setting`` (ids), ``target_xy`` (B, 2) and ``start_pose`` (B, 3:
+    x, y, yaw) of every rollout.
+    """
+    ecfg.validate()
+    shift, total = ecfg.steps(env.dt)
+    states, methods, settings, _ = episode_batch(env, ecfg)
+    rollout = make_rollout(env, policy, total, ecfg)
+    recs = rollout(states, jnp.asarray(methods))
+    out = episode_outcomes(jax.device_get(recs), shift, env.dt)
+    out["method"], out["setting"] = methods, settings
+    out["target_xy"] = np.asarray(states.info.target.xy)
+    out["start_pose"] = np.concatenate([np.asarray(states.info.start_xy),
+                                        np.asarray(yaw_of_quat(jnp.asarray(states.physics.qpos[:, 3:7])))[:, None]], 1)
+    return summarize(out, methods, settings, ecfg), out
+
+
+# ---------------------------------------------------------------------------- reports
+def _pct(r: dict) -> str:
+    return f"{100 * r['rate']:.1f} [{100 * r['lo']:.1f}, {100 * r['hi']:.1f}]"
+
+
+def _num(x: float, fmt: str) -> str:
+    return "n/a" if x is None or not math.isfinite(x) else format(x, fmt)
+
+
+def markdown_table(results: dict, ecfg: EvalConfig, key: str = "success") -> str:
+    """Rows = methods, columns = settings; cells 'rate % [lo, hi]' (95% Wilson)."""
+    names = [s.name for s in ecfg.settings]
+    lines = ["| method | " + " | ".join(f"{n} cm" for n in names) + " |",
+             "|---|" + "---|" * len(names)]
+    for m in ecfg.methods:
+        cells = []
+        for n in names:
+            c = results[m][n]
+            if key in ("success", "fall", "reachable_end", "mode_ok_end", "reachable_pre_shift"):
+                cells.append(_pct(c[key]))
+            elif key == "height_error":
+                cells.append(_num(100 * c["height_error_m"]["mean"], ".2f"))
+            elif key == "settle_time":
+                st = c["settle_time_s"]
+                cells.append(f"{_num(st['median'], '.2f')} ({st['settled']}/{c['episodes']})")
+            else:
+                raise KeyError(key)
+        lines.append(f"| {METHOD_LABELS[m]} | " + " | ".join(cells) + " |")
+    return "\n".join(lines)
+
+
+def markdown_report(results: dict, ecfg: EvalConfig, header: dict) -> str:
+    n = ecfg.episodes
+    init = MODE_NAMES[ecfg.initial_mode]
+    parts = [
+        f"# Posture evaluation: {header.get('run_dir', '')} (checkpoint {header.get('checkpoint')})", "",
+        f"{n} episodes per cell (same episodes for every method), seed {ecfg.seed}, initial mode {init}, "
+        f"target {ecfg.object_height:.2f} m above the platform, shift at {ecfg.shift_time:g} s, judged "
+        f"{ecfg.window:g} s after the shift; domain randomization "
+        f"{'on' if header.get('randomization', True) else 'off'} (as configured).", "",
+        "## Success rate, % [95% Wilson interval]", "",
+        "Success: no fall; at the end of the window the target is reachable by the arm, the base is in the "
+        f"rule's mode (crouch iff the target is below {header.get('crouch_below', 0.30):.2f} m above the floor) "
+        f"with the switch finished, within {100 * ecfg.height_tol:g} cm of that mode's height and slower than "
+        f"{ecfg.speed_tol:g} m/s.", "",
+        markdown_table(results, ecfg, "success"), "",
+        "## Fall rate, % [95% Wilson interval]", "", markdown_table(results, ecfg, "fall"), "",
+        "## Target reachable at the end of the window, %", "", markdown_table(results, ecfg, "reachable_end"), "",
+        "## Target reachable just before the shift (0 cm target), %", "",
+        markdown_table(results, ecfg, "reachable_pre_shift"), "",
+        "## Height error at the end of the window (vs the rule mode's height), cm, mean over non-fallen", "",
+        markdown_table(results, ecfg, "height_error"), "",
+        "## Settle time after the shift, s: median over settled episodes (settled / episodes)", "",
+        markdown_table(results, ecfg, "settle_time"), "",
+    ]
+    return "\n".join(parts)
+
+
+def _jsonable(x):
+    if isinstance(x, dict):
+        return {str(k): _jsonable(v) for k, v in x.items()}
+    if isinstance(x, (list, tuple)):
+        return [_jsonable(v) for v in x]
+    if isinstance(x, (np.floating, float)):
+        return float(x) if math.isfinite(float(x)) else None
+    if isinstance(x, (np.integer,)):
+        return int(x)
+    if isinstance(x, np.bool_):
+        return bool(x)
+    return x
+
+
+def plot_learning_curve(metrics_csv: str, path: str) -> bool:
+    """Episode return and env/reachable vs env steps from a run's metrics.csv; False if absent."""
+    if not os.path.exists(metrics_csv):
+        return False
+    with open(metrics_csv) as f:
+        rows = list(csv.DictReader(f))
+    if not rows:
+        return False
+
+    def col(name):
+        return np.array([float(r[name]) if r.get(name) not in (None, "") else np.nan for r in rows])
+
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    steps = col("env_steps")
+    fig, axes = plt.subplots(1, 2, figsize=(10, 3.6))
+    for ax, name, label in ((axes[0], "episode_return", "episode return"),
+                            (axes[1], "env/reachable", "target reachable (fraction of steps)")):
+        y = col(name) if name in rows[0] else np.full(len(rows), np.nan)
+        ok = np.isfinite(y)
+        ax.plot(steps[ok], y[ok], lw=1.2)
+        ax.set_xlabel("env steps")
+        ax.set_ylabel(label)
+        ax.grid(alpha=0.3)
+    if "env/reachable" in rows[0]:
+        axes[1].set_ylim(0, 1.02)
+    fig.suptitle(os.path.basename(os.path.dirname(os.path.abspath(metrics_csv))))
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return True
+
+
+def plot_success(results: dict, ecfg: EvalConfig, path: str) -> None:
+    """Grouped bars: success rate per setting and method, 95% Wilson error bars."""
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    names = [s.name for s in ecfg.settings]
+    x = np.arange(len(names))
+    w = 0.8 / len(ecfg.methods)
+    fig, ax = plt.subplots(figsize=(7, 3.8))
+    for i, m in enumerate(ecfg.methods):
+        r = [results[m][n]["success"] for n in names]
+        y = np.array([c["rate"] for c in r])
+        err = np.array([[c["rate"] - c["lo"] for c in r], [c["hi"] - c["rate"] for c in r]])
+        ax.bar(x + (i - (len(ecfg.methods) - 1) / 2) * w, y, w, yerr=err, capsize=3, label=METHOD_LABELS[m])
+    ax.set_xticks(x, [f"{n} cm" for n in names])
+    ax.set_ylim(0, 1.22)
+    ax.set_yticks(np.linspace(0, 1, 6))
+    ax.set_ylabel("success rate")
+    ax.set_title(f"{ecfg.episodes} episodes per bar, 95% Wilson intervals")
+    ax.legend(fontsize=8, loc="upper center", ncol=len(ecfg.methods), frameon=False)
+    ax.grid(axis="y", alpha=0.3)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+# ---------------------------------------------------------------------------- run directories
+def load_run(run_dir: str, checkpoint: int | None = None, overrides: Sequence[str] = ()):
+    """(saved TrainConfig, eval TrainConfig, eval env, deterministic policy fn, checkpoint step, meta).
+
+    ``overrides`` (``env.*`` keys) change the evaluation env only; the checkpoint is restored
+    with the saved config. Raises :class:`EvalError` naming the problem.
+    """
+    from jaxemg import config as C
+    from jaxemg.posture.env import PostureEnv
+    from jaxemg.posture.train_config import TrainConfig
+    from jaxemg.rl import checkpoint as ckpt
+    from jaxemg.rl.ppo import make_train
+
+    if not os.path.isdir(run_dir):
+        raise EvalError(f"run directory {run_dir!r} does not exist")
+    path = os.path.join(run_dir, "config.json")
+    if not os.path.exists(path):
+        raise EvalError(f"{run_dir!r} is not a run directory (no config.json)")
+    try:
+        saved = C.load_json(TrainConfig, path)
+    except (C.ConfigError, ValueError, KeyError) as e:
+        raise EvalError(f"cannot read {path!r}: {e}") from e
+    bad = [o for o in overrides if not o.strip().startswith("env.")]
+    if bad:
+        raise EvalError(f"--set {bad[0]!r}: evaluate.py only overrides the env (keys env.*)")
+    try:
+        cfg = C.apply_overrides(saved, list(overrides))
+    except C.ConfigError as e:
+        raise EvalError(f"bad --set: {e}") from e
+    available = ckpt.steps(run_dir)
+    if not available:
+        raise EvalError(f"run {run_dir!r} has no checkpoints (nothing under {os.path.join(run_dir, 'checkpoints')})")
+    if checkpoint is not None and checkpoint not in available:
+        raise EvalError(f"run {run_dir!r} has no checkpoint {checkpoint}; available: {available}")
+    step = available[-1] if checkpoint is None else checkpoint
+
+    env = PostureEnv(cfg.env)
+    train_env = env if cfg.env == saved.env else PostureEnv(saved.env)
+    trainer = make_train(train_env, saved.ppo)
+    like = jax.eval_shape(trainer.init, jax.random.PRNGKey(0))
+    try:
+        state, meta = ckpt.restore(run_dir, like, step)
+    except (ValueError, FileNotFoundError) as e:
+        raise EvalError(str(e)) from e
+    policy = trainer.policy_fn(state, deterministic=True)
+    return saved, cfg, env, policy, step, meta
+
+
+def config_summary(cfg) -> dict:
+    e = cfg.env
+    return {"task": e.task, "backend": e.physics.backend, "episode_length": e.episode_length,
+            "ctrl_dt": e.physics.ctrl_dt, "randomization": e.randomization.enabled,
+            "push_velocity": list(e.randomization.push_velocity), "max_latency": e.randomization.max_latency,
+            "arm_motion": e.arm_motion.enabled, "crouch_below": e.crouch_below,
+            "residual_scale": e.action.residual_scale, "mode_transition_time": e.action.mode_transition_time,
+            "actor_hidden": list(cfg.ppo.actor_hidden), "num_envs": cfg.ppo.num_envs,
+            "num_iterations": cfg.ppo.num_iterations}
+
+
+def run_evaluation(run_dir: str, ecfg: EvalConfig, checkpoint: int | None = None, out_dir: str | None = None,
+                   overrides: Sequence[str] = (), command: Sequence[str] = ()) -> dict:
+    """Loads a run, evaluates it, writes OUT/eval.json, eval.md, learning_curve.png, success.png.
+
+    Returns the eval.json content (with ``markdown`` holding eval.md's text).
+    """
+    ecfg.validate()
+    saved, cfg, env, policy, step, meta = load_run(run_dir, checkpoint, overrides)
+    results, _ = evaluate(env, policy, ecfg)
+    out_dir = out_dir or os.path.join(run_dir, "eval")
+    os.makedirs(out_dir, exist_ok=True)
+    header = {"run_dir": run_dir, "checkpoint": step, "randomization": cfg.env.randomization.enabled,
+              "crouch_below": cfg.env.crouch_below}
+    md = markdown_report(results, ecfg, header)
+    curve = plot_learning_curve(os.path.join(run_dir, "metrics.csv"), os.path.join(out_dir, "learning_curve.png"))
+    plot_success(results, ecfg, os.path.join(out_dir, "success.png"))
+    shift, total = ecfg.steps(env.dt)
+    blob = {
+        "command": list(command), "run_dir": os.path.abspath(run_dir), "checkpoint": step,
+        "checkpoint_env_steps": meta.get("env_steps"), "overrides": list(overrides),
+        "config": config_summary(cfg),
+        "protocol": {
+            "episodes": ecfg.episodes, "seed": ecfg.seed, "shift_time_s": ecfg.shift_time,
+            "window_s": ecfg.window, "shift_step": shift, "rollout_steps": total,
+            "object_height_m": ecfg.object_height, "initial_mode": MODE_NAMES[ecfg.initial_mode],
+            "height_tol_m": ecfg.height_tol, "speed_tol_mps": ecfg.speed_tol,
+            "mode_heights_m": [float(h) for h in env.info.heights],
+            "success": ("no fall at any step; at the last step of the window: target reachable "
+                        "(0.10 m < |target - shoulder| < arm reach), commanded mode = rule mode "
+                        "(crouch iff target z < crouch_below) with the blend finished, |base z - mode height| < "
+                        "height_tol, |base linear velocity| < speed_tol"),
+            "settle_time": "first time after the shift from which the success conditions hold to the end; "
+                           "null if they do not hold at the end",
+            "intervals": "95% Wilson score",
+        },
+        "settings": [dataclasses.asdict(s) for s in ecfg.settings],
+        "methods": {m: METHOD_LABELS[m] for m in ecfg.methods},
+        "results": results,
+        "files": {"markdown": "eval.md", "success_plot": "success.png",
+                  "learning_curve": "learning_curve.png" if curve else None},
+    }
+    blob = _jsonable(blob)
+    with open(os.path.join(out_dir, "eval.json"), "w") as f:
+        json.dump(blob, f, indent=1, allow_nan=False)
+    with open(os.path.join(out_dir, "eval.md"), "w") as f:
+        f.write(md)
+    blob["markdown"] = md
+    blob["out_dir"] = out_dir
+    return blob
