@@ -78,9 +78,7 @@ def model_info(model: mujoco.MjModel, arm: ArmParams = ARM) -> ModelInfo:
     keys = [oid(mujoco.mjtObj.mjOBJ_KEY, k) for k in poses.MODES]
     key_qpos = np.stack([model.key_qpos[k] for k in keys])
     targets = np.stack([poses.trim_pd_targets(model, k) for k in poses.MODES])
-    jr = model.jnt_range
-    leg_j = model.jnt_qposadr  # joints 1..12 are the legs (joint 0 is the free joint)
-    del leg_j
+    jr = model.jnt_range  # joint 0 is the free joint, 1..12 the legs, 13..18 the arm
     kp = float(model.actuator_gainprm[0, 0])
     kd = float(-model.actuator_biasprm[0, 2])
     return ModelInfo(
