@@ -197,6 +197,12 @@ class PostureEnv:
         return EnvState(physics=phys, obs=obs, privileged_obs=priv, reward=jnp.zeros(()), done=jnp.zeros(()),
                         metrics=metrics, info=info)
 
+    def observe(self, state: EnvState, key: jax.Array) -> EnvState:
+        """``state`` with ``obs`` and ``privileged_obs`` recomputed from its physics and info
+        (for callers that edit a state, e.g. evaluation placing its own target)."""
+        obs, priv, _ = self._observe(self.physics.readout(state.physics), state.info, key)
+        return state.replace(obs=obs, privileged_obs=priv)
+
     def metric_names(self) -> list[str]:
         scales = self.cfg.reward.scales
         terms = [f"reward/{k}" for k in rewards.TERMS if getattr(scales, k) != 0.0]

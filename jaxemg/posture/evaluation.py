@@ -228,10 +228,7 @@ def place_target(env, state, platform0, platform1, object_height: float, shift_s
                               platform1=p1, shift_step=jnp.asarray(shift_step, jnp.int32))
     target = jax.tree.map(lambda new, old: new.astype(old.dtype), target, info.target)
     info = info.replace(target=target, stance_goal=goal)
-    # PostureEnv has no public "observe"; its _observe is pure (readout, info, noise key).
-    obs, priv, _ = env._observe(env.physics.readout(state.physics), info, jax.random.fold_in(info.rng, 0x0B))
-    return state.replace(obs=obs.astype(state.obs.dtype), privileged_obs=priv.astype(state.privileged_obs.dtype),
-                         info=info)
+    return env.observe(state.replace(info=info), jax.random.fold_in(info.rng, 0x0B))
 
 
 def episode_batch(env, ecfg: EvalConfig):

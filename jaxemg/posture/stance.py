@@ -21,7 +21,7 @@ import jax
 import jax.numpy as jnp
 from flax import struct
 
-from jaxemg.robot.transforms import highest_precision, quat_to_rot, wrap_angle, yaw_of_quat
+from jaxemg.robot.transforms import highest_precision, quat_to_rot, rot_z, wrap_angle, yaw_of_quat
 from jaxemg.robot.arm_params import ARM, ArmParams
 from jaxemg.robot.poses import MODES
 
@@ -30,8 +30,9 @@ STAND, CROUCH = MODES.index("stand"), MODES.index("crouch")
 
 
 def _rot_z(yaw: jax.Array, v: jax.Array) -> jax.Array:
-    c, s = jnp.cos(yaw), jnp.sin(yaw)
-    return jnp.stack([c * v[..., 0] - s * v[..., 1], s * v[..., 0] + c * v[..., 1], v[..., 2]], axis=-1)
+    """(..., 3) points rotated about world z by ``yaw`` (...,) (z kept)."""
+    xy = jnp.einsum("...ij,...j->...i", rot_z(yaw), v[..., :2], precision=jax.lax.Precision.HIGHEST)
+    return jnp.concatenate([xy, v[..., 2:]], axis=-1)
 
 
 def world_to_footprint(p_world: jax.Array, base_pos: jax.Array, base_quat: jax.Array) -> jax.Array:
