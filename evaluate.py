@@ -3,6 +3,8 @@
 
   python evaluate.py RUN_DIR [--checkpoint STEP] [--episodes N] [--seed S] [--out DIR]
                      [--set env.key=value ...] [--window 4.0] [--initial-mode stand|crouch]
+                     [--video out.mp4 [--video-episodes 1] [--video-methods policy,rule_switch]
+                      [--fps 25] [--size 640x480]]
 
 Loads RUN_DIR/config.json and the latest (or --checkpoint) checkpoint, runs N fixed-seed
 episodes per setting for the trained policy (deterministic), the rule switch (zero residuals,
@@ -12,7 +14,13 @@ Writes OUT/eval.json, OUT/eval.md, OUT/learning_curve.png, OUT/success.png (OUT 
 RUN_DIR/eval) and prints the markdown tables. The protocol and the success definition are in
 jaxemg/posture/evaluation.py. ``--set`` changes the evaluation env only (env.* keys), e.g.
 ``--set env.physics.backend=mujoco`` or ``--set env.randomization.enabled=false``.
-Exit status: 0 done, 2 bad run directory, checkpoint or arguments.
+``--video PATH`` (.mp4 or .gif) then films episodes 0..K-1 of every setting for the chosen
+methods, the very episodes of the evaluation, rendered offscreen by MuJoCo into one file
+(jaxemg/posture/video.py). It needs ``pip install 'jaxemg[video]'`` and an OpenGL backend
+(MUJOCO_GL=egl, the default it sets: Debian/Ubuntu libegl1 + libgl1 with Mesa or the NVIDIA
+driver; or MUJOCO_GL=osmesa: libosmesa6); both are checked before the evaluation starts.
+Exit status: 0 done, 2 bad run directory, checkpoint or arguments, or no video (missing OpenGL
+backend or writer; the evaluation's files are written before the video is rendered).
 """
 from __future__ import annotations
 
@@ -32,9 +40,30 @@ def main(argv: list[str] | None = None) -> int:
                    help="override an env config field for evaluation, e.g. --set env.physics.backend=mujoco")
     p.add_argument("--window", type=float, default=None, metavar="S",
                    help="evaluation window after the shift, s (default 4.0)")
-    p.add_argument("--initial-mode", choices=("stand", "crouch"), default="stand",
-                   help="mode at reset (default stand, as in the paper's settings)")
+    p.add_argument("--initial-mode", choices=("stand", "crouch"), default="crouch",
+                   help="mode at reset (default crouch: the rule's mode for the 0-cm target)")
+    p.add_argument("--video", default=None, metavar="PATH", help="also film evaluation episodes into PATH (.mp4 or .gif)")
+    p.add_argument("--video-episodes", type=int, default=1, metavar="K",
+                   help="with --video: film episodes 0..K-1 of every setting (default 1)")
+    p.add_argument("--video-methods", default="policy", metavar="M,M",
+                   help="with --video: methods filmed, comma-separated (default policy; e.g. policy,rule_switch)")
+    p.add_argument("--fps", type=float, default=25.0, help="with --video: frames per second (default 25)")
+    p.add_argument("--size", default="640x480", metavar="WxH", help="with --video: frame size (default 640x480)")
     args = p.parse_args(argv)
+
+    video = None
+    if args.video is not None:  # before anything imports mujoco: it reads MUJOCO_GL on import
+        from jaxemg.posture import video as V
+        try:
+            V.prepare_gl()
+            w, h = V.parse_size(args.size)
+            video = V.VideoConfig(path=args.video, episodes=args.video_episodes,
+                                  methods=V.parse_methods(args.video_methods), fps=args.fps, width=w, height=h)
+            video.validate(args.episodes)
+            V.check_writer(video.path)
+        except V.VideoError as e:
+            print(f"evaluate.py: {e}", file=sys.stderr)
+            return 2
 
     from jaxemg.posture import evaluation as E
 
@@ -50,6 +79,18 @@ def main(argv: list[str] | None = None) -> int:
     print(blob["markdown"])
     print(f"wrote {blob['out_dir']}/eval.json, eval.md, success.png"
           + (", learning_curve.png" if blob["files"]["learning_curve"] else " (no metrics.csv: no learning curve)"))
+    if video is not None:
+        try:
+            _, _, env, policy, _, _ = E.load_run(args.run_dir, args.checkpoint, args.overrides)
+            info = V.make_video(env, policy, ecfg, video)
+        except (V.VideoError, E.EvalError) as e:
+            print(f"evaluate.py: no video: {e} (the evaluation's files are written)", file=sys.stderr)
+            return 2
+        print(f"wrote {info['path']}: {info['frames']} frames, {info['fps']:g} fps, {info['width']}x{info['height']}")
+        for ep in info["episodes"]:
+            t = ep["first_frame"] / info["fps"]
+            verdict = f"success (settled after {ep['settle_time_s']:.2f} s)" if ep["success"] else "failure"
+            print(f"  {t:6.1f} s  {ep['method']} {ep['setting']} episode {ep['episode']}: {verdict}")
     return 0
 
 

@@ -3,8 +3,9 @@
 baselines doing what the geometry says on the nominal robot.
 
 Geometry (level base; shoulder 0.182 m above the base origin, 0.02 m ahead; arm reach 0.51 m,
-min reach 0.10 m; stand 0.335 m, crouch 0.178 m; target 0.30-0.45 m ahead, 0.12-0.25 m aside,
-so 0.31-0.50 m horizontally from the shoulder): the 0.05 m (0 cm platform) target is out of
+min reach 0.10 m; stand 0.335 m, crouch 0.178 m; the geometry tests place the target 0.305-0.445 m
+ahead and 0.115-0.255 m aside (WIDE, wider than the default protocol's stance-offset box
+0.35 +- 0.02 / 0.20 +- 0.02), so 0.31-0.50 m horizontally from the shoulder): the 0.05 m (0 cm platform) target is out of
 reach from stand and within reach from crouch when it is closer than 0.40 m horizontally; the
 0.35 / 0.65 m targets are within reach from stand almost always, the 0.80 m one only when closer
 than 0.42 m, and never from crouch. All post-shift targets are >= 0.30 m, so the rule says stand
@@ -38,6 +39,7 @@ TINY = ["env.physics.backend=mujoco", "env.episode_length=20", "ppo.num_envs=4",
         "ppo.num_minibatches=2", "ppo.update_epochs=1", "ppo.actor_hidden=[16]", "ppo.critic_hidden=[16]",
         "ppo.num_iterations=2", "run.checkpoint_every=1", "run.tensorboard=false"]
 EPISODES = 6
+WIDE = dict(target_ahead=0.375, target_lateral=0.185, target_jitter=0.07)
 
 
 def _cli():
@@ -154,7 +156,8 @@ def _predicted(env, out, z, mode):
 
 
 def _run(env, initial_mode):
-    ecfg = E.EvalConfig(episodes=12, seed=3, initial_mode=initial_mode, methods=("rule_switch", "no_posture_control"))
+    ecfg = E.EvalConfig(episodes=12, seed=3, initial_mode=initial_mode, methods=("rule_switch", "no_posture_control"),
+                        **WIDE)
     res, out = E.evaluate(env, _zero_policy, ecfg)
     z_end = np.array([s.platform1 + ecfg.object_height for s in ecfg.settings])[out["setting"]]
     return res, out, z_end
@@ -163,9 +166,21 @@ def _run(env, initial_mode):
 def test_first_observation_sees_the_placed_target(nominal_env):
     env = nominal_env
     ecfg = E.EvalConfig(episodes=4, seed=3, methods=("rule_switch",))
-    states, methods, settings, _ = E.episode_batch(env, ecfg)
-    assert np.all(np.asarray(states.info.mode) == STAND)
+    states, methods, settings, episodes = E.episode_batch(env, ecfg)
+    assert np.all(np.asarray(states.info.mode) == CROUCH)  # the default start: the 0-cm target's mode
     t = states.info.target
+    # Target at the paper's stance offset (d_x, +-d_y) +- jitter in the start footprint frame,
+    # the same for an episode in every setting; both sides occur.
+    q0 = np.asarray(states.physics.qpos)
+    yaw = np.asarray(E.yaw_of_quat(states.physics.qpos[:, 3:7]))
+    rel = np.asarray(t.xy) - np.asarray(states.info.start_xy)
+    fx = np.cos(yaw) * rel[:, 0] + np.sin(yaw) * rel[:, 1]
+    fy = -np.sin(yaw) * rel[:, 0] + np.cos(yaw) * rel[:, 1]
+    assert np.all(np.abs(fx - 0.35) <= 0.02 + 1e-5) and np.all(np.abs(np.abs(fy) - 0.20) <= 0.02 + 1e-5)
+    for e in range(4):
+        np.testing.assert_allclose(np.asarray(t.xy)[episodes == e], np.asarray(t.xy)[episodes == e][:1].repeat(3, 0),
+                                   atol=1e-6)
+    np.testing.assert_allclose(q0[:, :2], np.asarray(states.info.start_xy), atol=1e-6)
     np.testing.assert_allclose(np.asarray(t.z0), 0.05, atol=1e-6)
     np.testing.assert_allclose(np.asarray(t.z1), np.repeat([0.35, 0.65, 0.80], 4), atol=1e-6)
     assert np.all(np.asarray(t.shift_step) == 50)
@@ -196,7 +211,9 @@ def test_baselines_follow_the_geometry_from_stand(nominal_env):
     assert ok["0->75"] < min(ok["0->30"], ok["0->60"])  # 0.80 m is out of reach for far targets
     # No posture control is already settled when the target moves; the rule first stands up
     # (0.6 s blend) after the shift.
-    t_none, t_rule = out["settle_time"][none & out["success"]], out["settle_time"][rule & out["success"]]
+    # (targets clear of the reach boundary: near it, the arm's payload sway flips reachability)
+    t_none = out["settle_time"][none & out["success"] & clear]
+    t_rule = out["settle_time"][rule & out["success"] & clear]
     assert np.all(t_none == 0.0) and np.all(t_rule >= 0.6) and np.all(t_rule < 2.0)
 
 
@@ -216,3 +233,27 @@ def test_rule_beats_no_posture_control_from_crouch(nominal_env):
     np.testing.assert_array_equal(out["success"][clear], (m_end > 0)[clear])
     for s in ("0->30", "0->60", "0->75"):
         assert res["rule_switch"][s]["success"]["k"] > res["no_posture_control"][s]["success"]["k"] == 0, s
+
+
+# ---------------------------------------------------------------------------- settled judgement
+def test_trailing_mean_matches_a_loop():
+    x = np.random.default_rng(0).normal(size=(37, 5))
+    for n in (1, 4, 25, 50):
+        for start in (0, 10, 36, 40):
+            ref = np.stack([x[max(0 if t < start else start, t - n + 1): t + 1].mean(0) for t in range(len(x))])
+            np.testing.assert_allclose(E.trailing_mean(x, n, start), ref, atol=1e-12)
+
+
+def test_a_late_push_is_not_a_failure_but_a_sagging_base_is():
+    """step_ok averages speed and height error over settle_window: one fast step at the end
+    (a push) keeps success; a base 3 cm low for the whole window does not."""
+    ecfg = E.EvalConfig(settle_window=0.5)
+    T, B = 100, 3
+    r = {"fallen": np.zeros((T, B), bool), "reachable": np.ones((T, B), bool), "mode_ok": np.ones((T, B), bool),
+         "height_err": np.full((T, B), 0.005), "speed": np.full((T, B), 0.02)}
+    r["speed"][-2:, 1] = 0.4      # push in the last 2 steps: mean over 25 steps 0.05
+    r["height_err"][-30:, 2] = 0.03  # sagging
+    ok = E.step_ok(r, ecfg, 0.02)
+    assert ok[-1, 0] and ok[-1, 1] and not ok[-1, 2]
+    r["speed"][-25:, 1] = 0.4     # still moving for the whole window: fails
+    assert not E.step_ok(r, ecfg, 0.02)[-1, 1]

@@ -72,9 +72,9 @@ class TargetConfig:
     """Uniform platform-height range for the remaining episodes, m."""
     object_height: tuple[float, float] = (0.03, 0.10)
     """Object centre above the platform top, m."""
-    ahead: tuple[float, float] = (0.30, 0.45)
+    ahead: tuple[float, float] = (0.30, 0.40)
     """Posture task: object x ahead of the base (footprint frame), m (the stance offset d_x is 0.35)."""
-    lateral: tuple[float, float] = (0.12, 0.25)
+    lateral: tuple[float, float] = (0.15, 0.25)
     """Posture task: |object y| (side random), m (the stance offset d_y is 0.20)."""
     stance_distance: tuple[float, float] = (0.4, 1.3)
     """Stance task: object distance from the initial base, m (the stance is then up to ~1 m away)."""
@@ -112,7 +112,7 @@ class RewardScales:
     """Weight of each reward term (reward = dt * sum(weight * term)); 0 disables a term."""
 
     reach: float = 3.0
-    """Arm reachability score of the target from the current base pose, in (0, 1)."""
+    """Arm reachability of the target from the current base pose: clip(0.5 + margin / (2 reach_softness), 0, 1)."""
     mode_height: float = 1.5
     """exp(-(z_base - h_mode)^2 / height_sigma^2): base at the active mode's height."""
     mode_rule: float = 0.5
@@ -131,6 +131,8 @@ class RewardScales:
     """sum tau^2 over the 12 leg actuators."""
     energy: float = -1e-3
     """sum |tau * qdot| over the leg joints."""
+    residual: float = 0.0
+    """|a_t[:12]|^2: residuals away from the nominal pose of the active mode."""
     action_rate: float = -0.01
     """|a_t - a_{t-1}|^2 over the 12 residual channels."""
     joint_limit: float = -2.0
@@ -154,7 +156,8 @@ class RewardConfig:
     height_sigma: float = 0.04
     """Width of the mode-height kernel, m."""
     reach_softness: float = 0.03
-    """Sigmoid softness of the reachability score, m."""
+    """Half-width of the reach ramp, m (reward saturates at this margin inside the shell); also the
+    sigmoid softness of the logged ``reach_score``."""
     stance_sigma: float = 0.25
     """Width of the stance position kernel, m."""
     yaw_sigma: float = 0.4
@@ -173,6 +176,21 @@ class TerminationConfig:
     """Fall when the base tilts more than this from upright, rad."""
     min_base_height: float = 0.10
     """Fall when the base origin drops below this height, m."""
+
+
+@dataclasses.dataclass(frozen=True)
+class SuccessConfig:
+    """Per-step success conditions logged as the training metric ``env/success`` (evaluate.py
+    applies its own protocol, jaxemg/posture/evaluation.py, with the same tolerances)."""
+
+    height_tol: float = 0.02
+    """Base height within this of the active mode's height, m."""
+    speed_tol: float = 0.15
+    """Base linear speed below this, m/s."""
+    stance_pos_tol: float = 0.10
+    """Stance task: base within this of (x*, y*), m."""
+    stance_yaw_tol: float = 0.2
+    """Stance task: heading within this of psi*, rad."""
 
 
 @dataclasses.dataclass(frozen=True)
@@ -263,6 +281,8 @@ class PostureEnvConfig:
     """Reward terms."""
     termination: TerminationConfig = TerminationConfig()
     """Fall detection."""
+    success: SuccessConfig = SuccessConfig()
+    """What the ``env/success`` training metric counts."""
     randomization: RandomizationConfig = RandomizationConfig()
     """Domain randomization."""
     stance_dx: float = 0.35

@@ -206,7 +206,8 @@ class PostureEnv:
     def metric_names(self) -> list[str]:
         scales = self.cfg.reward.scales
         terms = [f"reward/{k}" for k in rewards.TERMS if getattr(scales, k) != 0.0]
-        return terms + ["reach_score", "reachable", "height_error", "mode", "rule_mode", "fell", "stance_dist"]
+        return terms + ["reach_score", "reachable", "height_error", "mode", "rule_mode", "fell", "stance_dist",
+                        "success", "success_end", "episode_end"]
 
     def step(self, state: EnvState, action: jax.Array) -> EnvState:
         """One control step: latency, PD targets, pushes, ``n_substeps`` physics steps, obs, reward, done."""
@@ -251,7 +252,7 @@ class PostureEnv:
                                         softness=cfg.reward.reach_softness)
         rule = self._rule_mode(aux["target"])
         ctx = rewards.RewardContext(
-            reach_score=reach.score, base_height=base_h, mode_height=h_nom, mode=mode, rule_mode=rule,
+            reach_margin=reach.margin, base_height=base_h, mode_height=h_nom, mode=mode, rule_mode=rule,
             stance_err=aux["stance_err"], drift=aux["pos"][:2] - info.start_xy, gravity=aux["gravity"],
             lin_vel=ro.qvel[0:3], ang_vel=aux["gyro"], torque=ro.joint_torque, joint_vel=ro.qvel[6:18],
             joint_pos=ro.qpos[7:19], soft_lo=self._soft[0], soft_hi=self._soft[1], action=action,
@@ -259,12 +260,23 @@ class PostureEnv:
             foot_vel=(ro.foot_pos - info.prev_foot_pos) / self.dt,
             switched=(mode != info.mode).astype(jnp.float32), fell=fell.astype(jnp.float32))
         reward, parts = rewards.total(ctx, cfg.reward, self.dt)
+        sc = cfg.success
+        ok = (reach.reachable & (mode == rule) & (jnp.abs(blend - mode.astype(jnp.float32)) < 1e-3)
+              & (jnp.abs(base_h - h_nom) < sc.height_tol) & (jnp.linalg.norm(ro.qvel[0:3]) < sc.speed_tol) & ~fell)
+        if cfg.task == "stance":
+            ok = ok & (jnp.linalg.norm(aux["stance_err"][:2]) < sc.stance_pos_tol) & (
+                jnp.abs(aux["stance_err"][2]) < sc.stance_yaw_tol)
         metrics = dict(parts)
         metrics.update({
             "reach_score": reach.score, "reachable": reach.reachable.astype(jnp.float32),
             "height_error": jnp.abs(base_h - h_nom), "mode": mode.astype(jnp.float32),
             "rule_mode": rule.astype(jnp.float32), "fell": fell.astype(jnp.float32),
             "stance_dist": jnp.linalg.norm(aux["stance_err"][:2]),
+            # success: the conditions hold this step; success_end / episode_end: at the last step of
+            # an episode (time-out; a fall ends the episode unsuccessfully). Their batch-mean ratio is
+            # the fraction of episodes that end in success.
+            "success": ok.astype(jnp.float32), "success_end": (ok & truncated).astype(jnp.float32),
+            "episode_end": (fell | truncated).astype(jnp.float32),
         })
         new_info = new_info.replace(truncated=truncated.astype(jnp.float32))
         done = (fell | truncated).astype(jnp.float32)

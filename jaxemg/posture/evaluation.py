@@ -72,7 +72,7 @@ import numpy as np
 
 from jaxemg.posture import tasks
 from jaxemg.posture.stance import CROUCH, STAND
-from jaxemg.robot.transforms import yaw_of_quat
+from jaxemg.robot.transforms import rot_z, yaw_of_quat
 
 METHODS: tuple[str, ...] = ("policy", "rule_switch", "no_posture_control")
 METHOD_LABELS = {"policy": "trained policy", "rule_switch": "rule switch",
@@ -112,14 +112,26 @@ class EvalConfig:
     """Evaluation window (time budget) after the shift, s; judged at its end."""
     object_height: float = 0.05
     """Object centre above the platform top, m."""
-    initial_mode: int = STAND
-    """Mode at reset (0 stand, 1 crouch)."""
+    initial_mode: int = CROUCH
+    """Mode at reset (0 stand, 1 crouch). Crouch: the robot has prepared for the 0-cm target,
+    which the paper's rule (z_obj < 0.30 m) says is a crouch."""
+    target_ahead: float = 0.35
+    """Target x ahead of the start pose (footprint frame), m: the paper's stance offset d_x (the
+    robot stands where the stance rule put it for the target)."""
+    target_lateral: float = 0.20
+    """|target y| (random side), m: the paper's stance offset d_y."""
+    target_jitter: float = 0.02
+    """Uniform half-width added to the target x and |y|, m (the base's stance tracking error)."""
     height_tol: float = 0.02
-    """Settled: base height within this of the rule mode's height, m."""
+    """Settled: base height within this of the rule mode's height (mean over ``settle_window``), m."""
     speed_tol: float = 0.15
-    """Settled: base linear speed below this, m/s. Under the default randomization a standing base
-    sways at a few cm/s (payload arm moves) and pushes kick it by up to 0.4 m/s; 0.15 accepts the
-    sway and rejects a base still moving from a switch or a push."""
+    """Settled: base linear speed below this (mean over ``settle_window``), m/s. Under the default
+    randomization a standing base sways at a few cm/s (payload arm moves) and pushes kick it by up
+    to 0.4 m/s; 0.15 accepts the sway and rejects a base still moving from a switch."""
+    settle_window: float = 0.5
+    """Height error and speed are averaged over this trailing window, s, so that a push in the
+    last instant before the judgement (which the base recovers from in ~0.3 s) is not a failure
+    while a sagging or still-moving base is."""
     settings: tuple[Setting, ...] = SETTINGS
     methods: tuple[str, ...] = METHODS
 
@@ -128,6 +140,9 @@ class EvalConfig:
             raise EvalError(f"--episodes must be >= 1, got {self.episodes}")
         if self.shift_time < 0 or self.window <= 0:
             raise EvalError(f"shift_time ({self.shift_time}) must be >= 0 and window ({self.window}) > 0")
+        if self.target_jitter < 0 or self.target_ahead <= 0:
+            raise EvalError(f"target_ahead ({self.target_ahead}) must be > 0 and target_jitter "
+                            f"({self.target_jitter}) >= 0")
         if self.initial_mode not in (STAND, CROUCH):
             raise EvalError(f"initial_mode must be {STAND} (stand) or {CROUCH} (crouch)")
         bad = [m for m in self.methods if m not in METHODS]
@@ -208,23 +223,31 @@ def initial_states(env, episodes: int, seed: int, initial_mode: int = STAND, max
                     f"in {max_rounds * chunk} resets")
 
 
-def place_target(env, state, platform0, platform1, object_height: float, shift_step: int):
+def target_offset(key: jax.Array, ecfg: EvalConfig) -> jax.Array:
+    """(2,) target xy in the start pose's footprint frame, m: (d_x, +-d_y) plus uniform jitter."""
+    k_side, k_jit = jax.random.split(key)
+    side = jnp.where(jax.random.bernoulli(k_side), 1.0, -1.0)
+    jit = jax.random.uniform(k_jit, (2,), jnp.float32, -ecfg.target_jitter, ecfg.target_jitter)
+    return jnp.stack([ecfg.target_ahead + jit[0], side * (ecfg.target_lateral + jit[1])])
+
+
+def place_target(env, state, platform0, platform1, ecfg: EvalConfig, shift_step: int):
     """One env's reset state with the target plan of a height-shift setting (pure, vmappable).
 
-    Keeps the reset's target xy (the posture-task sample) and everything else; a stance-task
-    env gets a posture-task xy and the stance goal at the start pose. Recomputes the first
-    observation for the new target.
+    The target xy is :func:`target_offset` from the start pose (drawn from the episode's own
+    key, so identical across settings and methods); the stance goal is the start pose (the
+    robot is already at its stance). Everything else of the reset is kept; the first
+    observation is recomputed for the new target.
     """
     info = state.info
     f32 = jnp.float32
-    xy, goal = info.target.xy, info.stance_goal
-    if env.cfg.task != "posture":
-        yaw = yaw_of_quat(env.physics.readout(state.physics).qpos[3:7])
-        posture_cfg = dataclasses.replace(env.cfg, task="posture")
-        xy = tasks.sample_target(jax.random.fold_in(info.rng, 0x7A), posture_cfg, info.start_xy, yaw).xy
-        goal = jnp.concatenate([info.start_xy, yaw[None]]).astype(goal.dtype)
+    yaw = yaw_of_quat(env.physics.readout(state.physics).qpos[3:7])
+    rel = target_offset(jax.random.fold_in(info.rng, 0x7A), ecfg)
+    xy = info.start_xy + rot_z(yaw) @ rel
+    goal = jnp.concatenate([info.start_xy, yaw[None]]).astype(info.stance_goal.dtype)
     p0, p1 = jnp.asarray(platform0, f32), jnp.asarray(platform1, f32)
-    target = tasks.TargetPlan(xy=xy, z0=p0 + object_height, z1=p1 + object_height, platform0=p0,
+    h = ecfg.object_height
+    target = tasks.TargetPlan(xy=xy, z0=p0 + h, z1=p1 + h, platform0=p0,
                               platform1=p1, shift_step=jnp.asarray(shift_step, jnp.int32))
     target = jax.tree.map(lambda new, old: new.astype(old.dtype), target, info.target)
     info = info.replace(target=target, stance_goal=goal)
@@ -244,8 +267,8 @@ def episode_batch(env, ecfg: EvalConfig):
     p0 = np.repeat([s.platform0 for s in ecfg.settings], N).astype(np.float32)
     p1 = np.repeat([s.platform1 for s in ecfg.settings], N).astype(np.float32)
     tiled = _take(base, np.tile(np.arange(N), S))
-    place = _jitted(env, f"place{ecfg.object_height}:{shift}", lambda: jax.jit(jax.vmap(
-        lambda s, a, b: place_target(env, s, a, b, ecfg.object_height, shift))))
+    place = _jitted(env, f"place:{ecfg}:{shift}", lambda: jax.jit(jax.vmap(
+        lambda s, a, b: place_target(env, s, a, b, ecfg, shift))))
     per_setting = place(tiled, jnp.asarray(p0), jnp.asarray(p1))
     M = len(ecfg.methods)
     states = _take(per_setting, np.tile(np.arange(S * N), M))
@@ -267,8 +290,7 @@ def baseline_action(env, state, method, initial_mode):
 def make_rollout(env, policy: Callable[[jax.Array], jax.Array], n_steps: int, ecfg: EvalConfig) -> Callable:
     """Jitted ``rollout(states (B, ...), methods (B,)) -> records {name: (n_steps, B)}``.
 
-    Record ``t`` describes the state after ``t + 1`` control steps: ``ok`` (all success
-    conditions), ``fallen`` (a fall at any step so far), ``reachable``, ``mode_ok`` (commanded
+    Record ``t`` describes the state after ``t + 1`` control steps: ``fallen`` (a fall at any step so far), ``reachable``, ``mode_ok`` (commanded
     mode = rule mode, blend finished), ``height_err`` (|base z - rule mode height|, m),
     ``speed`` (|base linear velocity|, m/s), ``mode`` (commanded).
     """
@@ -286,8 +308,7 @@ def make_rollout(env, policy: Callable[[jax.Array], jax.Array], n_steps: int, ec
         height_err = jnp.abs(ro.qpos[2] - heights[rule])
         speed = jnp.linalg.norm(ro.qvel[0:3])
         reachable = m["reachable"] > 0
-        ok = ~fallen & reachable & mode_ok & (height_err < ecfg.height_tol) & (speed < ecfg.speed_tol)
-        rec = dict(ok=ok, fallen=fallen, reachable=reachable, mode_ok=mode_ok, height_err=height_err, speed=speed,
+        rec = dict(fallen=fallen, reachable=reachable, mode_ok=mode_ok, height_err=height_err, speed=speed,
                    mode=nxt.info.mode)
         return nxt, fallen, rec
 
@@ -308,10 +329,39 @@ def make_rollout(env, policy: Callable[[jax.Array], jax.Array], n_steps: int, ec
 
 
 # ---------------------------------------------------------------------------- metrics
-def episode_outcomes(recs: dict, shift_step: int, ctrl_dt: float) -> dict[str, np.ndarray]:
+def trailing_mean(x: np.ndarray, n: int, start: int = 0) -> np.ndarray:
+    """(T, B) mean of ``x`` over records [max(t - n + 1, s), t] at every record t, where s =
+    ``start`` for t >= start and 0 before (a window never reaches back across ``start``)."""
+    x = np.asarray(x, np.float64)
+    out = np.empty_like(x)
+    for a, b in ((0, min(start, len(x))), (min(start, len(x)), len(x))):
+        if b <= a:
+            continue
+        c = np.cumsum(x[a:b], axis=0)
+        t = np.arange(b - a)
+        lo = t - n
+        prev = np.where((lo >= 0)[:, None], c[np.maximum(lo, 0)], 0.0)
+        out[a:b] = (c - prev) / np.minimum(t + 1, n)[:, None]
+    return out
+
+
+def step_ok(r: dict, ecfg: EvalConfig, ctrl_dt: float, start: int = 0) -> np.ndarray:
+    """(T, B) bool: every success condition holds at record t, height error and speed averaged
+    over the trailing ``settle_window`` (not reaching back before record ``start``, the shift:
+    the rule mode, and with it the height reference, changes there)."""
+    n = max(1, int(round(ecfg.settle_window / ctrl_dt)))
+    h = trailing_mean(r["height_err"], n, start)
+    v = trailing_mean(r["speed"], n, start)
+    return (~r["fallen"] & r["reachable"] & r["mode_ok"] & (h < ecfg.height_tol) & (v < ecfg.speed_tol))
+
+
+def episode_outcomes(recs: dict, shift_step: int, ctrl_dt: float, ecfg: EvalConfig) -> dict[str, np.ndarray]:
     """Per-episode outcomes (B,) from rollout records (T, B) (module docstring definitions)."""
     r = {k: np.asarray(v) for k, v in recs.items()}
-    first = shift_step - 1  # record index of the state at the shift step (record t = step t + 1)
+    first = shift_step - 1
+    start = max(first, 0)
+    r["ok"] = step_ok(r, ecfg, ctrl_dt, start)
+    n_avg = max(1, int(round(ecfg.settle_window / ctrl_dt)))  # record index of the state at the shift step (record t = step t + 1)
     ok = r["ok"][max(first, 0):]
     if first < 0:  # shift at t = 0: the reset state itself is not judged
         first = 0
@@ -324,9 +374,9 @@ def episode_outcomes(recs: dict, shift_step: int, ctrl_dt: float) -> dict[str, n
     pre = max(shift_step - 2, 0)  # last state before the shift (0-cm target)
     return {
         "success": success, "fell": r["fallen"][-1], "settle_time": settle,
-        "height_error": np.where(r["fallen"][-1], np.nan, r["height_err"][-1]),
+        "height_error": np.where(r["fallen"][-1], np.nan, trailing_mean(r["height_err"], n_avg, start)[-1]),
         "reachable_end": r["reachable"][-1] & ~r["fallen"][-1], "mode_ok_end": r["mode_ok"][-1],
-        "speed_end": r["speed"][-1], "reachable_pre_shift": r["reachable"][pre] & ~r["fallen"][pre],
+        "speed_end": trailing_mean(r["speed"], n_avg, start)[-1], "reachable_pre_shift": r["reachable"][pre] & ~r["fallen"][pre],
         "mode_pre_shift": r["mode"][pre], "mode_end": r["mode"][-1],
     }
 
@@ -377,7 +427,7 @@ def evaluate(env, policy: Callable, ecfg: EvalConfig) -> tuple[dict, dict]:
     states, methods, settings, _ = episode_batch(env, ecfg)
     rollout = make_rollout(env, policy, total, ecfg)
     recs = rollout(states, jnp.asarray(methods))
-    out = episode_outcomes(jax.device_get(recs), shift, env.dt)
+    out = episode_outcomes(jax.device_get(recs), shift, env.dt, ecfg)
     out["method"], out["setting"] = methods, settings
     out["target_xy"] = np.asarray(states.info.target.xy)
     out["start_pose"] = np.concatenate([np.asarray(states.info.start_xy),
@@ -559,11 +609,11 @@ def load_run(run_dir: str, checkpoint: int | None = None, overrides: Sequence[st
     train_env = env if cfg.env == saved.env else PostureEnv(saved.env)
     trainer = make_train(train_env, saved.ppo)
     like = jax.eval_shape(trainer.init, jax.random.PRNGKey(0))
-    try:
-        state, meta = ckpt.restore(run_dir, like, step)
+    try:  # only the policy and its normalizer: the rest of the saved state may differ by code version
+        fields, meta = ckpt.restore_fields(run_dir, like, ("actor_params", "obs_stats"), step)
     except (ValueError, FileNotFoundError) as e:
         raise EvalError(str(e)) from e
-    policy = trainer.policy_fn(state, deterministic=True)
+    policy = trainer.policy_fn(like.replace(**fields), deterministic=True)
     return saved, cfg, env, policy, step, meta
 
 

@@ -18,7 +18,7 @@ class RewardContext:
     """Everything the terms read (one env, one control step).
 
     Attributes:
-      reach_score: () arm reachability score of the target, (0, 1).
+      reach_margin: () arm reachability margin of the target (> 0 inside the arm's shell), m.
       base_height: () m.  mode_height: () nominal height of the active mode blend, m.
       mode: () int32 active mode.  rule_mode: () int32 paper's rule mode for the target.
       stance_err: (3,) dx, dy (m, base heading frame), dpsi (rad).
@@ -30,7 +30,7 @@ class RewardContext:
       foot_contact: (4,) float.  foot_vel: (4, 3) m/s.  switched: () float.  fell: () float.
     """
 
-    reach_score: jax.Array
+    reach_margin: jax.Array
     base_height: jax.Array
     mode_height: jax.Array
     mode: jax.Array
@@ -54,7 +54,9 @@ class RewardContext:
 
 
 def reach(c: RewardContext, cfg: RewardConfig) -> jax.Array:
-    return c.reach_score
+    """Saturating ramp of the reach margin: 0 at -reach_softness, 0.5 at the shell, 1 from +reach_softness
+    on (no reward for leaning further once the target is comfortably inside the shell)."""
+    return jnp.clip(0.5 + c.reach_margin / (2.0 * cfg.reach_softness), 0.0, 1.0)
 
 
 def mode_height(c: RewardContext, cfg: RewardConfig) -> jax.Array:
@@ -95,6 +97,10 @@ def energy(c: RewardContext, cfg: RewardConfig) -> jax.Array:
     return jnp.sum(jnp.abs(c.torque * c.joint_vel))
 
 
+def residual(c: RewardContext, cfg: RewardConfig) -> jax.Array:
+    return jnp.sum(jnp.square(c.action[:12]))
+
+
 def action_rate(c: RewardContext, cfg: RewardConfig) -> jax.Array:
     return jnp.sum(jnp.square(c.action[:12] - c.last_action[:12]))
 
@@ -124,7 +130,7 @@ def alive(c: RewardContext, cfg: RewardConfig) -> jax.Array:
 TERMS = {
     "reach": reach, "mode_height": mode_height, "mode_rule": mode_rule, "stance": stance, "drift": drift,
     "upright": upright, "lin_vel": lin_vel, "ang_vel": ang_vel, "torque": torque, "energy": energy,
-    "action_rate": action_rate, "joint_limit": joint_limit, "foot_slip": foot_slip, "switch": switch,
+    "residual": residual, "action_rate": action_rate, "joint_limit": joint_limit, "foot_slip": foot_slip, "switch": switch,
     "termination": termination, "alive": alive,
 }
 """Term name -> function; names match the fields of ``RewardScales``."""

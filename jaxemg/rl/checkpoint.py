@@ -107,3 +107,37 @@ def restore(run_dir: str | os.PathLike, like: Any, step: int | None = None) -> t
             continue
         rebuilt.append(values[_key(path)])
     return jax.tree_util.tree_unflatten(treedef, rebuilt), out["meta"]
+
+
+def restore_fields(run_dir: str | os.PathLike, like: Any, fields: tuple[str, ...],
+                   step: int | None = None) -> tuple[dict[str, Any], dict]:
+    """({field: subtree}, meta) for the named top-level fields of a dataclass state (e.g.
+    ``("actor_params", "obs_stats")``), ignoring the rest of the checkpoint.
+
+    Evaluation and export need only the policy and its normalizer, so a checkpoint stays
+    readable after code changes that alter other parts of the state (env metrics, optimizer).
+    ``like`` gives the fields' structure, shapes and dtypes; a missing or differently shaped
+    leaf raises ValueError naming it.
+    """
+    step = _resolve(run_dir, step)
+    with manager(run_dir, create=False) as mgr:
+        out = mgr.restore(step, args=ocp.args.Composite(state=ocp.args.StandardRestore(),
+                                                        meta=ocp.args.JsonRestore()))
+    values = out["state"]
+    result = {}
+    for field in fields:
+        sub = getattr(like, field)
+        leaves, treedef = jax.tree_util.tree_flatten_with_path(sub)
+        rebuilt = []
+        for path, leaf in leaves:
+            key = _key((jax.tree_util.GetAttrKey(field),) + tuple(path))
+            if key not in values:
+                raise ValueError(f"checkpoint {step} of {os.fspath(run_dir)!r} has no entry {key!r} "
+                                 f"(field {field!r} of a different network or code version?)")
+            v = np.asarray(values[key])
+            if v.shape != tuple(np.shape(leaf)):
+                raise ValueError(f"checkpoint {step} of {os.fspath(run_dir)!r}: {key!r} has shape {v.shape}, "
+                                 f"expected {tuple(np.shape(leaf))} (different config?)")
+            rebuilt.append(v.astype(leaf.dtype))
+        result[field] = jax.tree_util.tree_unflatten(treedef, rebuilt)
+    return result, out["meta"]
