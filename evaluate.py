@@ -42,7 +42,8 @@ def main(argv: list[str] | None = None) -> int:
                    help="evaluation window after the shift, s (default 4.0)")
     p.add_argument("--initial-mode", choices=("stand", "crouch"), default="crouch",
                    help="mode at reset (default crouch: the rule's mode for the 0-cm target)")
-    p.add_argument("--video", default=None, metavar="PATH", help="also film evaluation episodes into PATH (.mp4 or .gif)")
+    p.add_argument("--video", default=None, metavar="PATH",
+                   help="also film evaluation episodes into PATH (.mp4 or .gif)")
     p.add_argument("--video-episodes", type=int, default=1, metavar="K",
                    help="with --video: film episodes 0..K-1 of every setting (default 1)")
     p.add_argument("--video-methods", default="policy", metavar="M,M",

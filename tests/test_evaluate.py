@@ -28,6 +28,8 @@ import pytest
 
 from jaxemg import config as C
 from jaxemg.posture import evaluation as E
+from jaxemg.posture import outcomes as O
+from jaxemg.stats import wilson
 from jaxemg.posture.env import PostureEnv
 from jaxemg.posture.stance import CROUCH, STAND, reachability_for_mode
 from jaxemg.posture.train_config import TrainConfig
@@ -54,18 +56,18 @@ def _cli():
     (8, 10, 0.4902, 0.9433), (0, 10, 0.0, 0.2775), (10, 10, 0.7225, 1.0), (5, 10, 0.2366, 0.7634),
     (1, 1, 0.2065, 1.0), (50, 100, 0.4038, 0.5962), (95, 100, 0.8882, 0.9785)])
 def test_wilson_known_values(k, n, lo, hi):
-    a, b = E.wilson(k, n)
+    a, b = wilson(k, n)
     assert a == pytest.approx(lo, abs=6e-5) and b == pytest.approx(hi, abs=6e-5)
     # symmetric in successes / failures
-    a2, b2 = E.wilson(n - k, n)
+    a2, b2 = wilson(n - k, n)
     assert a2 == pytest.approx(1 - b, abs=1e-12) and b2 == pytest.approx(1 - a, abs=1e-12)
 
 
 def test_wilson_edge_cases():
-    assert E.wilson(0, 0) == (0.0, 1.0)
-    assert E.wilson(8, 10, z=2.576)[0] < E.wilson(8, 10)[0]  # 99% is wider than 95%
+    assert wilson(0, 0) == (0.0, 1.0)
+    assert wilson(8, 10, z=2.576)[0] < wilson(8, 10)[0]  # 99% is wider than 95%
     with pytest.raises(ValueError):
-        E.wilson(11, 10)
+        wilson(11, 10)
     r = E.rate(np.array([1, 1, 0, 1, 0, 1, 1, 1, 1, 1], bool))
     assert (r["k"], r["n"], r["rate"]) == (8, 10, 0.8) and r["lo"] == pytest.approx(0.4902, abs=6e-5)
 
@@ -241,7 +243,7 @@ def test_trailing_mean_matches_a_loop():
     for n in (1, 4, 25, 50):
         for start in (0, 10, 36, 40):
             ref = np.stack([x[max(0 if t < start else start, t - n + 1): t + 1].mean(0) for t in range(len(x))])
-            np.testing.assert_allclose(E.trailing_mean(x, n, start), ref, atol=1e-12)
+            np.testing.assert_allclose(O.trailing_mean(x, n, start), ref, atol=1e-12)
 
 
 def test_a_late_push_is_not_a_failure_but_a_sagging_base_is():

@@ -70,6 +70,12 @@ class TargetConfig:
     """Probability that a platform height is one of ``platform_levels`` (else uniform in ``height_range``)."""
     height_range: tuple[float, float] = (0.0, 0.85)
     """Uniform platform-height range for the remaining episodes, m."""
+    boundary_prob: float = 0.0
+    """Probability that a platform height is instead drawn uniformly within ``boundary_band`` of
+    ``crouch_below`` (targets near the rule's stand/crouch boundary, reached from both modes)."""
+    boundary_band: tuple[float, float] = (-0.15, 0.10)
+    """Platform-height offsets from ``crouch_below`` for boundary samples, m (the object then sits
+    ``object_height`` above the platform)."""
     object_height: tuple[float, float] = (0.03, 0.10)
     """Object centre above the platform top, m."""
     ahead: tuple[float, float] = (0.30, 0.40)
@@ -86,9 +92,10 @@ class TargetConfig:
     """When the height shift happens, s after reset."""
 
     def validate(self) -> None:
-        require(0 <= self.level_prob <= 1 and 0 <= self.shift_prob <= 1, "target: probabilities must be in [0, 1]")
+        require(0 <= self.level_prob <= 1 and 0 <= self.shift_prob <= 1 and 0 <= self.boundary_prob <= 1,
+                "target: probabilities must be in [0, 1]")
         require(len(self.platform_levels) >= 1, "target.platform_levels must not be empty")
-        for name in ("height_range", "object_height", "ahead", "lateral", "stance_distance", "stance_bearing", "shift_time"):
+        for name in ("height_range", "boundary_band", "object_height", "ahead", "lateral", "stance_distance", "stance_bearing", "shift_time"):
             check_range(f"target.{name}", getattr(self, name))
 
 

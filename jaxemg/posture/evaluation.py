@@ -38,7 +38,7 @@ Per episode, at control step k after the shift, the **success conditions** are:
 window (0 if they already hold when the shift happens; NaN if they do not hold at the end).
 **Height error** = |base height - rule mode's height| at the end of the window (episodes that
 did not fall). **Fall rate** = episodes with a fall at any step. Rates carry 95% Wilson
-score intervals (:func:`wilson`).
+score intervals (:func:`jaxemg.stats.wilson`).
 
 Geometry of these settings (level base, shoulder at +0.182 m above the base origin and 0.02 m
 ahead, reach 0.51 m; r = horizontal target distance from the shoulder, 0.31-0.50 m here):
@@ -70,7 +70,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from jaxemg.posture import tasks
+from jaxemg.posture import outcomes as O, tasks
+from jaxemg.stats import rate
 from jaxemg.posture.stance import CROUCH, STAND
 from jaxemg.robot.transforms import rot_z, yaw_of_quat
 
@@ -153,31 +154,6 @@ class EvalConfig:
         """(shift step, total control steps of a rollout)."""
         shift = int(round(self.shift_time / ctrl_dt))
         return shift, shift + int(round(self.window / ctrl_dt))
-
-
-# ---------------------------------------------------------------------------- statistics
-def wilson(k: float, n: float, z: float = 1.96) -> tuple[float, float]:
-    """Wilson score interval of a binomial rate k / n (95% for z = 1.96); (0, 1) when n = 0."""
-    if n <= 0:
-        return 0.0, 1.0
-    if not 0 <= k <= n:
-        raise ValueError(f"need 0 <= k <= n, got k={k}, n={n}")
-    p = k / n
-    z2 = z * z
-    denom = 1.0 + z2 / n
-    centre = (p + z2 / (2 * n)) / denom
-    half = z / denom * math.sqrt(p * (1 - p) / n + z2 / (4 * n * n))
-    lo = 0.0 if k == 0 else max(0.0, centre - half)  # exact ends (rounding leaves 1 - 1e-16)
-    hi = 1.0 if k == n else min(1.0, centre + half)
-    return lo, hi
-
-
-def rate(flags: np.ndarray, z: float = 1.96) -> dict:
-    """{k, n, rate, lo, hi} of a boolean array."""
-    flags = np.asarray(flags, bool)
-    k, n = int(flags.sum()), int(flags.size)
-    lo, hi = wilson(k, n, z)
-    return {"k": k, "n": n, "rate": k / n if n else float("nan"), "lo": lo, "hi": hi}
 
 
 # ---------------------------------------------------------------------------- episodes
@@ -329,56 +305,14 @@ def make_rollout(env, policy: Callable[[jax.Array], jax.Array], n_steps: int, ec
 
 
 # ---------------------------------------------------------------------------- metrics
-def trailing_mean(x: np.ndarray, n: int, start: int = 0) -> np.ndarray:
-    """(T, B) mean of ``x`` over records [max(t - n + 1, s), t] at every record t, where s =
-    ``start`` for t >= start and 0 before (a window never reaches back across ``start``)."""
-    x = np.asarray(x, np.float64)
-    out = np.empty_like(x)
-    for a, b in ((0, min(start, len(x))), (min(start, len(x)), len(x))):
-        if b <= a:
-            continue
-        c = np.cumsum(x[a:b], axis=0)
-        t = np.arange(b - a)
-        lo = t - n
-        prev = np.where((lo >= 0)[:, None], c[np.maximum(lo, 0)], 0.0)
-        out[a:b] = (c - prev) / np.minimum(t + 1, n)[:, None]
-    return out
-
-
 def step_ok(r: dict, ecfg: EvalConfig, ctrl_dt: float, start: int = 0) -> np.ndarray:
-    """(T, B) bool: every success condition holds at record t, height error and speed averaged
-    over the trailing ``settle_window`` (not reaching back before record ``start``, the shift:
-    the rule mode, and with it the height reference, changes there)."""
-    n = max(1, int(round(ecfg.settle_window / ctrl_dt)))
-    h = trailing_mean(r["height_err"], n, start)
-    v = trailing_mean(r["speed"], n, start)
-    return (~r["fallen"] & r["reachable"] & r["mode_ok"] & (h < ecfg.height_tol) & (v < ecfg.speed_tol))
+    """:func:`jaxemg.posture.outcomes.step_ok` with the tolerances of ``ecfg``."""
+    return O.step_ok(r, ecfg.height_tol, ecfg.speed_tol, O.window_steps(ecfg.settle_window, ctrl_dt), start)
 
 
 def episode_outcomes(recs: dict, shift_step: int, ctrl_dt: float, ecfg: EvalConfig) -> dict[str, np.ndarray]:
-    """Per-episode outcomes (B,) from rollout records (T, B) (module docstring definitions)."""
-    r = {k: np.asarray(v) for k, v in recs.items()}
-    first = shift_step - 1
-    start = max(first, 0)
-    r["ok"] = step_ok(r, ecfg, ctrl_dt, start)
-    n_avg = max(1, int(round(ecfg.settle_window / ctrl_dt)))  # record index of the state at the shift step (record t = step t + 1)
-    ok = r["ok"][max(first, 0):]
-    if first < 0:  # shift at t = 0: the reset state itself is not judged
-        first = 0
-    # holds_from[j]: the conditions hold at every step from window step j to the end.
-    holds_from = np.flip(np.logical_and.accumulate(np.flip(ok, 0), axis=0), 0)
-    success = ok[-1]
-    j = np.argmax(holds_from, axis=0)
-    settle = np.where(success, (j + (first + 1 - shift_step)) * ctrl_dt, np.nan)
-    settle = np.maximum(settle, 0.0)
-    pre = max(shift_step - 2, 0)  # last state before the shift (0-cm target)
-    return {
-        "success": success, "fell": r["fallen"][-1], "settle_time": settle,
-        "height_error": np.where(r["fallen"][-1], np.nan, trailing_mean(r["height_err"], n_avg, start)[-1]),
-        "reachable_end": r["reachable"][-1] & ~r["fallen"][-1], "mode_ok_end": r["mode_ok"][-1],
-        "speed_end": trailing_mean(r["speed"], n_avg, start)[-1], "reachable_pre_shift": r["reachable"][pre] & ~r["fallen"][pre],
-        "mode_pre_shift": r["mode"][pre], "mode_end": r["mode"][-1],
-    }
+    """Per-episode outcomes (B,) from rollout records (T, B) (:mod:`jaxemg.posture.outcomes`)."""
+    return O.episode_outcomes(recs, shift_step, ctrl_dt, ecfg.height_tol, ecfg.speed_tol, ecfg.settle_window)
 
 
 def _nanstat(x: np.ndarray, fn) -> float:

@@ -41,13 +41,19 @@ class TargetPlan:
 
 
 def sample_platform(key: jax.Array, cfg: PostureEnvConfig) -> jax.Array:
-    """() platform height: one of the paper's levels with prob level_prob, else uniform."""
+    """() platform height, m: with prob boundary_prob uniform in crouch_below + boundary_band
+    (clipped at 0), else one of the paper's levels with prob level_prob, else uniform in height_range."""
     t = cfg.target
-    k1, k2, k3 = jax.random.split(key, 3)
+    k1, k2, k3, k4, k5 = jax.random.split(key, 5)
     levels = jnp.asarray(t.platform_levels, jnp.float32)
     level = levels[jax.random.randint(k1, (), 0, levels.shape[0])]
     uniform = jax.random.uniform(k2, (), jnp.float32, *t.height_range)
-    return jnp.where(jax.random.uniform(k3) < t.level_prob, level, uniform)
+    h = jnp.where(jax.random.uniform(k3) < t.level_prob, level, uniform)
+    if t.boundary_prob > 0:
+        lo, hi = (cfg.crouch_below + b for b in t.boundary_band)
+        near = jnp.maximum(jax.random.uniform(k4, (), jnp.float32, lo, hi), 0.0)
+        h = jnp.where(jax.random.uniform(k5) < t.boundary_prob, near, h)
+    return h
 
 
 def sample_target(key: jax.Array, cfg: PostureEnvConfig, base_xy: jax.Array, base_yaw: jax.Array) -> TargetPlan:

@@ -1,0 +1,576 @@
+"""Offscreen videos of evaluation episodes (``python evaluate.py RUN_DIR --video out.mp4``).
+
+Pipeline:
+
+1. :func:`record`: the exact episodes of the evaluation (:func:`jaxemg.posture.evaluation.episode_batch`
+   with the same :class:`~jaxemg.posture.evaluation.EvalConfig`; by default episode 0 of every
+   height-shift setting) are rolled out again with a jitted, vmapped ``lax.scan`` over
+   ``env.step``: the trained policy acts as in the evaluation (``policy(obs)``), the baselines
+   through ``evaluation.baseline_action``. Every control step records the robot's ``qpos``
+   (``env.physics.readout``), the target position and platform height of the env's target plan
+   and the commanded mode, plus the records ``evaluation.make_rollout`` keeps (tests/test_video.py
+   checks they are equal); the evaluation's own host functions (``step_ok``,
+   ``episode_outcomes``) judge them, so the overlay's conditions and verdict are the evaluation's.
+2. :func:`render_video`: C MuJoCo renders the recorded states on the host
+   (``mujoco.Renderer``, ``mj_forward`` after writing ``qpos`` and the target mocap position;
+   each episode's randomized leg encoder offsets go into the render model's ``qpos0``, since
+   MuJoCo's hinge kinematics uses ``qpos - qpos0``). The env's model has no platform geom (the
+   platform is notional: only the target moves, nothing collides with it), so each frame draws
+   it into the scene (``mjv_initGeom``) as a box centred under the target, its top at the
+   platform height of that step. The camera is a free ``mjvCamera`` that tracks the base (look-at
+   0.4 of the way from the base to the target, high enough to keep the highest target in view)
+   at ``distance`` m, from a bearing fixed per episode: ``azimuth`` degrees off the robot's start
+   heading, on the side away from the target (so the platform does not hide the robot).
+   A text overlay (Pillow) names the method, setting and episode and shows the time, mode,
+   target and which success conditions hold; the last frame of each episode (the verdict) is
+   held ``hold`` s. Episodes follow each other in ONE file written by imageio (``.mp4`` through
+   imageio-ffmpeg's bundled ffmpeg, H.264; ``.gif`` through Pillow).
+
+OpenGL: MuJoCo picks its backend from the ``MUJOCO_GL`` environment variable when ``mujoco`` is
+first imported. :func:`prepare_gl` sets ``MUJOCO_GL=egl`` where it is unset (headless; on CPUs
+Mesa's software EGL, on NVIDIA GPUs the driver's), validates the value, and creates a tiny
+renderer to prove the backend works, raising :class:`VideoError` with the system packages to
+install otherwise (Debian/Ubuntu: ``libegl1`` + ``libgl1`` with Mesa's ``libegl-mesa0`` and
+``libgl1-mesa-dri`` for EGL on a CPU, or ``libosmesa6`` for ``MUJOCO_GL=osmesa``). If ``mujoco``
+was already imported with another backend, it re-selects the backend (reloads MuJoCo's small
+``gl_context`` module). Nothing in this module imports ``mujoco`` at import time, so
+``evaluate.py`` calls :func:`prepare_gl` before anything else imports it (an invalid or missing
+backend makes ``import mujoco`` itself fail) and before the evaluation starts; a renderer that
+still fails later raises :class:`VideoError` after the evaluation's files are written.
+"""
+from __future__ import annotations
+
+import dataclasses
+import importlib
+import math
+import os
+import sys
+import time
+import warnings
+from typing import Callable, Sequence
+
+import numpy as np
+
+GL_BACKENDS = ("egl", "osmesa", "glfw", "glx")
+DEFAULT_GL = "egl"
+_GL_ALIASES = ("enable", "enabled", "on", "true", "1")  # MuJoCo's names for its default (glfw)
+_GL_OFF = ("disable", "disabled", "off", "false", "0")
+
+GL_HELP = ("--video needs an OpenGL backend for MuJoCo's offscreen renderer, chosen by the MUJOCO_GL "
+           "environment variable: MUJOCO_GL=egl (the default here; Debian/Ubuntu packages libegl1 and libgl1, "
+           "with Mesa (libegl-mesa0 libgl1-mesa-dri) for rendering on the CPU or the NVIDIA driver on a GPU) or "
+           "MUJOCO_GL=osmesa "
+           "(package libosmesa6); MUJOCO_GL=glfw needs a display")
+WRITER_HELP = "--video needs imageio and imageio-ffmpeg: pip install 'jaxemg[video]'"
+
+
+class VideoError(RuntimeError):
+    """A problem with the video options, the OpenGL backend or the writer; the message names it."""
+
+
+# ---------------------------------------------------------------------------- options
+@dataclasses.dataclass(frozen=True)
+class VideoConfig:
+    """What to film and how."""
+
+    path: str
+    """Output file, .mp4 (H.264 via imageio-ffmpeg) or .gif (Pillow merges identical consecutive
+    frames of a GIF into one longer frame)."""
+    episodes: int = 1
+    """The first ``episodes`` evaluation episodes of every setting are filmed."""
+    methods: tuple[str, ...] = ("policy",)
+    """Methods filmed (names of ``evaluation.METHODS``), one after the other."""
+    fps: float = 25.0
+    """Frames per second of the video (the env runs at 1 / ctrl_dt = 50 Hz; a frame shows the
+    nearest control step)."""
+    width: int = 640
+    height: int = 480
+    distance: float = 1.5
+    """Camera distance from its look-at point, m."""
+    elevation: float = -15.0
+    """Camera elevation, degrees (negative looks down)."""
+    azimuth: float = 60.0
+    """Camera bearing from the robot's start heading, degrees, toward the side away from the target
+    (0 = in front of the robot, 90 = beside it); fixed for an episode."""
+    hold: float = 0.5
+    """The last frame of each episode is shown this long, s."""
+    overlay: bool = True
+    """Text overlay (method, setting, time, mode, target, success conditions)."""
+    platform_half: float = 0.06
+    """Half-extent of the drawn platform box around the target, m."""
+    shadows: bool = True
+    """Shadows (about 3x the render time with Mesa's software EGL on a CPU)."""
+
+    def validate(self, eval_episodes: int | None = None) -> None:
+        """Raises :class:`VideoError` for a bad option (cheap: run it before a long evaluation)."""
+        ext = os.path.splitext(self.path)[1].lower()
+        if ext not in (".mp4", ".gif"):
+            raise VideoError(f"--video {self.path!r}: the file must end in .mp4 or .gif")
+        folder = os.path.dirname(os.path.abspath(self.path))
+        if not os.path.isdir(folder):
+            raise VideoError(f"--video {self.path!r}: directory {folder!r} does not exist")
+        if os.path.isdir(self.path):
+            raise VideoError(f"--video {self.path!r} is a directory")
+        if not isinstance(self.episodes, int) or self.episodes < 1:
+            raise VideoError(f"--video-episodes must be >= 1, got {self.episodes}")
+        if eval_episodes is not None and self.episodes > eval_episodes:
+            raise VideoError(f"--video-episodes {self.episodes} > --episodes {eval_episodes} "
+                             "(the video films evaluation episodes)")
+        from jaxemg.posture.evaluation import METHODS
+        if not self.methods:
+            raise VideoError("--video-methods is empty")
+        bad = [m for m in self.methods if m not in METHODS]
+        if bad:
+            raise VideoError(f"--video-methods: unknown methods {bad}; known: {','.join(METHODS)}")
+        if not (0 < self.fps <= 120) or not math.isfinite(self.fps):
+            raise VideoError(f"--fps must be in (0, 120], got {self.fps}")
+        for name, v in (("width", self.width), ("height", self.height)):
+            if not 16 <= v <= 4096 or v % 2:
+                raise VideoError(f"--size: {name} must be an even number of pixels in [16, 4096], got {v}")
+        if self.distance <= 0 or self.hold < 0 or self.platform_half <= 0:
+            raise VideoError("distance and platform_half must be > 0 and hold >= 0")
+
+
+def parse_size(text: str) -> tuple[int, int]:
+    """'640x480' -> (640, 480)."""
+    try:
+        w, h = (int(v) for v in text.lower().split("x"))
+    except ValueError:
+        raise VideoError(f"--size {text!r}: expected WIDTHxHEIGHT, e.g. 640x480") from None
+    return w, h
+
+
+def parse_methods(text: str) -> tuple[str, ...]:
+    """'policy, rule_switch' -> ('policy', 'rule_switch')."""
+    return tuple(m.strip() for m in text.split(",") if m.strip())
+
+
+# ---------------------------------------------------------------------------- OpenGL + writer
+def _gl_name() -> str:
+    return os.environ.get("MUJOCO_GL", "").strip().lower()
+
+
+def prepare_gl(probe: bool = True) -> str:
+    """Selects and checks MuJoCo's OpenGL backend; returns its name (module docstring).
+
+    Sets ``MUJOCO_GL=egl`` if unset, rejects values MuJoCo does not know, imports ``mujoco`` with
+    that backend (re-selecting it if ``mujoco`` was imported with another one) and, with
+    ``probe``, creates and closes a 16x16 renderer. Raises :class:`VideoError` naming MUJOCO_GL and
+    the system packages on failure.
+    """
+    name = _gl_name()
+    if not name:
+        os.environ["MUJOCO_GL"] = name = DEFAULT_GL
+    if name in _GL_OFF:
+        raise VideoError(f"MUJOCO_GL={name!r} turns MuJoCo's rendering off. {GL_HELP}")
+    if name not in GL_BACKENDS + _GL_ALIASES:
+        raise VideoError(f"invalid MUJOCO_GL={name!r} (known: {', '.join(GL_BACKENDS)}). {GL_HELP}")
+    try:
+        import mujoco  # noqa: F401  (reads MUJOCO_GL on first import)
+        from mujoco.rendering.classic import gl_context
+        if getattr(gl_context, "_MUJOCO_GL", name) != name:  # imported earlier with another backend
+            importlib.reload(gl_context)
+    except Exception as e:  # mujoco raises RuntimeError / ImportError / AttributeError here
+        raise VideoError(f"MuJoCo cannot load the OpenGL backend MUJOCO_GL={name!r}: "
+                         f"{type(e).__name__}: {e}. {GL_HELP}") from None
+    if probe:
+        r = None
+        try:
+            m = mujoco.MjModel.from_xml_string("<mujoco/>")
+            r = mujoco.Renderer(m, 16, 16)
+            r.update_scene(mujoco.MjData(m))
+            r.render()
+        except Exception as e:
+            raise VideoError(_renderer_error(e)) from None
+        finally:
+            if r is not None:
+                r.close()
+    return name
+
+
+def _renderer_error(e: BaseException) -> str:
+    return (f"cannot create MuJoCo's offscreen renderer with MUJOCO_GL={_gl_name()!r}: "
+            f"{type(e).__name__}: {e}. {GL_HELP}")
+
+
+def check_writer(path: str) -> None:
+    """Raises :class:`VideoError` if imageio (and for .mp4 imageio-ffmpeg's ffmpeg) is missing."""
+    try:
+        importlib.import_module("imageio.v2")
+        if path.lower().endswith(".mp4"):
+            import imageio_ffmpeg
+            imageio_ffmpeg.get_ffmpeg_exe()
+    except (ImportError, RuntimeError) as e:
+        raise VideoError(f"{WRITER_HELP} ({type(e).__name__}: {e})") from None
+
+
+def _open_writer(path: str, fps: float):
+    import imageio.v2 as iio
+
+    if path.lower().endswith(".gif"):
+        return iio.get_writer(path, mode="I", duration=1000.0 / fps, loop=0)
+    with warnings.catch_warnings():  # JAX warns on any fork; imageio-ffmpeg's fork execs ffmpeg at once
+        warnings.filterwarnings("ignore", message=r"os\.fork\(\) was called", category=RuntimeWarning)
+        return iio.get_writer(path, format="FFMPEG", mode="I", fps=fps, codec="libx264", pixelformat="yuv420p",
+                              quality=7, macro_block_size=2, ffmpeg_log_level="error")
+
+
+# ---------------------------------------------------------------------------- recording
+@dataclasses.dataclass
+class Recording:
+    """Host arrays of filmed rollouts; B episodes, T control steps (T + 1 states with the reset one).
+
+    Attributes:
+      qpos: (B, T + 1, nq) robot qpos after 0..T steps (NaN rows where the physics blew up).
+      target: (B, T + 1, 3) target position, m.  platform: (B, T + 1) platform height, m.
+      mode: (B, T + 1) commanded mode (0 stand, 1 crouch).  blend: (B, T + 1).
+      records: ``evaluation.make_rollout``'s records {name: (T, B)} (record t = after t + 1 steps)
+        plus ``ok`` (``evaluation.step_ok``: every success condition holds).
+      outcomes: ``evaluation.episode_outcomes`` of ``records`` {name: (B,)} (success, settle_time, ...).
+      method, setting: (B,) names.  episode: (B,) episode index within its setting.
+      joint_offset: (B, 12) randomized leg encoder offsets (render model qpos0).
+      start_yaw: (B,) rad.  dt: control step, s.  shift_step: control step of the shift.
+    """
+
+    qpos: np.ndarray
+    target: np.ndarray
+    platform: np.ndarray
+    mode: np.ndarray
+    blend: np.ndarray
+    records: dict
+    outcomes: dict
+    method: list
+    setting: list
+    episode: np.ndarray
+    joint_offset: np.ndarray
+    start_yaw: np.ndarray
+    dt: float
+    shift_step: int
+
+    @property
+    def steps(self) -> int:
+        return self.qpos.shape[1] - 1
+
+
+def make_recorder(env, policy: Callable | None, n_steps: int, ecfg) -> Callable:
+    """Jitted ``recorder(states (B, ...), methods (B,)) -> (snapshots {name: (T + 1, B, ...)},
+    records {name: (T, B)})``: ``evaluation.make_rollout``'s rollout (same actions, the same
+    records, which the evaluation's host functions judge) that also records qpos, target,
+    platform, mode and blend of the reset state and after every step."""
+    import jax
+    import jax.numpy as jnp
+
+    from jaxemg.posture import evaluation as E
+
+    heights = jnp.asarray(env.info.heights, jnp.float32)
+
+    def snapshot(s):
+        step = s.info.step
+        return dict(qpos=env.physics.readout(s.physics).qpos, target=s.info.target.position(step),
+                    platform=s.info.target.platform(step), mode=s.info.mode, blend=s.info.blend)
+
+    def one(state, fallen, method, initial_mode):
+        base = E.baseline_action(env, state, method, initial_mode)
+        if policy is None:
+            action = base
+        else:
+            action = jnp.where(method == E.POLICY, jnp.asarray(policy(state.obs), jnp.float32), base)
+        nxt = env.step(state, action)
+        ro = env.physics.readout(nxt.physics)
+        m = nxt.metrics
+        fallen = fallen | (m["fell"] > 0)
+        rule = m["rule_mode"].astype(jnp.int32)
+        mode_ok = (nxt.info.mode == rule) & (jnp.abs(nxt.info.blend - rule.astype(jnp.float32)) < 1e-3)
+        height_err = jnp.abs(ro.qpos[2] - heights[rule])
+        speed = jnp.linalg.norm(ro.qvel[0:3])
+        reachable = m["reachable"] > 0
+        rec = dict(fallen=fallen, reachable=reachable, mode_ok=mode_ok, height_err=height_err, speed=speed,
+                   mode=nxt.info.mode)
+        return nxt, fallen, snapshot(nxt), rec
+
+    @jax.jit
+    def recorder(states, methods):
+        initial_mode = states.info.mode
+
+        def body(carry, _):
+            s, fallen = carry
+            s, fallen, snap, rec = jax.vmap(one)(s, fallen, methods, initial_mode)
+            return (s, fallen), (snap, rec)
+
+        first = jax.vmap(snapshot)(states)
+        fallen0 = jnp.zeros(methods.shape, bool)
+        _, (snaps, recs) = jax.lax.scan(body, (states, fallen0), None, length=n_steps)
+        snaps = jax.tree.map(lambda a, b: jnp.concatenate([a[None], b], 0), first, snaps)
+        return snaps, recs
+
+    return recorder
+
+
+def select_episodes(env, ecfg, episodes: int = 1, methods: Sequence[str] = ("policy",)):
+    """The evaluation's own episode states for the first ``episodes`` episodes of every setting and
+    the given methods: (states (B, ...), method ids, setting ids, episode ids), ordered (method,
+    setting, episode) like ``evaluation.episode_batch`` (which builds them, with ``ecfg``'s
+    episode count, so episode i is the evaluation's episode i)."""
+    import jax
+
+    from jaxemg.posture import evaluation as E
+
+    if not 1 <= episodes <= ecfg.episodes:
+        raise VideoError(f"video episodes must be in [1, {ecfg.episodes}] (the evaluation's episodes), got {episodes}")
+    bad = [m for m in methods if m not in E.METHODS]
+    if bad or not methods:
+        raise VideoError(f"video methods {list(methods)}: unknown {bad}; known: {list(E.METHODS)}")
+    ev = dataclasses.replace(ecfg, methods=tuple(methods))
+    states, m_ids, s_ids, e_ids = E.episode_batch(env, ev)
+    idx = np.nonzero(e_ids < episodes)[0]
+    states = jax.tree.map(lambda x: np.asarray(x)[idx], jax.device_get(states))
+    return states, m_ids[idx], s_ids[idx], e_ids[idx]
+
+
+def record(env, policy: Callable | None, ecfg, episodes: int = 1, methods: Sequence[str] = ("policy",),
+           recorder: Callable | None = None) -> Recording:
+    """Rolls out the chosen evaluation episodes (:func:`select_episodes`) and records them.
+
+    ``policy(obs (56,)) -> action (13,)``, as for ``evaluation.evaluate`` (may be None when no
+    ``policy`` episode is filmed). ``recorder``: a :func:`make_recorder` result to reuse.
+    """
+    import jax
+    import jax.numpy as jnp
+
+    from jaxemg.posture import evaluation as E
+    from jaxemg.robot.transforms import yaw_of_quat
+
+    ecfg.validate()
+    if "policy" in methods and policy is None:
+        raise VideoError("filming the 'policy' method needs a policy function")
+    states, m_ids, s_ids, e_ids = select_episodes(env, ecfg, episodes, methods)
+    shift, total = ecfg.steps(env.dt)
+    recorder = recorder or make_recorder(env, policy, total, ecfg)
+    snaps, recs = jax.device_get(recorder(states, jnp.asarray(m_ids)))
+    snaps = {k: np.swapaxes(np.asarray(v), 0, 1) for k, v in snaps.items()}  # (B, T + 1, ...)
+    recs = {k: np.asarray(v) for k, v in recs.items()}
+    outcomes = E.episode_outcomes(recs, shift, env.dt, ecfg)
+    # every success condition at record t, judged as episode_outcomes judges them (trailing means
+    # not reaching back across the shift)
+    recs["ok"] = E.step_ok(recs, ecfg, env.dt, start=max(shift - 1, 0))
+    qpos0 = np.asarray(states.physics.qpos)[:, 3:7]
+    return Recording(
+        qpos=snaps["qpos"].astype(np.float64), target=snaps["target"].astype(np.float64),
+        platform=snaps["platform"].astype(np.float64), mode=snaps["mode"], blend=snaps["blend"],
+        records=recs, outcomes=outcomes,
+        method=[E.METHODS[i] for i in m_ids], setting=[ecfg.settings[i].name for i in s_ids],
+        episode=np.asarray(e_ids), joint_offset=np.asarray(states.info.dr.joint_offset, np.float64),
+        start_yaw=np.asarray(yaw_of_quat(jnp.asarray(qpos0)), np.float64), dt=float(env.dt), shift_step=shift)
+
+
+# ---------------------------------------------------------------------------- rendering
+class SceneRenderer:
+    """Renders robot states of a posture-env model offscreen (C MuJoCo, ``mujoco.Renderer``)."""
+
+    def __init__(self, mj_model, width: int = 640, height: int = 480, distance: float = 1.5,
+                 elevation: float = -15.0, platform_half: float = 0.06, shadows: bool = True):
+        import copy
+
+        import mujoco
+
+        self._mj = mujoco
+        self.model = copy.deepcopy(mj_model)  # qpos0 and the framebuffer size are edited
+        g = self.model.vis.global_
+        g.offwidth, g.offheight = max(g.offwidth, width), max(g.offheight, height)
+        q = self.model.vis.quality  # a 2048 shadow map looks the same here and renders ~2x faster on Mesa
+        q.shadowsize = min(q.shadowsize, 2048)
+        self.data = mujoco.MjData(self.model)
+        self.qpos0 = self.model.qpos0.copy()
+        tid = mujoco.mj_name2id(self.model, mujoco.mjtObj.mjOBJ_BODY, "target")
+        self.mocap = int(self.model.body_mocapid[tid]) if tid >= 0 else -1
+        self.platform_half = platform_half
+        try:
+            self.renderer = mujoco.Renderer(self.model, height, width)
+        except Exception as e:
+            raise VideoError(_renderer_error(e)) from None
+        self.renderer.scene.flags[mujoco.mjtRndFlag.mjRND_SHADOW] = int(shadows)
+        self.camera = mujoco.MjvCamera()
+        self.camera.type = mujoco.mjtCamera.mjCAMERA_FREE
+        self.camera.distance, self.camera.elevation = distance, elevation
+        self._last_qpos = self.data.qpos.copy()
+
+    def render(self, qpos, target, platform: float = 0.0, joint_offset=None, azimuth: float = 0.0,
+               lookat=None) -> np.ndarray:
+        """(height, width, 3) uint8 image of the robot at ``qpos`` with the target at ``target``
+        and a platform of height ``platform`` under it. ``azimuth``: camera azimuth, degrees
+        (MuJoCo's: the camera looks along (cos, sin) of it); ``lookat`` defaults to the base."""
+        mj, m, d = self._mj, self.model, self.data
+        qpos = np.asarray(qpos, np.float64)
+        if np.all(np.isfinite(qpos)):
+            self._last_qpos = qpos
+        m.qpos0[:] = self.qpos0
+        if joint_offset is not None:
+            m.qpos0[7:19] += np.asarray(joint_offset, np.float64)
+        d.qpos[:] = self._last_qpos
+        target = np.asarray(target, np.float64)
+        if self.mocap >= 0:
+            d.mocap_pos[self.mocap] = target
+        mj.mj_forward(m, d)
+        cam = self.camera
+        cam.azimuth = azimuth
+        cam.lookat[:] = d.qpos[0:3] if lookat is None else lookat
+        self.renderer.update_scene(d, camera=cam)
+        if platform > 1e-4:
+            scn = self.renderer.scene
+            if scn.ngeom < scn.maxgeom:
+                h = float(platform) / 2
+                mj.mjv_initGeom(scn.geoms[scn.ngeom], mj.mjtGeom.mjGEOM_BOX,
+                                np.array([self.platform_half, self.platform_half, h]),
+                                np.array([target[0], target[1], h]), np.eye(3).reshape(9),
+                                np.array([0.6, 0.45, 0.3, 1.0], np.float32))
+                scn.ngeom += 1
+        return self.renderer.render()
+
+    def close(self) -> None:
+        if getattr(self, "renderer", None) is not None:
+            self.renderer.close()
+            self.renderer = None
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        self.close()
+
+
+def _font(height: int):
+    from PIL import ImageFont
+
+    size = max(10, int(round(height / 34)))
+    try:
+        return ImageFont.load_default(size=size)
+    except TypeError:  # Pillow < 10.1: fixed bitmap font
+        return ImageFont.load_default()
+
+
+def draw_text(img: np.ndarray, lines: Sequence[str], font) -> np.ndarray:
+    """Text on a translucent box in the top left corner of an RGB image."""
+    from PIL import Image, ImageDraw
+
+    im = Image.fromarray(img)
+    draw = ImageDraw.Draw(im, "RGBA")
+    text = "\n".join(lines)
+    x0, y0, x1, y1 = draw.multiline_textbbox((8, 6), text, font=font, spacing=3)
+    draw.rectangle((x0 - 5, y0 - 4, x1 + 5, y1 + 4), fill=(0, 0, 0, 150))
+    draw.multiline_text((8, 6), text, fill=(255, 255, 255, 255), font=font, spacing=3)
+    return np.asarray(im)
+
+
+def overlay_lines(rec: Recording, b: int, j: int) -> list[str]:
+    """Overlay text for episode ``b`` at state ``j`` (after j control steps)."""
+    from jaxemg.posture.evaluation import METHOD_LABELS, MODE_NAMES
+
+    dt, T, shift = rec.dt, rec.steps, rec.shift_step
+    t = j * dt
+    lines = [f"{METHOD_LABELS.get(rec.method[b], rec.method[b])} | {rec.setting[b]} cm | episode {rec.episode[b]}",
+             f"t = {t:5.2f} s  (shift at {shift * dt:.2f} s, judged at {T * dt:.2f} s)",
+             f"mode {MODE_NAMES[int(rec.mode[b, j])]} (blend {float(rec.blend[b, j]):.2f}) | target z "
+             f"{rec.target[b, j, 2]:.2f} m, platform {rec.platform[b, j]:.2f} m"]
+    if j == 0:
+        lines.append("success conditions: not judged at reset")
+    else:
+        r = {k: v[j - 1, b] for k, v in rec.records.items()}
+        if r["ok"]:
+            state = "all hold"
+        else:
+            checks = (("fallen", "fell", True), ("reachable", "target out of reach", False), ("mode_ok", "mode", False))
+            fails = [label for key, label, bad in checks if bool(r[key]) == bad]
+            state = "fail: " + ", ".join(fails or ["base height / speed (settling)"])
+        lines.append(f"success conditions: {state} | now: base z err {100 * r['height_err']:.1f} cm, "
+                     f"speed {r['speed']:.2f} m/s")
+    if j == T:
+        st = rec.outcomes["settle_time"][b]
+        lines.append("SUCCESS (settled after %.2f s)" % st if rec.outcomes["success"][b] else "FAILURE")
+    return lines
+
+
+def frame_plan(rec: Recording, fps: float, hold: float) -> list[np.ndarray]:
+    """Per episode, the state index shown by each video frame (nearest control step; the last
+    state is repeated for ``hold`` s)."""
+    T, dt = rec.steps, rec.dt
+    n = int(math.floor(T * dt * fps + 1e-9)) + 1
+    idx = np.minimum(np.rint(np.arange(n) / fps / dt).astype(int), T)
+    if idx[-1] != T:
+        idx = np.append(idx, T)
+    idx = np.concatenate([idx, np.full(int(round(hold * fps)), T)])
+    return [idx] * rec.qpos.shape[0]
+
+
+class Progress:
+    """'video: frame k/N' on stderr: one updating line on a terminal, every 10% otherwise."""
+
+    def __init__(self, total: int, stream=None, label: str = "video"):
+        self.total, self.label = total, label
+        self.stream = sys.stderr if stream is None else stream
+        self.tty = hasattr(self.stream, "isatty") and self.stream.isatty()
+        self.t0, self._next = time.perf_counter(), 0
+
+    def update(self, k: int) -> None:
+        if k < self._next and k != self.total:
+            return
+        rate = k / max(time.perf_counter() - self.t0, 1e-9)
+        msg = f"{self.label}: rendered {k}/{self.total} frames ({100 * k / self.total:.0f}%, {rate:.1f} frames/s)"
+        if self.tty:
+            self.stream.write("\r" + msg + ("\n" if k == self.total else ""))
+            self._next = k + 1
+        else:
+            self.stream.write(msg + "\n")
+            self._next = k + max(1, self.total // 10)
+        self.stream.flush()
+
+
+def render_video(rec: Recording, mj_model, vcfg: VideoConfig, progress: bool | object = True) -> dict:
+    """Renders every episode of ``rec`` one after the other into ``vcfg.path``; returns a summary
+    {path, frames, fps, width, height, episodes: [{method, setting, episode, success, settle_time_s,
+    first_frame, frames}]}."""
+    check_writer(vcfg.path)
+    plans = frame_plan(rec, vcfg.fps, vcfg.hold)
+    total = int(sum(len(p) for p in plans))
+    prog = Progress(total) if progress is True else (progress or None)
+    font = _font(vcfg.height) if vcfg.overlay else None
+    episodes, k = [], 0
+    with SceneRenderer(mj_model, vcfg.width, vcfg.height, vcfg.distance, vcfg.elevation,
+                       vcfg.platform_half, vcfg.shadows) as sr:
+        writer = _open_writer(vcfg.path, vcfg.fps)
+        try:
+            for b, plan in enumerate(plans):
+                tgt_xy = rec.target[b, 0, :2]
+                base_xy = rec.qpos[b, 0, :2]
+                rel = tgt_xy - base_xy
+                c, s = math.cos(-rec.start_yaw[b]), math.sin(-rec.start_yaw[b])
+                side = 1.0 if (s * rel[0] + c * rel[1]) >= 0 else -1.0  # target left (+) / right (-) of the robot
+                bearing = rec.start_yaw[b] - side * math.radians(vcfg.azimuth)  # camera position, away from target
+                azimuth = math.degrees(bearing) + 180.0  # MuJoCo azimuth: the viewing direction
+                episodes.append({"method": rec.method[b], "setting": rec.setting[b], "episode": int(rec.episode[b]),
+                                 "success": bool(rec.outcomes["success"][b]),
+                                 "settle_time_s": (float(rec.outcomes["settle_time"][b])
+                                                   if np.isfinite(rec.outcomes["settle_time"][b]) else None),
+                                 "first_frame": k, "frames": len(plan)})
+                look_z = 0.2 + 0.4 * float(np.max(rec.target[b, :, 2]))  # keeps the highest target in view
+                for j in plan:
+                    q = rec.qpos[b, j]
+                    look = np.array([0.0, 0.0, look_z])
+                    look[:2] = (q[:2] if np.all(np.isfinite(q[:2])) else base_xy) * 0.6 + rec.target[b, j, :2] * 0.4
+                    img = sr.render(q, rec.target[b, j], rec.platform[b, j], rec.joint_offset[b], azimuth, look)
+                    if font is not None:
+                        img = draw_text(img, overlay_lines(rec, b, int(j)), font)
+                    writer.append_data(img)
+                    k += 1
+                    if prog is not None:
+                        prog.update(k)
+        finally:
+            writer.close()
+    return {"path": vcfg.path, "frames": k, "fps": vcfg.fps, "width": vcfg.width, "height": vcfg.height,
+            "episodes": episodes}
+
+
+def make_video(env, policy: Callable | None, ecfg, vcfg: VideoConfig, progress: bool | object = True) -> dict:
+    """:func:`record` the chosen evaluation episodes, then :func:`render_video` them."""
+    vcfg.validate(ecfg.episodes)
+    rec = record(env, policy, ecfg, vcfg.episodes, vcfg.methods)
+    return render_video(rec, env.mj_model, vcfg, progress)

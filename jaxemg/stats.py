@@ -1,0 +1,36 @@
+"""Binomial rate statistics without JAX (numpy + math only).
+
+Used by the sim-to-sim check (:mod:`jaxemg.export.sim2sim`, which must not import JAX) and
+meant to be the one home of the Wilson interval: :mod:`jaxemg.posture.evaluation` defines the
+same two functions (identical results, checked in tests/test_sim2sim.py) and can import them
+from here.
+"""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+
+def wilson(k: float, n: float, z: float = 1.96) -> tuple[float, float]:
+    """Wilson score interval of a binomial rate k / n (95% for z = 1.96); (0, 1) when n = 0."""
+    if n <= 0:
+        return 0.0, 1.0
+    if not 0 <= k <= n:
+        raise ValueError(f"need 0 <= k <= n, got k={k}, n={n}")
+    p = k / n
+    z2 = z * z
+    denom = 1.0 + z2 / n
+    centre = (p + z2 / (2 * n)) / denom
+    half = z / denom * math.sqrt(p * (1 - p) / n + z2 / (4 * n * n))
+    lo = 0.0 if k == 0 else max(0.0, centre - half)  # exact ends (rounding leaves 1 - 1e-16)
+    hi = 1.0 if k == n else min(1.0, centre + half)
+    return lo, hi
+
+
+def rate(flags: np.ndarray, z: float = 1.96) -> dict:
+    """{k, n, rate, lo, hi} of a boolean array (rate NaN when empty)."""
+    flags = np.asarray(flags, bool)
+    k, n = int(flags.sum()), int(flags.size)
+    lo, hi = wilson(k, n, z)
+    return {"k": k, "n": n, "rate": k / n if n else float("nan"), "lo": lo, "hi": hi}
