@@ -26,6 +26,7 @@ from jaxemg.robot import joint_order  # noqa: E402
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 TOL = 1e-5
+OBS = obs_layout.ACTOR_SIZE
 
 
 @pytest.fixture(scope="module")
@@ -72,12 +73,12 @@ def test_graph_lowering_of_every_activation(activation):
     import onnxruntime as ort
 
     actor = Actor(hidden=(24, 8), activation=activation)
-    params = actor.init(jax.random.PRNGKey(3), jnp.zeros((1, 56)))
+    params = actor.init(jax.random.PRNGKey(3), jnp.zeros((1, OBS)))
     params = jax.tree.map(lambda x: x * 3.0, params)
     rng = np.random.default_rng(1)
-    stats = N.update(N.init(56), (rng.normal(size=(64, 56)) * 2 + 1).astype(np.float32))
+    stats = N.update(N.init(OBS), (rng.normal(size=(64, OBS)) * 2 + 1).astype(np.float32))
     w = exporter.weights_from_flax(params, stats.mean, stats.var, 5.0, activation)
-    obs = (rng.normal(size=(200, 56)) * 6).astype(np.float32)
+    obs = (rng.normal(size=(200, OBS)) * 6).astype(np.float32)
     ref = actor.apply(params, N.normalize(stats, jnp.asarray(obs), clip=5.0))
     sess = ort.InferenceSession(onnx_graph.build(w).SerializeToString(), providers=["CPUExecutionProvider"])
     res, prob, logit = sess.run(None, {"obs": obs})
@@ -96,7 +97,7 @@ def test_onnx_graph_interface(tiny):
     assert [o.version for o in model.opset_import if o.domain in ("", "ai.onnx")] == [17]
     (inp,) = model.graph.input
     dims = [d.dim_param or d.dim_value for d in inp.type.tensor_type.shape.dim]
-    assert inp.name == "obs" and dims == ["batch", 56]
+    assert inp.name == "obs" and dims == ["batch", OBS]
     outs = {o.name: [d.dim_param or d.dim_value for d in o.type.tensor_type.shape.dim] for o in model.graph.output}
     assert outs == {"residuals": ["batch", 12], "switch_prob": ["batch", 1], "switch_logit": ["batch", 1]}
     assert {"Sub", "Div", "Clip", "MatMul", "Elu", "Sigmoid"} <= {n.op_type for n in model.graph.node}
@@ -191,7 +192,7 @@ def test_controller_targets_in_sdk_order_and_env_rules(tiny):
     # observations from SDK-ordered joint readings equal those from MuJoCo-ordered ones
     q, dq = rng.normal(size=(64, 12)), rng.normal(size=(64, 12))
     kw = dict(gravity=np.tile([0.0, 0.0, -1.0], (64, 1)), gyro=rng.normal(size=(64, 3)),
-              arm_pos=rng.normal(size=(64, 6)), target=rng.normal(size=(64, 3)))
+              arm_pos=rng.normal(size=(64, 6)), target=rng.normal(size=(64, 3)), target_height=rng.normal(size=64))
     a = ctrl.observation(leg_pos=q, leg_vel=dq, **kw)
     b = ctrl.observation(leg_pos=joint_order.mujoco_to_sdk(q), leg_vel=joint_order.mujoco_to_sdk(dq), order="sdk", **kw)
     np.testing.assert_array_equal(a, b)
@@ -202,8 +203,12 @@ def test_controller_targets_in_sdk_order_and_env_rules(tiny):
     one = runtime.PostureController.from_dir(out, runtime="onnx")
     one.reset("crouch")
     obs = one.observation(gravity=[0, 0, -1], gyro=np.zeros(3), leg_pos=info.nominal[1], leg_vel=np.zeros(12),
-                          arm_pos=info.arm_stow, target=[0.3, 0.2, -0.1])
-    assert obs.shape == (56,) and np.all(obs[s["leg_pos"]] == 0) and obs[s["last_action"]][12] == 1.0
+                          arm_pos=info.arm_stow, target=[0.3, 0.2, -0.1], target_height=0.08)
+    assert obs[s["target_height"]][0] == np.float32(0.08)
+    with pytest.raises(ValueError, match="target_height"):
+        one.observation(gravity=[0, 0, -1], gyro=np.zeros(3), leg_pos=info.nominal[1], leg_vel=np.zeros(12),
+                        arm_pos=info.arm_stow, target=[0.3, 0.2, -0.1])
+    assert obs.shape == (57,) and np.all(obs[s["leg_pos"]] == 0) and obs[s["last_action"]][12] == 1.0
     out1 = one.act(obs)
     assert out1.targets_mujoco.shape == (12,) and out1.targets_sdk.shape == (12,) and np.ndim(out1.switch_prob) == 0
 
@@ -230,7 +235,7 @@ def test_runtime_imports_without_jax(tiny):
             "from jaxemg.export import runtime, manifest\n"
             "import jaxemg.stats\n"
             f"c = runtime.PostureController.from_dir({out!r}, runtime='numpy')\n"
-            "o = c.act(np.zeros(56, np.float32))\n"
+            f"o = c.act(np.zeros({OBS}, np.float32))\n"
             "assert o.targets_sdk.shape == (12,)\n"
             "bad = sorted(m for m in sys.modules if m.split('.')[0] in ('jax', 'jaxlib', 'flax', 'mujoco', 'onnx'))\n"
             "assert not bad, bad\n")

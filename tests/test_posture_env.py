@@ -32,7 +32,10 @@ def fns(env):
         def body(s, a):
             s = jax.vmap(env.step_autoreset)(s, a)
             return s, dict(qpos=s.physics.qpos, obs=s.obs, priv=s.privileged_obs, reward=s.reward, done=s.done,
-                           fell=s.metrics["fell"], mode=s.info.mode, step=s.info.step)
+                           fell=s.metrics["fell"], mode=s.info.mode, step=s.info.step,
+                           success=s.metrics["success"], success_end=s.metrics["success_end"],
+                           episode_end=s.metrics["episode_end"], reachable=s.metrics["reachable"],
+                           rule=s.metrics["rule_mode"], truncated=s.info.truncated)
         return jax.lax.scan(body, state, actions)
 
     return reset, rollout
@@ -63,11 +66,11 @@ def _random_actions(seed, n=T):
 def test_shapes_and_dtypes(env, fns):
     reset, rollout = fns
     s = reset(_keys(0))
-    assert s.obs.shape == (B, ACTOR_SIZE) == (B, 56) and s.obs.dtype == jnp.float32
-    assert s.privileged_obs.shape == (B, PRIVILEGED_SIZE) == (B, 86)
+    assert s.obs.shape == (B, ACTOR_SIZE) == (B, 57) and s.obs.dtype == jnp.float32
+    assert s.privileged_obs.shape == (B, PRIVILEGED_SIZE) == (B, 87)
     assert s.privileged_obs.dtype == jnp.float32
     s, out = rollout(s, _random_actions(1))
-    assert out["obs"].shape == (T, B, 56) and out["reward"].shape == (T, B) and out["done"].shape == (T, B)
+    assert out["obs"].shape == (T, B, 57) and out["reward"].shape == (T, B) and out["done"].shape == (T, B)
     assert out["reward"].dtype == jnp.float32
     assert set(s.metrics) == set(env.metric_names())
     for k, v in s.metrics.items():
@@ -149,3 +152,53 @@ def test_switch_moves_pose_and_height_settles(env, fns):
         np.testing.assert_allclose(legs, np.broadcast_to(env.info.nominal[mode], legs.shape), atol=0.05)
     assert heights[0] - heights[1] > 0.12
     assert rollout._cache_size() == 1
+
+
+def test_success_metrics_are_consistent(env, fns):
+    """success implies reachable and the rule's mode; success_end only on time-outs that succeed;
+    episode_end = done. Nominal robot, zero residuals, switch following the rule for 45 steps up
+    to the time-out: the episodes whose target is reachable then end in success."""
+    reset, rollout = fns
+    s = _nominal(env, reset(_keys(9)))
+    L, K = env.cfg.episode_length, 45
+    s = s.replace(info=s.info.replace(step=jnp.full(B, L - K, jnp.int32)))
+    z = np.asarray(jax.vmap(lambda st: st.info.target.position(jnp.int32(L - 1))[2])(s))
+    shift = np.asarray(s.info.target.shift_step)
+    crouch = z < env.cfg.crouch_below
+    acts = jnp.zeros((T, B, 13)).at[:, :, 12].set(jnp.where(jnp.asarray(crouch), 1.0, -1.0)[None])
+    _, out = rollout(s, acts)
+    o = {k: np.asarray(v) for k, v in out.items()}
+    live = o["done"] == 0  # on a done step the info (mode) is already the next episode's
+    assert np.all(o["success"] <= o["reachable"]) and np.all(o["success"][live & (o["mode"] != o["rule"])] == 0)
+    np.testing.assert_array_equal(o["episode_end"], o["done"])
+    np.testing.assert_array_equal(o["success_end"], o["success"] * o["truncated"])
+    np.testing.assert_array_equal(o["truncated"][K - 1], 1.0)  # every env times out at record K - 1
+    assert o["success_end"].sum() == o["success_end"][K - 1].sum()
+    steady = (shift <= L - K) | (shift >= L)  # no target move inside the rollout
+    ok = steady & (o["reachable"][K - 1] > 0)
+    assert ok.sum() >= 10 and o["success_end"][K - 1][ok].mean() >= 0.9
+
+
+def test_target_height_observation(env, fns):
+    reset, _ = fns
+    s = reset(_keys(10))
+    z = np.asarray(jax.vmap(lambda st: st.info.target.position(st.info.step)[2])(s))
+    from jaxemg.posture.observations import slices
+    sl = slices()["target_height"]
+    np.testing.assert_allclose(np.asarray(s.privileged_obs[:, sl])[:, 0], z, atol=1e-6)  # clean
+    noisy = np.asarray(s.obs[:, sl])[:, 0]
+    assert np.all(np.abs(noisy - z) <= env.cfg.randomization.obs_noise.target + 1e-6) and np.any(noisy != z)
+
+
+def test_boundary_platform_sampling():
+    """boundary_prob=1 puts every platform in crouch_below + boundary_band (clipped at 0)."""
+    import dataclasses
+    from jaxemg.posture.config import PostureEnvConfig
+    base = PostureEnvConfig()
+    cfg = dataclasses.replace(base, target=dataclasses.replace(base.target, boundary_prob=1.0))
+    h = np.asarray(jax.vmap(lambda k: tasks.sample_platform(k, cfg))(jax.random.split(jax.random.PRNGKey(0), 2000)))
+    lo, hi = (cfg.crouch_below + b for b in cfg.target.boundary_band)
+    assert np.all(h >= max(lo, 0.0) - 1e-6) and np.all(h <= hi + 1e-6) and h.std() > 0.05
+    h0 = np.asarray(jax.vmap(lambda k: tasks.sample_platform(k, base))(jax.random.split(jax.random.PRNGKey(0), 2000)))
+    on_level = np.min(np.abs(h0[:, None] - np.asarray(base.target.platform_levels)[None]), 1) < 1e-6
+    assert 0.6 < on_level.mean() < 0.8  # level_prob 0.7 (plus uniform draws that land on a level: none)

@@ -8,11 +8,11 @@ This module runs the policy from it and turns observations into leg joint target
   (``policy_weights.npz``); calling it computes exactly what ``policy.onnx`` computes.
 - :class:`OnnxPolicy` -- the same through onnxruntime (optional dependency, ``.[export]``).
 - :class:`PostureController` -- keeps the stand/crouch blend and the previous action, builds
-  the 56-d observation from measured quantities and turns the policy output into 12 leg
+  the 57-d observation from measured quantities and turns the policy output into 12 leg
   servo targets in MuJoCo and Unitree SDK order, exactly as ``PostureEnv.step`` does on the
   nominal robot (no latency).
 
-Both policies map the raw observation ``obs`` (..., 56) float32 to :class:`PolicyOutput`:
+Both policies map the raw observation ``obs`` (..., 57) float32 to :class:`PolicyOutput`:
 ``residuals`` (..., 12) = clip(mean residual, -1, 1), ``switch_prob`` (..., 1) = P(crouch)
 and ``switch_logit`` (..., 1); the deterministic switch is crouch iff ``switch_logit > 0``
 (``switch_prob > 0.5``).
@@ -24,7 +24,8 @@ Per control step (``control.ctrl_dt``, 50 Hz), robot side::
     while running:
         obs = ctrl.observation(gravity=gravity_in_base(imu_quat), gyro=imu_gyro,
                                leg_pos=q_legs, leg_vel=dq_legs, arm_pos=q_arm,
-                               target=target_in_base, stance_err=(0, 0, 0), order="sdk")
+                               target=target_in_base, stance_err=(0, 0, 0), order="sdk",
+                               target_height=target_z_above_floor)
         out = ctrl.act(obs)
         send(out.targets_sdk, kp=ctrl.kp, kd=ctrl.kd)   # LowCmd motor_cmd[0..11].q
 """
@@ -353,8 +354,8 @@ class PostureController:
 
     # ------------------------------------------------------------------ observation
     def observation(self, gravity, gyro, leg_pos, leg_vel, arm_pos, target, stance_err=(0.0, 0.0, 0.0),
-                    order: str = "mujoco") -> np.ndarray:
-        """The actor observation (..., 56) float32 from measured quantities (SI units, base frame).
+                    order: str = "mujoco", target_height=None) -> np.ndarray:
+        """The actor observation (..., 57) float32 from measured quantities (SI units, base frame).
 
         Args:
           gravity: (3,) gravity direction in the base frame (:func:`gravity_in_base`).
@@ -364,6 +365,8 @@ class PostureController:
           arm_pos: (6,) arm joint angles J1..J6, rad.
           target: (3,) target object position in the base frame, m.
           stance_err: (3,) stance goal minus base (:func:`stance_error`).
+          target_height: () or (1,) target object height above the floor, m (world z; required
+            when the manifest's layout has ``target_height``).
         Batched controllers take a leading (batch,) axis on every argument.
         """
         if order not in ("mujoco", "sdk"):
@@ -378,6 +381,13 @@ class PostureController:
             "arm_pos": self._rows(arm_pos, 6), "last_action": self._last, "mode": b,
             "target": self._rows(target, 3), "stance_err": self._rows(stance_err, 3),
         }
+        if target_height is not None:
+            th = np.asarray(target_height, F32)
+            th = th.reshape(1) if self.single and th.size == 1 else th.reshape(-1, 1) if th.ndim == 1 else th
+            parts["target_height"] = self._rows(th, 1)
+        elif "target_height" in self.slices:
+            raise ValueError("this policy observes target_height (target object height above the floor, m): "
+                             "pass target_height=...")
         obs = np.zeros((self.batch, self.obs_size), F32)
         for name, sl in self.slices.items():
             if name not in parts:

@@ -1,6 +1,6 @@
 """Observation layout of the posture env (one definition, used by the env, export and docs).
 
-Actor observation (56,), float32, SI units, in this order:
+Actor observation (57,), float32, SI units, in this order:
 
   gravity       3   gravity direction in the base frame (upright = (0, 0, -1))
   gyro          3   base angular velocity, base frame, rad/s
@@ -11,8 +11,11 @@ Actor observation (56,), float32, SI units, in this order:
   mode          1   active mode blend: 0 = stand, 1 = crouch (fractional while switching)
   target        3   target object position in the base frame, m
   stance_err    3   stance goal minus base: dx, dy in the base heading frame (m), dpsi (rad)
+  target_height 1   target object height above the floor (world / footprint z), m: the quantity
+                    the paper's stand/crouch rule thresholds (z_obj < 0.30 m); the grounding
+                    delivers the object in the world frame, so the robot knows it directly
 
-Privileged critic observation (86,) = clean actor observation (56) followed by:
+Privileged critic observation (87,) = clean actor observation (57) followed by:
 
   lin_vel       3   base linear velocity, base frame, m/s
   height        1   base height above the floor, m
@@ -26,7 +29,7 @@ from __future__ import annotations
 
 ACTOR_LAYOUT: tuple[tuple[str, int], ...] = (
     ("gravity", 3), ("gyro", 3), ("leg_pos", 12), ("leg_vel", 12), ("arm_pos", 6),
-    ("last_action", 13), ("mode", 1), ("target", 3), ("stance_err", 3),
+    ("last_action", 13), ("mode", 1), ("target", 3), ("stance_err", 3), ("target_height", 1),
 )
 PRIVILEGED_EXTRA: tuple[tuple[str, int], ...] = (
     ("lin_vel", 3), ("height", 1), ("contact", 4), ("foot_height", 4), ("dr", 16), ("push", 1), ("phase", 1),
