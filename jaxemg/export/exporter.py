@@ -45,6 +45,9 @@ OBS_FIELDS: dict[str, tuple[str, str, str]] = {
                     "switch channel (+1 crouch, -1 stand)"),
     "mode": ("1", "-", "stand/crouch blend after the previous step: 0 stand, 1 crouch, fractional while switching"),
     "target": ("m", "base", "target object position relative to the base origin, in the base frame"),
+    "target_height": ("m", "world (floor at z = 0)",
+                      "target object height above the floor: the quantity of the stand/crouch rule "
+                      "(crouch iff z_obj < rule.crouch_below)"),
     "stance_err": ("m, m, rad", "base heading (yaw-only) frame",
                    "stance goal minus base: dx, dy, wrapped dyaw; posture task: the goal is the base pose "
                    "at the start of the episode (so this is minus the drift since then)"),
@@ -75,39 +78,15 @@ def load_checkpoint(run_dir: str, checkpoint: int | None = None) -> LoadedRun:
     :class:`ExportError` naming the path when there is no run or no such checkpoint."""
     import jax
 
-    from jaxemg import config as C
-    from jaxemg.posture.env import PostureEnv
-    from jaxemg.posture.train_config import TrainConfig
-    from jaxemg.rl import checkpoint as ckpt
-    from jaxemg.rl.ppo import make_train
+    from jaxemg.posture import evaluation as E
 
-    if not os.path.isdir(run_dir):
-        raise ExportError(f"run directory {run_dir!r} does not exist")
-    path = os.path.join(run_dir, "config.json")
-    if not os.path.exists(path):
-        raise ExportError(f"{run_dir!r} is not a run directory (no config.json)")
     try:
-        saved = C.load_json(TrainConfig, path)
-    except (C.ConfigError, ValueError, KeyError) as e:
-        raise ExportError(f"cannot read {path!r}: {e}") from e
-    available = ckpt.steps(run_dir)
-    if not available:
-        raise ExportError(f"run {run_dir!r} has no checkpoints (nothing under {os.path.join(run_dir, 'checkpoints')})")
-    if checkpoint is not None and checkpoint not in available:
-        raise ExportError(f"run {run_dir!r} has no checkpoint {checkpoint}; available: {available}")
-    step = available[-1] if checkpoint is None else checkpoint
-    env = PostureEnv(saved.env)
-    trainer = make_train(env, saved.ppo)
-    like = jax.eval_shape(trainer.init, jax.random.PRNGKey(0))
-    try:
-        if hasattr(ckpt, "restore_fields"):  # only the policy: robust to changes elsewhere in the state
-            fields, meta = ckpt.restore_fields(run_dir, like, ("actor_params", "obs_stats"), step)
-            actor_params, stats = fields["actor_params"], fields["obs_stats"]
-        else:
-            state, meta = ckpt.restore(run_dir, like, step)
-            actor_params, stats = state.actor_params, state.obs_stats
-    except (ValueError, FileNotFoundError) as e:
+        saved, step = E.read_run(run_dir, checkpoint)
+        trainer, state, meta = E.restore_policy(run_dir, saved, step)
+    except E.EvalError as e:
         raise ExportError(str(e)) from e
+    env = trainer.env
+    actor_params, stats = state.actor_params, state.obs_stats
     return LoadedRun(run_dir=run_dir, config=saved, env=env, actor_params=jax.device_get(actor_params),
                      obs_mean=np.asarray(stats.mean, np.float32), obs_var=np.asarray(stats.var, np.float32),
                      obs_count=float(stats.count), step=int(step), meta=meta)

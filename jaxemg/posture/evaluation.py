@@ -263,6 +263,23 @@ def baseline_action(env, state, method, initial_mode):
     return jnp.zeros(13, jnp.float32).at[12].set(jnp.where(crouch, 1.0, -1.0))
 
 
+def step_and_record(env, state, fallen, action):
+    """One ``env.step`` and its record (:mod:`jaxemg.posture.outcomes` fields); pure, one env.
+
+    Returns (next state, fallen so far, record dict)."""
+    heights = jnp.asarray(env.info.heights, jnp.float32)
+    nxt = env.step(state, action)
+    ro = env.physics.readout(nxt.physics)
+    m = nxt.metrics
+    fallen = fallen | (m["fell"] > 0)
+    rule = m["rule_mode"].astype(jnp.int32)
+    mode_ok = (nxt.info.mode == rule) & (jnp.abs(nxt.info.blend - rule.astype(jnp.float32)) < 1e-3)
+    rec = dict(fallen=fallen, reachable=m["reachable"] > 0, mode_ok=mode_ok,
+               height_err=jnp.abs(ro.qpos[2] - heights[rule]), speed=jnp.linalg.norm(ro.qvel[0:3]),
+               mode=nxt.info.mode)
+    return nxt, fallen, rec
+
+
 def make_rollout(env, policy: Callable[[jax.Array], jax.Array], n_steps: int, ecfg: EvalConfig) -> Callable:
     """Jitted ``rollout(states (B, ...), methods (B,)) -> records {name: (n_steps, B)}``.
 
@@ -270,23 +287,10 @@ def make_rollout(env, policy: Callable[[jax.Array], jax.Array], n_steps: int, ec
     mode = rule mode, blend finished), ``height_err`` (|base z - rule mode height|, m),
     ``speed`` (|base linear velocity|, m/s), ``mode`` (commanded).
     """
-    heights = jnp.asarray(env.info.heights, jnp.float32)
-
     def one(state, fallen, method, initial_mode):
         a_pol = jnp.asarray(policy(state.obs), jnp.float32)
         action = jnp.where(method == POLICY, a_pol, baseline_action(env, state, method, initial_mode))
-        nxt = env.step(state, action)
-        ro = env.physics.readout(nxt.physics)
-        m = nxt.metrics
-        fallen = fallen | (m["fell"] > 0)
-        rule = m["rule_mode"].astype(jnp.int32)
-        mode_ok = (nxt.info.mode == rule) & (jnp.abs(nxt.info.blend - rule.astype(jnp.float32)) < 1e-3)
-        height_err = jnp.abs(ro.qpos[2] - heights[rule])
-        speed = jnp.linalg.norm(ro.qvel[0:3])
-        reachable = m["reachable"] > 0
-        rec = dict(fallen=fallen, reachable=reachable, mode_ok=mode_ok, height_err=height_err, speed=speed,
-                   mode=nxt.info.mode)
-        return nxt, fallen, rec
+        return step_and_record(env, state, fallen, action)
 
     @jax.jit
     def rollout(states, methods):
@@ -504,17 +508,15 @@ def plot_success(results: dict, ecfg: EvalConfig, path: str) -> None:
 
 
 # ---------------------------------------------------------------------------- run directories
-def load_run(run_dir: str, checkpoint: int | None = None, overrides: Sequence[str] = ()):
-    """(saved TrainConfig, eval TrainConfig, eval env, deterministic policy fn, checkpoint step, meta).
+def read_run(run_dir: str, checkpoint: int | None = None):
+    """(saved TrainConfig, checkpoint step) of a run directory (default: the latest checkpoint).
 
-    ``overrides`` (``env.*`` keys) change the evaluation env only; the checkpoint is restored
-    with the saved config. Raises :class:`EvalError` naming the problem.
+    Raises :class:`EvalError` naming the path when it is no run directory, its config is
+    unreadable, it has no checkpoints, or not the requested one.
     """
     from jaxemg import config as C
-    from jaxemg.posture.env import PostureEnv
     from jaxemg.posture.train_config import TrainConfig
     from jaxemg.rl import checkpoint as ckpt
-    from jaxemg.rl.ppo import make_train
 
     if not os.path.isdir(run_dir):
         raise EvalError(f"run directory {run_dir!r} does not exist")
@@ -525,6 +527,42 @@ def load_run(run_dir: str, checkpoint: int | None = None, overrides: Sequence[st
         saved = C.load_json(TrainConfig, path)
     except (C.ConfigError, ValueError, KeyError) as e:
         raise EvalError(f"cannot read {path!r}: {e}") from e
+    available = ckpt.steps(run_dir)
+    if not available:
+        raise EvalError(f"run {run_dir!r} has no checkpoints (nothing under {os.path.join(run_dir, 'checkpoints')})")
+    if checkpoint is not None and checkpoint not in available:
+        raise EvalError(f"run {run_dir!r} has no checkpoint {checkpoint}; available: {available}")
+    return saved, available[-1] if checkpoint is None else checkpoint
+
+
+def restore_policy(run_dir: str, saved, step: int, env=None):
+    """(trainer, TrainState whose actor_params and obs_stats are the checkpoint's (the other
+    fields are shape placeholders), meta) for the saved config; ``env`` defaults to
+    ``PostureEnv(saved.env)``. Only the policy and its normalizer are read, so a checkpoint stays
+    usable when other parts of the state change between code versions."""
+    from jaxemg.posture.env import PostureEnv
+    from jaxemg.rl import checkpoint as ckpt
+    from jaxemg.rl.ppo import make_train
+
+    trainer = make_train(env if env is not None else PostureEnv(saved.env), saved.ppo)
+    like = jax.eval_shape(trainer.init, jax.random.PRNGKey(0))
+    try:
+        fields, meta = ckpt.restore_fields(run_dir, like, ("actor_params", "obs_stats"), step)
+    except (ValueError, FileNotFoundError) as e:
+        raise EvalError(str(e)) from e
+    return trainer, like.replace(**fields), meta
+
+
+def load_run(run_dir: str, checkpoint: int | None = None, overrides: Sequence[str] = ()):
+    """(saved TrainConfig, eval TrainConfig, eval env, deterministic policy fn, checkpoint step, meta).
+
+    ``overrides`` (``env.*`` keys) change the evaluation env only; the checkpoint is restored
+    with the saved config. Raises :class:`EvalError` naming the problem.
+    """
+    from jaxemg import config as C
+    from jaxemg.posture.env import PostureEnv
+
+    saved, step = read_run(run_dir, checkpoint)
     bad = [o for o in overrides if not o.strip().startswith("env.")]
     if bad:
         raise EvalError(f"--set {bad[0]!r}: evaluate.py only overrides the env (keys env.*)")
@@ -532,22 +570,9 @@ def load_run(run_dir: str, checkpoint: int | None = None, overrides: Sequence[st
         cfg = C.apply_overrides(saved, list(overrides))
     except C.ConfigError as e:
         raise EvalError(f"bad --set: {e}") from e
-    available = ckpt.steps(run_dir)
-    if not available:
-        raise EvalError(f"run {run_dir!r} has no checkpoints (nothing under {os.path.join(run_dir, 'checkpoints')})")
-    if checkpoint is not None and checkpoint not in available:
-        raise EvalError(f"run {run_dir!r} has no checkpoint {checkpoint}; available: {available}")
-    step = available[-1] if checkpoint is None else checkpoint
-
     env = PostureEnv(cfg.env)
-    train_env = env if cfg.env == saved.env else PostureEnv(saved.env)
-    trainer = make_train(train_env, saved.ppo)
-    like = jax.eval_shape(trainer.init, jax.random.PRNGKey(0))
-    try:  # only the policy and its normalizer: the rest of the saved state may differ by code version
-        fields, meta = ckpt.restore_fields(run_dir, like, ("actor_params", "obs_stats"), step)
-    except (ValueError, FileNotFoundError) as e:
-        raise EvalError(str(e)) from e
-    policy = trainer.policy_fn(like.replace(**fields), deterministic=True)
+    trainer, state, meta = restore_policy(run_dir, saved, step, env if cfg.env == saved.env else None)
+    policy = trainer.policy_fn(state, deterministic=True)
     return saved, cfg, env, policy, step, meta
 
 

@@ -262,7 +262,6 @@ def make_recorder(env, policy: Callable | None, n_steps: int, ecfg) -> Callable:
 
     from jaxemg.posture import evaluation as E
 
-    heights = jnp.asarray(env.info.heights, jnp.float32)
 
     def snapshot(s):
         step = s.info.step
@@ -275,17 +274,7 @@ def make_recorder(env, policy: Callable | None, n_steps: int, ecfg) -> Callable:
             action = base
         else:
             action = jnp.where(method == E.POLICY, jnp.asarray(policy(state.obs), jnp.float32), base)
-        nxt = env.step(state, action)
-        ro = env.physics.readout(nxt.physics)
-        m = nxt.metrics
-        fallen = fallen | (m["fell"] > 0)
-        rule = m["rule_mode"].astype(jnp.int32)
-        mode_ok = (nxt.info.mode == rule) & (jnp.abs(nxt.info.blend - rule.astype(jnp.float32)) < 1e-3)
-        height_err = jnp.abs(ro.qpos[2] - heights[rule])
-        speed = jnp.linalg.norm(ro.qvel[0:3])
-        reachable = m["reachable"] > 0
-        rec = dict(fallen=fallen, reachable=reachable, mode_ok=mode_ok, height_err=height_err, speed=speed,
-                   mode=nxt.info.mode)
+        nxt, fallen, rec = E.step_and_record(env, state, fallen, action)
         return nxt, fallen, snapshot(nxt), rec
 
     @jax.jit
