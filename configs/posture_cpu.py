@@ -18,6 +18,12 @@ CONFIG = apply_overrides(TrainConfig(), [
     "ppo.actor_hidden=[128, 128, 64]",
     "ppo.critic_hidden=[256, 128, 64]",
     "ppo.gamma=0.97",
-    "ppo.num_iterations=200",
+    # Low exploration noise: the deterministic policy acts on observations (last_action) much like
+    # the stochastic one it was trained as; with the default std 0.6 the deterministic switch
+    # stayed crouched after 0->30 (docs/results.md, tuning log).
+    "ppo.init_log_std=-1.2",
+    "ppo.ent_coef=0.002",
+    "env.reward.scales.residual=-0.3",  # stay near the nominal poses unless it pays
+    "ppo.num_iterations=400",
     "run.checkpoint_every=25",
 ])

@@ -16,6 +16,7 @@ CONFIG = apply_overrides(TrainConfig(), [
     "ppo.update_epochs=4",
     "ppo.learning_rate=3e-4",
     "ppo.gamma=0.97",
+    "ppo.init_log_std=-1.0",
     "ppo.num_iterations=1200",
     "run.checkpoint_every=100",
 ])

@@ -202,3 +202,16 @@ def test_boundary_platform_sampling():
     h0 = np.asarray(jax.vmap(lambda k: tasks.sample_platform(k, base))(jax.random.split(jax.random.PRNGKey(0), 2000)))
     on_level = np.min(np.abs(h0[:, None] - np.asarray(base.target.platform_levels)[None]), 1) < 1e-6
     assert 0.6 < on_level.mean() < 0.8  # level_prob 0.7 (plus uniform draws that land on a level: none)
+
+
+def test_obs_noise_scale_zero_gives_clean_observations(env, fns):
+    reset, _ = fns
+    s = reset(_keys(11))
+    observe = jax.jit(jax.vmap(env.observe))
+    keys = jax.random.split(jax.random.PRNGKey(3), B)
+    noisy = observe(s, keys)
+    assert not np.allclose(np.asarray(noisy.obs), np.asarray(noisy.privileged_obs[:, :ACTOR_SIZE]))
+    clean = observe(s.replace(info=s.info.replace(dr=s.info.dr.replace(obs_noise_scale=jnp.zeros(B)))), keys)
+    np.testing.assert_array_equal(np.asarray(clean.obs), np.asarray(clean.privileged_obs[:, :ACTOR_SIZE]))
+    scales = np.asarray(s.info.dr.obs_noise_scale)
+    assert scales.min() >= 0 and scales.max() <= 1 and scales.std() > 0.1  # drawn per env

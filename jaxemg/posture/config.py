@@ -70,7 +70,7 @@ class TargetConfig:
     """Probability that a platform height is one of ``platform_levels`` (else uniform in ``height_range``)."""
     height_range: tuple[float, float] = (0.0, 0.85)
     """Uniform platform-height range for the remaining episodes, m."""
-    boundary_prob: float = 0.0
+    boundary_prob: float = 0.3
     """Probability that a platform height is instead drawn uniformly within ``boundary_band`` of
     ``crouch_below`` (targets near the rule's stand/crouch boundary, reached from both modes)."""
     boundary_band: tuple[float, float] = (-0.15, 0.10)
@@ -122,8 +122,9 @@ class RewardScales:
     """Arm reachability of the target from the current base pose: clip(0.5 + margin / (2 reach_softness), 0, 1)."""
     mode_height: float = 1.5
     """exp(-(z_base - h_mode)^2 / height_sigma^2): base at the active mode's height."""
-    mode_rule: float = 0.5
-    """1 when the active mode equals the paper's rule h* (crouch if z_obj < 0.30 m)."""
+    mode_rule: float = 4.0
+    """1 when the active mode equals the paper's rule h* (crouch if z_obj < 0.30 m). Heavier than the
+    transition costs of a switch (mode_height lags while the base moves) over the critic's horizon."""
     stance: float = 0.0
     """exp(-|p_xy - p*_xy|^2 / stance_sigma^2) * exp(-dpsi^2 / yaw_sigma^2); the stance task turns it on."""
     drift: float = -2.0
@@ -148,7 +149,7 @@ class RewardScales:
     """sum over feet in contact of |foot velocity_xy|^2."""
     switch: float = -0.2
     """1 on a control step where the mode switches (discourages chattering)."""
-    termination: float = -50.0
+    termination: float = -100.0
     """1 on the step the robot falls (not on time-outs)."""
     alive: float = 0.5
     """1 every step (keeps the return positive while learning)."""
@@ -256,10 +257,14 @@ class RandomizationConfig:
     """Action latency drawn from {0, ..., max_latency} control steps."""
     obs_noise: ObsNoiseConfig = ObsNoiseConfig()
     """Observation noise."""
+    obs_noise_scale: tuple[float, float] = (0.0, 1.0)
+    """Per-env multiplier of the ``obs_noise`` half-widths, drawn at reset: clean and noisy sensors
+    are both in the training distribution (a policy trained only on full noise acted differently on
+    clean observations, e.g. the nominal robot of the sim-to-sim check)."""
 
     def validate(self) -> None:
         for name in ("floor_friction", "mass_scale", "payload_mass", "kp_scale", "kd_scale", "motor_strength",
-                     "damping_scale", "armature_scale", "push_interval", "push_velocity"):
+                     "damping_scale", "armature_scale", "push_interval", "push_velocity", "obs_noise_scale"):
             check_range(f"randomization.{name}", getattr(self, name), lo=0.0)
         check_range("randomization.payload_com", self.payload_com)
         check_range("randomization.joint_offset", self.joint_offset)

@@ -137,8 +137,10 @@ class PostureEnv:
         if cfg.randomization.enabled:
             ks = jax.random.split(key, 7)
 
+            scale = info.dr.obs_noise_scale
+
             def noisy(k, x, s):
-                return x + s * jax.random.uniform(k, x.shape, jnp.float32, -1.0, 1.0) if s > 0 else x
+                return x + scale * s * jax.random.uniform(k, x.shape, jnp.float32, -1.0, 1.0) if s > 0 else x
 
             actor = [noisy(ks[0], gravity, n.gravity), noisy(ks[1], gyro, n.gyro),
                      noisy(ks[2], leg_pos, n.joint_pos), noisy(ks[3], leg_vel, n.joint_vel),

@@ -33,6 +33,7 @@ class DRParams:
       latency: () int32 action latency in control steps.
       push_interval: () int32 control steps between pushes.
       push_velocity: () max horizontal velocity kick, m/s.
+      obs_noise_scale: () multiplier of the observation-noise half-widths (0 = clean observations).
     """
 
     floor_friction: jax.Array
@@ -48,6 +49,7 @@ class DRParams:
     latency: jax.Array
     push_interval: jax.Array
     push_velocity: jax.Array
+    obs_noise_scale: jax.Array
 
 
 def nominal(info: ModelInfo, nbody: int, ctrl_dt: float, floor_friction: float = 0.8) -> DRParams:
@@ -59,7 +61,7 @@ def nominal(info: ModelInfo, nbody: int, ctrl_dt: float, floor_friction: float =
         kp_scale=jnp.ones((), f32), kd_scale=jnp.ones((), f32), motor_strength=jnp.ones(12, f32),
         damping_scale=jnp.ones(12, f32), armature_scale=jnp.ones(12, f32), joint_offset=jnp.zeros(12, f32),
         latency=jnp.zeros((), jnp.int32), push_interval=jnp.asarray(10**6, jnp.int32),
-        push_velocity=jnp.zeros((), f32),
+        push_velocity=jnp.zeros((), f32), obs_noise_scale=jnp.zeros((), f32),
     )
 
 
@@ -67,7 +69,7 @@ def sample(key: jax.Array, cfg: RandomizationConfig, info: ModelInfo, nbody: int
     """Draws one env's parameters from the ranges in ``cfg`` (nominal if disabled)."""
     if not cfg.enabled:
         return nominal(info, nbody, ctrl_dt)
-    ks = jax.random.split(key, 13)
+    ks = jax.random.split(key, 14)
 
     def u(k, rng, shape=()):
         return jax.random.uniform(k, shape, jnp.float32, rng[0], rng[1])
@@ -90,6 +92,7 @@ def sample(key: jax.Array, cfg: RandomizationConfig, info: ModelInfo, nbody: int
         latency=jax.random.randint(ks[10], (), 0, cfg.max_latency + 1, jnp.int32),
         push_interval=jax.random.randint(ks[11], (), lo, hi, jnp.int32),
         push_velocity=u(ks[12], cfg.push_velocity),
+        obs_noise_scale=u(ks[13], cfg.obs_noise_scale),
     )
 
 
