@@ -24,6 +24,6 @@ CONFIG = apply_overrides(TrainConfig(), [
     "ppo.init_log_std=-1.2",
     "ppo.ent_coef=0.002",
     "env.reward.scales.residual=-0.3",  # stay near the nominal poses unless it pays
-    "ppo.num_iterations=400",
+    "ppo.num_iterations=600",
     "run.checkpoint_every=25",
 ])

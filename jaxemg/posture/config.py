@@ -122,7 +122,7 @@ class RewardScales:
     """Arm reachability of the target from the current base pose: clip(0.5 + margin / (2 reach_softness), 0, 1)."""
     mode_height: float = 1.5
     """exp(-(z_base - h_mode)^2 / height_sigma^2): base at the active mode's height."""
-    mode_rule: float = 4.0
+    mode_rule: float = 8.0
     """1 when the active mode equals the paper's rule h* (crouch if z_obj < 0.30 m). Heavier than the
     transition costs of a switch (mode_height lags while the base moves) over the critic's horizon."""
     stance: float = 0.0

@@ -6,12 +6,14 @@ Protocol (``python evaluate.py RUN_DIR``; every number is a field of :class:`Eva
   at ``shift_time`` = 1.0 s moves onto a platform of 30, 60 or 75 cm ("0->30", "0->60",
   "0->75"). The object centre is ``object_height`` = 0.05 m above the platform top, so the
   target is at 0.05 m before the shift and at 0.35 / 0.65 / 0.80 m after it (world z =
-  footprint z = height above the floor). The target xy is the env's own posture-task sample
-  (0.30-0.45 m ahead of the initial base, 0.12-0.25 m to a random side). The rollout lasts
-  ``shift_time + window`` (1 s + 4 s) and is judged at the end of the window.
+  footprint z = height above the floor). The target xy is the paper's stance offset from the
+  start pose, ``target_ahead`` = d_x = 0.35 m ahead and ``target_lateral`` = d_y = 0.20 m to a
+  random side, each +- ``target_jitter`` = 0.02 m (the robot has walked to its stance and then
+  the target moves up). The rollout lasts ``shift_time + window`` (1 s + 4 s) and is judged at
+  the end of the window.
 * **Episodes**: ``episodes`` fixed-seed episodes per setting. Episode ``i`` is the ``i``-th
-  env reset (keys from ``seed``) whose sampled initial mode is ``initial_mode`` (stand by
-  default; the env draws stand/crouch 50/50 and the other resets are skipped, so the episodes
+  env reset (keys from ``seed``) whose sampled initial mode is ``initial_mode`` (crouch by
+  default: the rule's mode for the 0-cm target; the env draws stand/crouch 50/50 and the other resets are skipped, so the episodes
   are exactly the env's reset distribution conditioned on the initial mode). Its domain
   randomization (robot parameters, payload, latency, initial pose noise, pushes, observation
   noise) and in-episode randomness (push times/directions, scripted arm moves) are what the
@@ -32,7 +34,9 @@ Per episode, at control step k after the shift, the **success conditions** are:
   ``0.10 m < |target - shoulder| < 0.51 m``, metric ``reachable``); the commanded mode equal to
   the rule's mode for the current target with the stand/crouch blend finished; the base height
   within ``height_tol`` = 2 cm of that mode's kinematic height (stand 0.335 m, crouch 0.178 m);
-  the base linear speed below ``speed_tol`` = 0.15 m/s.
+  the base linear speed below ``speed_tol`` = 0.15 m/s; height error and speed are means over
+  the trailing ``settle_window`` = 0.5 s, not reaching back before the shift (a push in the
+  last instant is no failure, a sagging or still-moving base is).
 **Success** = all conditions hold at the last step of the window (4 s after the shift).
 **Settle time** = time after the shift from which they hold at every step to the end of the
 window (0 if they already hold when the shift happens; NaN if they do not hold at the end).
@@ -41,21 +45,18 @@ did not fall). **Fall rate** = episodes with a fall at any step. Rates carry 95%
 score intervals (:func:`jaxemg.stats.wilson`).
 
 Geometry of these settings (level base, shoulder at +0.182 m above the base origin and 0.02 m
-ahead, reach 0.51 m; r = horizontal target distance from the shoulder, 0.31-0.50 m here):
-the 0.05 m target is never reachable from stand (shoulder at 0.517 m: distance >= 0.56 m) and
-reachable from crouch (shoulder at 0.36 m) when r < 0.40 m; 0.35 m and 0.65 m targets are
-reachable from stand for r < 0.48 / 0.49 m (almost always); the 0.80 m target from stand only
-for r < 0.42 m, from crouch never. Every post-shift target is at or above 0.30 m, so the rule
-says stand after the shift in all three settings: with the default stand start the rule
-switch (crouch for the 0-cm phase, stand again after the shift) and no posture control (stand
-throughout) end in the same mode; they differ before the shift (only the rule reaches the
-0.05 m target) and in settle time (the rule stands up again after the shift: 0.6 s blend).
-``initial_mode=crouch`` (``--initial-mode crouch``) is the setting where they part: no posture
-control stays crouched, off the rule's mode, and cannot reach the 0.80 m target at all.
-On the nominal robot (``--set env.randomization.enabled=false``, 100 episodes, seed 0) the
-baselines score 96-98 / 100 / 61 % (0->30 / 0->60 / 0->75) from stand, and from crouch the rule
-switch 100 / 100 / 68 % against 0 / 0 / 0 % for no posture control (tests/test_evaluate.py
-checks these outcomes episode by episode against the geometry).
+ahead, reach 0.51 m; r = horizontal target distance from the shoulder, 0.36-0.41 m at the
+stance offset): the 0.05 m target is out of reach from stand (shoulder at 0.517 m) and within
+reach from crouch (shoulder at 0.36 m) when r < 0.40 m; the 0.35 and 0.65 m targets are within
+reach from stand; the 0.80 m target from stand only for r < 0.42 m (a thin margin: a base that
+sags under payload loses it), from crouch never. Every post-shift target is at or above 0.30 m,
+so the rule says stand after the shift in all three settings: from the default crouch start
+no posture control stays crouched, off the rule's mode (the paper's w/o Base-RL: 0 %), while
+the rule switch stands up (0.6 s blend). ``--initial-mode stand`` starts standing instead (the
+rule switch then crouches for the 0-cm phase). With the domain randomization of the CPU config
+(100 episodes, seed 0) the rule switch scores 99 / 99 / 91 % and no posture control 0 / 0 / 0 %;
+tests/test_evaluate.py checks the baselines episode by episode against this geometry on the
+nominal robot (with a wider target box so that both sides of the reach boundary occur).
 """
 from __future__ import annotations
 
@@ -410,14 +411,15 @@ def markdown_report(results: dict, ecfg: EvalConfig, header: dict) -> str:
     parts = [
         f"# Posture evaluation: {header.get('run_dir', '')} (checkpoint {header.get('checkpoint')})", "",
         f"{n} episodes per cell (same episodes for every method), seed {ecfg.seed}, initial mode {init}, "
-        f"target {ecfg.object_height:.2f} m above the platform, shift at {ecfg.shift_time:g} s, judged "
+        f"target {ecfg.object_height:.2f} m above the platform, {ecfg.target_ahead:.2f} m ahead and "
+        f"{ecfg.target_lateral:.2f} m aside (+- {ecfg.target_jitter:.2f} m) of the start pose, shift at {ecfg.shift_time:g} s, judged "
         f"{ecfg.window:g} s after the shift; domain randomization "
         f"{'on' if header.get('randomization', True) else 'off'} (as configured).", "",
         "## Success rate, % [95% Wilson interval]", "",
         "Success: no fall; at the end of the window the target is reachable by the arm, the base is in the "
         f"rule's mode (crouch iff the target is below {header.get('crouch_below', 0.30):.2f} m above the floor) "
         f"with the switch finished, within {100 * ecfg.height_tol:g} cm of that mode's height and slower than "
-        f"{ecfg.speed_tol:g} m/s.", "",
+        f"{ecfg.speed_tol:g} m/s (both averaged over the last {ecfg.settle_window:g} s).", "",
         markdown_table(results, ecfg, "success"), "",
         "## Fall rate, % [95% Wilson interval]", "", markdown_table(results, ecfg, "fall"), "",
         "## Target reachable at the end of the window, %", "", markdown_table(results, ecfg, "reachable_end"), "",
@@ -612,12 +614,15 @@ def run_evaluation(run_dir: str, ecfg: EvalConfig, checkpoint: int | None = None
             "episodes": ecfg.episodes, "seed": ecfg.seed, "shift_time_s": ecfg.shift_time,
             "window_s": ecfg.window, "shift_step": shift, "rollout_steps": total,
             "object_height_m": ecfg.object_height, "initial_mode": MODE_NAMES[ecfg.initial_mode],
-            "height_tol_m": ecfg.height_tol, "speed_tol_mps": ecfg.speed_tol,
+            "height_tol_m": ecfg.height_tol, "speed_tol_mps": ecfg.speed_tol, "settle_window_s": ecfg.settle_window,
+            "target_ahead_m": ecfg.target_ahead, "target_lateral_m": ecfg.target_lateral,
+            "target_jitter_m": ecfg.target_jitter,
             "mode_heights_m": [float(h) for h in env.info.heights],
             "success": ("no fall at any step; at the last step of the window: target reachable "
                         "(0.10 m < |target - shoulder| < arm reach), commanded mode = rule mode "
                         "(crouch iff target z < crouch_below) with the blend finished, |base z - mode height| < "
-                        "height_tol, |base linear velocity| < speed_tol"),
+                        "height_tol and |base linear velocity| < speed_tol, both as means over the last "
+                        "settle_window (not reaching back before the shift)"),
             "settle_time": "first time after the shift from which the success conditions hold to the end; "
                            "null if they do not hold at the end",
             "intervals": "95% Wilson score",
