@@ -10,6 +10,7 @@ from jaxemg import config as C
 from jaxemg.posture.brax_adapter import BraxPostureEnv, install_device_put_replicated_shim
 from jaxemg.posture.config import PostureEnvConfig
 from jaxemg.posture.env import PostureEnv
+from jaxemg.posture.observations import ACTOR_SIZE, PRIVILEGED_SIZE
 
 
 def test_brax_wrappers_count_episodes_and_reset():
@@ -17,13 +18,13 @@ def test_brax_wrappers_count_episodes_and_reset():
     assert hasattr(jax, "device_put_replicated")
     env = PostureEnv(C.apply_overrides(PostureEnvConfig(), ["episode_length=1000"]))
     benv = BraxPostureEnv(env)
-    assert benv.observation_size == {"state": (56,), "privileged_state": (86,)}
+    assert benv.observation_size == {"state": (ACTOR_SIZE,), "privileged_state": (PRIVILEGED_SIZE,)} == {"state": (57,), "privileged_state": (87,)}
     assert benv.action_size == 13 and benv.backend == "mjx"
     wrapped = brax_training.wrap(benv, episode_length=4)
     reset = jax.jit(wrapped.reset)
     step = jax.jit(wrapped.step)
     s = reset(jax.random.split(jax.random.PRNGKey(0), 3))
-    assert s.obs["state"].shape == (3, 56) and s.obs["privileged_state"].shape == (3, 86)
+    assert s.obs["state"].shape == (3, ACTOR_SIZE) and s.obs["privileged_state"].shape == (3, PRIVILEGED_SIZE)
     first_obs = np.asarray(s.obs["state"])
     a = jnp.zeros((3, 13))
     dones = []
@@ -40,4 +41,4 @@ def test_brax_wrappers_count_episodes_and_reset():
     first = s.info["first_env"]
     np.testing.assert_array_equal(np.asarray(s.info["env"].dr.kp_scale), np.asarray(first.dr.kp_scale))
     np.testing.assert_array_equal(np.asarray(s.info["env"].target.xy), np.asarray(first.target.xy))
-    assert np.all(np.isfinite(np.asarray(s.obs["state"]))) and first_obs.shape == (3, 56)
+    assert np.all(np.isfinite(np.asarray(s.obs["state"]))) and first_obs.shape == (3, ACTOR_SIZE)

@@ -191,7 +191,8 @@ def test_target_height_observation(env, fns):
 
 
 def test_boundary_platform_sampling():
-    """boundary_prob=1 puts every platform in crouch_below + boundary_band (clipped at 0)."""
+    """boundary_prob=1 puts every platform in crouch_below + boundary_band (clipped at 0); by
+    default a platform is one of the paper's levels with prob level_prob * (1 - boundary_prob)."""
     import dataclasses
     from jaxemg.posture.config import PostureEnvConfig
     base = PostureEnvConfig()
@@ -201,7 +202,8 @@ def test_boundary_platform_sampling():
     assert np.all(h >= max(lo, 0.0) - 1e-6) and np.all(h <= hi + 1e-6) and h.std() > 0.05
     h0 = np.asarray(jax.vmap(lambda k: tasks.sample_platform(k, base))(jax.random.split(jax.random.PRNGKey(0), 2000)))
     on_level = np.min(np.abs(h0[:, None] - np.asarray(base.target.platform_levels)[None]), 1) < 1e-6
-    assert 0.6 < on_level.mean() < 0.8  # level_prob 0.7 (plus uniform draws that land on a level: none)
+    t = base.target
+    assert abs(on_level.mean() - t.level_prob * (1 - t.boundary_prob)) < 0.04  # levels unless boundary/uniform
 
 
 def test_obs_noise_scale_zero_gives_clean_observations(env, fns):
