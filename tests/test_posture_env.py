@@ -207,13 +207,16 @@ def test_boundary_platform_sampling():
 
 
 def test_obs_noise_scale_zero_gives_clean_observations(env, fns):
-    reset, _ = fns
+    """(Reuses the compiled rollout: no extra MJX compilation.)"""
+    reset, rollout = fns
     s = reset(_keys(11))
-    observe = jax.jit(jax.vmap(env.observe))
-    keys = jax.random.split(jax.random.PRNGKey(3), B)
-    noisy = observe(s, keys)
-    assert not np.allclose(np.asarray(noisy.obs), np.asarray(noisy.privileged_obs[:, :ACTOR_SIZE]))
-    clean = observe(s.replace(info=s.info.replace(dr=s.info.dr.replace(obs_noise_scale=jnp.zeros(B)))), keys)
-    np.testing.assert_array_equal(np.asarray(clean.obs), np.asarray(clean.privileged_obs[:, :ACTOR_SIZE]))
     scales = np.asarray(s.info.dr.obs_noise_scale)
     assert scales.min() >= 0 and scales.max() <= 1 and scales.std() > 0.1  # drawn per env
+    acts = jnp.zeros((T, B, 13))
+    _, noisy = rollout(s, acts)
+    clean_state = s.replace(info=s.info.replace(dr=s.info.dr.replace(obs_noise_scale=jnp.zeros(B))))
+    _, clean = rollout(clean_state, acts)
+    live = np.cumsum(np.asarray(clean["done"]), 0) == 0  # before any auto-reset redraws the scale
+    o, p = np.asarray(clean["obs"]), np.asarray(clean["priv"])[..., :ACTOR_SIZE]
+    np.testing.assert_array_equal(o[live], p[live])
+    assert not np.allclose(np.asarray(noisy["obs"])[live], np.asarray(noisy["priv"])[..., :ACTOR_SIZE][live])
