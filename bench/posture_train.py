@@ -96,6 +96,8 @@ def main(argv=None) -> int:
     if args.train_minutes > 0:
         rows, start = [], time.perf_counter()
         reached = None
+        log = open(args.csv, "w", newline="") if args.csv else None  # written row by row: a killed run keeps its log
+        writer = None
         while time.perf_counter() - start < 60 * args.train_minutes and int(state.iteration) < cfg.ppo.num_iterations:
             state, m = update(state)
             m = jax.device_get(m)
@@ -105,6 +107,12 @@ def main(argv=None) -> int:
                    "reachable": float(m.get("env/reachable", np.nan)), "fell": float(m.get("env/fell", np.nan)),
                    "stance_dist": float(m.get("env/stance_dist", np.nan))}
             rows.append(row)
+            if log is not None:
+                if writer is None:
+                    writer = csv.DictWriter(log, fieldnames=list(row))
+                    writer.writeheader()
+                writer.writerow(row)
+                log.flush()
             recent = [r["episode_success"] for r in rows[-5:]]
             if reached is None and len(recent) == 5 and np.nanmean(recent) >= args.success_goal:
                 reached = row
@@ -117,11 +125,8 @@ def main(argv=None) -> int:
         print(f"success goal {args.success_goal}: " + (f"reached at iteration {reached['iteration']}, "
               f"{reached['wall_s']:.0f} s, {reached['env_steps']:,} env steps" if reached else "not reached") +
               (f"; final success {rows[-1]['episode_success']:.3f} at {rows[-1]['wall_s']:.0f} s" if rows else ""))
-        if args.csv and rows:
-            with open(args.csv, "w", newline="") as f:
-                w = csv.DictWriter(f, fieldnames=list(rows[0]))
-                w.writeheader()
-                w.writerows(rows)
+        if log is not None:
+            log.close()
     if args.json:
         with open(args.json, "w") as f:
             json.dump(result, f, indent=1, default=float)

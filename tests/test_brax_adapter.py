@@ -18,7 +18,7 @@ def test_brax_wrappers_count_episodes_and_reset():
     assert hasattr(jax, "device_put_replicated")
     env = PostureEnv(C.apply_overrides(PostureEnvConfig(), ["episode_length=1000"]))
     benv = BraxPostureEnv(env)
-    assert benv.observation_size == {"state": (ACTOR_SIZE,), "privileged_state": (PRIVILEGED_SIZE,)} == {"state": (57,), "privileged_state": (87,)}
+    assert benv.observation_size == {"state": (ACTOR_SIZE,), "privileged_state": (PRIVILEGED_SIZE,)} == {"state": (58,), "privileged_state": (88,)}
     assert benv.action_size == 13 and benv.backend == "mjx"
     wrapped = brax_training.wrap(benv, episode_length=4)
     reset = jax.jit(wrapped.reset)

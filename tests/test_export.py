@@ -204,11 +204,17 @@ def test_controller_targets_in_sdk_order_and_env_rules(tiny):
     one.reset("crouch")
     obs = one.observation(gravity=[0, 0, -1], gyro=np.zeros(3), leg_pos=info.nominal[1], leg_vel=np.zeros(12),
                           arm_pos=info.arm_stow, target=[0.3, 0.2, -0.1], target_height=0.08)
-    assert obs[s["target_height"]][0] == np.float32(0.08)
+    assert obs[s["target_height"]][0] == np.float32(0.08) and obs[s["stance_mode"]][0] == 1.0  # h*: crouch
+    hi = one.observation(gravity=[0, 0, -1], gyro=np.zeros(3), leg_pos=info.nominal[1], leg_vel=np.zeros(12),
+                         arm_pos=info.arm_stow, target=[0.3, 0.2, 0.2], target_height=0.35)
+    assert hi[s["stance_mode"]][0] == 0.0  # stand at 0.35 m (rule: crouch below 0.30 m)
+    forced = one.observation(gravity=[0, 0, -1], gyro=np.zeros(3), leg_pos=info.nominal[1], leg_vel=np.zeros(12),
+                             arm_pos=info.arm_stow, target=[0.3, 0.2, 0.2], target_height=0.35, stance_mode=1.0)
+    assert forced[s["stance_mode"]][0] == 1.0
     with pytest.raises(ValueError, match="target_height"):
         one.observation(gravity=[0, 0, -1], gyro=np.zeros(3), leg_pos=info.nominal[1], leg_vel=np.zeros(12),
                         arm_pos=info.arm_stow, target=[0.3, 0.2, -0.1])
-    assert obs.shape == (57,) and np.all(obs[s["leg_pos"]] == 0) and obs[s["last_action"]][12] == 1.0
+    assert obs.shape == (58,) and np.all(obs[s["leg_pos"]] == 0) and obs[s["last_action"]][12] == 1.0
     out1 = one.act(obs)
     assert out1.targets_mujoco.shape == (12,) and out1.targets_sdk.shape == (12,) and np.ndim(out1.switch_prob) == 0
 

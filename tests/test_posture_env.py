@@ -66,11 +66,11 @@ def _random_actions(seed, n=T):
 def test_shapes_and_dtypes(env, fns):
     reset, rollout = fns
     s = reset(_keys(0))
-    assert s.obs.shape == (B, ACTOR_SIZE) == (B, 57) and s.obs.dtype == jnp.float32
-    assert s.privileged_obs.shape == (B, PRIVILEGED_SIZE) == (B, 87)
+    assert s.obs.shape == (B, ACTOR_SIZE) == (B, 58) and s.obs.dtype == jnp.float32
+    assert s.privileged_obs.shape == (B, PRIVILEGED_SIZE) == (B, 88)
     assert s.privileged_obs.dtype == jnp.float32
     s, out = rollout(s, _random_actions(1))
-    assert out["obs"].shape == (T, B, 57) and out["reward"].shape == (T, B) and out["done"].shape == (T, B)
+    assert out["obs"].shape == (T, B, 58) and out["reward"].shape == (T, B) and out["done"].shape == (T, B)
     assert out["reward"].dtype == jnp.float32
     assert set(s.metrics) == set(env.metric_names())
     for k, v in s.metrics.items():
@@ -188,6 +188,10 @@ def test_target_height_observation(env, fns):
     np.testing.assert_allclose(np.asarray(s.privileged_obs[:, sl])[:, 0], z, atol=1e-6)  # clean
     noisy = np.asarray(s.obs[:, sl])[:, 0]
     assert np.all(np.abs(noisy - z) <= env.cfg.randomization.obs_noise.target + 1e-6) and np.any(noisy != z)
+    # h*: the rule on the observed (actor) / true (critic) height
+    hs = slices()["stance_mode"]
+    np.testing.assert_array_equal(np.asarray(s.obs[:, hs])[:, 0], (noisy < env.cfg.crouch_below).astype(np.float32))
+    np.testing.assert_array_equal(np.asarray(s.privileged_obs[:, hs])[:, 0], (z < env.cfg.crouch_below).astype(np.float32))
 
 
 def test_boundary_platform_sampling():

@@ -1,6 +1,6 @@
 """python -m jaxemg.export RUN_DIR [--out DIR] [--checkpoint STEP]
 
-Exports the posture policy of a training run for deployment: DIR/policy.onnx (raw 57-d
+Exports the posture policy of a training run for deployment: DIR/policy.onnx (raw 58-d
 observation in, normalizer folded in; outputs residuals [B, 12], switch_prob [B, 1],
 switch_logit [B, 1]), DIR/policy_weights.npz (the same for the numpy runtime), DIR/model.xml
 (the training robot model) and DIR/deploy.json (observation layout, joint orders, poses, PD

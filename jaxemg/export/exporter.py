@@ -47,7 +47,9 @@ OBS_FIELDS: dict[str, tuple[str, str, str]] = {
     "target": ("m", "base", "target object position relative to the base origin, in the base frame"),
     "target_height": ("m", "world (floor at z = 0)",
                       "target object height above the floor: the quantity of the stand/crouch rule "
-                      "(crouch iff z_obj < rule.crouch_below)"),
+                      "(crouch iff z_obj < modes.crouch_below)"),
+    "stance_mode": ("1", "-", "h*, the stance's height mode: 1 (crouch) iff target_height < modes.crouch_below, "
+                    "else 0 (stand); the runtime computes it from target_height unless given"),
     "stance_err": ("m, m, rad", "base heading (yaw-only) frame",
                    "stance goal minus base: dx, dy, wrapped dyaw; posture task: the goal is the base pose "
                    "at the start of the episode (so this is minus the drift since then)"),

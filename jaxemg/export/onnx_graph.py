@@ -2,7 +2,7 @@
 
 Graph (batch dimension symbolic, everything float32)::
 
-  obs [batch, 57]                                   raw actor observation (SI units)
+  obs [batch, 58]                                   raw actor observation (SI units)
   z   = Clip((obs - obs_mean) / obs_std, -clip, clip) the training normalizer, folded in
   h   = act(MatMul(h, W_i) + b_i)                    hidden layers (Elu / x*Sigmoid(x) / Tanh / Relu)
   residuals    [batch, 12] = Clip(MatMul(h, W_loc) + b_loc, -1, 1)

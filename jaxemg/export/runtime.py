@@ -8,11 +8,11 @@ This module runs the policy from it and turns observations into leg joint target
   (``policy_weights.npz``); calling it computes exactly what ``policy.onnx`` computes.
 - :class:`OnnxPolicy` -- the same through onnxruntime (optional dependency, ``.[export]``).
 - :class:`PostureController` -- keeps the stand/crouch blend and the previous action, builds
-  the 57-d observation from measured quantities and turns the policy output into 12 leg
+  the actor observation from measured quantities and turns the policy output into 12 leg
   servo targets in MuJoCo and Unitree SDK order, exactly as ``PostureEnv.step`` does on the
   nominal robot (no latency).
 
-Both policies map the raw observation ``obs`` (..., 57) float32 to :class:`PolicyOutput`:
+Both policies map the raw observation ``obs`` (..., N = 58) float32 to :class:`PolicyOutput`:
 ``residuals`` (..., 12) = clip(mean residual, -1, 1), ``switch_prob`` (..., 1) = P(crouch)
 and ``switch_logit`` (..., 1); the deterministic switch is crouch iff ``switch_logit > 0``
 (``switch_prob > 0.5``).
@@ -279,6 +279,7 @@ class PostureController:
         self.residual_clip = F32(a["residual_clip"])
         self.switch_threshold = F32(a["switch_threshold"])
         self.rate = F32(m.control["ctrl_dt"] / a["mode_transition_time"])
+        self.crouch_below = F32(m.modes["crouch_below"])
         self.nominal = np.stack([m.leg("modes.nominal", k) for k in MODES])
         self.targets = np.stack([m.leg("modes.targets", k) for k in MODES])
         rng = np.asarray(m.joints["leg_range"]["mujoco"], F32)
@@ -306,6 +307,15 @@ class PostureController:
         if x.shape != (self.batch, n):
             raise ValueError(f"expected shape ({self.batch}, {n}), got {x.shape}")
         return x
+
+    def _column(self, x, name: str) -> np.ndarray:
+        """A per-robot scalar (one robot: () or (1,); batched: (batch,) or (batch, 1)) as (batch, 1)."""
+        x = np.asarray(x, F32)
+        if x.size == 1:
+            return np.full((self.batch, 1), x.reshape(()), F32)
+        if x.shape not in ((self.batch,), (self.batch, 1)) or self.single:
+            raise ValueError(f"{name}: expected one value per robot ({self.batch}), got shape {x.shape}")
+        return x.reshape(self.batch, 1)
 
     def _out(self, x):
         return x[0] if self.single else x
@@ -354,8 +364,8 @@ class PostureController:
 
     # ------------------------------------------------------------------ observation
     def observation(self, gravity, gyro, leg_pos, leg_vel, arm_pos, target, stance_err=(0.0, 0.0, 0.0),
-                    order: str = "mujoco", target_height=None) -> np.ndarray:
-        """The actor observation (..., 57) float32 from measured quantities (SI units, base frame).
+                    order: str = "mujoco", target_height=None, stance_mode=None) -> np.ndarray:
+        """The actor observation (..., N) float32 from measured quantities (SI units, base frame).
 
         Args:
           gravity: (3,) gravity direction in the base frame (:func:`gravity_in_base`).
@@ -367,6 +377,8 @@ class PostureController:
           stance_err: (3,) stance goal minus base (:func:`stance_error`).
           target_height: () or (1,) target object height above the floor, m (world z; required
             when the manifest's layout has ``target_height``).
+          stance_mode: () h* of the stance planner, 1 crouch / 0 stand; default: the paper's rule
+            on ``target_height`` (crouch iff < ``modes.crouch_below``).
         Batched controllers take a leading (batch,) axis on every argument.
         """
         if order not in ("mujoco", "sdk"):
@@ -382,12 +394,14 @@ class PostureController:
             "target": self._rows(target, 3), "stance_err": self._rows(stance_err, 3),
         }
         if target_height is not None:
-            th = np.asarray(target_height, F32)
-            th = th.reshape(1) if self.single and th.size == 1 else th.reshape(-1, 1) if th.ndim == 1 else th
-            parts["target_height"] = self._rows(th, 1)
+            parts["target_height"] = self._column(target_height, "target_height")
+            if stance_mode is None:
+                stance_mode = (parts["target_height"][:, 0] < self.crouch_below).astype(F32)
         elif "target_height" in self.slices:
             raise ValueError("this policy observes target_height (target object height above the floor, m): "
                              "pass target_height=...")
+        if stance_mode is not None:
+            parts["stance_mode"] = self._column(stance_mode, "stance_mode")
         obs = np.zeros((self.batch, self.obs_size), F32)
         for name, sl in self.slices.items():
             if name not in parts:

@@ -18,7 +18,7 @@ noise or latency). Each episode starts upright at the origin in ``initial_mode``
 floor (``object_height`` above platform0) until ``shift_time`` and above platform1 from then on.
 The arm runs the scripted payload motion of ``arm.motion`` (smoothstep moves between random
 goals around the ready pose, numpy-seeded); fingers are held at 0. Every ``control.ctrl_dt``
-the policy acts on the 57-d observation and the model runs ``control.n_substeps`` physics
+the policy acts on the 58-d observation and the model runs ``control.n_substeps`` physics
 steps holding ctrl = (12 leg targets, 6 arm targets, 0, 0). An episode succeeds when, at the
 end of the window, it has not fallen (tilt > termination.max_tilt or base below
 termination.min_base_height at any step), the target is reachable (arm.min_reach <
@@ -163,7 +163,7 @@ class Layout:
 
 def observe(ctrl: R.PostureController, layout: Layout, qpos: np.ndarray, qvel: np.ndarray,
             target_world: np.ndarray, goal: np.ndarray) -> np.ndarray:
-    """Actor observations (B, 57) from MuJoCo states (B, nq), (B, nv) (what the env observes).
+    """Actor observations (B, 58) from MuJoCo states (B, nq), (B, nv) (what the env observes).
 
     ``target_world`` (B, 3) target positions, ``goal`` (B, 3) stance goals (x, y, yaw; the start
     pose for the posture task). The blend and previous action come from ``ctrl``."""

@@ -114,7 +114,7 @@ class PostureEnv:
         return (target_pos[2] < self.cfg.crouch_below).astype(jnp.int32)
 
     def _observe(self, ro: Readout, info: EnvInfo, key: jax.Array):
-        """(actor obs (57,), privileged obs (87,), quantities for rewards)."""
+        """(actor obs (58,), privileged obs (88,), quantities for rewards)."""
         cfg = self.cfg
         pos, quat = ro.qpos[0:3], ro.qpos[3:7]
         R = quat_to_rot(quat)
@@ -131,7 +131,9 @@ class PostureEnv:
         stance_err = jnp.concatenate([dxy, wrap_angle(info.stance_goal[2] - yaw)[None]])
         mode = info.blend[None]
         height = target[2:3]  # world z = height above the floor
-        clean = [gravity, gyro, leg_pos, leg_vel, arm_pos, info.last_action, mode, target_b, stance_err, height]
+        h_star = lambda z: (z < cfg.crouch_below).astype(jnp.float32)  # noqa: E731  stance mode h*, 1 = crouch
+        clean = [gravity, gyro, leg_pos, leg_vel, arm_pos, info.last_action, mode, target_b, stance_err, height,
+                 h_star(height)]
         actor = clean
         n = cfg.randomization.obs_noise
         if cfg.randomization.enabled:
@@ -142,10 +144,11 @@ class PostureEnv:
             def noisy(k, x, s):
                 return x + scale * s * jax.random.uniform(k, x.shape, jnp.float32, -1.0, 1.0) if s > 0 else x
 
+            height_obs = noisy(ks[6], height, n.target)  # h* follows the measured height (as on the robot)
             actor = [noisy(ks[0], gravity, n.gravity), noisy(ks[1], gyro, n.gyro),
                      noisy(ks[2], leg_pos, n.joint_pos), noisy(ks[3], leg_vel, n.joint_vel),
                      noisy(ks[4], arm_pos, n.joint_pos), info.last_action, mode,
-                     noisy(ks[5], target_b, n.target), stance_err, noisy(ks[6], height, n.target)]
+                     noisy(ks[5], target_b, n.target), stance_err, height_obs, h_star(height_obs)]
         foot_h = ro.foot_pos[:, 2] - self.info.foot_radius
         contact = (foot_h < cfg.reward.contact_height).astype(jnp.float32)
         lin_vel_b = R.T @ ro.qvel[0:3]

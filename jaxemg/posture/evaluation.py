@@ -357,7 +357,7 @@ def summarize(out: dict[str, np.ndarray], methods: np.ndarray, settings: np.ndar
 def evaluate(env, policy: Callable, ecfg: EvalConfig) -> tuple[dict, dict]:
     """Runs every method on every setting; returns (summary, per-episode outcomes (B,)).
 
-    ``policy(obs (57,)) -> action (13,)`` (only used by the ``policy`` method). The outcomes
+    ``policy(obs (58,)) -> action (13,)`` (only used by the ``policy`` method). The outcomes
     also carry ``method``, ``setting`` (ids), ``target_xy`` (B, 2) and ``start_pose`` (B, 3:
     x, y, yaw) of every rollout.
     """

@@ -1,6 +1,6 @@
 """Observation layout of the posture env (one definition, used by the env, export and docs).
 
-Actor observation (57,), float32, SI units, in this order:
+Actor observation (58,), float32, SI units, in this order:
 
   gravity       3   gravity direction in the base frame (upright = (0, 0, -1))
   gyro          3   base angular velocity, base frame, rad/s
@@ -14,8 +14,12 @@ Actor observation (57,), float32, SI units, in this order:
   target_height 1   target object height above the floor (world / footprint z), m: the quantity
                     the paper's stand/crouch rule thresholds (z_obj < 0.30 m); the grounding
                     delivers the object in the world frame, so the robot knows it directly
+  stance_mode   1   h*, the stance's height mode (paper, eq. of h*): 1 = crouch iff the observed
+                    target_height < crouch_below (0.30 m), else 0 = stand. The paper computes the
+                    stance (x*, y*, psi*, h*) from the target and the policy acts towards it;
+                    stance_err carries (x*, y*, psi*), this carries h*
 
-Privileged critic observation (87,) = clean actor observation (57) followed by:
+Privileged critic observation (88,) = clean actor observation (58) followed by:
 
   lin_vel       3   base linear velocity, base frame, m/s
   height        1   base height above the floor, m
@@ -30,6 +34,7 @@ from __future__ import annotations
 ACTOR_LAYOUT: tuple[tuple[str, int], ...] = (
     ("gravity", 3), ("gyro", 3), ("leg_pos", 12), ("leg_vel", 12), ("arm_pos", 6),
     ("last_action", 13), ("mode", 1), ("target", 3), ("stance_err", 3), ("target_height", 1),
+    ("stance_mode", 1),
 )
 PRIVILEGED_EXTRA: tuple[tuple[str, int], ...] = (
     ("lin_vel", 3), ("height", 1), ("contact", 4), ("foot_height", 4), ("dr", 16), ("push", 1), ("phase", 1),

@@ -320,7 +320,7 @@ def record(env, policy: Callable | None, ecfg, episodes: int = 1, methods: Seque
            recorder: Callable | None = None) -> Recording:
     """Rolls out the chosen evaluation episodes (:func:`select_episodes`) and records them.
 
-    ``policy(obs (57,)) -> action (13,)``, as for ``evaluation.evaluate`` (may be None when no
+    ``policy(obs (58,)) -> action (13,)``, as for ``evaluation.evaluate`` (may be None when no
     ``policy`` episode is filmed). ``recorder``: a :func:`make_recorder` result to reuse.
     """
     import jax
