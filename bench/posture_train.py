@@ -34,13 +34,8 @@ import numpy as np  # noqa: E402
 from bench._common import machine, table  # noqa: E402
 from bench.posture_env import make_raw, raw_data  # noqa: E402
 from jaxemg import config as C  # noqa: E402
-from jaxemg.posture.env import PostureEnv  # noqa: E402
+from jaxemg.posture.env import PostureEnv, episode_success  # noqa: E402
 from jaxemg.rl.ppo import make_train  # noqa: E402
-
-
-def episode_success(m: dict) -> float:
-    ends = float(m["env/episode_end"])
-    return float(m["env/success_end"]) / ends if ends > 0 else float("nan")
 
 
 def main(argv=None) -> int:

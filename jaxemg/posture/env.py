@@ -76,6 +76,14 @@ class EnvState:
     info: EnvInfo
 
 
+def episode_success(metrics) -> float:
+    """Fraction of the episodes that ended in a PPO iteration's rollout with success, from its
+    batch-mean metrics (``metrics["env/success_end"] / metrics["env/episode_end"]``; NaN when no
+    episode ended). The one definition behind train.py's progress bar and bench/posture_train.py."""
+    ends = float(metrics.get("env/episode_end", 0.0))
+    return float(metrics["env/success_end"]) / ends if ends > 0 else float("nan")
+
+
 class PostureEnv:
     """The posture environment (see module docstring). Construct once; methods are pure."""
 

@@ -24,6 +24,7 @@ import jax
 import numpy as np
 
 from jaxemg import config as C
+from jaxemg.posture.env import episode_success
 from jaxemg.rl import checkpoint as ckpt
 from jaxemg.rl.ppo import make_train
 
@@ -177,12 +178,11 @@ def train(cfg, env, run_dir: str | None = None, resume: bool = False, stop_after
             row = {"iteration": float(it), "env_steps": float(state.env_steps), "seconds": dt,
                    "steps_per_s": batch / dt}
             row.update({k: float(v) for k, v in m.items() if k != "nonfinite"})
-            ends = row.get("env/episode_end", 0.0)
-            # Fraction of the episodes that ended in this iteration's rollout with success (env/success).
-            row["episode_success"] = row["env/success_end"] / ends if ends > 0 else float("nan")
+            if "env/success_end" in row:
+                row["episode_success"] = episode_success(row)
             metrics_log.write(row)
             ret = row.get("episode_return", float("nan"))
-            progress.update(it, int(state.env_steps), batch / dt, ret, row["episode_success"],
+            progress.update(it, int(state.env_steps), batch / dt, ret, row.get("episode_success", float("nan")),
                             force=it == end)
             if it % cfg.run.checkpoint_every == 0 or it == end:
                 ckpt.save(run_dir, it, state, _meta(cfg, state, meta), max_to_keep=cfg.run.keep_checkpoints)

@@ -1,0 +1,199 @@
+"""jaxemg/views.py: Views validation (errors name the field), npz round trip, the VGGT .npz
+loader (VGGT's layout: channels-first images, (S,H,W,1) depth, (S,3,4) extrinsics, optional
+batch axis) and the camera geometry (unproject/project with pixel centres at + 0.5, look_at in
+OpenCV axes). No rendering here (tests/test_sim_scenes.py renders)."""
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from jaxemg import views as V
+
+S, H, W = 2, 6, 8
+
+
+def _cameras():
+    K = np.stack([V.intrinsics_from_fov(50.0, W, H, fovx_deg=62.0), V.intrinsics_from_fov(45.0, W, H)])
+    T = np.stack([V.look_at((-1.0, 0.2, 0.8), (0.1, 0.0, 0.1)), V.look_at((0.3, -0.9, 0.6), (0.0, 0.05, 0.0))])
+    return K.astype(np.float32), T.astype(np.float32)
+
+
+def _views(masks=True) -> V.Views:
+    rng = np.random.default_rng(0)
+    K, T = _cameras()
+    depth = rng.uniform(0.5, 2.0, (S, H, W)).astype(np.float32)
+    depth[0, 0, 0] = 0.0
+    conf = np.where(depth > 0, V.SYNTHETIC_CONF, 0.0).astype(np.float32)
+    m = rng.integers(-1, 3, (S, H, W)).astype(np.int32) if masks else None
+    return V.Views(images=rng.uniform(0, 1, (S, H, W, 3)).astype(np.float32), K=K, T_cw=T, depth=depth,
+                   points=V.unproject(depth, K, T), conf=conf, masks=m,
+                   class_ids=np.array([0, 2, 1], np.int32) if masks else None,
+                   class_names=("background", "banana", "bowl") if masks else None)
+
+
+def test_valid_views_pass_and_are_a_pytree():
+    v = _views().validate()
+    assert (v.num_views, v.height, v.width) == (S, H, W)
+    assert v.valid.sum() == S * H * W - 1
+    total = jax.jit(lambda x: jnp.sum(x.depth) + jnp.sum(x.points))(v.jax())
+    assert np.isclose(float(total), v.depth.sum() + v.points.sum(), rtol=1e-5)
+    np.testing.assert_allclose(np.asarray(v.T_wc) @ np.asarray(v.T_cw), np.broadcast_to(np.eye(4), (S, 4, 4)),
+                               atol=1e-5)
+
+
+def _bad_T():
+    T = _views().T_cw.copy()
+    T[1, :3, :3] *= 1.01  # a scaled rotation is not rigid
+    return T
+
+
+def _mirror_T():
+    T = _views().T_cw.copy()
+    T[0, :3, 0] *= -1  # det -1
+    return T
+
+
+BAD = [
+    ("images", lambda v: v.replace(images=v.images[..., :2]), "shape"),
+    ("images", lambda v: v.replace(images=v.images.astype(np.float64)), "dtype"),
+    ("images", lambda v: v.replace(images=v.images * 2.0), "[0, 1]"),
+    ("K", lambda v: v.replace(K=v.K[:, :2]), "shape"),
+    ("K", lambda v: v.replace(K=v.K * np.float32(-1)), "[0, 0, 1]"),
+    ("T_cw", lambda v: v.replace(T_cw=_bad_T()), "orthonormal"),
+    ("T_cw", lambda v: v.replace(T_cw=_mirror_T()), "det"),
+    ("depth", lambda v: v.replace(depth=np.where(v.depth > 1.9, np.nan, v.depth).astype(np.float32)), "non-finite"),
+    ("depth", lambda v: v.replace(depth=-v.depth), ">= 0"),
+    ("points", lambda v: v.replace(points=v.points[:, :-1]), "shape"),
+    ("conf", lambda v: v.replace(conf=v.conf.astype(np.float16)), "dtype"),
+    ("masks", lambda v: v.replace(masks=v.masks.astype(np.int64)), "dtype"),
+    ("masks", lambda v: v.replace(masks=v.masks - 3), ">= -1"),
+    ("class_ids", lambda v: v.replace(class_ids=np.array([0, 5, 1], np.int32)), "index class_names"),
+    ("class_ids", lambda v: v.replace(class_ids=np.array([0, 1], np.int32)), "instance id"),
+    ("class_ids", lambda v: v.replace(class_names=None), "without class_names"),
+]
+
+
+@pytest.mark.parametrize("field,edit,why", BAD, ids=[f"{f}-{w}" for f, _, w in BAD])
+def test_validation_errors_name_the_field(field, edit, why):
+    with pytest.raises(ValueError) as e:
+        edit(_views()).validate()
+    msg = str(e.value)
+    assert msg.startswith(field + ":"), msg
+    assert why in msg, msg
+
+
+@pytest.mark.parametrize("masks", [True, False])
+def test_npz_round_trip(tmp_path, masks):
+    v = _views(masks)
+    path = tmp_path / "views.npz"
+    v.save_npz(path)
+    w = V.load_npz(path)
+    for k in ("images", "K", "T_cw", "depth", "points", "conf", "masks", "class_ids"):
+        a, b = getattr(v, k), getattr(w, k)
+        assert (a is None) == (b is None), k
+        if a is not None:
+            assert b.dtype == a.dtype and np.array_equal(a, b), k
+    assert w.class_names == v.class_names
+
+
+def _vggt_npz(path, batch=False, drop=(), dtype=np.float32):
+    """A VGGT prediction dict (key names and layout of VGGT's demo output) for known cameras."""
+    rng = np.random.default_rng(1)
+    K, T = _cameras()
+    depth = rng.uniform(0.5, 2.0, (S, H, W, 1)).astype(dtype)
+    depth_conf = (1.0 + np.exp(rng.normal(1.5, 1.0, (S, H, W)))).astype(dtype)
+    wp = (V.unproject(depth[..., 0], K, T) + 0.01).astype(dtype)  # differs from depth's points
+    d = dict(images=rng.uniform(0, 1, (S, 3, H, W)).astype(dtype), extrinsic=T[:, :3, :].astype(dtype),
+             intrinsic=K.astype(dtype), depth=depth, depth_conf=depth_conf, world_points=wp,
+             world_points_conf=(depth_conf * 0.5).astype(dtype), pose_enc=np.zeros((S, 9), dtype))
+    if batch:
+        d = {k: x[None] for k, x in d.items()}
+    np.savez(path, **{k: x for k, x in d.items() if k not in drop})
+    return {k: (x[0] if batch else x) for k, x in d.items()}
+
+
+@pytest.mark.parametrize("batch", [False, True])
+def test_vggt_loader_reads_vggt_layout(tmp_path, batch):
+    raw = _vggt_npz(tmp_path / "pred.npz", batch=batch)
+    v = V.load_vggt_npz(tmp_path / "pred.npz")
+    K, T = _cameras()
+    np.testing.assert_array_equal(v.images, np.transpose(raw["images"], (0, 2, 3, 1)))
+    np.testing.assert_array_equal(v.T_cw[:, :3, :], raw["extrinsic"])
+    np.testing.assert_array_equal(v.T_cw[:, 3], np.broadcast_to([0, 0, 0, 1], (S, 4)))
+    keep = raw["depth_conf"] >= V.VGGT_CONF_THRESHOLD
+    assert 0 < keep.sum() < keep.size  # the threshold matters in this sample
+    np.testing.assert_array_equal(v.valid, keep)
+    np.testing.assert_array_equal(v.depth, np.where(keep, raw["depth"][..., 0], 0))
+    np.testing.assert_array_equal(v.conf, np.where(keep, raw["depth_conf"], 0))
+    # points from depth + cameras (VGGT README's recommendation), not the point-map branch
+    np.testing.assert_allclose(v.points[keep], V.unproject(raw["depth"][..., 0], K, T)[keep], atol=1e-5)
+    assert np.abs(v.points[keep] - raw["world_points"][keep]).max() > 0.005
+    # invalid pixels: depth 0 -> the camera centre
+    centres = np.broadcast_to(v.camera_centers[:, None, None], v.points.shape)
+    np.testing.assert_allclose(v.points[~keep], centres[~keep], atol=1e-5)
+
+    w = V.load_vggt_npz(tmp_path / "pred.npz", conf_threshold=0.0, points_from="world_points")
+    assert w.valid.all()
+    np.testing.assert_allclose(w.points, raw["world_points"], atol=1e-6)
+    np.testing.assert_array_equal(w.conf, raw["world_points_conf"])
+
+
+def test_vggt_loader_channels_last_uint8_and_float16(tmp_path):
+    raw = _vggt_npz(tmp_path / "a.npz", dtype=np.float16)
+    d = dict(np.load(tmp_path / "a.npz"))
+    d["images"] = (np.transpose(raw["images"], (0, 2, 3, 1)).astype(np.float32) * 255).round().astype(np.uint8)
+    d["depth"] = d["depth"][..., 0]
+    np.savez(tmp_path / "b.npz", **d)
+    v = V.load_vggt_npz(tmp_path / "b.npz", conf_threshold=0.0)
+    assert v.images.dtype == np.float32 and v.images.shape == (S, H, W, 3)
+    np.testing.assert_allclose(v.images, np.transpose(raw["images"], (0, 2, 3, 1)).astype(np.float32), atol=0.5 / 255 + 1e-3)
+
+
+def test_vggt_loader_lists_missing_and_present_keys(tmp_path):
+    _vggt_npz(tmp_path / "p.npz", drop=("depth_conf", "intrinsic"))
+    with pytest.raises(ValueError) as e:
+        V.load_vggt_npz(tmp_path / "p.npz")
+    msg = str(e.value)
+    assert "missing VGGT keys ['intrinsic', 'depth_conf']" in msg
+    assert "present: ['depth', 'extrinsic', 'images', 'pose_enc', 'world_points', 'world_points_conf']" in msg
+    _vggt_npz(tmp_path / "q.npz", drop=("world_points",))
+    V.load_vggt_npz(tmp_path / "q.npz")  # fine from depth
+    with pytest.raises(ValueError, match=r"missing VGGT keys \['world_points'\]"):
+        V.load_vggt_npz(tmp_path / "q.npz", points_from="world_points")
+    with pytest.raises(ValueError, match="use load_vggt_npz"):
+        V.load_npz(tmp_path / "q.npz")
+
+
+def test_unproject_project_pixel_centres():
+    K, T = _cameras()
+    depth = np.random.default_rng(2).uniform(0.3, 3.0, (S, H, W)).astype(np.float32)
+    P = V.unproject(depth, K, T)
+    uv, z = V.project(P.reshape(S, -1, 3), K, T)
+    jj, ii = np.meshgrid(np.arange(W) + 0.5, np.arange(H) + 0.5)
+    np.testing.assert_allclose(uv.reshape(S, H, W, 2), np.broadcast_to(np.stack([jj, ii], -1), (S, H, W, 2)),
+                               atol=2e-3)
+    np.testing.assert_allclose(z.reshape(S, H, W), depth, rtol=1e-5)
+    # camera frame: pixel (0, 0) at depth 1 is ((0.5 - cx) / fx, (0.5 - cy) / fy, 1)
+    Pc = V.unproject(np.ones((H, W), np.float32), K[0], np.eye(4, dtype=np.float32))
+    np.testing.assert_allclose(Pc[0, 0], [(0.5 - W / 2) / K[0, 0, 0], (0.5 - H / 2) / K[0, 1, 1], 1.0], rtol=1e-6)
+    # a point on the optical axis lands on the image centre (W/2, H/2)
+    on_axis = np.asarray(V.invert_rigid(T.astype(np.float64))[:, :3, :3] @ [0, 0, 2.0] + V.invert_rigid(
+        T.astype(np.float64))[:, :3, 3])
+    uv0, _ = V.project(on_axis[:, None], K, T)
+    np.testing.assert_allclose(uv0[:, 0], np.broadcast_to([W / 2, H / 2], (S, 2)), atol=1e-4)
+    # the jax path (jit) gives the same numbers
+    Pj = jax.jit(V.unproject)(jnp.asarray(depth), jnp.asarray(K), jnp.asarray(T))
+    assert isinstance(Pj, jax.Array)
+    np.testing.assert_allclose(np.asarray(Pj), P, atol=1e-5)
+
+
+def test_look_at_is_opencv():
+    K = V.intrinsics_from_fov(60.0, W, H)
+    T = V.look_at((-1.0, 0.0, 0.5), (0.0, 0.0, 0.5))  # looking along +x, level
+    uv, z = V.project(np.array([[0.0, 0.0, 0.5], [0.0, 0.0, 0.7], [0.0, 0.2, 0.5]]), K, T)
+    assert np.allclose(uv[0], [W / 2, H / 2]) and z[0] > 0
+    assert uv[1, 1] < H / 2          # above the target -> up in the image (smaller v)
+    assert uv[2, 0] < W / 2          # world +y is to the left when looking along +x
+    Td = V.look_at((0.0, 0.0, 1.0), (0.0, 0.0, 0.0))  # straight down along -up
+    V.check_rigid(Td)
+    assert np.allclose(Td[:3, :3] @ [0, 0, -1.0], [0, 0, 1.0])
