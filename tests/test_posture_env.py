@@ -93,11 +93,12 @@ def test_same_key_same_trajectory_and_no_recompile(env, fns):
     assert reset._cache_size() == 1
 
 
-def test_no_nan_1000_steps_full_dr_64_envs(env, fns):
+def test_no_nan_600_steps_full_dr_64_envs(env, fns):
+    """600 steps = 2 episodes of the default length, with auto-resets (CI time: MJX on 2 cores)."""
     reset, rollout = fns
     s = reset(_keys(4))
     dones = 0.0
-    for chunk in range(1000 // T):
+    for chunk in range(600 // T):
         s, out = rollout(s, _random_actions(100 + chunk))
         for k in ("qpos", "obs", "priv", "reward"):
             assert np.all(np.isfinite(np.asarray(out[k]))), (k, chunk)
