@@ -1,14 +1,18 @@
 """Tiled rasterizer (jaxemg.splat.rasterize) against the dense reference (jaxemg.splat.reference),
-analytic single-pixel cases, gradients, culling, empty scenes and capacity overflow.
+analytic single-pixel cases, gradients, culling, empty scenes, per-tile lists and capacity
+overflow (visible loss vs harmless truncation behind saturated pixels).
 
 Tolerances (float32 unless stated; observed values on the 2-core CPU in brackets):
-  fast vs reference: rgb, alpha, features 1e-5 abs [<= 2.4e-7]; expected depth 1e-4 m where
-  alpha > 0.01 [<= 4.8e-7 m].
+  fast vs reference: rgb, alpha, features 1e-5 abs [<= 3.6e-7]; expected depth 1e-4 m where
+  alpha > 0.01 [<= 4.8e-7 m]. Scenes compared with the reference keep every stop-rule decision
+  (T (1 - alpha) vs 1e-4) at least STOP_MARGIN = 1e-3 away in ln T (checked in float64): the fast
+  path's log-space transmittance and the reference's sequential products round differently (by
+  < ~1e-5 in ln T), and a flipped decision would move a pixel by ~alpha 1e-4.
   analytic pixels: 1e-6 abs (float32 opacity rounding is ~6e-8).
-  gradients, float64: fast vs reference 1e-9 x the largest entry [<= 1.3e-15]; fast vs central
+  gradients, float64: fast vs reference 1e-9 x the largest entry [<= 2.0e-15]; fast vs central
   differences (eps = 1e-8 along one random direction per parameter group, and for the pose)
-  1e-5 relative [<= 3.2e-7]. float32 fast-path gradient vs the float64 one: 1e-4 x the
-  largest entry [7.6e-7].
+  1e-5 relative [<= 3.8e-7]. float32 fast-path gradient vs the float64 one: 1e-4 x the
+  largest entry [7.7e-7].
   rigid motion of scene + camera: 3e-5 abs on rgb/alpha/features [<= 6.3e-6; float32 rounding
   of the moved means, translations up to 2 m], 1e-4 m on depth.
 Every scene uses the same capacity (128 rows, padded with invalid rows) and image size so the
@@ -24,8 +28,8 @@ import pytest
 from jaxemg.splat.camera import intrinsics, look_at_pose, make_camera, se3_perturb
 from jaxemg.splat.gaussians import PARAM_FIELDS, Gaussians, make_gaussians
 from jaxemg.splat.projection import project as _project_eager
-from jaxemg.splat.rasterize import (RasterConfig, RasterOverflowError, check_overflow,
-                                    rasterize)
+from jaxemg.splat.rasterize import (RasterConfig, RasterOverflowError, _tile_lists,
+                                    check_overflow, rasterize)
 from jaxemg.splat.reference import render_reference
 
 W, H = 61, 45  # not multiples of 16: 4 x 3 tiles, padded and cropped
@@ -125,11 +129,41 @@ def _assert_close_to_reference(out, ref):
     assert _max_diff(out.depth, ref.depth, np.asarray(ref.alpha) > 0.01) <= DEPTH_TOL
 
 
+def _stop_rule_margin(g, cam, w=W, h=H):
+    """Smallest |ln(T (1 - alpha)) - ln(1e-4)| over the stop-rule decisions of the reference
+    (every considered Gaussian-pixel pair up to the pixel's stop), in float64. The fast path
+    (log-space transmittance, parallel scan) and the reference (sequential float32 products)
+    round ln T differently, by < ~1e-5 here; a decision closer than that to the 1e-4 cut-off
+    could flip one Gaussian in one pixel (an error ~ alpha 1e-4 > RGB_TOL), so scenes compared
+    with the reference must keep a margin (STOP_MARGIN)."""
+    p = project(g, cam, CFG.near, CFG.far, CFG.eps2d)
+    m, c, o, z = (np.asarray(a, np.float64) for a in (p.means2d, p.conics, p.opacities, p.depths))
+    vis = np.asarray(p.visible)
+    jj, ii = np.meshgrid(np.arange(w) + 0.5, np.arange(h) + 0.5)
+    log_t, done, margin = np.zeros_like(jj), np.zeros(jj.shape, bool), np.inf
+    for i in np.argsort(np.where(vis, z, np.inf), kind="stable")[:int(vis.sum())]:
+        dx, dy = m[i, 0] - jj, m[i, 1] - ii
+        sig = 0.5 * (c[i, 0] * dx * dx + c[i, 2] * dy * dy) + c[i, 1] * dx * dy
+        a = np.minimum(0.999, o[i] * np.exp(-sig))
+        considered = ~done & (sig >= 0) & (a >= 1 / 255)
+        nxt = log_t + np.log1p(-a)
+        if considered.any():
+            margin = min(margin, float(np.abs(nxt - np.log(1e-4))[considered].min()))
+        stop = considered & (nxt <= np.log(1e-4))
+        log_t = np.where(considered & ~stop, nxt, log_t)
+        done |= stop
+    return margin
+
+
+STOP_MARGIN = 1e-3
+
+
 # ------------------------------------------------------------------------------------------------
 # forward
 @pytest.mark.parametrize("seed", [0, 1])
 def test_fast_matches_reference_random_scenes(seed):
     g, cam = _gaussians(_random_scene(seed)), _scene_cam()
+    assert _stop_rule_margin(g, cam) > STOP_MARGIN  # [seed 0: 0.075, seed 1: 1.3e-3]
     out, ref = rasterize(g, cam, CFG), render_reference(g, cam, CFG)
     assert out.rgb.shape == (H, W, 3) and out.features.shape == (H, W, F)
     assert out.depth.shape == (H, W) and out.alpha.shape == (H, W)
@@ -145,7 +179,9 @@ def test_fast_matches_reference_random_scenes(seed):
 
 
 def test_image_size_multiple_of_tile():
-    g, cam = _gaussians(_random_scene(2)), _scene_cam(w=64, h=48)
+    # (Seed 8: stop-rule margin 4e-3; seed 2, used before, had 1.1e-4.)
+    g, cam = _gaussians(_random_scene(8)), _scene_cam(w=64, h=48)
+    assert _stop_rule_margin(g, cam, 64, 48) > STOP_MARGIN
     out, ref = rasterize(g, cam, CFG), render_reference(g, cam, CFG)
     assert out.rgb.shape == (48, 64, 3)
     _assert_close_to_reference(out, ref)
@@ -284,7 +320,8 @@ def _crowded_scene(with_big):
 def test_overflow_max_per_tile_reported():
     g, cam = _crowded_scene(with_big=False), _axis_cam()
     out = rasterize(g, cam, OVF_CFG)
-    assert int(out.overflow.tiles_over_capacity) == 1
+    assert int(out.overflow.tiles_over_capacity) == 1  # half-transparent: the loss is visible
+    assert int(out.overflow.tiles_truncated) == 1
     assert int(out.overflow.max_per_tile_seen) == 20
     assert int(out.overflow.gaussians_over_tile_capacity) == 0
     with pytest.raises(RasterOverflowError, match="max_per_tile") as err:
@@ -306,6 +343,90 @@ def test_overflow_max_tiles_per_gaussian_reported():
     with pytest.raises(RasterOverflowError, match="max_tiles_per_gaussian"):
         check_overflow(out, OVF_CFG)
     assert int(rasterize(g, cam, CFG).overflow.gaussians_over_tile_capacity) == 0
+
+
+# K = 8 with M = 12 (every tile of the 4 x 3 grid): only max_per_tile can overflow.
+STACK_CFG = RasterConfig(max_tiles_per_gaussian=12, max_per_tile=8, tile_batch=4, far=6.0,
+                         background=BG)
+
+
+def _stacked_scene(opacity, n_big, with_small):
+    """n_big wide Gaussians (250 px std, covering all 12 tiles) stacked on the axis at z = 1,
+    1.05, ..., and optionally the 20 small ones of _crowded_scene in tile (0, 0) behind them."""
+    rng = np.random.default_rng(7)
+    scene = _blank()
+    for i in range(n_big):
+        _put(scene, 30 + i, (0.0, 0.0, 1.0 + 0.05 * i), np.log([5.0] * 3), opacity,
+             rng.uniform(0, 1, 3), feature=rng.normal(size=F))
+    if with_small:
+        for i in range(20):
+            u, v, z = rng.uniform(4, 12), rng.uniform(4, 12), rng.uniform(2, 3)
+            _put(scene, i, ((u - 32.5) / 50 * z, (v - 24.5) / 50 * z, z), np.log([0.01] * 3),
+                 0.5, rng.uniform(0, 1, 3), feature=rng.normal(size=F))
+    return _gaussians(scene)
+
+
+def test_truncation_behind_opaque_layers_is_not_overflow():
+    """Four opaque (0.98) layers cover the image; every pixel stops at the third (T: 1, ~0.03,
+    ~1e-3, then <= 1e-4), so the 20 small Gaussians behind them in tile (0, 0) (24 listed > K = 8)
+    are invisible: tile (0, 0) is truncated, yet nothing visible is lost."""
+    g, cam = _stacked_scene(0.98, 4, with_small=True), _axis_cam()
+    out = rasterize(g, cam, STACK_CFG)
+    o = out.overflow
+    assert int(o.tiles_truncated) == 1 and int(o.max_per_tile_seen) == 24
+    assert int(o.tiles_over_capacity) == 0 and int(o.gaussians_over_tile_capacity) == 0
+    assert check_overflow(out, STACK_CFG) is out
+    ref = render_reference(g, cam, CFG)
+    assert 1 - float(np.asarray(ref.alpha).min()) < 2e-3  # saturated everywhere
+    _assert_close_to_reference(out, ref)
+
+
+def test_truncated_faint_layers_overflow():
+    """Thirty faint (0.05) layers: T ~ 0.95^8 after K = 8 slots, so all 12 tiles lose visible
+    Gaussians."""
+    g, cam = _stacked_scene(0.05, 30, with_small=False), _axis_cam()
+    out = rasterize(g, cam, STACK_CFG)
+    o = out.overflow
+    assert int(o.tiles_over_capacity) == 12 and int(o.tiles_truncated) == 12
+    assert int(o.max_per_tile_seen) == 30
+    with pytest.raises(RasterOverflowError, match="max_per_tile"):
+        check_overflow(out, STACK_CFG)
+    assert _max_diff(out.alpha, render_reference(g, cam, CFG).alpha) > 0.1
+
+
+# ------------------------------------------------------------------------------------------------
+# per-tile lists
+_tile_lists_jit = jax.jit(_tile_lists, static_argnums=(2, 3, 4))
+
+
+@pytest.mark.parametrize("packed", [True, False])
+def test_tile_lists_front_to_back_ties_by_index(packed):
+    """Both sorts (packed int32 keys; 2-key fallback) give each tile its entries by (depth,
+    Gaussian index) -- depth ties (integer depths here) in index order -- truncated to K."""
+    rng = np.random.default_rng(12)
+    N, M, n_tiles, K = 64, 5, 7, 24
+    tile_id = np.stack([rng.permutation(n_tiles)[:M] for _ in range(N)])  # distinct per row
+    tile_id = np.where(rng.uniform(size=(N, M)) < 0.6, tile_id, n_tiles)
+    depth = rng.integers(0, 4, N).astype(np.float32)
+    depth[rng.uniform(size=N) < 0.1] = np.inf  # culled rows (they emit nothing)
+    tile_id[np.isinf(depth)] = n_tiles
+    gids, ok, counts = (np.asarray(a) for a in _tile_lists_jit(
+        jnp.asarray(tile_id, jnp.int32), jnp.asarray(depth), n_tiles, K, packed))
+    assert gids.shape == ok.shape == (n_tiles, K)
+    truncated = 0
+    for t in range(n_tiles):
+        rows = [i for i in range(N) if t in tile_id[i]]
+        expected = sorted(rows, key=lambda i: (depth[i], i))
+        assert counts[t] == len(expected)
+        assert gids[t][ok[t]].tolist() == expected[:K]
+        assert (gids[t][~ok[t]] == 0).all() and ok[t].sum() == min(K, len(expected))
+        truncated += len(expected) > K
+    assert truncated > 0 and len(set(depth[np.isfinite(depth)])) < 5  # truncation and ties
+
+
+def test_tile_lists_packed_key_must_fit_int32():
+    with pytest.raises(ValueError, match="int32"):
+        _tile_lists(jnp.zeros((4, 1), jnp.int32), jnp.zeros(4), 2 ** 29, 1, True)
 
 
 # ------------------------------------------------------------------------------------------------
@@ -435,6 +556,7 @@ def test_degenerate_scales_are_finite():
     assert np.isfinite(np.asarray(p.conics)).all()
     assert np.asarray(p.visible)[40:60].any()
     assert np.asarray(p.conics)[40:60, 0].max() <= 1 / 0.3 + 1e-4  # Sigma_2 >= eps2d I
+    assert _stop_rule_margin(g, cam) > STOP_MARGIN  # [0.077]
     out, ref = rasterize(g, cam, CFG), render_reference(g, cam, CFG)
     for x in (out.rgb, out.depth, out.alpha, out.features):
         assert np.isfinite(np.asarray(x)).all()

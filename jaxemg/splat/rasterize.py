@@ -4,23 +4,35 @@ Algorithm (all capacities static, see RasterConfig; compositing rules of gsplat 
 out plainly in reference.py):
   1. project() every Gaussian (projection.py): means2d, depth, conic, radii, visibility.
   2. Binning: each visible Gaussian covers the tile rectangle of its box; it emits its first
-     M = max_tiles_per_gaussian tile ids (row-major within the rectangle) into a flat (N*M,)
+     M = max_tiles_per_gaussian tile ids (row-major within the rectangle) into an (N, M)
      buffer; unused entries get the sentinel tile id n_tiles. Gaussians covering more than M
      tiles are counted (overflow.gaussians_over_tile_capacity).
-  3. One stable lexicographic sort of (tile id, depth) carrying the Gaussian id: entries of a
-     tile become contiguous and front-to-back; sentinels go last. Depth ties keep the Gaussian
-     index order (same as the reference). Per-tile counts by bincount, start offsets by cumsum.
-  4. Each tile takes its first K = max_per_tile entries (tiles with more are counted:
-     overflow.tiles_over_capacity, overflow.max_per_tile_seen).
+  3. Sort (_tile_lists): one stable argsort of the N depths (culled rows last) gives each
+     Gaussian its depth rank; every entry gets the packed int32 key tile_id * N + rank and the
+     N * M keys are sorted once (a single-operand sort): entries of a tile become contiguous and
+     front-to-back, depth ties in Gaussian index order (the reference's stable order), sentinels
+     last. Tile boundaries by a binary search of the keys t * N. When (n_tiles + 1) * N does not
+     fit an int32, a stable 2-key sort of (tile id, depth) carrying the Gaussian id gives the same
+     lists (slower).
+  4. Each tile takes its first K = max_per_tile entries.
   5. Per tile, vectorised over the (K, P = tile_size^2) Gaussian-pixel matrix:
      sigma = 1/2 (a dx^2 + c dy^2) + b dx dy, alpha = min(0.999, o exp(-sigma)), alpha = 0 where
-     sigma < 0 or alpha < 1/255 or the slot is empty; inclusive transmittance by a cumulative
-     product along K; Gaussian k is composited iff T_incl[k] > 1e-4 (T is non-increasing, so this
-     mask is exactly gsplat's "stop before T <= 1e-4, that Gaussian excluded"); weights
-     w = alpha * T_excl. One matmul w^T @ [rgb | depth | 1 | features] gives all channels at once.
-     Tiles are processed by lax.map in batches of tile_batch (bounds memory); each batch is
-     rematerialised in the backward pass when remat=True.
-  6. Tiles are stitched into the padded image and cropped to (height, width).
+     sigma < 0 or alpha < 1/255 or the slot is empty; log-space transmittance
+     S = cumsum_K log(1 - alpha), T_incl = exp(S) (T after slot k), T_excl = T_incl shifted by one
+     slot (T before slot k). gsplat stops before the first Gaussian that would bring T to
+     <= 1e-4 (that Gaussian excluded): stop = the first slot with T_incl <= 1e-4 (K if none), and
+     slot k is composited iff it is kept and k < stop (a monotone mask whatever the rounding of
+     the scan). Weights w = alpha * T_excl; final T = exp(sum of the composited log(1 - alpha)).
+     One matmul w^T @ [rgb | depth | 1 | features] gives all channels at once (HIGHEST precision:
+     no TF32 on GPUs). Tiles are processed by lax.map in batches of tile_batch (bounds memory);
+     each batch is rematerialised in the backward pass when remat=True.
+     (S is a parallel prefix scan, _cumsum0; its gradient is again a prefix scan. The cumprod
+     used before had a gradient ~4x costlier, 87 % of a forward + backward on CPU.)
+  6. Overflow: a tile with more than K entries lost Gaussians that could be visible only if some
+     pixel of the tile had not stopped within its K slots (stop == K): those tiles are
+     overflow.tiles_over_capacity; all tiles with more than K entries are
+     overflow.tiles_truncated (informational; truncation behind saturated pixels is exact).
+  7. Tiles are stitched into the padded image and cropped to (height, width).
 
 Gradients flow through the gathers into means, scales, quats, opacities, colours, features and
 the camera pose (tile assignment and masks are piecewise constant, as in gsplat).
@@ -39,6 +51,9 @@ from jaxemg.splat.camera import Camera
 from jaxemg.splat.gaussians import Gaussians
 from jaxemg.splat.projection import ALPHA_MAX, ALPHA_MIN, T_MIN, Projected, project
 
+# The packed sort key tile_id * N + depth_rank is an int32: used while (n_tiles + 1) * N < this.
+PACKED_KEY_LIMIT = 2 ** 31
+
 
 @dataclasses.dataclass(frozen=True)
 class RasterConfig:
@@ -49,8 +64,14 @@ class RasterConfig:
       max_tiles_per_gaussian: M, tile intersections one Gaussian may emit; Gaussians covering
         more tiles lose the extra tiles (counted in overflow.gaussians_over_tile_capacity).
         Memory/sort size: N * M entries.
-      max_per_tile: K, Gaussians composited per tile (front-most K); tiles with more are
-        counted in overflow.tiles_over_capacity. Memory: tile_batch * K * P per intermediate.
+      max_per_tile: K, Gaussians composited per tile (the front-most K in depth order). A tile
+        listing more loses the rest; that loss is visible only where a pixel's transmittance is
+        still > 1e-4 after the K-th slot (gsplat would have gone on compositing there): such
+        tiles are counted in overflow.tiles_over_capacity (and check_overflow raises). Tiles
+        whose every pixel already stopped within the K slots render exactly as with an unlimited
+        K; they are only counted in overflow.tiles_truncated. So K may be below
+        overflow.max_per_tile_seen in dense, opaque scenes. Memory: tile_batch * K * P per
+        intermediate.
       tile_batch: tiles evaluated together per lax.map step (vmapped); bounds peak memory.
       near, far: depth culling planes, m (gsplat: 0.01, 1e10).
       eps2d: screen-space dilation added to Sigma_2, px^2 (gsplat: 0.3).
@@ -86,23 +107,34 @@ class RasterConfig:
 
 @struct.dataclass
 class Overflow:
-    """Capacity report of one render (int32 scalars; all 0 when nothing was dropped).
+    """Capacity report of one render (int32 scalars).
+
+    The image is exact (nothing visible was dropped) iff tiles_over_capacity == 0 and
+    gaussians_over_tile_capacity == 0; check_overflow raises otherwise.
 
     Fields:
-      tiles_over_capacity: tiles that had more than max_per_tile Gaussians (the farthest were
-        dropped).
-      max_per_tile_seen: largest number of Gaussians any tile had (set max_per_tile >= this).
+      tiles_over_capacity: tiles that listed more than max_per_tile (K) Gaussians AND have at
+        least one pixel whose transmittance is still > 1e-4 after the K-th slot, i.e. a pixel
+        that had not stopped (gsplat's T(1 - alpha) <= 1e-4 rule) within the K front-most
+        Gaussians, so the dropped farther ones could have contributed to it. (Conservative: a
+        dropped Gaussian may still miss that pixel or be fainter than 1/255 there.)
+      max_per_tile_seen: largest number of Gaussians any tile listed (informational; K >= this
+        never truncates a tile).
       gaussians_over_tile_capacity: Gaussians whose box covered more than max_tiles_per_gaussian
         tiles (tiles past the first M were dropped).
+      tiles_truncated: tiles that listed more than K Gaussians, visible loss or not
+        (informational; >= tiles_over_capacity; those not in tiles_over_capacity render exactly).
+        Defaults to 0 for reports built by hand.
     """
     tiles_over_capacity: jax.Array
     max_per_tile_seen: jax.Array
     gaussians_over_tile_capacity: jax.Array
+    tiles_truncated: jax.Array = 0
 
     @staticmethod
     def zero() -> "Overflow":
         z = jnp.zeros((), jnp.int32)
-        return Overflow(z, z, z)
+        return Overflow(z, z, z, z)
 
 
 @struct.dataclass
@@ -129,15 +161,18 @@ class RasterOverflowError(RuntimeError):
 
 def check_overflow(out: RenderOutput, config: Optional[RasterConfig] = None) -> RenderOutput:
     """Eager check: raises RasterOverflowError naming the RasterConfig field to raise if any
-    capacity overflowed; returns ``out`` unchanged otherwise. (Not for use under jit.)"""
+    capacity overflowed visibly (Overflow: tiles_over_capacity, gaussians_over_tile_capacity);
+    returns ``out`` unchanged otherwise (also when tiles were only truncated behind saturated
+    pixels). (Not for use under jit.)"""
     o = out.overflow
     n_tiles, seen, n_g = (int(o.tiles_over_capacity), int(o.max_per_tile_seen),
                           int(o.gaussians_over_tile_capacity))
     msgs = []
     if n_tiles > 0:
         cur = f" (now {config.max_per_tile})" if config is not None else ""
-        msgs.append(f"{n_tiles} tile(s) had more Gaussians than max_per_tile{cur}; the fullest had "
-                    f"{seen}: raise RasterConfig.max_per_tile to >= {seen}")
+        msgs.append(f"{n_tiles} tile(s) had more Gaussians than max_per_tile{cur} with pixels still "
+                    f"transparent (T > {T_MIN:g}) after the last slot; the fullest tile had {seen}: "
+                    f"raise RasterConfig.max_per_tile (>= {seen} never truncates)")
     if n_g > 0:
         cur = f" (now {config.max_tiles_per_gaussian})" if config is not None else ""
         msgs.append(f"{n_g} Gaussian(s) covered more tiles than max_tiles_per_gaussian{cur}: "
@@ -177,6 +212,98 @@ def _tile_rects(proj: Projected, tile_size: int, tiles_x: int, tiles_y: int):
     return tuple(a.astype(jnp.int32) for a in (x0, x1, y0, y1))
 
 
+def _tile_ids(proj: Projected, tile_size: int, tiles_x: int, tiles_y: int, M: int):
+    """(N, M) int32 tile ids emitted by each Gaussian (the sentinel n_tiles where none) and the
+    (N,) number of tiles each box covers."""
+    x0, x1, y0, y1 = _tile_rects(proj, tile_size, tiles_x, tiles_y)
+    bw = x1 - x0
+    n_cover = bw * (y1 - y0)  # (N,) tiles covered (0 if not visible)
+    m = jnp.arange(M, dtype=jnp.int32)[None, :]
+    bw_safe = jnp.maximum(bw, 1)[:, None]
+    tile_id = (y0[:, None] + m // bw_safe) * tiles_x + x0[:, None] + m % bw_safe
+    return jnp.where(m < n_cover[:, None], tile_id, tiles_x * tiles_y), n_cover
+
+
+def _tile_lists(tile_id: jax.Array, depth: jax.Array, n_tiles: int, K: int,
+                packed: Optional[bool] = None):
+    """Front-to-back Gaussian lists of every tile, truncated to K.
+
+    Args:
+      tile_id: (N, M) int32 tile of each entry, n_tiles for no entry.
+      depth: (N,) sort depth (no gradient); ties keep the Gaussian index order.
+      n_tiles: number of tiles. K: slots per tile.
+      packed: True: one sort of int32 keys tile * N + depth rank (requires
+        (n_tiles + 1) * N < PACKED_KEY_LIMIT, ValueError otherwise); False: the stable 2-key
+        sort of (tile, depth); None: packed when it fits. Both give identical lists.
+    Returns:
+      gids (n_tiles, K) int32 Gaussian ids (0 in empty slots), ok (n_tiles, K) bool slot used,
+      counts (n_tiles,) int32 entries per tile before truncation.
+    """
+    N, M = tile_id.shape
+    fits = (n_tiles + 1) * N < PACKED_KEY_LIMIT
+    if packed is None:
+        packed = fits
+    if packed and not fits:
+        raise ValueError(f"packed sort key: (n_tiles + 1) * N = {(n_tiles + 1) * N} does not fit "
+                         f"an int32 (n_tiles={n_tiles}, N={N}); use packed=False")
+    tile_id = tile_id.astype(jnp.int32)
+    depth = jax.lax.stop_gradient(depth)
+    if packed:
+        order = jnp.argsort(depth, stable=True).astype(jnp.int32)  # rank -> Gaussian id
+        rank = jnp.zeros((N,), jnp.int32).at[order].set(jnp.arange(N, dtype=jnp.int32))
+        # Unique keys except the sentinels (>= n_tiles * N, never listed): stability is moot.
+        keys = jax.lax.sort((tile_id * N + rank[:, None]).reshape(-1), is_stable=False)
+        bounds = jnp.arange(n_tiles + 1, dtype=jnp.int32) * N
+
+        def gid_of(slot):
+            return order[keys[slot] % N]
+    else:
+        keys, _, sorted_gid = jax.lax.sort(
+            (tile_id.reshape(-1), jnp.broadcast_to(depth[:, None], (N, M)).reshape(-1),
+             jnp.broadcast_to(jnp.arange(N, dtype=jnp.int32)[:, None], (N, M)).reshape(-1)),
+            num_keys=2, is_stable=True)
+        bounds = jnp.arange(n_tiles + 1, dtype=jnp.int32)
+
+        def gid_of(slot):
+            return sorted_gid[slot]
+    edges = jnp.searchsorted(keys, bounds, side="left", method="scan").astype(jnp.int32)
+    starts, counts = edges[:-1], edges[1:] - edges[:-1]
+    k = jnp.arange(K, dtype=jnp.int32)[None, :]
+    ok = k < counts[:, None]
+    slot = jnp.minimum(starts[:, None] + k, N * M - 1)
+    return jnp.where(ok, gid_of(slot), 0), ok, counts
+
+
+def _cumsum0(x: jax.Array) -> jax.Array:
+    """Inclusive cumulative sum along axis 0 as a parallel prefix scan (lax.associative_scan;
+    its autodiff is the same scan of the tangents and its transpose). jnp.cumsum's lowering (a
+    reduce-window that XLA rewrites into a tree) and its transpose measured ~1.5x slower on CPU
+    in _composite's forward + backward."""
+    return jax.lax.associative_scan(jnp.add, x, axis=0)
+
+
+def _composite(dx: jax.Array, dy: jax.Array, con: jax.Array, opac: jax.Array, vals: jax.Array,
+               ok: jax.Array):
+    """One tile: (K, P) offsets means2d - pixel, (K, 3) conics, (K,) opacities, (K, C) values,
+    (K,) slot used -> (P, C) accumulated channels, (P,) final T, () bool "a pixel is still
+    transparent after the K-th slot"."""
+    K = dx.shape[0]
+    sigma = 0.5 * (con[:, :1] * dx * dx + con[:, 2:] * dy * dy) + con[:, 1:2] * dx * dy
+    alpha = jnp.minimum(ALPHA_MAX, opac[:, None] * jnp.exp(-sigma))
+    keep = ok[:, None] & (sigma >= 0) & (alpha >= ALPHA_MIN)
+    a = jnp.where(keep, alpha, 0.0)
+    log_t = jnp.log1p(-a)  # (K, P), <= 0; 0 where skipped
+    T_incl = jnp.exp(_cumsum0(log_t))  # T after slot k (stop rule not yet applied)
+    T_excl = jnp.concatenate([jnp.ones_like(T_incl[:1]), T_incl[:-1]], axis=0)
+    kk = jnp.arange(K, dtype=jnp.int32)[:, None]
+    stop = jnp.min(jnp.where(jax.lax.stop_gradient(T_incl) <= T_MIN, kk, K), axis=0)  # (P,)
+    use = keep & (kk < stop)
+    w = jnp.where(use, a * T_excl, 0.0)
+    T_final = jnp.exp(jnp.sum(jnp.where(use, log_t, 0.0), axis=0))  # (P,)
+    acc = jnp.einsum("kp,kc->pc", w, vals, precision=jax.lax.Precision.HIGHEST)  # (P, C)
+    return acc, T_final, jnp.any(stop == K)
+
+
 @functools.partial(jax.jit, static_argnames=("config",))
 def rasterize(g: Gaussians, cam: Camera, config: RasterConfig = RasterConfig()) -> RenderOutput:
     """Renders rgb, expected depth, alpha and features of one camera (fast tiled path).
@@ -193,38 +320,15 @@ def rasterize(g: Gaussians, cam: Camera, config: RasterConfig = RasterConfig()) 
     W, H = cam.width, cam.height
     tiles_x, tiles_y = -(-W // ts), -(-H // ts)
     n_tiles = tiles_x * tiles_y
-    N = g.num
     dtype = g.means.dtype
 
     proj = project(g, cam, config.near, config.far, config.eps2d)
     values = channel_values(g, proj)  # (N, C)
 
-    # --- binning: up to M tile ids per Gaussian --------------------------------------------------
-    x0, x1, y0, y1 = _tile_rects(proj, ts, tiles_x, tiles_y)
-    bw = x1 - x0
-    n_cover = bw * (y1 - y0)  # (N,) tiles covered (0 if not visible)
-    m = jnp.arange(M, dtype=jnp.int32)[None, :]
-    bw_safe = jnp.maximum(bw, 1)[:, None]
-    tile_id = (y0[:, None] + m // bw_safe) * tiles_x + x0[:, None] + m % bw_safe
-    emitted = m < n_cover[:, None]
-    key_tile = jnp.where(emitted, tile_id, n_tiles).reshape(-1)  # (N*M,)
-    depth_sg = jax.lax.stop_gradient(proj.depths)
-    key_depth = jnp.broadcast_to(depth_sg[:, None], (N, M)).reshape(-1)
-    gid = jnp.broadcast_to(jnp.arange(N, dtype=jnp.int32)[:, None], (N, M)).reshape(-1)
-    key_tile, _, gid = jax.lax.sort((key_tile, key_depth, gid), num_keys=2, is_stable=True)
-
-    counts = jnp.bincount(key_tile, length=n_tiles + 1)[:n_tiles].astype(jnp.int32)
-    starts = jnp.cumsum(counts) - counts
-    overflow = Overflow(
-        tiles_over_capacity=jnp.sum(counts > K).astype(jnp.int32),
-        max_per_tile_seen=jnp.max(counts).astype(jnp.int32),
-        gaussians_over_tile_capacity=jnp.sum(n_cover > M).astype(jnp.int32))
-
-    # --- per-tile lists: first K entries of each tile ---------------------------------------------
-    k = jnp.arange(K, dtype=jnp.int32)[None, :]
-    slot_ok = k < counts[:, None]  # (n_tiles, K)
-    slot = jnp.clip(starts[:, None] + k, 0, N * M - 1)
-    tile_gids = jnp.where(slot_ok, gid[slot], 0)
+    # --- binning and per-tile lists (first K entries of each tile, front to back) -----------------
+    tile_id, n_cover = _tile_ids(proj, ts, tiles_x, tiles_y, M)
+    sort_depth = jnp.where(proj.visible, proj.depths, jnp.inf)  # culled rows last (never listed)
+    tile_gids, slot_ok, counts = _tile_lists(tile_id, sort_depth, n_tiles, K)
 
     # Pixel offsets inside a tile, row-major; centres at +0.5.
     pix = jnp.arange(P, dtype=jnp.int32)
@@ -237,24 +341,20 @@ def rasterize(g: Gaussians, cam: Camera, config: RasterConfig = RasterConfig()) 
         px = (t % tiles_x).astype(dtype) * ts + off_x  # (P,)
         py = (t // tiles_x).astype(dtype) * ts + off_y
         mu = means2d[gids]  # (K, 2)
-        con = conics[gids]  # (K, 3)
-        dx = mu[:, :1] - px[None, :]  # (K, P)
-        dy = mu[:, 1:] - py[None, :]
-        sigma = 0.5 * (con[:, :1] * dx * dx + con[:, 2:] * dy * dy) + con[:, 1:2] * dx * dy
-        alpha = jnp.minimum(ALPHA_MAX, opac[gids][:, None] * jnp.exp(-sigma))
-        keep = ok[:, None] & (sigma >= 0) & (alpha >= ALPHA_MIN)
-        a = jnp.where(keep, alpha, 0.0)
-        T_incl = jnp.cumprod(1.0 - a, axis=0)
-        T_excl = jnp.concatenate([jnp.ones_like(T_incl[:1]), T_incl[:-1]], axis=0)
-        use = keep & (T_incl > T_MIN)
-        w = jnp.where(use, a * T_excl, 0.0)
-        T_final = jnp.prod(jnp.where(use, 1.0 - a, 1.0), axis=0)  # (P,)
-        acc = w.T @ values[gids]  # (P, C)
-        return acc, T_final
+        return _composite(mu[:, :1] - px[None, :], mu[:, 1:] - py[None, :], conics[gids],
+                          opac[gids], values[gids], ok)
 
     fn = jax.checkpoint(one_tile) if config.remat else one_tile
     tiles = jnp.arange(n_tiles, dtype=jnp.int32)
-    acc, T = jax.lax.map(fn, (tiles, tile_gids, slot_ok), batch_size=min(config.tile_batch, n_tiles))
+    acc, T, live = jax.lax.map(fn, (tiles, tile_gids, slot_ok),
+                               batch_size=min(config.tile_batch, n_tiles))
+
+    truncated = counts > K
+    overflow = Overflow(
+        tiles_over_capacity=jnp.sum(truncated & live).astype(jnp.int32),
+        max_per_tile_seen=jnp.max(counts).astype(jnp.int32),
+        gaussians_over_tile_capacity=jnp.sum(n_cover > M).astype(jnp.int32),
+        tiles_truncated=jnp.sum(truncated).astype(jnp.int32))
 
     # --- stitch tiles (n_tiles, P, .) -> (H, W, .) ------------------------------------------------
     C = values.shape[-1]
