@@ -54,7 +54,7 @@ from bench._common import machine, table  # noqa: E402
 from jaxemg.splat.camera import intrinsics, make_camera  # noqa: E402
 from jaxemg.splat.gaussians import Gaussians, make_gaussians  # noqa: E402
 from jaxemg.splat.projection import project  # noqa: E402
-from jaxemg.splat.rasterize import RasterConfig, _tile_rects, channel_values, rasterize  # noqa: E402
+from jaxemg.splat.rasterize import RasterConfig, _tile_ids, _tile_lists, _tile_rects, channel_values, rasterize  # noqa: E402
 
 # gsplat 1.5.3 on an H100, 640x480, this workload (splatting.md "Measured anchor", 2026-12-14):
 # (N, rendered colour channels) -> (forward ms, forward + backward ms).
@@ -194,32 +194,14 @@ def stage_fns(cfg: RasterConfig, cam) -> dict:
         proj = project(g, cam, cfg.near, cfg.far, cfg.eps2d)
         return g, proj, channel_values(g, proj)
 
-    def s_bin(p, valid, cam):
+    def s_bin(p, valid, cam):  # the rasterizer's own binning (rasterize._tile_ids)
         g, proj, values = s_project(p, valid, cam)
-        N = g.num
-        x0, x1, y0, y1 = _tile_rects(proj, ts, tiles_x, tiles_y)
-        bw = x1 - x0
-        n_cover = bw * (y1 - y0)
-        m = jnp.arange(M, dtype=jnp.int32)[None, :]
-        bw_safe = jnp.maximum(bw, 1)[:, None]
-        tile_id = (y0[:, None] + m // bw_safe) * tiles_x + x0[:, None] + m % bw_safe
-        key_tile = jnp.where(m < n_cover[:, None], tile_id, n_tiles).reshape(-1)
-        key_depth = jnp.broadcast_to(jax.lax.stop_gradient(proj.depths)[:, None], (N, M)).reshape(-1)
-        gid = jnp.broadcast_to(jnp.arange(N, dtype=jnp.int32)[:, None], (N, M)).reshape(-1)
-        return proj, values, n_cover, (key_tile, key_depth, gid)
+        tile_id, n_cover = _tile_ids(proj, ts, tiles_x, tiles_y, M)
+        return proj, values, n_cover, tile_id, jnp.where(proj.visible, proj.depths, jnp.inf)
 
-    def s_sort(p, valid, cam):
-        proj, values, n_cover, keys = s_bin(p, valid, cam)
-        return proj, values, n_cover, jax.lax.sort(keys, num_keys=2, is_stable=True)
-
-    def s_lists(p, valid, cam):
-        proj, values, n_cover, (key_tile, _, gid) = s_sort(p, valid, cam)
-        counts = jnp.bincount(key_tile, length=n_tiles + 1)[:n_tiles].astype(jnp.int32)
-        starts = jnp.cumsum(counts) - counts
-        k = jnp.arange(K, dtype=jnp.int32)[None, :]
-        slot_ok = k < counts[:, None]
-        slot = jnp.clip(starts[:, None] + k, 0, gid.shape[0] - 1)
-        return proj, values, jnp.where(slot_ok, gid[slot], 0), slot_ok
+    def s_lists(p, valid, cam):  # + the packed-key sort and per-tile lists (rasterize._tile_lists)
+        proj, values, n_cover, tile_id, depth = s_bin(p, valid, cam)
+        return proj, values, _tile_lists(tile_id, depth, n_tiles, K)
 
     def s_full(p, valid, cam):
         return rasterize(Gaussians(valid=valid, **p), cam, cfg)
@@ -230,7 +212,7 @@ def stage_fns(cfg: RasterConfig, cam) -> dict:
             return (proj.means2d.sum() + proj.conics.sum() + proj.opacities.sum() + values.sum())
         return jax.value_and_grad(f)(p)
 
-    return {"project": s_project, "bin": s_bin, "sort": s_sort, "lists": s_lists, "fwd": s_full,
+    return {"project": s_project, "bin": s_bin, "lists": s_lists, "fwd": s_full,
             "project_fwdbwd": s_project_vjp, "fwdbwd": fwdbwd_fn(cfg)}
 
 
@@ -247,8 +229,7 @@ def profile(g, cam, cfg, repeats: int, warmup: int, bwd: bool = True) -> dict:
     ms = {k: v["ms"] for k, v in res.items()}
     stages = {"projection (+ channel values)": ms["project"],
               "binning keys (N x M tile ids)": ms["bin"] - ms["project"],
-              "sort (tile, depth) + gid, N*M": ms["sort"] - ms["bin"],
-              "per-tile lists (bincount, cumsum, gather)": ms["lists"] - ms["sort"],
+              "sort (packed tile/depth-rank key) + per-tile lists": ms["lists"] - ms["bin"],
               "compositing (K x 256 per tile) + stitch": ms["fwd"] - ms["lists"],
               "= forward": ms["fwd"]}
     if bwd:
