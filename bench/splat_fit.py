@@ -1,0 +1,219 @@
+"""Semantic Gaussian fit on generated tabletop scenes: held-out PSNR, feature cosine, fit time.
+
+For each of ``--scenes`` seeded scenes (jaxemg.sim.scenes.make_tabletop_scene(seed), target +
+3-5 distractors on a table), renders ``--views`` wrist views for fitting
+(``wrist_camera_poses(target, views)``: a ring at 0.45 m, 50 deg elevation, azimuths 45, 135,
+225, 315 deg) and ``--heldout`` held-out views on the same ring at the azimuths between them
+("between", the default: 180 and 270 deg) or 0.1 m closer ("closer"); oracle CLIP/DINO maps
+(jaxemg.features.oracle); ``fit`` (jaxemg.splat.fit) on the fitting views; ``evaluate_views``
+on the held-out views. Reports per scene and the mean: held-out PSNR, held-out CLIP / DINO
+cosine (decoded rendered features vs the pooled targets, pixels inside masks), training PSNR,
+init held-out PSNR (the Gaussians before optimisation), fit wall time (init + optimisation
+scan + final overflow render, after compile, block_until_ready), the scan alone, compile time
+(the first scene; later scenes reuse the executable) and the final overflow.
+
+Acceptance (issue 4, item 5): mean held-out PSNR >= 25 dB over >= 5 scenes, held-out CLIP
+cosine >= 0.9, fitting 4 views at 640 x 480 <= 2 s on an H100 ("warm" mean: scenes after the
+first, whose init includes the kNN / render jit compiles).
+
+Views can be cached (``--cache DIR``: compact npz per scene: uint8 images, float32 depth, int16
+masks, cameras; points and conf are recomputed) so a machine without MuJoCo / OpenGL (a GPU
+box) can fit views rendered elsewhere; ``--render-only`` just fills the cache.
+
+  PYTHONPATH=. python bench/splat_fit.py --width 160 --height 120 --scenes 5    # CPU check
+  PYTHONPATH=. python bench/splat_fit.py --width 640 --height 480 --json out.json   # H100
+  PYTHONPATH=. python bench/splat_fit.py --set lr_colors=0.01 --set raster.max_per_tile=768
+"""
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import os
+import sys
+import time
+
+os.environ.setdefault("MUJOCO_GL", "egl")
+sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+
+import numpy as np  # noqa: E402
+
+from bench._common import machine, table  # noqa: E402
+from jaxemg import config as C  # noqa: E402
+from jaxemg import views as V  # noqa: E402
+from jaxemg.features.oracle import OracleConfig, OracleFeatures  # noqa: E402
+from jaxemg.splat.fit import FitConfig, mean_colour, evaluate_views, fit  # noqa: E402
+from jaxemg.splat.init import init_from_views  # noqa: E402
+from jaxemg.splat.rasterize import RasterConfig  # noqa: E402
+
+
+def default_config(width: int, height: int, iterations: int | None, capacity: int | None) -> FitConfig:
+    """The bench's FitConfig: FitConfig defaults, with capacity 0.1 Gaussians per pixel of the 4
+    views (at most 50k, FitConfig's default), and for small images (<= 320 x 240, the CPU
+    check) 8 px tiles, all tiles in one batch and no remat (memory is no issue there)."""
+    px = 4 * width * height
+    cap = capacity or int(min(50_000, max(2_000, round(0.1 * px / 1000) * 1000)))
+    if width * height <= 320 * 240:
+        tiles = -(-width // 8) * -(-height // 8)
+        raster = RasterConfig(tile_size=8, max_per_tile=448, max_tiles_per_gaussian=min(tiles, 256),
+                              tile_batch=tiles, remat=False)
+    else:
+        raster = FitConfig().raster
+    cfg = FitConfig(capacity=cap, raster=raster, overflow="warn")
+    if iterations:
+        cfg = dataclasses.replace(cfg, iterations=iterations)
+    return cfg
+
+
+# ----------------------------------------------------------------------------- views
+
+
+def _save(path: str, v: V.Views) -> None:
+    np.savez_compressed(path, images=np.round(np.asarray(v.images) * 255).astype(np.uint8),
+                        depth=np.asarray(v.depth, np.float32), masks=np.asarray(v.masks).astype(np.int16),
+                        K=np.asarray(v.K), T_cw=np.asarray(v.T_cw), class_ids=np.asarray(v.class_ids),
+                        class_names=np.asarray(v.class_names, dtype=np.str_))
+
+
+def _load(path: str) -> V.Views:
+    with np.load(path) as z:
+        depth, K, T = z["depth"], z["K"], z["T_cw"]
+        return V.Views(images=z["images"].astype(np.float32) / 255.0, K=K, T_cw=T, depth=depth,
+                       points=V.unproject(depth, K, T),
+                       conf=np.where(depth > 0, np.float32(V.SYNTHETIC_CONF), np.float32(0)).astype(np.float32),
+                       masks=z["masks"].astype(np.int32), class_ids=z["class_ids"].astype(np.int32),
+                       class_names=tuple(str(n) for n in z["class_names"])).validate()
+
+
+def scene_views(seed: int, width: int, height: int, n_views: int, n_heldout: int, heldout: str,
+                cache: str | None) -> tuple[V.Views, V.Views, dict]:
+    """(fitting views, held-out views, scene info) of scene ``seed`` (rendered or cached)."""
+    names = None
+    if cache:
+        os.makedirs(cache, exist_ok=True)
+        stem = os.path.join(cache, f"scene{seed}_{width}x{height}_{n_views}_{n_heldout}_{heldout}")
+        names = (stem + "_fit.npz", stem + "_heldout.npz", stem + "_info.json")
+        if all(os.path.exists(n) for n in names):
+            with open(names[2]) as f:
+                return _load(names[0]), _load(names[1]), json.load(f)
+    from jaxemg.sim import render as R
+    from jaxemg.sim import scenes as S
+
+    scene = S.make_tabletop_scene(seed, S.SceneConfig(num_distractors=3 + seed % 3))
+    target = scene.target_pos
+    fit_poses = R.wrist_camera_poses(target, n_views)
+    slot = 360.0 / n_views
+    if heldout == "between":
+        ho = R.wrist_camera_poses(target, n_heldout, azimuth_deg=180.0 + slot / 2, azimuth_span_deg=n_heldout * slot)
+    elif heldout == "closer":
+        ho = R.wrist_camera_poses(target, n_heldout, distance=0.35, azimuth_deg=180.0 + slot / 2,
+                                  azimuth_span_deg=n_heldout * slot)
+    else:
+        raise ValueError(f"--heldout: expected 'between' or 'closer', got {heldout!r}")
+    with R.ViewRenderer(scene, width, height) as r:
+        vf, vh = r.render(fit_poses), r.render(ho)
+    info = {"seed": seed, "target": scene.target.class_name, "objects": len(scene.objects)}
+    if names:
+        _save(names[0], vf)
+        _save(names[1], vh)
+        with open(names[2], "w") as f:
+            json.dump(info, f)
+        return _load(names[0]), _load(names[1]), info
+    return vf, vh, info
+
+
+# ----------------------------------------------------------------------------- main
+
+
+def main(argv=None) -> dict:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--width", type=int, default=640)
+    ap.add_argument("--height", type=int, default=480)
+    ap.add_argument("--scenes", type=int, default=5)
+    ap.add_argument("--seed0", type=int, default=0, help="first scene seed")
+    ap.add_argument("--views", type=int, default=4)
+    ap.add_argument("--heldout", type=int, default=2)
+    ap.add_argument("--heldout-mode", default="between", choices=("between", "closer"))
+    ap.add_argument("--iterations", type=int, default=None, help="FitConfig.iterations (default: FitConfig's)")
+    ap.add_argument("--capacity", type=int, default=None, help="Gaussians (default ~0.08 per pixel of 4 views)")
+    ap.add_argument("--clip-dim", type=int, default=512)
+    ap.add_argument("--dino-dim", type=int, default=384)
+    ap.add_argument("--map-width", type=int, default=64, help="feature-map width (oracle)")
+    ap.add_argument("--noise", type=float, default=0.0, help="oracle noise")
+    ap.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                    help="FitConfig override, e.g. lr_colors=0.01 or raster.max_per_tile=768")
+    ap.add_argument("--cache", default=None, help="folder of cached views (read if present, else written)")
+    ap.add_argument("--render-only", action="store_true", help="fill --cache and exit")
+    ap.add_argument("--json", default=None, help="write the results here")
+    args = ap.parse_args(argv)
+
+    seeds = list(range(args.seed0, args.seed0 + args.scenes))
+    if args.render_only:
+        for s in seeds:
+            scene_views(s, args.width, args.height, args.views, args.heldout, args.heldout_mode, args.cache)
+        print(f"rendered {len(seeds)} scenes into {args.cache}")
+        return {}
+
+    cfg = C.apply_overrides(default_config(args.width, args.height, args.iterations, args.capacity), args.set)
+    C.validate(cfg)
+    oracle = OracleFeatures(OracleConfig(clip_dim=args.clip_dim, dino_dim=args.dino_dim,
+                                         map_width=args.map_width, noise=args.noise))
+    rows, recs = [], []
+    for s in seeds:
+        t0 = time.perf_counter()
+        vf, vh, info = scene_views(s, args.width, args.height, args.views, args.heldout, args.heldout_mode, args.cache)
+        t_views = time.perf_counter() - t0
+        ff, fh = oracle.extract(vf), oracle.extract(vh)
+        g0 = init_from_views(vf, cfg.capacity, dataclasses.replace(cfg.init, num_features=cfg.latent_dim))
+        bg0 = mean_colour(vf.images) if isinstance(cfg.background, str) else cfg.background
+        e0 = evaluate_views(g0, None, vh, None, cfg, bg0)
+        res = fit(vf, cfg, ff)
+        eh = evaluate_views(res.gaussians, res.decoder, vh, fh, cfg, res.background)
+        et = evaluate_views(res.gaussians, res.decoder, vf, ff, cfg, res.background)
+        tm = res.timings
+        rec = dict(info, views_s=t_views, init_psnr=e0["psnr_mean"], heldout_psnr=eh["psnr_mean"],
+                   heldout_psnr_per_view=eh["psnr"], heldout_ssim=eh["ssim_mean"],
+                   heldout_clip_cos=eh["clip_cos_mean"], heldout_dino_cos=eh["dino_cos_mean"],
+                   train_psnr=et["psnr_mean"], train_clip_cos=et["clip_cos_mean"],
+                   fit_s=tm["init"] + tm["optimize"] + tm["final_render"], optimize_s=tm["optimize"],
+                   init_s=tm["init"], compile_s=tm["compile"], num_valid=int(np.asarray(res.gaussians.num_valid)),
+                   overflow_ok=bool(res.overflow["ok"]), max_per_tile_seen=max(res.overflow["max_per_tile_seen"]),
+                   heldout_overflow_ok=bool(eh["overflow"]["ok"]),
+                   final_loss=float(res.history["total"][-1]))
+        recs.append(rec)
+        rows.append([s, info["target"], info["objects"], f"{rec['init_psnr']:.2f}", f"{rec['heldout_psnr']:.2f}",
+                     f"{rec['train_psnr']:.2f}", f"{rec['heldout_clip_cos']:.3f}", f"{rec['heldout_dino_cos']:.3f}",
+                     f"{rec['fit_s']:.2f}", f"{rec['optimize_s']:.2f}", f"{rec['compile_s']:.1f}",
+                     "ok" if rec["overflow_ok"] else f"OVER ({rec['max_per_tile_seen']})"])
+        print(" | ".join(str(x) for x in rows[-1]), flush=True)
+
+    warm = recs[1:] if len(recs) > 1 else recs
+    mean = {k: float(np.mean([r[k] for r in recs])) for k in
+            ("init_psnr", "heldout_psnr", "train_psnr", "heldout_clip_cos", "heldout_dino_cos", "fit_s", "optimize_s")}
+    mean["fit_s_warm"] = float(np.mean([r["fit_s"] for r in warm]))
+    mean["compile_s"] = float(recs[0]["compile_s"])
+    rows.append(["mean", "", "", f"{mean['init_psnr']:.2f}", f"{mean['heldout_psnr']:.2f}", f"{mean['train_psnr']:.2f}",
+                 f"{mean['heldout_clip_cos']:.3f}", f"{mean['heldout_dino_cos']:.3f}",
+                 f"{mean['fit_s']:.2f} (warm {mean['fit_s_warm']:.2f})", f"{mean['optimize_s']:.2f}",
+                 f"{mean['compile_s']:.1f}", ""])
+    m = machine()
+    print()
+    print(f"{m['device']} | {m['cpu']} | jax {m['jax']} | {m['date']} | commit {m['commit']}")
+    print(f"{args.width}x{args.height}, {args.views} fitting + {args.heldout} held-out views ({args.heldout_mode}), "
+          f"iterations {cfg.iterations}, capacity {cfg.capacity}, mode {cfg.mode}, latent {cfg.latent_dim}, "
+          f"CLIP {args.clip_dim} / DINO {args.dino_dim} at {args.map_width} px wide, noise {args.noise}")
+    print(table(["scene", "target", "objects", "init PSNR", "held-out PSNR", "train PSNR", "held-out CLIP cos",
+                 "held-out DINO cos", "fit s", "scan s", "compile s", "overflow"], rows))
+    accept = {"heldout_psnr>=25": mean["heldout_psnr"] >= 25.0, "clip_cos>=0.9": mean["heldout_clip_cos"] >= 0.9,
+              "fit<=2s (640x480, H100 only)": mean["fit_s_warm"] <= 2.0}
+    print("acceptance:", accept)
+    out = {"machine": m, "args": vars(args), "config": C.to_dict(cfg), "scenes": recs, "mean": mean,
+           "acceptance": accept}
+    if args.json:
+        with open(args.json, "w") as f:
+            json.dump(out, f, indent=1, default=str)
+    return out
+
+
+if __name__ == "__main__":
+    main()
