@@ -20,7 +20,13 @@ Views can be cached (``--cache DIR``: compact npz per scene: uint8 images, float
 masks, cameras; points and conf are recomputed) so a machine without MuJoCo / OpenGL (a GPU
 box) can fit views rendered elsewhere; ``--render-only`` just fills the cache.
 
-  PYTHONPATH=. python bench/splat_fit.py --width 160 --height 120 --scenes 5    # CPU check
+Measured (2026-12-15, shared 2-core Xeon CPU, commit 33f85fd + working tree): 96 x 72, 150
+iterations, 3000 Gaussians, CLIP 512 / DINO 384 oracle maps 64 px wide: held-out PSNR 24.64 dB
+("between"; per scene 22.0, 22.5, 25.7, 28.1, 24.9) / 25.78 dB ("closer"), held-out CLIP cosine
+0.971 / 0.977, DINO 0.955 / 0.962, training PSNR 31.8 dB, init held-out PSNR 23.2 dB; 75-210 s
+per scene (the CPU was shared), compile 5-9 s. The H100 640 x 480 run is not done yet.
+
+  PYTHONPATH=. python bench/splat_fit.py --width 96 --height 72 --scenes 5      # CPU check
   PYTHONPATH=. python bench/splat_fit.py --width 640 --height 480 --json out.json   # H100
   PYTHONPATH=. python bench/splat_fit.py --set lr_colors=0.01 --set raster.max_per_tile=768
 """

@@ -11,6 +11,8 @@ counts. ``mask_average_pool_reference`` is the plain loop it is tested against.
 """
 from __future__ import annotations
 
+import functools
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -39,11 +41,16 @@ def mask_average_pool(features: jax.Array, masks: jax.Array, num_segments: int |
         raise ValueError(f"mask_average_pool: expected features (V,h,w,D) and masks (V,h,w), got "
                          f"{features.shape} and {masks.shape}")
     if num_segments is None:
-        if isinstance(masks, jax.core.Tracer):
-            raise ValueError("mask_average_pool: pass num_segments under jit (masks are traced)")
-        num_segments = num_segments_of(masks)
+        try:
+            num_segments = num_segments_of(masks)
+        except jax.errors.TracerArrayConversionError:
+            raise ValueError("mask_average_pool: pass num_segments under jit (masks are traced)") from None
+    return _pool(features, masks, int(num_segments))
+
+
+@functools.partial(jax.jit, static_argnames=("S",))
+def _pool(features: jax.Array, masks: jax.Array, S: int) -> jax.Array:
     V, h, w, D = features.shape
-    S = int(num_segments)
     inside = (masks >= 0) & (masks < S)
     view = jnp.arange(V, dtype=jnp.int32)[:, None, None]
     seg = jnp.where(inside, view * S + masks.astype(jnp.int32), V * S).reshape(-1)  # dump = V*S

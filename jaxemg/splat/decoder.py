@@ -20,6 +20,8 @@ zero: the latent starts at zero, and relu'(0) = 0 would give the latent no gradi
 """
 from __future__ import annotations
 
+import functools
+
 import jax
 import jax.numpy as jnp
 
@@ -33,6 +35,11 @@ def init_decoder(key: jax.Array, latent_dim: int, clip_dim: int, dino_dim: int, 
                     ("hidden", hidden)):
         if isinstance(v, bool) or not isinstance(v, int) or v < 1:
             raise ValueError(f"{name}: expected a positive int, got {v!r}")
+    return _init(key, latent_dim, clip_dim, dino_dim, hidden, jnp.dtype(dtype))
+
+
+@functools.partial(jax.jit, static_argnums=(1, 2, 3, 4, 5))
+def _init(key, latent_dim, clip_dim, dino_dim, hidden, dtype):
     k1, k2, k3 = jax.random.split(key, 3)
 
     def dense(k, n_in, n_out):

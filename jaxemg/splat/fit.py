@@ -43,13 +43,16 @@ Rendering features in the same pass at full resolution (chosen) vs a second low-
 camera (K scaled): a low-resolution pass needs the same number of Gaussians per tile in a
 fraction of the tiles (the 0.3 px^2 dilation keeps every splat >= ~5 x 5 feature pixels), so at
 a 64 x 48 map every tile held 3000-4000 of 20k Gaussians and overflowed at max_per_tile=256,
-plus a second projection + sort of all Gaussians. Measured on the 2-core CPU (160 x 120, 4
-views, 20k Gaussians, fwd + bwd): RGB only 3.6 s, RGB + 16 latent channels in one pass 6.5 s,
-a separate 64 x 48 feature pass 0.7 s but with every tile overflowing (dropping Gaussians).
+plus a second projection + sort of all Gaussians. Measured on the shared 2-core CPU (160 x 120,
+4 views, 20k Gaussians, fwd + bwd, rasterizer of commit 71778b0): RGB only 3.6 s, RGB + 16 latent
+channels in one pass 6.5 s, a separate 64 x 48 feature pass 0.7 s but with every tile
+overflowing (dropping Gaussians). The latent costs channels in the compositing matmul only;
+on a GPU that part is cheap (gsplat: 3 -> 19 channels +0.3 ms forward at 100k Gaussians).
 """
 from __future__ import annotations
 
 import dataclasses
+import functools
 import time
 import warnings
 from typing import Any
@@ -78,8 +81,9 @@ class FitConfig:
     """Settings of :func:`fit` (hashable: the compiled loop is cached per config and shapes)."""
 
     iterations: int = 150
-    """Optimisation steps (one lax.scan). 150 reached the held-out targets at 96 x 72 on CPU
-    (bench/splat_fit.py); few-view recipes use 1k-10k (InstantSplat 1000)."""
+    """Optimisation steps (one lax.scan). bench/splat_fit.py at 96 x 72 (CPU, 5 scenes, 3000
+    Gaussians): held-out PSNR 24.6 dB (views between the fitting views) / 25.8 dB (0.1 m closer),
+    CLIP cosine 0.97; few-view recipes use 1k-10k (InstantSplat 1000)."""
     capacity: int = 50_000
     """Rows N of the Gaussian buffer (static). 4 views of 640 x 480: 50k Gaussians (0.04 per
     pixel) give at most ~450 per 16 px tile at init; 100k give ~700."""
@@ -165,6 +169,15 @@ class FitConfig:
     """Final render overflow: "raise" (RasterOverflowError), "warn" or "ignore" (always recorded)."""
     seed: int = 0
     """Seed of the decoder init, view subsets and split samples (the init has init.seed)."""
+
+    def __post_init__(self):
+        if not isinstance(self.background, str):  # keep the config hashable (a jit cache key)
+            try:
+                object.__setattr__(self, "background", tuple(float(x) for x in self.background))
+            except (TypeError, ValueError):
+                raise ValueError(f"background: expected 'learn', 'mean' or (r, g, b), got {self.background!r}") from None
+        if self.feature_map_size is not None:
+            object.__setattr__(self, "feature_map_size", tuple(self.feature_map_size))
 
     def validate(self, num_views: int | None = None) -> "FitConfig":
         """Raises ValueError naming the first bad field; returns self."""
@@ -649,6 +662,19 @@ def composite(out: RenderOutput, background) -> jax.Array:
     return out.rgb + (1.0 - out.alpha)[..., None] * jnp.asarray(background, out.rgb.dtype)
 
 
+@functools.partial(jax.jit, static_argnames=("padding",))
+def _image_metrics(out: RenderOutput, bg, images, padding: str):
+    rgb = jnp.clip(composite(out, bg), 0.0, 1.0)
+    return losses.psnr(rgb, images), losses.ssim(rgb, images, padding), losses.l1(rgb, images)
+
+
+@functools.partial(jax.jit, static_argnames=("normalize",))
+def _feature_cosines(decoder, out: RenderOutput, tg: dict, normalize: bool):
+    h, w = tg["clip"].shape[1:3]
+    c_hat, d_hat = _decode_maps(decoder, out, h, w, normalize)
+    return (losses.cosine_similarity(c_hat, tg["clip"]), losses.cosine_similarity(d_hat, tg["dino"]))
+
+
 def evaluate_views(gaussians: Gaussians, decoder: dict | None, views, features: FeatureMaps | None = None,
                    config: FitConfig = FitConfig(), background=None) -> dict:
     """Image and feature quality of fitted Gaussians on (held-out) views.
@@ -671,17 +697,12 @@ def evaluate_views(gaussians: Gaussians, decoder: dict | None, views, features: 
     V, H, W = images.shape[:3]
     bg = config.raster.background if background is None else background
     out = render_all(gaussians, views.K, views.T_cw, W, H, dataclasses.replace(config.raster, background=(0.0, 0.0, 0.0)))
-    rgb = jnp.clip(composite(out, bg), 0.0, 1.0)
-    tgt = jnp.asarray(images)
-    res = {"psnr": np.asarray(losses.psnr(rgb, tgt)).tolist(),
-           "ssim": np.asarray(losses.ssim(rgb, tgt, config.ssim_padding)).tolist(),
-           "l1": np.asarray(losses.l1(rgb, tgt)).tolist()}
+    psnr, ssim, l1 = _image_metrics(out, jnp.asarray(bg, jnp.float32), jnp.asarray(images), config.ssim_padding)
+    res = {"psnr": np.asarray(psnr).tolist(), "ssim": np.asarray(ssim).tolist(), "l1": np.asarray(l1).tolist()}
     if features is not None and decoder is not None:
         tg = prepare_targets(features, V, config.feature_map_size)
-        h, w = tg["clip"].shape[1:3]
-        c_hat, d_hat = _decode_maps(decoder, out, h, w, config.normalize_latent)
-        for name, pred in (("clip", c_hat), ("dino", d_hat)):
-            cos = np.asarray(losses.cosine_similarity(pred, jnp.asarray(tg[name])))
+        for name, cos in zip(("clip", "dino"), _feature_cosines(decoder, out, tg, config.normalize_latent)):
+            cos = np.asarray(cos)
             m = tg[f"{name}_mask"]
             res[f"{name}_cos"] = [float(cos[v][m[v]].mean()) if m[v].any() else float("nan") for v in range(V)]
     for k in list(res):
