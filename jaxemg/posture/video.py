@@ -51,6 +51,8 @@ from typing import Callable, Sequence
 
 import numpy as np
 
+from jaxemg import gl
+
 GL_BACKENDS = ("egl", "osmesa", "glfw", "glx")
 DEFAULT_GL = "egl"
 _GL_ALIASES = ("enable", "enabled", "on", "true", "1")  # MuJoCo's names for its default (glfw)
@@ -165,26 +167,10 @@ def prepare_gl(probe: bool = True) -> str:
         raise VideoError(f"MUJOCO_GL={name!r} turns MuJoCo's rendering off. {GL_HELP}")
     if name not in GL_BACKENDS + _GL_ALIASES:
         raise VideoError(f"invalid MUJOCO_GL={name!r} (known: {', '.join(GL_BACKENDS)}). {GL_HELP}")
-    try:
-        import mujoco  # noqa: F401  (reads MUJOCO_GL on first import)
-        from mujoco.rendering.classic import gl_context
-        if getattr(gl_context, "_MUJOCO_GL", name) != name:  # imported earlier with another backend
-            importlib.reload(gl_context)
-    except Exception as e:  # mujoco raises RuntimeError / ImportError / AttributeError here
-        raise VideoError(f"MuJoCo cannot load the OpenGL backend MUJOCO_GL={name!r}: "
-                         f"{type(e).__name__}: {e}. {GL_HELP}") from None
+    gl.load_backend(name, lambda e: VideoError(f"MuJoCo cannot load the OpenGL backend MUJOCO_GL={name!r}: "
+                                               f"{type(e).__name__}: {e}. {GL_HELP}"))
     if probe:
-        r = None
-        try:
-            m = mujoco.MjModel.from_xml_string("<mujoco/>")
-            r = mujoco.Renderer(m, 16, 16)
-            r.update_scene(mujoco.MjData(m))
-            r.render()
-        except Exception as e:
-            raise VideoError(_renderer_error(e)) from None
-        finally:
-            if r is not None:
-                r.close()
+        gl.probe_renderer(lambda e: VideoError(_renderer_error(e)))
     return name
 
 

@@ -32,12 +32,11 @@ another one; failures raise :class:`RenderError`.
 """
 from __future__ import annotations
 
-import importlib
 import math
 import os
 import numpy as np
 
-from jaxemg import views as V
+from jaxemg import gl, views as V
 
 GL_BACKENDS = ("egl", "osmesa", "glfw", "glx")
 _FLIP = np.diag([1.0, -1.0, -1.0])  # OpenCV <-> MuJoCo camera axes
@@ -59,27 +58,11 @@ def ensure_gl(probe: bool = False) -> str:
         os.environ["MUJOCO_GL"] = name = "egl"
     if name not in GL_BACKENDS:
         raise RenderError(f"MUJOCO_GL={name!r}: use one of {', '.join(GL_BACKENDS)} for offscreen rendering")
-    try:
-        import mujoco
-        from mujoco.rendering.classic import gl_context
-        if getattr(gl_context, "_MUJOCO_GL", name) != name:  # mujoco imported with another backend
-            importlib.reload(gl_context)
-    except Exception as e:
-        raise RenderError(f"MuJoCo cannot load the OpenGL backend MUJOCO_GL={name!r}: "
-                          f"{type(e).__name__}: {e}") from None
+    gl.load_backend(name, lambda e: RenderError(f"MuJoCo cannot load the OpenGL backend MUJOCO_GL={name!r}: "
+                                                f"{type(e).__name__}: {e}"))
     if probe:
-        r = None
-        try:
-            m = mujoco.MjModel.from_xml_string("<mujoco/>")
-            r = mujoco.Renderer(m, 16, 16)
-            r.update_scene(mujoco.MjData(m))
-            r.render()
-        except Exception as e:
-            raise RenderError(f"cannot create MuJoCo's offscreen renderer with MUJOCO_GL={name!r}: "
-                              f"{type(e).__name__}: {e}") from None
-        finally:
-            if r is not None:
-                r.close()
+        gl.probe_renderer(lambda e: RenderError(f"cannot create MuJoCo's offscreen renderer with "
+                                                f"MUJOCO_GL={name!r}: {type(e).__name__}: {e}"))
     return name
 
 
