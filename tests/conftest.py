@@ -25,3 +25,13 @@ def reference_dir():
     if not (REFERENCE / "go2_mjx.xml").exists():
         pytest.skip(f"Menagerie reference not found at {REFERENCE}")
     return REFERENCE
+
+
+@pytest.fixture(scope="session")
+def gl():
+    """Skips (naming the reason) where MuJoCo's offscreen renderer has no OpenGL backend."""
+    from jaxemg.sim import render as R
+    try:
+        R.ensure_gl(probe=True)
+    except R.RenderError as e:
+        pytest.skip(f"no OpenGL backend for MuJoCo's offscreen renderer here: {e}")

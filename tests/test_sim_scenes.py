@@ -24,14 +24,6 @@ from jaxemg.sim import scenes as S  # noqa: E402
 W, H = 64, 48
 
 
-@pytest.fixture(scope="module")
-def gl():
-    try:
-        R.ensure_gl(probe=True)
-    except R.RenderError as e:
-        pytest.skip(f"no OpenGL backend for MuJoCo's offscreen renderer here: {e}")
-
-
 def _model_arrays(m):
     return {k: np.array(getattr(m, k)) for k in ("geom_type", "geom_size", "geom_pos", "geom_quat", "geom_rgba",
                                                  "body_pos", "body_quat", "mesh_vert", "tex_data")}

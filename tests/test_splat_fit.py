@@ -269,13 +269,9 @@ INIT = InitConfig(opacity=0.5, scale_multiplier=0.7, knn_method="exact")  # FitC
 
 
 @pytest.fixture(scope="module")
-def scene_views():
+def scene_views(gl):
     from jaxemg.sim import render as R
     from jaxemg.sim import scenes as S
-    try:
-        R.ensure_gl(probe=True)
-    except R.RenderError as e:
-        pytest.skip(f"no OpenGL backend for MuJoCo's offscreen renderer here: {e}")
     scene = S.make_tabletop_scene(0, S.SceneConfig(num_distractors=3))
     fit_poses = R.wrist_camera_poses(scene.target_pos, 4)
     held = R.wrist_camera_poses(scene.target_pos, 2, distance=0.4, azimuth_deg=225.0, azimuth_span_deg=180.0)
