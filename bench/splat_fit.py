@@ -6,7 +6,8 @@ For each of ``--scenes`` seeded scenes (jaxemg.sim.scenes.make_tabletop_scene(se
 225, 315 deg) and ``--heldout`` held-out views on the same ring at the azimuths between them
 ("between", the default: 180 and 270 deg) or 0.1 m closer ("closer"); oracle CLIP/DINO maps
 (jaxemg.features.oracle); ``fit`` (jaxemg.splat.fit) on the fitting views; ``evaluate_views``
-on the held-out views. Reports per scene and the mean: held-out PSNR, held-out CLIP / DINO
+on the held-out views. Reports per scene and the mean: held-out PSNR (whole frame, and over the
+pixels some fitting view saw, ``jaxemg.views.coverage``, with their fraction), held-out CLIP / DINO
 cosine (decoded rendered features vs the pooled targets, pixels inside masks), training PSNR,
 init held-out PSNR (the Gaussians before optimisation), fit wall time (init + optimisation
 scan + final overflow render, after compile, block_until_ready), the scan alone, compile time
@@ -174,11 +175,12 @@ def main(argv=None) -> dict:
         bg0 = mean_colour(vf.images) if isinstance(cfg.background, str) else cfg.background
         e0 = evaluate_views(g0, None, vh, None, cfg, bg0)
         res = fit(vf, cfg, ff)
-        eh = evaluate_views(res.gaussians, res.decoder, vh, fh, cfg, res.background)
+        eh = evaluate_views(res.gaussians, res.decoder, vh, fh, cfg, res.background, seen=V.coverage(vh, vf))
         et = evaluate_views(res.gaussians, res.decoder, vf, ff, cfg, res.background)
         tm = res.timings
         rec = dict(info, views_s=t_views, init_psnr=e0["psnr_mean"], heldout_psnr=eh["psnr_mean"],
                    heldout_psnr_per_view=eh["psnr"], heldout_ssim=eh["ssim_mean"],
+                   heldout_psnr_seen=eh["psnr_seen_mean"], heldout_seen_fraction=eh["seen_fraction_mean"],
                    heldout_clip_cos=eh["clip_cos_mean"], heldout_dino_cos=eh["dino_cos_mean"],
                    train_psnr=et["psnr_mean"], train_clip_cos=et["clip_cos_mean"],
                    fit_s=tm["init"] + tm["optimize"] + tm["final_render"], optimize_s=tm["optimize"],
@@ -188,6 +190,7 @@ def main(argv=None) -> dict:
                    final_loss=float(res.history["total"][-1]))
         recs.append(rec)
         rows.append([s, info["target"], info["objects"], f"{rec['init_psnr']:.2f}", f"{rec['heldout_psnr']:.2f}",
+                     f"{rec['heldout_psnr_seen']:.2f} ({100 * rec['heldout_seen_fraction']:.0f} %)",
                      f"{rec['train_psnr']:.2f}", f"{rec['heldout_clip_cos']:.3f}", f"{rec['heldout_dino_cos']:.3f}",
                      f"{rec['fit_s']:.2f}", f"{rec['optimize_s']:.2f}", f"{rec['compile_s']:.1f}",
                      "ok" if rec["overflow_ok"] else f"OVER ({rec['max_per_tile_seen']})"])
@@ -195,10 +198,11 @@ def main(argv=None) -> dict:
 
     warm = recs[1:] if len(recs) > 1 else recs
     mean = {k: float(np.mean([r[k] for r in recs])) for k in
-            ("init_psnr", "heldout_psnr", "train_psnr", "heldout_clip_cos", "heldout_dino_cos", "fit_s", "optimize_s")}
+            ("init_psnr", "heldout_psnr", "heldout_psnr_seen", "heldout_seen_fraction", "train_psnr", "heldout_clip_cos", "heldout_dino_cos", "fit_s", "optimize_s")}
     mean["fit_s_warm"] = float(np.mean([r["fit_s"] for r in warm]))
     mean["compile_s"] = float(recs[0]["compile_s"])
-    rows.append(["mean", "", "", f"{mean['init_psnr']:.2f}", f"{mean['heldout_psnr']:.2f}", f"{mean['train_psnr']:.2f}",
+    rows.append(["mean", "", "", f"{mean['init_psnr']:.2f}", f"{mean['heldout_psnr']:.2f}",
+                 f"{mean['heldout_psnr_seen']:.2f} ({100 * mean['heldout_seen_fraction']:.0f} %)", f"{mean['train_psnr']:.2f}",
                  f"{mean['heldout_clip_cos']:.3f}", f"{mean['heldout_dino_cos']:.3f}",
                  f"{mean['fit_s']:.2f} (warm {mean['fit_s_warm']:.2f})", f"{mean['optimize_s']:.2f}",
                  f"{mean['compile_s']:.1f}", ""])
@@ -208,9 +212,10 @@ def main(argv=None) -> dict:
     print(f"{args.width}x{args.height}, {args.views} fitting + {args.heldout} held-out views ({args.heldout_mode}), "
           f"iterations {cfg.iterations}, capacity {cfg.capacity}, mode {cfg.mode}, latent {cfg.latent_dim}, "
           f"CLIP {args.clip_dim} / DINO {args.dino_dim} at {args.map_width} px wide, noise {args.noise}")
-    print(table(["scene", "target", "objects", "init PSNR", "held-out PSNR", "train PSNR", "held-out CLIP cos",
+    print(table(["scene", "target", "objects", "init PSNR", "held-out PSNR", "held-out PSNR seen (seen px)", "train PSNR", "held-out CLIP cos",
                  "held-out DINO cos", "fit s", "scan s", "compile s", "overflow"], rows))
-    accept = {"heldout_psnr>=25": mean["heldout_psnr"] >= 25.0, "clip_cos>=0.9": mean["heldout_clip_cos"] >= 0.9,
+    accept = {"heldout_psnr>=25": mean["heldout_psnr"] >= 25.0, "heldout_psnr_seen>=25": mean["heldout_psnr_seen"] >= 25.0,
+              "clip_cos>=0.9": mean["heldout_clip_cos"] >= 0.9,
               "fit<=2s (640x480, H100 only)": mean["fit_s_warm"] <= 2.0}
     print("acceptance:", accept)
     out = {"machine": m, "args": vars(args), "config": C.to_dict(cfg), "scenes": recs, "mean": mean,

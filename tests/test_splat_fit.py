@@ -73,6 +73,20 @@ def test_psnr_and_cosine_loss():
     np.testing.assert_allclose(float(L.cosine_loss(a, b, jnp.array([True, False, True]))), 0.0, atol=1e-6)
 
 
+def test_masked_psnr_matches_numpy():
+    rng = np.random.default_rng(3)
+    x, y = rng.uniform(0, 1, (2, 2, 5, 6, 3)).astype(np.float32)
+    m = rng.uniform(size=(2, 5, 6)) < 0.4
+    m[1] = False
+    got = np.asarray(L.masked_psnr(jnp.asarray(x), jnp.asarray(y), jnp.asarray(m)))
+    want0 = -10 * np.log10(np.mean((x[0][m[0]] - y[0][m[0]]) ** 2))
+    np.testing.assert_allclose(got[0], want0, rtol=1e-5)
+    assert np.isnan(got[1])
+    full = np.ones((2, 5, 6), bool)
+    np.testing.assert_allclose(np.asarray(L.masked_psnr(jnp.asarray(x), jnp.asarray(y), jnp.asarray(full))),
+                               np.asarray(L.psnr(jnp.asarray(x), jnp.asarray(y))), rtol=1e-5)
+
+
 def _cloud(rng, n_plane=300, n_ball=120):
     """A table-like plane, a ball above it and a far sparse cluster (needs the coarse level)."""
     plane = np.c_[rng.uniform(0, 0.4, n_plane), rng.uniform(0, 0.3, n_plane), np.zeros(n_plane)]
@@ -293,8 +307,10 @@ def test_tiny_fit_improves_heldout_psnr_and_features(scene_views):
     g0 = init_from_views(vf, CAP, dataclasses.replace(cfg.init, num_features=8))
     dec0 = D.init_decoder(jax.random.fold_in(jax.random.PRNGKey(cfg.seed), 1), 8, 32, 16, 32)  # fit's init
     e0 = F.evaluate_views(g0, dec0, vh, fh, cfg, F.mean_colour(vf.images))
-    e1 = F.evaluate_views(res.gaussians, res.decoder, vh, fh, cfg, res.background)
+    e1 = F.evaluate_views(res.gaussians, res.decoder, vh, fh, cfg, res.background, seen=V.coverage(vh, vf))
     assert e1["psnr_mean"] > e0["psnr_mean"] + 1.5, (e0["psnr"], e1["psnr"])  # measured +2.0 dB
+    assert 0.3 < e1["seen_fraction_mean"] <= 1.0
+    assert e1["psnr_seen_mean"] > e1["psnr_mean"] - 0.5   # the unseen periphery is the harder part
     assert abs(e0["clip_cos_mean"]) < 0.5  # the zero latent decodes to one constant vector
     assert e1["clip_cos_mean"] > 0.8, e1["clip_cos"]
     assert set(res.timings) >= {"init", "compile", "optimize", "final_render", "total"}

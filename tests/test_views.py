@@ -197,3 +197,36 @@ def test_look_at_is_opencv():
     Td = V.look_at((0.0, 0.0, 1.0), (0.0, 0.0, 0.0))  # straight down along -up
     V.check_rigid(Td)
     assert np.allclose(Td[:3, :3] @ [0, 0, -1.0], [0, 0, 1.0])
+
+
+def _down_view(x0: float, width=32, height=24, fov=60.0, depth=1.0) -> V.Views:
+    """One view of the z = 0 plane from a camera ``depth`` m above (x0, 0), looking straight down."""
+    K = V.intrinsics_from_fov(fov, width, height)[None].astype(np.float32)
+    T = V.look_at((x0, 0.0, depth), (x0, 0.0, 0.0), up=(0.0, 1.0, 0.0))[None].astype(np.float32)
+    d = np.full((1, height, width), depth, np.float32)
+    return V.Views(images=np.zeros((1, height, width, 3), np.float32), K=K, T_cw=T, depth=d,
+                   points=V.unproject(d, K, T), conf=np.full_like(d, V.SYNTHETIC_CONF))
+
+
+def test_coverage_of_shifted_and_occluded_views():
+    a, b = _down_view(0.0), _down_view(0.3)
+    assert V.coverage(a, a).all()
+    # b's pixel column u sees the ground point x = 0.3 + s (u + 0.5 - cx) / fx (s = +-1 by the
+    # image x axis' world direction); a sees it iff its own column fx s' x + cx lies in [0, W)
+    K = a.K[0]
+    pts = np.asarray(b.points[0, 0, :, :])        # the ground points of b's first row
+    assert np.allclose(pts[:, 2], 0.0, atol=1e-5)
+    u_a = K[0, 0] * np.abs(pts[:, 0]) + K[0, 2]   # a is centred at x = 0: symmetric in |x|
+    expect_cols = u_a < a.depth.shape[2]
+    got = V.coverage(b, a)
+    assert np.array_equal(got[0], np.broadcast_to(expect_cols, got[0].shape))
+    assert 0.2 < got.mean() < 0.9                  # partly outside a's frustum
+    # a nearer surface in a's depth map hides the ground there
+    occl = a.replace(depth=np.where(np.arange(32)[None, None, :] < 16, 0.5, 1.0).astype(np.float32))
+    got2 = V.coverage(b, occl)
+    assert got2.sum() < got.sum() and not (got2 & ~got).any()
+    # pixels without depth in the target are never covered
+    b0 = b.replace(depth=np.zeros_like(b.depth))
+    assert not V.coverage(b0, a).any()
+    with pytest.raises(ValueError, match="depth"):
+        V.coverage(b, a.replace(depth=None))

@@ -676,7 +676,7 @@ def _feature_cosines(decoder, out: RenderOutput, tg: dict, normalize: bool):
 
 
 def evaluate_views(gaussians: Gaussians, decoder: dict | None, views, features: FeatureMaps | None = None,
-                   config: FitConfig = FitConfig(), background=None) -> dict:
+                   config: FitConfig = FitConfig(), background=None, seen=None) -> dict:
     """Image and feature quality of fitted Gaussians on (held-out) views.
 
     Renders every view with ``config.raster`` (its background replaced by ``background``, the
@@ -686,7 +686,9 @@ def evaluate_views(gaussians: Gaussians, decoder: dict | None, views, features: 
       clip_cos, dino_cos: per view mean cosine between the decoded rendered features and the
         targets of :func:`prepare_targets` over their loss pixels (CLIP: pixels inside masks),
         and their means (only with features and a decoder);
-      overflow: per-view overflow report of these renders.
+      overflow: per-view overflow report of these renders;
+      psnr_seen, seen_fraction: with ``seen`` ((V, H, W) bool, e.g. ``views.coverage(views,
+        fitting_views)``), the PSNR over the seen pixels and their fraction, per view.
     """
     for name in ("images", "K", "T_cw"):
         if getattr(views, name, None) is None:
@@ -699,6 +701,13 @@ def evaluate_views(gaussians: Gaussians, decoder: dict | None, views, features: 
     out = render_all(gaussians, views.K, views.T_cw, W, H, dataclasses.replace(config.raster, background=(0.0, 0.0, 0.0)))
     psnr, ssim, l1 = _image_metrics(out, jnp.asarray(bg, jnp.float32), jnp.asarray(images), config.ssim_padding)
     res = {"psnr": np.asarray(psnr).tolist(), "ssim": np.asarray(ssim).tolist(), "l1": np.asarray(l1).tolist()}
+    if seen is not None:
+        seen = np.asarray(seen, bool)
+        if seen.shape != (V, H, W):
+            raise ValueError(f"seen: expected a (V, H, W) = {(V, H, W)} bool mask, got shape {seen.shape}")
+        rgb = jnp.clip(composite(out, jnp.asarray(bg, jnp.float32)), 0.0, 1.0)
+        res["psnr_seen"] = np.asarray(losses.masked_psnr(rgb, jnp.asarray(images), jnp.asarray(seen))).tolist()
+        res["seen_fraction"] = seen.reshape(V, -1).mean(axis=1).tolist()
     if features is not None and decoder is not None:
         tg = prepare_targets(features, V, config.feature_map_size)
         for name, cos in zip(("clip", "dino"), _feature_cosines(decoder, out, tg, config.normalize_latent)):

@@ -122,6 +122,16 @@ def psnr(pred: jax.Array, target: jax.Array) -> jax.Array:
     return -10.0 * jnp.log10(jnp.maximum(mse, 1e-12))
 
 
+def masked_psnr(pred: jax.Array, target: jax.Array, mask: jax.Array) -> jax.Array:
+    """PSNR in dB over the pixels where ``mask`` (..., H, W) is true (mean over their C
+    channels); NaN where the mask is empty."""
+    m = mask.astype(pred.dtype)[..., None]
+    se = jnp.sum(m * (pred - target) ** 2, axis=(-3, -2, -1))
+    n = jnp.sum(m, axis=(-3, -2, -1)) * pred.shape[-1]
+    mse = se / jnp.maximum(n, 1.0)
+    return jnp.where(n > 0, -10.0 * jnp.log10(jnp.maximum(mse, 1e-12)), jnp.nan)
+
+
 def ssim_reference(pred, target, padding: str = "valid", window: int = SSIM_WINDOW,
                    sigma: float = SSIM_SIGMA) -> float:
     """Plain-loop numpy SSIM of two (H, W, C) images (slow; the specification of ``ssim``)."""
