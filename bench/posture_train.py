@@ -45,6 +45,8 @@ def main(argv=None) -> int:
     p.add_argument("--iters", type=int, default=5, help="timed training iterations (part 1)")
     p.add_argument("--train-minutes", type=float, default=0.0, help="part 2: train this long, log success")
     p.add_argument("--success-goal", type=float, default=0.9)
+    p.add_argument("--stop-after-goal", type=float, default=-1.0,
+                   help="part 2: stop this many seconds after the goal is reached (< 0: train the full time)")
     p.add_argument("--csv", default=None, help="part 2 log (CSV)")
     p.add_argument("--json", default=None, help="write all results as JSON here")
     args = p.parse_args(argv)
@@ -111,6 +113,8 @@ def main(argv=None) -> int:
             recent = [r["episode_success"] for r in rows[-5:]]
             if reached is None and len(recent) == 5 and np.nanmean(recent) >= args.success_goal:
                 reached = row
+            if reached is not None and args.stop_after_goal >= 0 and wall - reached["wall_s"] >= args.stop_after_goal:
+                break
             if row["iteration"] % 10 == 0:
                 print(f"it {row['iteration']} {wall:6.0f}s steps {row['env_steps']:,} return {row['episode_return']:.2f} "
                       f"success {row['episode_success']:.3f} reachable {row['reachable']:.3f} "
