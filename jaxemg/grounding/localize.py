@@ -1,0 +1,182 @@
+"""Language-conditioned 3D localization of a target on a Semantic-3DGS (paper, "Open-Vocabulary
+3D Localization"), pure JAX, jitted, static shapes; vmap over queries or scenes.
+
+Steps of :func:`localize` (thresholds: :class:`GroundingConfig`; world frame, metres):
+
+1. relevance s_k (:mod:`jaxemg.grounding.relevance`), 0 for invalid Gaussians;
+2. support K = {k : valid_k and s_k > delta};
+3. robust step (``outlier_radius`` not None): drop support Gaussians farther than
+   outlier_radius from the coordinate-wise alpha-weighted median of the support (stray
+   Gaussians far from the object cannot drag the centroid). The median weighs by opacity, not
+   by w_k: a few tiny opaque strays have huge alpha / trace(Sigma) and would own a w-weighted
+   median (tests/test_grounding_localize.py, test_robust_step_drops_stray_gaussians);
+4. weights w_k = alpha_k / (trace(Sigma_k) + trace_eps), position p = sum_K w mu / sum_K w (the
+   paper's estimator); rotation and principal stds by weighted PCA of the support means with
+   the same weights (:func:`jaxemg.grounding.pose.pca_frame`, its sign convention); extent =
+   max - min of the support means along each principal axis (full side lengths of the oriented
+   box of the centres, m; it excludes the Gaussians' own spread);
+5. "not found" if |K| < min_support_count or sum_K alpha < min_support_mass;
+6. planar check (:mod:`jaxemg.grounding.planar`) -> "rejected: planar";
+7. confidence = mean_K(s_k) * (1 - exp(-sum_K(alpha_k) / mass_scale)) in [0, 1): how clearly
+   the support matches the phrase times how much opaque evidence supports it; 0 unless found.
+
+Status precedence: not found (1) before rejected (2) before found (0). A not-found result has
+position 0 and identity rotation; a rejected one keeps the distractor's position and pose.
+"""
+from __future__ import annotations
+
+import functools
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from flax import struct
+
+from jaxemg.grounding.config import GroundingConfig
+from jaxemg.grounding.planar import PLANAR_REASONS, PlanarCheck, planar_check
+from jaxemg.grounding.pose import icp, pca_frame
+from jaxemg.grounding.relevance import relevance
+from jaxemg.splat.gaussians import Gaussians
+
+FOUND, NOT_FOUND, REJECTED_PLANAR = 0, 1, 2
+STATUS_NAMES = ("found", "not found", "rejected: planar")
+"""Status code -> name."""
+REASONS = (
+    "found",
+    "too few support Gaussians (count < min_support_count)",
+    "too little support opacity mass (sum alpha < min_support_mass)",
+    "support is a planar display distractor",
+)
+"""Reason code -> text (index = GroundingResult.reason)."""
+
+
+@struct.dataclass
+class GroundingResult:
+    """One localization (add leading axes under vmap).
+
+    position: (3,) world, m (weighted centroid of the support); rotation: (3, 3) object axes
+    (columns, decreasing variance, det +1) in world; extent: (3,) full side lengths of the
+    support centres along the axes, m; std: (3,) principal standard deviations, m; support:
+    (N,) bool final support mask; relevance: (N,) s_k; confidence: () in [0, 1); status: ()
+    int32 (FOUND / NOT_FOUND / REJECTED_PLANAR); reason: () int32 index into REASONS;
+    support_count: () int32; support_mass: () sum of alpha over the support; planar:
+    PlanarCheck diagnostics.
+    """
+    position: jax.Array
+    rotation: jax.Array
+    extent: jax.Array
+    std: jax.Array
+    support: jax.Array
+    relevance: jax.Array
+    confidence: jax.Array
+    status: jax.Array
+    reason: jax.Array
+    support_count: jax.Array
+    support_mass: jax.Array
+    planar: PlanarCheck
+
+
+def gaussian_weights(g: Gaussians, trace_eps: float = 1e-8) -> jax.Array:
+    """(N,) w_k = alpha_k / (trace(Sigma_k) + trace_eps), 1/m^2 (trace(Sigma) = sum of the
+    squared scales, independent of the rotation); 0 for invalid rows."""
+    tr = jnp.sum(jnp.exp(2.0 * g.log_scales), axis=-1) + trace_eps
+    return jnp.where(g.valid, g.opacity() / tr, 0.0)
+
+
+def weighted_median(x: jax.Array, w: jax.Array) -> jax.Array:
+    """() lower weighted median of x (N,) with weights w (N,) >= 0 (the smallest x whose
+    cumulative weight reaches half the total); any x if all weights are 0."""
+    order = jnp.argsort(x)
+    cw = jnp.cumsum(w[order])
+    i = jnp.searchsorted(cw, 0.5 * cw[-1], side="left")
+    return x[order][jnp.clip(i, 0, x.shape[0] - 1)]
+
+
+def localize_from_relevance(g: Gaussians, s: jax.Array, cfg: GroundingConfig = GroundingConfig()
+                            ) -> GroundingResult:
+    """Steps 2-7 of the module docstring for given relevance s (N,) (not jitted by itself)."""
+    w_all = gaussian_weights(g, cfg.trace_eps)
+    support = g.valid & (s > cfg.delta)
+    if cfg.outlier_radius is not None:
+        w0 = jnp.where(support, g.opacity(), 0.0)     # votes by alpha, not alpha / trace (below)
+        centre = jax.vmap(weighted_median, in_axes=(1, None))(g.means, w0)
+        support = support & (jnp.linalg.norm(g.means - centre, axis=-1) <= cfg.outlier_radius)
+    w = jnp.where(support, w_all, 0.0)
+    c, R, std = pca_frame(g.means, w, cfg.skew_eps)
+    proj = (g.means - c) @ R
+    hi = jnp.max(jnp.where(support[:, None], proj, -jnp.inf), axis=0)
+    lo = jnp.min(jnp.where(support[:, None], proj, jnp.inf), axis=0)
+    count = jnp.sum(support.astype(jnp.int32))
+    alpha = g.opacity()
+    mass = jnp.sum(jnp.where(support, alpha, 0.0))
+    any_support = count > 0
+    extent = jnp.where(any_support, hi - lo, 0.0)
+
+    planar = planar_check(g.means, alpha, g.valid, support, w_all, cfg.planar)
+    few, light = count < cfg.min_support_count, mass < cfg.min_support_mass
+    reason = jnp.where(few, 1, jnp.where(light, 2, jnp.where(planar.reject, 3, 0))).astype(jnp.int32)
+    status = jnp.where(reason == 0, FOUND, jnp.where(reason == 3, REJECTED_PLANAR, NOT_FOUND)).astype(jnp.int32)
+    mean_s = jnp.sum(jnp.where(support, s, 0.0)) / jnp.maximum(count, 1)
+    confidence = jnp.where(status == FOUND, mean_s * (1.0 - jnp.exp(-mass / cfg.mass_scale)), 0.0)
+    not_found = status == NOT_FOUND
+    return GroundingResult(
+        position=jnp.where(not_found, 0.0, c),
+        rotation=jnp.where(not_found, jnp.eye(3, dtype=R.dtype), R),
+        extent=jnp.where(not_found, 0.0, extent), std=jnp.where(not_found, 0.0, std),
+        support=support, relevance=s, confidence=confidence, status=status, reason=reason,
+        support_count=count, support_mass=mass, planar=planar)
+
+
+@functools.partial(jax.jit, static_argnames=("cfg",))
+def localize(g: Gaussians, f_clip: jax.Array, e_pos: jax.Array, e_neg: jax.Array,
+             cfg: GroundingConfig = GroundingConfig()) -> GroundingResult:
+    """Localize the phrase with embedding ``e_pos`` in the Gaussians (module docstring).
+
+    Args:
+      g: Gaussians (N rows, world frame); f_clip: (N, D) per-Gaussian CLIP-space vectors
+        (e.g. ``decode_gaussians(params, g)[0]``); e_pos: (D,) target phrase embedding; e_neg:
+        (M, D) negative phrase embeddings (``cfg.negatives`` through the same encoder);
+      cfg: static GroundingConfig.
+    Batch over queries with ``jax.vmap(localize, in_axes=(None, None, 0, None))`` or over
+    scenes (same N) with ``in_axes=(0, 0, None, None)``.
+    """
+    s = relevance(f_clip, e_pos, e_neg, g.valid, cfg.tau, cfg.relevance_mode)
+    return localize_from_relevance(g, s, cfg)
+
+
+@functools.partial(jax.jit, static_argnames=("cfg",))
+def refine_pose(g: Gaussians, result: GroundingResult, template: jax.Array,
+                cfg: GroundingConfig = GroundingConfig()) -> tuple[jax.Array, jax.Array, jax.Array]:
+    """ICP refinement of ``result``'s pose to a template point cloud.
+
+    Uses the min(icp_capacity, N) support Gaussians of largest w_k (brute-force matching), and
+    starts from (result.rotation, result.position): give the template in its own PCA frame
+    (:func:`jaxemg.grounding.pose.canonicalize_template`) so that start is consistent.
+
+    Args:
+      template: (M, 3) object-frame points, m.
+    Returns:
+      R (3, 3), t (3,) object-to-world pose, rmse () m.
+    """
+    w = jnp.where(result.support, gaussian_weights(g, cfg.trace_eps), 0.0)
+    k = min(cfg.icp_capacity, g.num)
+    _, idx = jax.lax.top_k(jnp.where(result.support, w, -1.0), k)
+    return icp(g.means[idx], w[idx], template, result.rotation, result.position,
+               cfg.icp_iterations, cfg.icp_max_distance)
+
+
+def status_name(code) -> str:
+    """Name of a status code (0 found, 1 not found, 2 rejected: planar)."""
+    return STATUS_NAMES[int(code)]
+
+
+def describe(result: GroundingResult) -> str:
+    """One-line human-readable summary of an unbatched result (host side)."""
+    st, rs = int(result.status), int(result.reason)
+    p = np.asarray(result.position)
+    text = (f"{STATUS_NAMES[st]}: {REASONS[rs]}; position [{p[0]:.3f}, {p[1]:.3f}, {p[2]:.3f}] m, "
+            f"confidence {float(result.confidence):.2f}, support {int(result.support_count)} "
+            f"(mass {float(result.support_mass):.1f})")
+    if st != NOT_FOUND:
+        text += f"; planar check: {PLANAR_REASONS[int(result.planar.reason)]}"
+    return text

@@ -1,0 +1,92 @@
+"""Planar-distractor rejection: a target support that is a picture on a display (paper, "Photo
+deception": a photo-realistic banana on a tablet must not be grasped).
+
+The support is rejected iff all three hold (thresholds: :class:`PlanarConfig`):
+
+1. flat: its principal standard deviations (weighted PCA of the support means, std1 >= std2 >=
+   std3) have std3 / std2 < flat_ratio and std3 < max_thickness. A real object on a table has
+   height, so std3 is a sizeable fraction of std2 even when seen only from above.
+2. display-like orientation: the plane (normal n = e3) is tilted from horizontal by at least
+   min_tilt, i.e. |n_z| <= cos(min_tilt) (upright or propped screens and frames).
+3. coplanar panel: among the *non-support* valid Gaussians near the support -- in-plane
+   distance from the support centre <= (support in-plane radius + context_margin) and
+   |distance to the plane| <= context_depth -- the ones within ``band`` of the plane carry at
+   least min_coplanar_fraction of the opacity mass, and at least min_coplanar_mass (sum of
+   alpha). This is the screen / bezel / picture surround the photographed target sits in.
+
+Everything is in the world frame (z up), metres; pure JAX, static shapes.
+"""
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+from flax import struct
+
+from jaxemg.grounding.config import PlanarConfig
+from jaxemg.grounding.pose import pca_frame
+
+PLANAR_REASONS = (
+    "not flat: the support has thickness",
+    "flat but near-horizontal: lies on a surface (not display-like)",
+    "flat and tilted, but no coplanar panel around it",
+    "flat, tilted and coplanar with a surrounding panel: display / photo distractor",
+    "planar check disabled",
+)
+"""Reason code -> text (index = PlanarCheck.reason)."""
+
+
+@struct.dataclass
+class PlanarCheck:
+    """Outcome and diagnostics of :func:`planar_check` (all 0-d arrays).
+
+    reject: bool, the support is a planar display distractor; reason: int32 index into
+    PLANAR_REASONS; thickness: std3, m; flatness: std3 / std2; tilt: plane tilt from
+    horizontal, rad; coplanar_fraction: coplanar share of the context opacity mass;
+    coplanar_mass: sum of alpha of the coplanar context Gaussians.
+    """
+    reject: jax.Array
+    reason: jax.Array
+    thickness: jax.Array
+    flatness: jax.Array
+    tilt: jax.Array
+    coplanar_fraction: jax.Array
+    coplanar_mass: jax.Array
+
+
+def planar_check(means: jax.Array, opacity: jax.Array, valid: jax.Array, support: jax.Array,
+                 weights: jax.Array, cfg: PlanarConfig = PlanarConfig()) -> PlanarCheck:
+    """Planar-distractor test of one support (module docstring).
+
+    Args:
+      means: (N, 3) Gaussian centres, world, m; opacity: (N,) alpha in (0, 1); valid: (N,) bool;
+      support: (N,) bool target support; weights: (N,) PCA weights (e.g. alpha / trace Sigma;
+        only support rows are used); cfg: static thresholds.
+    """
+    dt = means.dtype
+    if not cfg.enabled:
+        z = jnp.zeros((), dt)
+        return PlanarCheck(jnp.zeros((), bool), jnp.asarray(4, jnp.int32), z, z, z, z, z)
+    w = jnp.where(support, weights, 0.0)
+    c, R, std = pca_frame(means, w)
+    n = R[:, 2]
+    thickness = std[2]
+    flatness = std[2] / jnp.maximum(std[1], 1e-12)
+    flat = (flatness < cfg.flat_ratio) & (thickness < cfg.max_thickness)
+    tilt = jnp.arccos(jnp.clip(jnp.abs(n[2]), 0.0, 1.0))
+    tilted = tilt >= cfg.min_tilt
+
+    d = means - c
+    dn = d @ n
+    r_plane = jnp.linalg.norm(d - dn[:, None] * n, axis=-1)
+    r_support = jnp.max(jnp.where(support, r_plane, 0.0))
+    context = valid & ~support & (r_plane <= r_support + cfg.context_margin) \
+        & (jnp.abs(dn) <= cfg.context_depth)
+    coplanar = context & (jnp.abs(dn) < cfg.band)
+    m_ctx = jnp.sum(jnp.where(context, opacity, 0.0))
+    m_cop = jnp.sum(jnp.where(coplanar, opacity, 0.0))
+    frac = m_cop / jnp.maximum(m_ctx, 1e-12)
+    panel = (frac >= cfg.min_coplanar_fraction) & (m_cop >= cfg.min_coplanar_mass)
+
+    reject = flat & tilted & panel
+    reason = jnp.where(~flat, 0, jnp.where(~tilted, 1, jnp.where(~panel, 2, 3))).astype(jnp.int32)
+    return PlanarCheck(reject, reason, thickness, flatness, tilt, frac, m_cop)

@@ -1,0 +1,317 @@
+"""Gaussian-level localization (jaxemg.grounding): relevance, support centroid, not-found, PCA
+pose, ICP, planar-distractor rejection, rigid-motion invariance, vmap over queries and scenes.
+
+Scenes are synthetic Gaussians built directly (no rendering); CLIP vectors are the oracle's text
+embeddings (jaxemg.features.oracle.text_embedding) of each Gaussian's class, plus noise.
+Tolerances (float32): centroid 1 mm (it agrees to ~1e-6 m), rotations 1 deg, ICP 0.1 deg / 1 mm.
+"""
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from jaxemg.features.oracle import text_embedding
+from jaxemg.grounding import localize as L
+from jaxemg.grounding.config import DEFAULT_NEGATIVES, GroundingConfig, PlanarConfig
+from jaxemg.grounding.pose import REF_MAJOR, REF_MINOR, canonicalize_template, icp, kabsch, pca_frame
+from jaxemg.grounding.relevance import embed_phrases, relevance
+from jaxemg.splat.gaussians import make_gaussians
+
+D = 512
+E_NEG = embed_phrases(lambda p: text_embedding(p, D), DEFAULT_NEGATIVES)
+TABLE_Z = 0.75
+
+
+def _rot(axis, angle):
+    a = np.asarray(axis, float) / np.linalg.norm(axis)
+    K = np.array([[0, -a[2], a[1]], [a[2], 0, -a[0]], [-a[1], a[0], 0]])
+    return np.eye(3) + np.sin(angle) * K + (1 - np.cos(angle)) * K @ K
+
+
+def _angle(Ra, Rb):
+    c = (np.trace(np.asarray(Ra).T @ np.asarray(Rb)) - 1) / 2
+    return np.degrees(np.arccos(np.clip(c, -1, 1)))
+
+
+def _scene(parts, rng, noise=0.3):
+    """parts: list of (means (n, 3), class name, alpha (n,) or float, std (n,) or float).
+    Returns Gaussians, f_clip (N, D) and the class label per row."""
+    means, alphas, stds, feats, labels = [], [], [], [], []
+    for m, cls, a, s in parts:
+        n = len(m)
+        means.append(m)
+        alphas.append(np.broadcast_to(a, (n,)))
+        stds.append(np.broadcast_to(s, (n,)))
+        f = text_embedding(cls, D)[None] + noise * rng.standard_normal((n, D)) / np.sqrt(D)
+        feats.append(f)
+        labels += [cls] * n
+    means = np.concatenate(means).astype(np.float32)
+    alpha = np.concatenate(alphas)
+    std = np.concatenate(stds)
+    log_scales = np.log(np.stack([std, 0.8 * std, 0.5 * std], 1))
+    quats = rng.standard_normal((len(means), 4))
+    g = make_gaussians(means, log_scales, quats, np.log(alpha / (1 - alpha)),
+                       np.full((len(means), 3), 0.5))
+    return g, jnp.asarray(np.concatenate(feats), jnp.float32), np.array(labels)
+
+
+def _ellipsoid(rng, n, centre, half, R=np.eye(3)):
+    """n points uniformly inside an ellipsoid (half-axes `half`, rotated by R)."""
+    u = rng.standard_normal((n, 3))
+    u *= (rng.uniform(size=(n, 1)) ** (1 / 3)) / np.linalg.norm(u, axis=1, keepdims=True)
+    return (u * half) @ R.T + centre
+
+
+def _table(rng, n=300, x=(0.3, 0.9), y=(-0.3, 0.3)):
+    return np.stack([rng.uniform(*x, n), rng.uniform(*y, n), TABLE_Z + 0.0005 * rng.standard_normal(n)], 1)
+
+
+def _tabletop(rng, target_centre=(0.55, 0.1, TABLE_Z + 0.02)):
+    """Banana blob (60) + bowl and cup blobs + table; returns the parts list."""
+    banana = _ellipsoid(rng, 60, target_centre, (0.09, 0.02, 0.017), _rot([0, 0, 1], 0.4))
+    return [
+        (banana, "banana", rng.uniform(0.3, 0.95, 60), rng.uniform(0.002, 0.008, 60)),
+        (_ellipsoid(rng, 80, (0.45, -0.15, TABLE_Z + 0.04), (0.06, 0.06, 0.04)), "bowl", 0.8, 0.005),
+        (_ellipsoid(rng, 60, (0.7, 0.2, TABLE_Z + 0.05), (0.03, 0.03, 0.05)), "cup", 0.8, 0.005),
+        (_table(rng), "table", 0.9, 0.01),
+    ]
+
+
+def _weighted_centroid(g, mask):
+    alpha = 1 / (1 + np.exp(-np.asarray(g.opacity_logits, np.float64)))
+    w = alpha / np.sum(np.exp(2 * np.asarray(g.log_scales, np.float64)), axis=1)
+    w = np.where(mask, w, 0)
+    return (w[:, None] * np.asarray(g.means, np.float64)).sum(0) / w.sum()
+
+
+def _query(name):
+    return jnp.asarray(text_embedding(name, D))
+
+
+def test_relevance_matches_numpy_reference():
+    rng = np.random.default_rng(0)
+    N, Dd, M = 40, 16, 4
+    f = rng.standard_normal((N, Dd)).astype(np.float32)
+    e_pos = rng.standard_normal(Dd).astype(np.float32)
+    e_neg = rng.standard_normal((M, Dd)).astype(np.float32)
+    f[:10] += 3 * e_pos                           # a few clearly relevant rows
+    f[12] = 0.0                                   # zero vector: cosine 0 with everything
+    valid = rng.uniform(size=N) > 0.2
+    tau = 7.0
+
+    def cos(a, b):
+        na, nb = np.linalg.norm(a), np.linalg.norm(b)
+        return 0.0 if na == 0 or nb == 0 else float(a @ b / (na * nb))
+
+    ref_soft, ref_pair = np.zeros(N), np.zeros(N)
+    for k in range(N):
+        if not valid[k]:
+            continue
+        c = np.array([cos(f[k], e_pos)] + [cos(f[k], e) for e in e_neg]) * tau
+        ex = np.exp(c - c.max())
+        ref_soft[k] = ex[0] / ex.sum()
+        ref_pair[k] = min(np.exp(c[0]) / (np.exp(c[0]) + np.exp(c[j])) for j in range(1, M + 1))
+    fn = jax.jit(relevance, static_argnames=("tau", "mode"))
+    got_soft = fn(jnp.asarray(f), jnp.asarray(e_pos), jnp.asarray(e_neg), jnp.asarray(valid), tau=tau)
+    got_pair = fn(jnp.asarray(f), jnp.asarray(e_pos), jnp.asarray(e_neg), jnp.asarray(valid), tau=tau,
+                  mode="pairwise_min")
+    np.testing.assert_allclose(np.asarray(got_soft), ref_soft, atol=1e-6)
+    np.testing.assert_allclose(np.asarray(got_pair), ref_pair, atol=1e-6)
+    assert np.all(np.asarray(got_soft)[~valid] == 0)
+    top = (np.arange(N) < 10) & valid
+    assert ref_soft[top].min() > 0.5 > ref_soft[valid & ~top].max()   # the data discriminates
+    assert valid[12] and abs(ref_soft[12] - 1 / (M + 1)) < 1e-9       # zero vector: chance level
+    with pytest.raises(ValueError):
+        relevance(jnp.asarray(f), jnp.asarray(e_pos), jnp.asarray(e_neg), mode="nope")
+
+
+def test_localize_blob_centroid_status_and_vmap_over_queries():
+    rng = np.random.default_rng(1)
+    g, f, labels = _scene(_tabletop(rng), rng)
+    target = labels == "banana"
+    res = L.localize(g, f, _query("banana"), jnp.asarray(E_NEG))
+    assert int(res.status) == L.FOUND and int(res.reason) == 0, L.describe(res)
+    np.testing.assert_array_equal(np.asarray(res.support), target)
+    p_ref = _weighted_centroid(g, target)
+    assert np.linalg.norm(np.asarray(res.position) - p_ref) < 1e-3
+    assert np.linalg.norm(np.asarray(res.position) - p_ref) < 1e-5   # float32 round-off only
+    assert 0.5 < float(res.confidence) < 1.0
+    assert int(res.planar.reason) == 0                       # the blob has height: not flat
+    # Extent along e1 ~ the banana's 18 cm length, rotation is proper.
+    assert 0.12 < float(res.extent[0]) < 0.19 and float(res.extent[2]) < 0.05
+    assert abs(np.linalg.det(np.asarray(res.rotation)) - 1) < 1e-5
+    assert "found" in L.describe(res) and L.status_name(res.status) == "found"
+
+    # Not found: a phrase absent from the scene; and a faint target (tiny opacity mass).
+    queries = jnp.stack([_query("banana"), _query("mug")])
+    batched = jax.vmap(L.localize, in_axes=(None, None, 0, None))(g, f, queries, jnp.asarray(E_NEG))
+    np.testing.assert_array_equal(np.asarray(batched.status), [L.FOUND, L.NOT_FOUND])
+    np.testing.assert_allclose(np.asarray(batched.position[0]), np.asarray(res.position), atol=1e-6)
+    assert int(batched.reason[1]) == 1 and float(batched.confidence[1]) == 0
+    assert int(batched.support_count[1]) == 0
+    np.testing.assert_array_equal(np.asarray(batched.position[1]), 0.0)
+
+    faint = g.replace(opacity_logits=jnp.where(jnp.asarray(target), -4.0, g.opacity_logits))  # alpha 0.018
+    r2 = L.localize(faint, f, _query("banana"), jnp.asarray(E_NEG))
+    assert int(r2.status) == L.NOT_FOUND and int(r2.reason) == 2, L.describe(r2)
+
+
+def test_robust_step_drops_stray_gaussians():
+    rng = np.random.default_rng(2)
+    parts = _tabletop(rng)
+    strays = np.array([[0.9, -0.4, 1.2], [0.95, -0.35, 1.25], [0.9, -0.42, 1.22]])
+    parts.append((strays, "banana", 0.99, 0.001))             # tiny, opaque: huge alpha / trace
+    g, f, labels = _scene(parts, rng)
+    blob = np.zeros(len(labels), bool)
+    blob[:60] = True
+    res = L.localize(g, f, _query("banana"), jnp.asarray(E_NEG))
+    assert int(res.status) == L.FOUND
+    np.testing.assert_array_equal(np.asarray(res.support), blob)
+    assert np.linalg.norm(np.asarray(res.position) - _weighted_centroid(g, blob)) < 1e-3
+    naive = L.localize(g, f, _query("banana"), jnp.asarray(E_NEG), GroundingConfig(outlier_radius=None))
+    assert np.linalg.norm(np.asarray(naive.position) - _weighted_centroid(g, blob)) > 0.05
+
+
+def test_pca_pose_recovers_rotation_and_sign_convention():
+    rng = np.random.default_rng(3)
+    n = 3000
+    local = np.stack([0.05 * (rng.exponential(size=n) - 1),     # skewed: sign set by m3 > 0
+                      0.02 * rng.standard_normal(n),
+                      0.006 * (rng.exponential(size=n) - 1)], 1)
+    t_true = np.array([0.4, -0.2, 0.9])
+    R_a = _rot([0.3, -0.5, 0.8], 2.1)
+    # R_a and R_a diag(-1, 1, -1) differ in the signs of e1, e3: only the skew rule gets both.
+    for R_true in (R_a, R_a @ np.diag([-1.0, 1.0, -1.0])):
+        pts = jnp.asarray(local @ R_true.T + t_true, jnp.float32)
+        c, R, std = jax.jit(pca_frame)(pts, jnp.ones(n))
+        assert _angle(R, R_true) < 1.0
+        np.testing.assert_allclose(np.asarray(c), local.mean(0) @ R_true.T + t_true, atol=1e-5)
+        np.testing.assert_allclose(np.asarray(std), local.std(0), rtol=0.05)
+    R_true = R_a
+
+    # Symmetric spread: axes are the true ones up to sign, fixed by the world references.
+    sym = rng.standard_normal((n, 3)) * [0.05, 0.02, 0.006]
+    _, Rs, _ = pca_frame(jnp.asarray(sym @ R_true.T, jnp.float32), jnp.ones(n))
+    Rs = np.asarray(Rs)
+    np.testing.assert_allclose(np.abs(np.sum(Rs * R_true, axis=0)), 1.0, atol=2e-3)
+    assert Rs[:, 0] @ REF_MAJOR >= 0 and Rs[:, 2] @ REF_MINOR >= 0
+    assert abs(np.linalg.det(Rs) - 1) < 1e-5
+
+
+def test_kabsch_and_icp_recover_rigid_transform():
+    rng = np.random.default_rng(4)
+    # Reflection fix: the best *proper* rotation for mirrored correspondences.
+    P = rng.standard_normal((20, 3))
+    R, _ = kabsch(jnp.asarray(P), jnp.asarray(P * [-1, 1, 1]), jnp.ones(20))
+    assert abs(np.linalg.det(np.asarray(R)) - 1) < 1e-5
+
+    template = canonicalize_template(_ellipsoid(rng, 200, (0, 0, 0), (0.08, 0.03, 0.015))
+                                     + 0.01 * rng.exponential(size=(200, 3)))
+    R_true, t_true = _rot([0.2, 0.9, -0.3], np.radians(10)), np.array([0.02, -0.015, 0.01])
+    obs = template[:120] @ R_true.T + t_true                   # partial view of the template
+    run = jax.jit(icp, static_argnames=("iterations", "max_distance"))
+    R, t, rmse = run(jnp.asarray(obs, jnp.float32), jnp.ones(120), jnp.asarray(template, jnp.float32),
+                     jnp.eye(3), jnp.zeros(3), iterations=30)
+    assert _angle(R, R_true) < 0.1 and np.linalg.norm(np.asarray(t) - t_true) < 1e-3
+    assert float(rmse) < 1e-4
+    R0, t0, _ = run(jnp.asarray(obs, jnp.float32), jnp.ones(120), jnp.asarray(template, jnp.float32),
+                    jnp.eye(3), jnp.zeros(3), iterations=0)
+    assert _angle(R0, R_true) > 9                              # it was ICP that moved it
+
+
+def _display_scene(rng, with_panel=True, vertical=True):
+    """A flat banana picture (target features) in a plane, optionally inside a coplanar panel."""
+    yy, zz = np.meshgrid(np.linspace(-0.045, 0.045, 12), np.linspace(-0.03, 0.03, 8))
+    pic = np.stack([0.0005 * rng.standard_normal(yy.size), yy.ravel(), zz.ravel()], 1)
+    py, pz = np.meshgrid(np.linspace(-0.09, 0.09, 19), np.linspace(-0.07, 0.07, 15))
+    keep = (np.abs(py) > 0.05) | (np.abs(pz) > 0.035)
+    panel = np.stack([0.002 + 0.0005 * rng.standard_normal(keep.sum()), py[keep], pz[keep]], 1)
+    R = _rot([0, 0, 1], 0.3) @ _rot([0, 1, 0], 0.2)          # upright-ish, slightly tilted back
+    if not vertical:
+        R = _rot([0, 1, 0], np.pi / 2)                        # lying flat: normal along z
+    centre = np.array([0.6, 0.0, TABLE_Z + 0.09 if vertical else TABLE_Z + 0.003])
+    parts = [(pic @ R.T + centre, "banana", 0.9, 0.004)]
+    if with_panel:
+        parts.append((panel @ R.T + centre, "photo", 0.9, 0.004))
+    parts.append((_table(rng), "table", 0.9, 0.01))
+    return parts
+
+
+def test_planar_rejects_display_and_accepts_real_object():
+    rng = np.random.default_rng(5)
+    q, neg = _query("banana"), jnp.asarray(E_NEG)
+    g, f, _ = _scene(_display_scene(rng), rng)
+    res = L.localize(g, f, q, neg)
+    assert int(res.status) == L.REJECTED_PLANAR and int(res.reason) == 3, L.describe(res)
+    assert int(res.planar.reason) == 3 and float(res.confidence) == 0
+    assert float(res.planar.thickness) < 0.002 and float(res.planar.coplanar_fraction) > 0.5
+    assert "planar" in L.describe(res)
+    off = L.localize(g, f, q, neg, GroundingConfig(planar=PlanarConfig(enabled=False)))
+    assert int(off.status) == L.FOUND
+
+    # The same picture with no panel around it: flat and tilted, but not display-like.
+    g2, f2, _ = _scene(_display_scene(rng, with_panel=False), rng)
+    r2 = L.localize(g2, f2, q, neg)
+    assert int(r2.status) == L.FOUND and int(r2.planar.reason) == 2, L.describe(r2)
+    # A picture lying on the table: coplanar with the table, but horizontal (default: accept).
+    g3, f3, _ = _scene(_display_scene(rng, with_panel=False, vertical=False), rng)
+    r3 = L.localize(g3, f3, q, neg)
+    assert int(r3.planar.reason) == 1 and int(r3.status) == L.FOUND, L.describe(r3)
+
+    # A real banana lying on the table (surface samples, 3.4 cm tall) among table Gaussians.
+    u = rng.standard_normal((150, 3))
+    surf = u / np.linalg.norm(u, axis=1, keepdims=True) * [0.09, 0.02, 0.017]
+    surf = surf[surf[:, 2] > -0.005] + [0.55, 0.1, TABLE_Z + 0.017]     # the visible upper part
+    g4, f4, _ = _scene([(surf, "banana", 0.9, 0.004), (_table(rng), "table", 0.9, 0.01)], rng)
+    r4 = L.localize(g4, f4, q, neg)
+    assert int(r4.status) == L.FOUND and int(r4.planar.reason) == 0, L.describe(r4)
+    assert float(r4.planar.flatness) > 0.3
+
+
+def test_rigid_transform_invariance_and_vmap_over_scenes():
+    rng = np.random.default_rng(6)
+    g, f, _ = _scene(_tabletop(rng), rng)
+    Q, t = _rot([0.1, 0.2, 1.0], 0.7), np.array([0.3, -0.4, 0.05])
+    g2 = g.replace(means=jnp.asarray(np.asarray(g.means) @ Q.T + t, jnp.float32))
+    scenes = jax.tree.map(lambda a, b: jnp.stack([a, b]), g, g2)
+    res = jax.vmap(L.localize, in_axes=(0, None, None, None))(scenes, f, _query("banana"), jnp.asarray(E_NEG))
+    a = jax.tree.map(lambda x: x[0], res)
+    b = jax.tree.map(lambda x: x[1], res)
+    assert int(a.status) == int(b.status) == L.FOUND
+    np.testing.assert_array_equal(np.asarray(a.support), np.asarray(b.support))
+    np.testing.assert_allclose(np.asarray(b.position), Q @ np.asarray(a.position) + t, atol=1e-4)
+    np.testing.assert_allclose(np.asarray(b.std), np.asarray(a.std), rtol=1e-3)
+    np.testing.assert_allclose(np.asarray(b.extent), np.asarray(a.extent), atol=1e-4)
+    np.testing.assert_allclose(float(b.confidence), float(a.confidence), rtol=1e-5)
+    # Axes move with the scene (up to the sign convention's world fallback on symmetric axes).
+    np.testing.assert_allclose(np.abs(np.sum(np.asarray(b.rotation) * (Q @ np.asarray(a.rotation)), 0)),
+                               1.0, atol=1e-3)
+    # vmap result == the unbatched call.
+    single = L.localize(g2, f, _query("banana"), jnp.asarray(E_NEG))
+    np.testing.assert_allclose(np.asarray(single.position), np.asarray(b.position), atol=1e-6)
+
+
+def test_refine_pose_with_template_from_localized_support():
+    rng = np.random.default_rng(7)
+    obj = canonicalize_template(_ellipsoid(rng, 120, (0, 0, 0), (0.08, 0.025, 0.015))
+                                + 0.01 * rng.exponential(size=(120, 3)))
+    R_true, t_true = _rot([0.0, 0.3, 1.0], 1.0), np.array([0.55, 0.1, TABLE_Z + 0.03])
+    g, f, _ = _scene([(obj @ R_true.T + t_true, "banana", 0.9, 0.004),
+                      (_table(rng), "table", 0.9, 0.01)], rng)
+    res = L.localize(g, f, _query("banana"), jnp.asarray(E_NEG))
+    R, t, rmse = L.refine_pose(g, res, jnp.asarray(obj, jnp.float32), GroundingConfig(icp_capacity=128))
+    assert _angle(R, R_true) < 0.5 and np.linalg.norm(np.asarray(t) - t_true) < 1e-3
+    assert float(rmse) < 1e-3
+
+
+def test_config_validation_and_file():
+    from jaxemg.config import ConfigError, apply_overrides, load_config_file
+    cfg = load_config_file("configs/grounding.py")
+    assert cfg == GroundingConfig() and cfg.negatives == ("object", "things", "stuff", "texture")
+    assert apply_overrides(cfg, ["planar.band=0.004"]).planar.band == 0.004
+    with pytest.raises(ConfigError):
+        GroundingConfig(relevance_mode="max").validate()
+    with pytest.raises(ConfigError):
+        GroundingConfig(delta=1.5).validate()
