@@ -315,3 +315,26 @@ def test_config_validation_and_file():
         GroundingConfig(relevance_mode="max").validate()
     with pytest.raises(ConfigError):
         GroundingConfig(delta=1.5).validate()
+
+
+def test_candidates_find_the_real_object_beside_its_photo():
+    rng = np.random.default_rng(8)
+    q, neg = _query("banana"), jnp.asarray(E_NEG)
+    u = rng.standard_normal((150, 3))
+    surf = u / np.linalg.norm(u, axis=1, keepdims=True) * [0.09, 0.02, 0.017]
+    surf = surf[surf[:, 2] > -0.005] + [0.30, -0.25, TABLE_Z + 0.017]     # real banana, 0.39 m from the photo
+    parts = _display_scene(rng)
+    parts.insert(1, (surf, "banana", 0.9, 0.004))
+    g, f, _ = _scene(parts, rng)
+    chosen, cands = L.localize_candidates(g, f, q, neg)
+    assert int(chosen.status) == L.FOUND, L.describe(chosen)
+    np.testing.assert_allclose(np.asarray(chosen.position)[:2], surf[:, :2].mean(0), atol=0.01)
+    st = np.asarray(cands.status)
+    assert (st == L.REJECTED_PLANAR).sum() == 1 and (st == L.FOUND).sum() == 1, st
+    # without the banana only the rejected display remains -> the result says "rejected: planar"
+    g2, f2, _ = _scene(_display_scene(np.random.default_rng(8)), np.random.default_rng(8))
+    c2, _ = L.localize_candidates(g2, f2, q, neg)
+    assert int(c2.status) == L.REJECTED_PLANAR
+    # nothing matching at all -> not found
+    c3, _ = L.localize_candidates(g2, f2, _query("mug"), neg)
+    assert int(c3.status) == L.NOT_FOUND

@@ -102,6 +102,13 @@ class GroundingConfig:
     """ICP correspondences farther than this (m) get weight 0; None keeps all."""
     planar: PlanarConfig = PlanarConfig()
     """Planar-distractor check."""
+    num_candidates: int = 3
+    """:func:`localize_candidates`: the support is split into at most this many spatial
+    clusters (a real object and a photo of it both match the phrase); each is localized and
+    checked on its own, and the most confident one that is not rejected wins."""
+    cluster_radius: float = 0.12
+    """Cluster radius around a candidate's centre, m (covers a 20 cm banana from its middle;
+    candidates closer than this merge)."""
 
     def validate(self) -> "GroundingConfig":
         require(self.tau > 0, "tau must be > 0")
@@ -117,5 +124,84 @@ class GroundingConfig:
         require(self.skew_eps >= 0, "skew_eps must be >= 0")
         require(self.icp_iterations >= 0 and self.icp_capacity >= 3,
                 "icp_iterations must be >= 0 and icp_capacity >= 3")
+        require(self.num_candidates >= 1, "num_candidates must be >= 1")
+        require(self.cluster_radius > 0, "cluster_radius must be > 0")
         self.planar.validate()
+        return self
+
+
+@dataclasses.dataclass(frozen=True)
+class ViewPlanConfig:
+    """Active view acquisition (paper, "Active View Acquisition"), :mod:`jaxemg.grounding.active_views`.
+
+    J(v) = lambda_cov C_sem(v) + lambda_par C_par(v) - lambda_move C_move(v), every term min-max
+    normalized over the still-available IK-feasible candidates. The paper gives the formula and
+    "four images" but no weights, rings or tolerances; every default says where it comes from.
+    Angles in degrees where the name says so, else radians; lengths in metres.
+    """
+
+    num_views: int = 4
+    """K, views chosen greedily from the candidates (the paper collects four wrist images; the
+    first image is an input here, so set 3 if it is to be one of the four)."""
+    lambda_cov: float = 1.0
+    """Weight of the normalized semantic coverage C_sem (ours: coverage is the point of moving)."""
+    lambda_par: float = 0.5
+    """Weight of the normalized complementarity C_par (ours: half of coverage)."""
+    lambda_move: float = 0.2
+    """Weight of the normalized joint-space motion C_move (ours: a tie-breaker that matters only
+    between views of similar value; the paper's four-view motion takes 16 s in all)."""
+    par_direction_weight: float = 0.5
+    """C_par = w (1 - max_s cos(d_v, d_s)) / 2 + (1 - w) * new-coverage fraction, with d the unit
+    direction from the support centroid to the camera centre and s over the first view and the
+    views chosen so far (module docstring)."""
+    min_sem_coverage: float = 0.1
+    """A candidate whose C_sem (raw fraction of support points visible) is below this is chosen
+    only when no remaining feasible candidate reaches it (a view without the target adds nothing
+    to grounding, whatever its other terms)."""
+    azimuths_deg: tuple[float, ...] = (-75.0, -50.0, -25.0, 0.0, 25.0, 50.0, 75.0)
+    """Candidate azimuths about world z through the support centroid, degrees, relative to the
+    direction from the centroid towards the robot base (0 = the robot side; the 0.51 m arm cannot
+    reach behind the object from a stance 0.35 m behind it)."""
+    elevations_deg: tuple[float, ...] = (25.0, 45.0, 65.0)
+    """Candidate elevations above the horizontal plane through the centroid, degrees."""
+    distances: tuple[float, ...] = (0.25, 0.35)
+    """Candidate camera distances from the centroid, m (wrist-camera range, like
+    :func:`jaxemg.sim.render.wrist_camera_poses`' 0.3-0.6 m, shortened to what the arm reaches)."""
+    support_capacity: int = 256
+    """Fixed number of coarse-support points N_s (evenly subsampled in raster order if more)."""
+    occluder_capacity: int = 2048
+    """Fixed number of occluder points N_o from the first view's point map (evenly subsampled)."""
+    zbuffer_width: int = 32
+    """Width of the coarse z-buffer grid of projected occluder points (height from the image's
+    aspect ratio): coarse enough that the sampled occluder points leave few holes."""
+    depth_tol: float = 0.02
+    """A support point is visible if its depth <= z-buffer depth + depth_tol + depth_rel_tol * z, m."""
+    depth_rel_tol: float = 0.02
+    """Relative part of the depth tolerance (per metre of depth)."""
+    near: float = 0.05
+    """Points closer than this to a candidate camera (z-depth, m) are not visible."""
+    ik_pos_tol: float = 0.01
+    """IK feasibility: camera position error < ik_pos_tol, m (1 cm)."""
+    ik_rot_tol: float = 0.0873
+    """IK feasibility: camera orientation error < ik_rot_tol, rad (5 deg)."""
+    ik_random_seeds: int = 16
+    """Random IK seeds added to the current configuration and ``ik_seeds``' eight fixed ones."""
+    ik_iterations: int = 80
+    """DLS iterations per seed (``solve_ik``'s default)."""
+
+    def validate(self) -> "ViewPlanConfig":
+        require(self.num_views >= 1, "num_views must be >= 1")
+        require(min(self.lambda_cov, self.lambda_par, self.lambda_move) >= 0, "lambdas must be >= 0")
+        require(0 <= self.par_direction_weight <= 1, "par_direction_weight must be in [0, 1]")
+        require(0 <= self.min_sem_coverage <= 1, "min_sem_coverage must be in [0, 1]")
+        require(len(self.azimuths_deg) >= 1 and len(self.elevations_deg) >= 1 and len(self.distances) >= 1,
+                "azimuths_deg, elevations_deg and distances must not be empty")
+        require(all(-90 < e < 90 for e in self.elevations_deg), "elevations_deg must be in (-90, 90)")
+        require(all(d > 0 for d in self.distances), "distances must be > 0")
+        require(self.support_capacity >= 1 and self.occluder_capacity >= 1, "capacities must be >= 1")
+        require(self.zbuffer_width >= 1, "zbuffer_width must be >= 1")
+        require(self.depth_tol >= 0 and self.depth_rel_tol >= 0 and self.near > 0,
+                "depth_tol, depth_rel_tol must be >= 0 and near > 0")
+        require(self.ik_pos_tol > 0 and self.ik_rot_tol > 0, "IK tolerances must be > 0")
+        require(self.ik_random_seeds >= 0 and self.ik_iterations >= 1, "bad IK seed / iteration count")
         return self

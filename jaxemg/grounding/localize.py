@@ -144,6 +144,54 @@ def localize(g: Gaussians, f_clip: jax.Array, e_pos: jax.Array, e_neg: jax.Array
     return localize_from_relevance(g, s, cfg)
 
 
+def _cluster(g: Gaussians, remaining: jax.Array, radius: float, steps: int = 3) -> jax.Array:
+    """(N,) bool: the Gaussians of ``remaining`` within ``radius`` of a centre found by starting
+    at the opacity-weighted coordinate median of ``remaining`` and ``steps`` mean-shift steps
+    (opacity-weighted mean of the members)."""
+    a = jnp.where(remaining, g.opacity(), 0.0)
+    centre = jax.vmap(weighted_median, in_axes=(1, None))(g.means, a)
+    for _ in range(steps):
+        members = remaining & (jnp.linalg.norm(g.means - centre, axis=-1) <= radius)
+        wa = jnp.where(members, a, 0.0)
+        centre = jnp.where(jnp.sum(wa) > 0, jnp.sum(wa[:, None] * g.means, 0) / jnp.maximum(jnp.sum(wa), 1e-12),
+                           centre)
+    return remaining & (jnp.linalg.norm(g.means - centre, axis=-1) <= radius)
+
+
+@functools.partial(jax.jit, static_argnames=("cfg",))
+def localize_candidates(g: Gaussians, f_clip: jax.Array, e_pos: jax.Array, e_neg: jax.Array,
+                        cfg: GroundingConfig = GroundingConfig()) -> tuple[GroundingResult, GroundingResult]:
+    """Localization that survives several matching objects (a real banana and a photo of one).
+
+    The support {valid, s_k > delta} is split greedily into ``cfg.num_candidates`` spatial
+    clusters (:func:`_cluster`, radius ``cfg.cluster_radius``; each taken out of the rest);
+    every cluster is localized on its own (:func:`localize_from_relevance` with s masked to the
+    cluster: robust step, not-found and planar checks, confidence). The chosen result is the
+    most confident candidate with status found; if none is found, the first rejected one (the
+    display that fooled the phrase) or else the first candidate (not found).
+
+    Returns:
+      (chosen GroundingResult, candidates GroundingResult with a leading (C,) axis, in cluster
+      order). Arguments as :func:`localize`.
+    """
+    s = relevance(f_clip, e_pos, e_neg, g.valid, cfg.tau, cfg.relevance_mode)
+
+    def step(remaining, _):
+        members = _cluster(g, remaining, cfg.cluster_radius)
+        res = localize_from_relevance(g, jnp.where(members, s, 0.0), cfg)
+        return remaining & ~members, res
+
+    base = g.valid & (s > cfg.delta)
+    _, cands = jax.lax.scan(step, base, None, length=cfg.num_candidates)
+    found = cands.status == FOUND
+    rejected = cands.status == REJECTED_PLANAR
+    score = jnp.where(found, cands.confidence, -1.0)
+    pick = jnp.where(jnp.any(found), jnp.argmax(score),
+                     jnp.where(jnp.any(rejected), jnp.argmax(rejected), 0))
+    chosen = jax.tree_util.tree_map(lambda x: x[pick], cands)
+    return chosen.replace(relevance=s), cands
+
+
 @functools.partial(jax.jit, static_argnames=("cfg",))
 def refine_pose(g: Gaussians, result: GroundingResult, template: jax.Array,
                 cfg: GroundingConfig = GroundingConfig()) -> tuple[jax.Array, jax.Array, jax.Array]:
