@@ -332,3 +332,22 @@ def test_densify_keeps_shapes_and_changes_valid_count(scene_views):
     assert np.all(np.isfinite(np.asarray(g.means))) and np.all(np.isfinite(res.history["total"]))
     # rows that became valid hold finite parameters from their source rows
     assert np.all(np.isfinite(np.asarray(g.log_scales)[np.asarray(g.valid)]))
+
+
+def test_oracle_photo_display_fools_clip_not_dino():
+    views = _synthetic_views(H=28, W=42)
+    masks = np.zeros((2, 28, 42), np.int32)
+    masks[:, 5:20, 10:30] = 1
+    views = views.replace(masks=masks, class_ids=np.array([0, 1], np.int32), class_names=("background", "photo"))
+    plain = OracleFeatures(OracleConfig(clip_dim=64, dino_dim=8, patch=7, map_width=None, floor_z=None))
+    fooled = OracleFeatures(OracleConfig(clip_dim=64, dino_dim=8, patch=7, map_width=None, floor_z=None,
+                                         photo_depicts="banana"))
+    cp, dp = plain.segment_vectors(views)
+    cf, df = fooled.segment_vectors(views)
+    e = text_embedding("banana", 64)
+    assert abs(float(cp[1] @ e)) < 0.4 and float(cf[1] @ e) > 0.95
+    np.testing.assert_allclose(np.linalg.norm(cf[1]), 1.0, rtol=1e-5)
+    np.testing.assert_array_equal(dp, df)               # DINO still sees "photo"
+    np.testing.assert_array_equal(cp[0], cf[0])         # other segments unchanged
+    with pytest.raises(ValueError, match="photo_weight"):
+        OracleConfig(photo_weight=1.5).validate()

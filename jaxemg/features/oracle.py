@@ -48,6 +48,8 @@ CLIP_DIM = 512
 DINO_DIM = 384
 """Default DINO width (DINOv2 ViT-S/14, as Feature Splatting)."""
 TABLE, FLOOR = "table", "floor"
+PHOTO = "photo"
+"""Class name of the scene's photo display (jaxemg.sim.scenes.photo_display)."""
 
 
 def _seed(*parts) -> int:
@@ -94,6 +96,13 @@ class OracleConfig:
     """Height tolerance of the floor test, metres."""
     seed: int = 0
     """Seed of the instance directions and of the noise."""
+    photo_depicts: str | None = None
+    """Class pictured by the scene's photo display (segment class "photo"), e.g. the target's
+    (``Scene.objects[k].depicts``). Real CLIP scores a photo of a banana as "banana": with a
+    class here, the display's CLIP vector becomes normalize(photo_weight e(depicts) +
+    (1 - photo_weight) e("photo")) (DINO keeps "photo": it sees a flat picture). None: plain "photo"."""
+    photo_weight: float = 0.8
+    """Weight of the depicted class in the display's CLIP vector (cosine ~0.97 to its text)."""
 
     def validate(self) -> "OracleConfig":
         for name in ("clip_dim", "dino_dim", "patch"):
@@ -104,6 +113,8 @@ class OracleConfig:
             raise ValueError(f"map_width: expected a positive int or None, got {self.map_width!r}")
         if not self.noise >= 0:
             raise ValueError(f"noise: expected >= 0, got {self.noise}")
+        if not 0 <= self.photo_weight <= 1:
+            raise ValueError(f"photo_weight: expected in [0, 1], got {self.photo_weight}")
         return self
 
 
@@ -138,11 +149,19 @@ class OracleFeatures:
             seg[(masks == 0) & (z <= cfg.floor_z + cfg.floor_tol)] = len(views.class_ids)
         return seg
 
+    def _clip_vector(self, name: str) -> np.ndarray:
+        cfg = self.config
+        e = text_embedding(name, cfg.clip_dim)
+        if name == PHOTO and cfg.photo_depicts is not None:
+            e = cfg.photo_weight * text_embedding(cfg.photo_depicts, cfg.clip_dim) + (1 - cfg.photo_weight) * e
+            e = (e / np.linalg.norm(e)).astype(np.float32)
+        return e
+
     def segment_vectors(self, views) -> tuple[np.ndarray, np.ndarray]:
         """((I+1, Dc) CLIP, (I+1, Dd) DINO) vectors of every segment id (step 2)."""
         cfg = self.config
         names = self.segment_names(views)
-        clip = np.stack([text_embedding(n, cfg.clip_dim) for n in names])
+        clip = np.stack([self._clip_vector(n) for n in names])
         dino = []
         for s, n in enumerate(names):
             e = _unit(np.random.default_rng(_seed(cfg.seed, "instance", s)), cfg.dino_dim)
