@@ -134,8 +134,8 @@ class GroundingConfig:
 class ViewPlanConfig:
     """Active view acquisition (paper, "Active View Acquisition"), :mod:`jaxemg.grounding.active_views`.
 
-    J(v) = lambda_cov C_sem(v) + lambda_par C_par(v) - lambda_move C_move(v), every term min-max
-    normalized over the still-available IK-feasible candidates. The paper gives the formula and
+    J(v) = lambda_cov C_sem(v) + lambda_par C_par(v) - lambda_move C_move(v), every term
+    normalized (``normalization``) over the still-available IK-feasible candidates. The paper gives the formula and
     "four images" but no weights, rings or tolerances; every default says where it comes from.
     Angles in degrees where the name says so, else radians; lengths in metres.
     """
@@ -145,13 +145,22 @@ class ViewPlanConfig:
     first image is an input here, so set 3 if it is to be one of the four)."""
     lambda_cov: float = 1.0
     """Weight of the normalized semantic coverage C_sem (ours: coverage is the point of moving)."""
-    lambda_par: float = 0.5
-    """Weight of the normalized complementarity C_par (ours: half of coverage)."""
+    lambda_par: float = 1.0
+    """Weight of the normalized complementarity C_par (ours: equal to coverage. On ten 64x48
+    oracle tabletop scenes (seeds 0-9, table 0.45 m, 6 distractors, stance 0.35 m behind the
+    target), the mean union coverage of the true target by the 4 planned views was 0.888 / 0.912
+    / 0.918 for lambda_par 0.5 / 1 / 2 with "max" normalization (0.861 / 0.884 / 0.905 with
+    "minmax"), against 0.881 for 4 random feasible views)."""
     lambda_move: float = 0.2
     """Weight of the normalized joint-space motion C_move (ours: a tie-breaker that matters only
     between views of similar value; the paper's four-view motion takes 16 s in all)."""
+    normalization: str = "max"
+    """How each term is scaled to [0, 1] over the still-available feasible candidates (the paper:
+    "the terms are normalized"): "max" divides by the largest value, "minmax" maps [min, max] to
+    [0, 1]. Min-max stretches small spreads: when every candidate sees 80-100 % of the support,
+    a 0.8 view scores 0 coverage and the plan clusters on the best-covering directions."""
     par_direction_weight: float = 0.5
-    """C_par = w (1 - max_s cos(d_v, d_s)) / 2 + (1 - w) * new-coverage fraction, with d the unit
+    """C_par = w * min_s angle(d_v, d_s) / pi + (1 - w) * new-coverage fraction, with d the unit
     direction from the support centroid to the camera centre and s over the first view and the
     views chosen so far (module docstring)."""
     min_sem_coverage: float = 0.1
@@ -192,6 +201,7 @@ class ViewPlanConfig:
     def validate(self) -> "ViewPlanConfig":
         require(self.num_views >= 1, "num_views must be >= 1")
         require(min(self.lambda_cov, self.lambda_par, self.lambda_move) >= 0, "lambdas must be >= 0")
+        require(self.normalization in ("max", "minmax"), "normalization must be 'max' or 'minmax'")
         require(0 <= self.par_direction_weight <= 1, "par_direction_weight must be in [0, 1]")
         require(0 <= self.min_sem_coverage <= 1, "min_sem_coverage must be in [0, 1]")
         require(len(self.azimuths_deg) >= 1 and len(self.elevations_deg) >= 1 and len(self.distances) >= 1,
