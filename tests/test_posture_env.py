@@ -1,7 +1,7 @@
 """PostureEnv behaviour: shapes, determinism, stability under full DR, falls, mode switching,
 no recompilation.
 
-Compiling MJX on CPU is the expensive part, so the module compiles exactly two functions:
+Compiling on CPU is the expensive part, so the module compiles exactly two functions:
 a vmapped reset and a vmapped 50-step rollout, both for 64 envs with full domain
 randomization. Tests that need the nominal robot overwrite the randomization parameters
 in the state (they are data, not static config) and reuse the same executables.
@@ -12,6 +12,8 @@ import numpy as np
 import pytest
 
 from jaxemg.posture import randomization, tasks
+from jaxemg.config import apply_overrides
+from jaxemg.posture.config import PostureEnvConfig
 from jaxemg.posture.env import PostureEnv
 from jaxemg.posture.observations import ACTOR_SIZE, PRIVILEGED_SIZE
 
@@ -20,7 +22,10 @@ B, T = 64, 50
 
 @pytest.fixture(scope="module")
 def env():
-    return PostureEnv()
+    # The C MuJoCo backend (CI time: compiling MJX's step on 2 cores took ~75 s of this module's
+    # ~250 s); the env logic is backend-neutral, and the MJX backend's env is checked against
+    # this one step by step in tests/test_physics_c.py (test_env_matches_mjx).
+    return PostureEnv(apply_overrides(PostureEnvConfig(), ["physics.backend=mujoco"]))
 
 
 @pytest.fixture(scope="module")
