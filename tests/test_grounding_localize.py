@@ -23,6 +23,9 @@ D = 512
 E_NEG = embed_phrases(lambda p: text_embedding(p, D), DEFAULT_NEGATIVES)
 TABLE_Z = 0.75
 
+MEAN = GroundingConfig(position="mean")
+"""The paper's weighted-centroid estimator (the default is the support's box centre)."""
+
 
 def _rot(axis, angle):
     a = np.asarray(axis, float) / np.linalg.norm(axis)
@@ -131,12 +134,19 @@ def test_localize_blob_centroid_status_and_vmap_over_queries():
     rng = np.random.default_rng(1)
     g, f, labels = _scene(_tabletop(rng), rng)
     target = labels == "banana"
-    res = L.localize(g, f, _query("banana"), jnp.asarray(E_NEG))
+    res = L.localize(g, f, _query("banana"), jnp.asarray(E_NEG), MEAN)
     assert int(res.status) == L.FOUND and int(res.reason) == 0, L.describe(res)
     np.testing.assert_array_equal(np.asarray(res.support), target)
     p_ref = _weighted_centroid(g, target)
     assert np.linalg.norm(np.asarray(res.position) - p_ref) < 1e-3
     assert np.linalg.norm(np.asarray(res.position) - p_ref) < 1e-5   # float32 round-off only
+    # default estimator: the centre of the support's box in its (weighted) PCA frame
+    box = L.localize(g, f, _query("banana"), jnp.asarray(E_NEG))
+    R = np.asarray(box.rotation)
+    loc = (np.asarray(g.means)[target] - p_ref) @ R
+    want = p_ref + R @ (0.5 * (loc.min(0) + loc.max(0)))
+    np.testing.assert_allclose(np.asarray(box.position), want, atol=1e-5)
+    np.testing.assert_allclose(np.asarray(box.extent), loc.max(0) - loc.min(0), atol=1e-5)
     assert 0.5 < float(res.confidence) < 1.0
     assert int(res.planar.reason) == 0                       # the blob has height: not flat
     # Extent along e1 ~ the banana's 18 cm length, rotation is proper.
@@ -148,7 +158,7 @@ def test_localize_blob_centroid_status_and_vmap_over_queries():
     queries = jnp.stack([_query("banana"), _query("mug")])
     batched = jax.vmap(L.localize, in_axes=(None, None, 0, None))(g, f, queries, jnp.asarray(E_NEG))
     np.testing.assert_array_equal(np.asarray(batched.status), [L.FOUND, L.NOT_FOUND])
-    np.testing.assert_allclose(np.asarray(batched.position[0]), np.asarray(res.position), atol=1e-6)
+    np.testing.assert_allclose(np.asarray(batched.position[0]), np.asarray(box.position), atol=1e-6)
     assert int(batched.reason[1]) == 1 and float(batched.confidence[1]) == 0
     assert int(batched.support_count[1]) == 0
     np.testing.assert_array_equal(np.asarray(batched.position[1]), 0.0)
@@ -166,11 +176,11 @@ def test_robust_step_drops_stray_gaussians():
     g, f, labels = _scene(parts, rng)
     blob = np.zeros(len(labels), bool)
     blob[:60] = True
-    res = L.localize(g, f, _query("banana"), jnp.asarray(E_NEG))
+    res = L.localize(g, f, _query("banana"), jnp.asarray(E_NEG), MEAN)
     assert int(res.status) == L.FOUND
     np.testing.assert_array_equal(np.asarray(res.support), blob)
     assert np.linalg.norm(np.asarray(res.position) - _weighted_centroid(g, blob)) < 1e-3
-    naive = L.localize(g, f, _query("banana"), jnp.asarray(E_NEG), GroundingConfig(outlier_radius=None))
+    naive = L.localize(g, f, _query("banana"), jnp.asarray(E_NEG), GroundingConfig(outlier_radius=None, position="mean"))
     assert np.linalg.norm(np.asarray(naive.position) - _weighted_centroid(g, blob)) > 0.05
 
 
@@ -251,10 +261,15 @@ def test_planar_rejects_display_and_accepts_real_object():
     off = L.localize(g, f, q, neg, GroundingConfig(planar=PlanarConfig(enabled=False)))
     assert int(off.status) == L.FOUND
 
-    # The same picture with no panel around it: flat and tilted, but not display-like.
+    # The same picture with no panel around it: flat and upright -> rejected by default; with
+    # require_panel the panel is needed.
     g2, f2, _ = _scene(_display_scene(rng, with_panel=False), rng)
     r2 = L.localize(g2, f2, q, neg)
-    assert int(r2.status) == L.FOUND and int(r2.planar.reason) == 2, L.describe(r2)
+    assert int(r2.status) == L.REJECTED_PLANAR and int(r2.planar.reason) == 3, L.describe(r2)
+    r2p = L.localize(g2, f2, q, neg, GroundingConfig(planar=PlanarConfig(require_panel=True)))
+    assert int(r2p.status) == L.FOUND and int(r2p.planar.reason) == 2, L.describe(r2p)
+    rp = L.localize(g, f, q, neg, GroundingConfig(planar=PlanarConfig(require_panel=True)))
+    assert int(rp.status) == L.REJECTED_PLANAR
     # A picture lying on the table: coplanar with the table, but horizontal (default: accept).
     g3, f3, _ = _scene(_display_scene(rng, with_panel=False, vertical=False), rng)
     r3 = L.localize(g3, f3, q, neg)

@@ -50,6 +50,11 @@ class PlanarConfig:
     """Display-like if the coplanar fraction of the context's opacity mass >= this."""
     min_coplanar_mass: float = 5.0
     """... and the coplanar opacity mass (sum of alpha) >= this (a panel, not a few strays)."""
+    require_panel: bool = False
+    """Reject only with a coplanar panel (condition 3). Off by default: a support that is flat
+    to a few mm and upright is a picture whatever surrounds it (no real graspable target is
+    4 mm thick and standing), and the display's frame often matches the phrase too (real CLIP
+    scores the whole photographed tablet, so no non-target panel is left around the support)."""
 
     def validate(self) -> None:
         for name in ("flat_ratio", "max_thickness", "context_margin", "context_depth", "band"):
@@ -102,6 +107,13 @@ class GroundingConfig:
     """ICP correspondences farther than this (m) get weight 0; None keeps all."""
     planar: PlanarConfig = PlanarConfig()
     """Planar-distractor check."""
+    position: str = "box"
+    """Target position estimator: "box" = centre of the support's oriented bounding box (the
+    PCA frame of step 4, extents from the support means), "mean" = the paper's weighted centroid
+    sum w mu / sum w (w = alpha / trace Sigma). Few wrist views all come from the robot side, so
+    the near half of an object gets more and smaller Gaussians (larger w) than the far half and
+    the centroid is pulled towards the cameras: measured 4-6 cm on a 18 cm book at 128 x 96
+    (the centroid of the visible surface pixels themselves is 4 cm off), the box centre 0.8 cm."""
     num_candidates: int = 3
     """:func:`localize_candidates`: the support is split into at most this many spatial
     clusters (a real object and a photo of it both match the phrase); each is localized and
@@ -124,6 +136,7 @@ class GroundingConfig:
         require(self.skew_eps >= 0, "skew_eps must be >= 0")
         require(self.icp_iterations >= 0 and self.icp_capacity >= 3,
                 "icp_iterations must be >= 0 and icp_capacity >= 3")
+        require(self.position in ("box", "mean"), f"position: expected 'box' or 'mean', got {self.position!r}")
         require(self.num_candidates >= 1, "num_candidates must be >= 1")
         require(self.cluster_radius > 0, "cluster_radius must be > 0")
         self.planar.validate()

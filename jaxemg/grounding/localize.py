@@ -10,11 +10,12 @@ Steps of :func:`localize` (thresholds: :class:`GroundingConfig`; world frame, me
    Gaussians far from the object cannot drag the centroid). The median weighs by opacity, not
    by w_k: a few tiny opaque strays have huge alpha / trace(Sigma) and would own a w-weighted
    median (tests/test_grounding_localize.py, test_robust_step_drops_stray_gaussians);
-4. weights w_k = alpha_k / (trace(Sigma_k) + trace_eps), position p = sum_K w mu / sum_K w (the
+4. weights w_k = alpha_k / (trace(Sigma_k) + trace_eps), centroid sum_K w mu / sum_K w (the
    paper's estimator); rotation and principal stds by weighted PCA of the support means with
    the same weights (:func:`jaxemg.grounding.pose.pca_frame`, its sign convention); extent =
    max - min of the support means along each principal axis (full side lengths of the oriented
-   box of the centres, m; it excludes the Gaussians' own spread);
+   box of the centres, m; it excludes the Gaussians' own spread); the position is that box's
+   centre (``cfg.position="box"``, the default) or the centroid (``"mean"``; see the config);
 5. "not found" if |K| < min_support_count or sum_K alpha < min_support_mass;
 6. planar check (:mod:`jaxemg.grounding.planar`) -> "rejected: planar";
 7. confidence = mean_K(s_k) * (1 - exp(-sum_K(alpha_k) / mass_scale)) in [0, 1): how clearly
@@ -111,6 +112,8 @@ def localize_from_relevance(g: Gaussians, s: jax.Array, cfg: GroundingConfig = G
     mass = jnp.sum(jnp.where(support, alpha, 0.0))
     any_support = count > 0
     extent = jnp.where(any_support, hi - lo, 0.0)
+    if cfg.position == "box":
+        c = c + R @ jnp.where(any_support, 0.5 * (hi + lo), 0.0)
 
     planar = planar_check(g.means, alpha, g.valid, support, w_all, cfg.planar)
     few, light = count < cfg.min_support_count, mass < cfg.min_support_mass

@@ -1,7 +1,8 @@
 """Planar-distractor rejection: a target support that is a picture on a display (paper, "Photo
 deception": a photo-realistic banana on a tablet must not be grasped).
 
-The support is rejected iff all three hold (thresholds: :class:`PlanarConfig`):
+The support is rejected iff 1 and 2 hold, and 3 if ``require_panel`` (thresholds:
+:class:`PlanarConfig`):
 
 1. flat: its principal standard deviations (weighted PCA of the support means, std1 >= std2 >=
    std3) have std3 / std2 < flat_ratio and std3 < max_thickness. A real object on a table has
@@ -29,7 +30,7 @@ PLANAR_REASONS = (
     "not flat: the support has thickness",
     "flat but near-horizontal: lies on a surface (not display-like)",
     "flat and tilted, but no coplanar panel around it",
-    "flat, tilted and coplanar with a surrounding panel: display / photo distractor",
+    "flat and tilted (display-like; with require_panel: inside a coplanar panel): photo distractor",
     "planar check disabled",
 )
 """Reason code -> text (index = PlanarCheck.reason)."""
@@ -87,6 +88,6 @@ def planar_check(means: jax.Array, opacity: jax.Array, valid: jax.Array, support
     frac = m_cop / jnp.maximum(m_ctx, 1e-12)
     panel = (frac >= cfg.min_coplanar_fraction) & (m_cop >= cfg.min_coplanar_mass)
 
-    reject = flat & tilted & panel
-    reason = jnp.where(~flat, 0, jnp.where(~tilted, 1, jnp.where(~panel, 2, 3))).astype(jnp.int32)
+    reject = flat & tilted & (panel | (not cfg.require_panel))
+    reason = jnp.where(~flat, 0, jnp.where(~tilted, 1, jnp.where(reject, 3, 2))).astype(jnp.int32)
     return PlanarCheck(reject, reason, thickness, flatness, tilt, frac, m_cop)

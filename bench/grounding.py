@@ -1,0 +1,249 @@
+"""Grounding on generated scenes with ground truth: error, success, false detections, stage times.
+
+For each setting and ``--scenes`` seeded scenes, a Go2 stands at the table (base ``BASE_BACK``
+behind the target, facing +x, standing height; :func:`robot_setup`), its wrist camera takes a
+first view of the target from the robot side (camera IK of a look-at pose), and ``jaxemg.grounding.pipeline.ground`` runs the instruction "pick up
+the <target class>" with the simulation oracle (CLIP fooled by the photo display:
+``OracleConfig.photo_depicts``) in three view modes: "active" (4 planned views), "single" (the
+first view only) and "random" (4 random IK-feasible candidates). Captures render the planned
+camera poses (``ViewRenderer``).
+
+Settings: single (target + 3 distractors), clutter (target + 6 distractors, mutual occlusion),
+photo (target + 3 distractors + a photo display of the target), heights (the table top at
+0.30 / 0.60 / 0.75 m by seed, the paper's height-shift settings).
+
+Per trial: position error |p - p_true| (p_true: the target's bounding-box centre), success
+(found, error < ``--success-radius`` and the nearest object centre to p is the target), false
+detection (found, but the nearest object is not the target, e.g. the photo accepted), photo
+rejected (photo setting: a candidate with status "rejected: planar" lies within 5 cm of the
+display, and the display was not chosen).
+
+  MUJOCO_GL=egl PYTHONPATH=. python bench/grounding.py --scenes 3 --width 64 --height 48   # CPU check
+  PYTHONPATH=. python bench/grounding.py --scenes 50 --width 640 --height 480 --json out.json   # GPU
+"""
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import os
+import sys
+import time
+
+os.environ.setdefault("MUJOCO_GL", "egl")
+sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+
+import numpy as np  # noqa: E402
+
+from bench._common import machine, table  # noqa: E402
+from jaxemg import config as C  # noqa: E402
+from jaxemg import views as V  # noqa: E402
+from jaxemg.features.oracle import OracleConfig, OracleFeatures, text_embedding  # noqa: E402
+from jaxemg.grounding.active_views import camera_ik  # noqa: E402
+from jaxemg.grounding.localize import REJECTED_PLANAR  # noqa: E402
+from jaxemg.grounding.pipeline import PipelineConfig, ground  # noqa: E402
+from jaxemg.robot import arm_kinematics as ak  # noqa: E402
+from jaxemg.sim import objects as O  # noqa: E402
+from jaxemg.sim import render as R  # noqa: E402
+from jaxemg.sim import scenes as S  # noqa: E402
+from jaxemg.splat.fit import FitConfig  # noqa: E402
+from jaxemg.splat.rasterize import RasterConfig  # noqa: E402
+
+SETTINGS = ("single", "clutter", "photo", "heights")
+MODES = ("active", "single", "random")
+HEIGHTS = (0.30, 0.60, 0.75)
+BASE_HEIGHT = 0.30
+"""Standing base height used for the fixed base, m (jaxemg.robot.poses' stand height is ~0.3)."""
+BASE_BACK = 0.45
+"""Base x behind the target, m (the arm's wrist camera reaches ~0.47 m ahead of the base)."""
+
+
+def scene_config(setting: str, seed: int) -> S.SceneConfig:
+    if setting == "single":
+        return S.SceneConfig(num_distractors=3)
+    if setting == "clutter":
+        return S.SceneConfig(num_distractors=6, min_gap=0.01)
+    if setting == "photo":
+        return S.SceneConfig(num_distractors=3, photo_display=True)
+    if setting == "heights":
+        return S.SceneConfig(num_distractors=3, support_height=HEIGHTS[seed % 3])
+    raise ValueError(f"setting: expected one of {SETTINGS}, got {setting!r}")
+
+
+def robot_setup(scene: S.Scene, width: int, height: int):
+    """(base_pos, base_quat, q_first, T_first) of the fixed base and the first wrist view.
+
+    The base stands ``BASE_BACK`` behind the target along world x (facing +x, at the standing
+    height; the robot has walked up to the table, its legs under the table top), and the first
+    view looks at the target from the robot side: the first IK-feasible look-at pose of a
+    grid (0.20-0.45 m back, 0.05-0.40 m up, the higher views first)."""
+    p = np.asarray(scene.target_pos, np.float64)
+    base_pos = np.array([p[0] - BASE_BACK, p[1], BASE_HEIGHT])
+    base_quat = np.array([1.0, 0.0, 0.0, 0.0])
+    grid = [(b, u) for u in (0.40, 0.35, 0.30, 0.25, 0.20, 0.15, 0.10, 0.05) for b in (0.30, 0.25, 0.35, 0.20, 0.40, 0.45)]
+    tries = np.stack([V.look_at(p + [-b, 0.0, u], p) for b, u in grid])
+    ik = camera_ik(tries, ak.ik_seeds()[0], base_pos, base_quat)
+    ok = np.flatnonzero(np.asarray(ik.feasible))
+    if ok.size == 0:
+        raise RuntimeError(f"scene {scene.seed}: no IK-feasible first view of the target")
+    i = int(ok[0])
+    return base_pos, base_quat, np.asarray(ik.q[i]), np.asarray(ik.T_cw[i], np.float64)
+
+
+def trial_metrics(scene: S.Scene, out, setting: str, radius: float) -> dict:
+    p = np.asarray(out.position_world, np.float64)
+    err = float(np.linalg.norm(p - scene.target_pos))
+    centres = np.stack([o.center for o in scene.objects])
+    nearest = scene.objects[int(np.argmin(np.linalg.norm(centres - p, axis=1)))]
+    found = out.found
+    rec = {"seed": scene.seed, "target": scene.target.class_name, "status": out.status, "error_m": err if found else None,
+           "success": bool(found and err < radius and nearest.is_target),
+           "false_detection": bool(found and not nearest.is_target), "timings": out.timings,
+           "confidence": float(out.result.confidence), "position": p.tolist(),
+           "target_center": np.asarray(scene.target_pos).tolist(), "target_anchor": np.asarray(scene.target.anchor).tolist(),
+           "target_half_size": np.asarray(scene.target.half_size).tolist(),
+           "candidates": [{"status": int(a), "position": np.asarray(b).tolist(), "planar_reason": int(c),
+                           "thickness": float(d), "flatness": float(e), "tilt": float(f), "count": int(n)}
+                          for a, b, c, d, e, f, n in zip(out.candidates.status, out.candidates.position,
+                                                         out.candidates.planar.reason, out.candidates.planar.thickness,
+                                                         out.candidates.planar.flatness, out.candidates.planar.tilt,
+                                                         out.candidates.support_count)]}
+    if setting == "photo":
+        photo = [o for o in scene.objects if o.class_name == "photo"][0]
+        st = np.asarray(out.candidates.status)
+        pos = np.asarray(out.candidates.position)
+        rej = [(s == REJECTED_PLANAR and np.linalg.norm(q - photo.center) < 0.05) for s, q in zip(st, pos)]
+        rec["photo_rejected"] = bool(any(rej) and nearest.instance_id != photo.instance_id)
+        rec["photo_chosen"] = bool(found and nearest.instance_id == photo.instance_id)
+    return rec
+
+
+def oracle_config(width: int, depicts: str | None, noise: float) -> OracleConfig:
+    """The oracle as a ViT would see a 640 px wide image: patch 14 at 640 px, scaled down with
+    smaller renders (a 64 px render gets 1-2 px patches; at 14 px a banana would be a fraction
+    of one patch), 64 px wide maps (Feature Splatting) or the render's width if smaller."""
+    return OracleConfig(patch=max(1, round(14 * width / 640)), map_width=min(64, width), photo_depicts=depicts,
+                        noise=noise)
+
+
+def pipeline_config(args) -> PipelineConfig:
+    px = 4 * args.width * args.height
+    cap = args.capacity or int(min(50_000, max(1_000, round(0.08 * px / 500) * 500)))
+    if args.width * args.height <= 320 * 240:
+        tiles = -(-args.width // 8) * -(-args.height // 8)
+        raster = RasterConfig(tile_size=8, max_per_tile=448, max_tiles_per_gaussian=min(tiles, 256),
+                              tile_batch=tiles, remat=False)
+    else:
+        raster = FitConfig().raster
+    fit = FitConfig(capacity=cap, raster=raster, overflow="warn", iterations=args.iterations)
+    return C.apply_overrides(PipelineConfig(fit=fit), args.set)
+
+
+def run_trial(setting: str, seed: int, modes, args, cfg: PipelineConfig) -> list[dict]:
+    scene = S.make_tabletop_scene(seed, scene_config(setting, seed))
+    base_pos, base_quat, q0, T1 = robot_setup(scene, args.width, args.height)
+    depicts = scene.target.class_name if setting == "photo" else None
+    oracle = OracleFeatures(oracle_config(args.width, depicts, args.noise))
+    recs = []
+    with R.ViewRenderer(scene, args.width, args.height) as r:
+        first = r.render(T1[None])
+        for mode in modes:
+            c = dataclasses.replace(cfg, view_mode=mode, seed=seed)
+            t0 = time.perf_counter()
+            out = ground(f"pick up the {scene.target.class_name}", first, lambda T, q: r.render(np.asarray(T, np.float64)),
+                         c, feature_source=oracle, encode_text=lambda s: text_embedding(s), q_current=q0,
+                         base_pos=base_pos, base_quat=base_quat, vocabulary=O.CLASS_NAMES[1:])
+            rec = trial_metrics(scene, out, setting, args.success_radius)
+            rec.update(setting=setting, mode=mode, wall_s=time.perf_counter() - t0, notes=out.notes,
+                       num_views=int(out.views.num_views))
+            recs.append(rec)
+            e = rec["error_m"]
+            print(f"{setting:8s} seed {seed:3d} {mode:7s} {rec['status']:17s} err "
+                  f"{'-' if e is None else f'{100 * e:.1f} cm':>8s} success {int(rec['success'])} "
+                  f"false {int(rec['false_detection'])}" +
+                  (f" photo rejected {int(rec['photo_rejected'])}" if setting == "photo" else "") +
+                  f"  ({rec['wall_s']:.1f} s)", flush=True)
+    return recs
+
+
+def summarize(recs: list[dict]) -> list[dict]:
+    rows = []
+    keys = sorted({(r["setting"], r["mode"]) for r in recs}, key=lambda k: (SETTINGS.index(k[0]), MODES.index(k[1])))
+    for s, m in keys:
+        rr = [r for r in recs if r["setting"] == s and r["mode"] == m]
+        errs = [r["error_m"] for r in rr if r["error_m"] is not None]
+        stages = {}
+        for r in rr:
+            for k, v in r["timings"].items():
+                stages.setdefault(k, []).append(v)
+        row = {"setting": s, "mode": m, "n": len(rr), "median_error_cm": 100 * float(np.median(errs)) if errs else None,
+               "success": float(np.mean([r["success"] for r in rr])),
+               "false_detection": float(np.mean([r["false_detection"] for r in rr])),
+               "found": float(np.mean([r["status"] == "found" for r in rr])),
+               "stages_s": {k: float(np.mean(v)) for k, v in stages.items()}}
+        if s == "photo":
+            row["photo_rejected"] = float(np.mean([r["photo_rejected"] for r in rr]))
+        rows.append(row)
+    return rows
+
+
+def main(argv=None) -> dict:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--scenes", type=int, default=3, help="scenes per setting")
+    ap.add_argument("--seed0", type=int, default=0)
+    ap.add_argument("--settings", default=",".join(SETTINGS))
+    ap.add_argument("--modes", default=",".join(MODES))
+    ap.add_argument("--width", type=int, default=64)
+    ap.add_argument("--height", type=int, default=48)
+    ap.add_argument("--iterations", type=int, default=80, help="fit iterations")
+    ap.add_argument("--capacity", type=int, default=None, help="Gaussians (default ~0.08 per pixel of 4 views)")
+    ap.add_argument("--noise", type=float, default=0.0, help="oracle feature noise")
+    ap.add_argument("--success-radius", type=float, default=0.05)
+    ap.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="PipelineConfig override")
+    ap.add_argument("--json", default=None)
+    args = ap.parse_args(argv)
+    settings = [s for s in args.settings.split(",") if s]
+    modes = [m for m in args.modes.split(",") if m]
+    for s in settings:
+        if s not in SETTINGS:
+            ap.error(f"--settings: unknown {s!r}; known: {', '.join(SETTINGS)}")
+    for m in modes:
+        if m not in MODES:
+            ap.error(f"--modes: unknown {m!r}; known: {', '.join(MODES)}")
+    cfg = pipeline_config(args)
+    cfg.validate()
+    recs = []
+    failed = []
+    for s in settings:
+        for k in range(args.scenes):
+            try:
+                recs.extend(run_trial(s, args.seed0 + k, modes, args, cfg))
+            except RuntimeError as e:     # a scene that cannot be set up (placement, first-view IK)
+                print(f"{s:8s} seed {args.seed0 + k:3d} skipped: {e}", flush=True)
+                failed.append({"setting": s, "seed": args.seed0 + k, "error": str(e)})
+    rows = summarize(recs)
+    m = machine()
+    print()
+    print(f"{m['device']} | {m['cpu']} | jax {m['jax']} | {m['date']} | commit {m['commit']}")
+    print(f"{args.width}x{args.height}, fit {cfg.fit.iterations} iterations, {cfg.fit.capacity} Gaussians, "
+          f"{args.scenes} scenes per setting")
+    stage_names = ("features_first", "plan", "capture", "features", "fit", "localize", "stance", "total")
+    print(table(["setting", "views", "n", "median error cm", "success", "false det.", "photo rejected"]
+                + [f"{k} s" for k in stage_names],
+                [[r["setting"], r["mode"], r["n"],
+                  "-" if r["median_error_cm"] is None else f"{r['median_error_cm']:.2f}",
+                  f"{100 * r['success']:.0f} %", f"{100 * r['false_detection']:.0f} %",
+                  f"{100 * r['photo_rejected']:.0f} %" if "photo_rejected" in r else ""]
+                 + [f"{r['stages_s'][k]:.2f}" if k in r["stages_s"] else "-" for k in stage_names] for r in rows]))
+    if failed:
+        print(f"{len(failed)} scenes skipped (setup failed): " + "; ".join(f"{f['setting']} {f['seed']}" for f in failed))
+    out = {"machine": m, "args": vars(args), "config": C.to_dict(cfg), "summary": rows, "trials": recs,
+           "skipped": failed}
+    if args.json:
+        with open(args.json, "w") as f:
+            json.dump(out, f, indent=1, default=str)
+    return out
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,222 @@
+"""The whole grounding pipeline: instruction + first wrist view -> target, pose and stance.
+
+``ground(instruction, first_view, capture_fn, config, ...)`` runs, timing each stage:
+
+1. ``phrase``: the target phrase q(l) of the instruction (:func:`target_phrase`) and its text
+   embedding plus the negatives' (``encode_text``);
+2. ``features_first``: CLIP/DINO maps of the first view (``feature_source.extract``);
+3. ``plan``: the wrist views to capture (``config.view_mode``): "active" (the paper's J(v)
+   greedy plan from the first view's coarse support, IK-feasible,
+   :func:`jaxemg.grounding.active_views.plan_views`), "random" (``num_views`` feasible
+   candidates of the same plan drawn with ``config.seed``) or "single" (the first view only);
+4. ``capture``: ``capture_fn(T_cw (K, 4, 4), q (K, 6)) -> Views`` (a simulator render, or the
+   robot moving its arm and returning VGGT-convention views);
+5. ``features``: maps of the captured views;
+6. ``fit``: the semantic Gaussians (:func:`jaxemg.splat.fit.fit`);
+7. ``localize``: per-Gaussian CLIP features (decoded), relevance, candidate clusters, planar
+   check (:func:`jaxemg.grounding.localize.localize_candidates`);
+8. ``stance``: (x*, y*, psi*, h*) from the target (:func:`jaxemg.posture.stance.stance_in_world`)
+   and the target in the base frame.
+
+Timings are wall seconds after ``block_until_ready``; the first call of a shape includes its
+jit compiles (``GroundOutput.timings["compile_fit"]`` separates the fit's).
+"""
+from __future__ import annotations
+
+import dataclasses
+import re
+import time
+from typing import Any, Callable, Sequence
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from jaxemg import views as V
+from jaxemg.grounding.active_views import ViewPlan, plan_views
+from jaxemg.grounding.config import GroundingConfig, ViewPlanConfig
+from jaxemg.grounding.localize import (FOUND, REASONS, STATUS_NAMES, GroundingResult, describe,
+                                       localize_candidates)
+from jaxemg.posture.stance import Stance, stance_in_world, world_to_footprint
+from jaxemg.splat.decoder import decode_gaussians
+from jaxemg.splat.fit import FitConfig, FitResult, fit
+
+VIEW_MODES = ("active", "random", "single")
+
+
+@dataclasses.dataclass(frozen=True)
+class PipelineConfig:
+    """Settings of :func:`ground`."""
+
+    view_mode: str = "active"
+    """"active" (the paper's plan), "random" (random feasible candidates) or "single"."""
+    grounding: GroundingConfig = GroundingConfig()
+    """Localization (relevance, support, candidates, planar check)."""
+    views: ViewPlanConfig = ViewPlanConfig()
+    """View planning (candidate rings, IK, J(v) weights, number of views)."""
+    fit: FitConfig = FitConfig(capacity=20_000, overflow="warn")
+    """Semantic Gaussian fit of the captured views."""
+    stance_d_x: float = 0.35
+    """Stance stand-off behind the object along the base's forward axis, m (posture.stance)."""
+    stance_d_y: float = 0.20
+    """Lateral stance stand-off, m."""
+    crouch_below: float = 0.30
+    """h* = crouch iff the target's world z is below this, m (the paper's rule)."""
+    seed: int = 0
+    """Seed of the "random" view mode."""
+
+    def validate(self) -> "PipelineConfig":
+        if self.view_mode not in VIEW_MODES:
+            raise ValueError(f"view_mode: expected one of {VIEW_MODES}, got {self.view_mode!r}")
+        self.grounding.validate()
+        self.views.validate()
+        self.fit.validate()
+        return self
+
+
+@dataclasses.dataclass
+class GroundOutput:
+    """Result of :func:`ground` (host-side values).
+
+    phrase: the target phrase; status: "found" / "not found" / "rejected: planar"; reason: text;
+    result: the chosen GroundingResult (world frame); candidates: all candidate clusters'
+    results (leading axis C); position_world (3,) m; position_base (3,) m in the current base
+    footprint frame (x forward, y left from the base, yaw only; z = height above the floor); stance: Stance in the world (x, y m, psi rad, mode 0 stand / 1 crouch);
+    plan: the ViewPlan (None for "single"); views: the captured Views; fit: FitResult;
+    timings: seconds per stage (module docstring) and "total"; notes: what went differently
+    from the plan (e.g. no IK-feasible view: the first view alone was used).
+    """
+    phrase: str
+    status: str
+    reason: str
+    result: GroundingResult
+    candidates: GroundingResult
+    position_world: np.ndarray
+    position_base: np.ndarray
+    stance: Stance
+    plan: ViewPlan | None
+    views: Any
+    fit: FitResult
+    timings: dict[str, float]
+    notes: list[str] = dataclasses.field(default_factory=list)
+
+    @property
+    def found(self) -> bool:
+        return self.status == STATUS_NAMES[FOUND]
+
+    def summary(self) -> str:
+        t = ", ".join(f"{k} {v:.2f} s" for k, v in self.timings.items())
+        return f"'{self.phrase}': {describe(self.result)}; timings: {t}"
+
+
+def target_phrase(instruction: str, vocabulary: Sequence[str] | None = None) -> str:
+    """q(l): the first vocabulary entry named in the instruction (longest entries first at the
+    same position, whole words, case-insensitive), else the instruction with a leading verb
+    phrase ("pick up the", "grasp a", ...) and trailing "... into/onto/in/on the ..." removed."""
+    text = instruction.strip()
+    if not text:
+        raise ValueError("instruction: empty")
+    low = text.lower()
+    if vocabulary:
+        best = None
+        for name in sorted(vocabulary, key=len, reverse=True):
+            m = re.search(r"\b" + re.escape(name.lower()) + r"s?\b", low)
+            if m and (best is None or m.start() < best[0]):
+                best = (m.start(), name)
+        if best is not None:
+            return best[1]
+    low = re.sub(r"^(please\s+)?(pick up|pick|grasp|grab|take|find|fetch|get|put|place|move|bring)\s+", "", low)
+    low = re.sub(r"\s+(into|onto|in|on|to|inside|next to)\s+.*$", "", low)
+    low = re.sub(r"^(the|a|an)\s+", "", low)
+    return low.strip() or text
+
+
+def _timed(timings: dict, name: str, fn, *args, **kwargs):
+    t0 = time.perf_counter()
+    out = jax.block_until_ready(fn(*args, **kwargs))
+    timings[name] = timings.get(name, 0.0) + time.perf_counter() - t0
+    return out
+
+
+def _random_plan(plan: ViewPlan, k: int, seed: int) -> tuple[np.ndarray, np.ndarray]:
+    feas = np.flatnonzero(np.asarray(plan.candidates.feasible))
+    pick = np.random.default_rng(seed).choice(feas, size=min(k, feas.size), replace=False)
+    return np.asarray(plan.candidates.T_cw)[pick], np.asarray(plan.candidates.q)[pick]
+
+
+def ground(instruction: str, first_view, capture_fn: Callable, config: PipelineConfig = PipelineConfig(), *,
+           feature_source, encode_text: Callable[[str], Any], q_current, base_pos, base_quat,
+           vocabulary: Sequence[str] | None = None) -> GroundOutput:
+    """Instruction + first wrist view -> target pose and stance (module docstring).
+
+    Args:
+      instruction: e.g. "put the banana in the bowl".
+      first_view: one-view Views (VGGT convention) from the wrist camera at ``q_current``.
+      capture_fn: (T_cw (K, 4, 4) OpenCV world-to-camera, q (K, 6) arm joints, rad) -> Views of
+        those K views.
+      config: PipelineConfig.
+      feature_source: a FeatureSource (``extract(views) -> FeatureMaps``): the simulation oracle
+        or ``jaxemg.features.extract.ModelFeatures``.
+      encode_text: phrase -> (Dc,) CLIP-space text embedding (oracle: ``text_embedding``).
+      q_current: (6,) arm joints, rad; base_pos (3,) m, base_quat (4,) wxyz: the fixed Go2 base.
+      vocabulary: optional object names for :func:`target_phrase`.
+    Returns:
+      GroundOutput.
+    """
+    cfg = config.validate()
+    if getattr(first_view, "num_views", 1) != 1:
+        raise ValueError(f"first_view: expected one view, got {first_view.num_views}")
+    timings: dict[str, float] = {}
+    notes: list[str] = []
+    t_all = time.perf_counter()
+    t0 = time.perf_counter()
+    phrase = target_phrase(instruction, vocabulary)
+    e_pos = jnp.asarray(encode_text(phrase), jnp.float32)
+    e_neg = jnp.stack([jnp.asarray(encode_text(n), jnp.float32) for n in cfg.grounding.negatives])
+    timings["phrase"] = time.perf_counter() - t0
+    base_pos = jnp.asarray(base_pos, jnp.float32)
+    base_quat = jnp.asarray(base_quat, jnp.float32)
+
+    plan = None
+    if cfg.view_mode == "single":
+        views = first_view
+    else:
+        fm1 = _timed(timings, "features_first", feature_source.extract, first_view)
+        plan = _timed(timings, "plan", plan_views, first_view, fm1.clip, e_pos, e_neg, q_current, base_pos,
+                      base_quat, cfg.views, cfg.grounding)
+        if cfg.view_mode == "active":
+            ok = np.asarray(plan.ok)
+            T_sel, q_sel = np.asarray(plan.T_cw)[ok], np.asarray(plan.q)[ok]
+        else:
+            T_sel, q_sel = _random_plan(plan, cfg.views.num_views, cfg.seed)
+        if len(T_sel) == 0:
+            notes.append("no IK-feasible candidate view: grounded from the first view only")
+            views = first_view
+        else:
+            views = _timed(timings, "capture", capture_fn, T_sel, q_sel)
+    fm = _timed(timings, "features", feature_source.extract, views)
+    res_fit = fit(views, cfg.fit, fm)
+    timings["fit"] = res_fit.timings["total"] - res_fit.timings["compile"]
+    timings["compile_fit"] = res_fit.timings["compile"]
+
+    def _loc(g, dec):
+        f_clip, _ = decode_gaussians(dec, g)
+        return localize_candidates(g, f_clip, e_pos, e_neg, cfg.grounding)
+
+    chosen, cands = _timed(timings, "localize", _loc, res_fit.gaussians, res_fit.decoder)
+    p = jnp.asarray(chosen.position, jnp.float32)
+    st = _timed(timings, "stance", stance_in_world, p, base_pos, base_quat, cfg.stance_d_x, cfg.stance_d_y,
+                cfg.crouch_below)
+    p_base = np.asarray(world_to_footprint(p, base_pos, base_quat))
+    timings["total"] = time.perf_counter() - t_all
+    return GroundOutput(phrase=phrase, status=STATUS_NAMES[int(chosen.status)], reason=REASONS[int(chosen.reason)],
+                        result=chosen, candidates=cands, position_world=np.asarray(p), position_base=p_base,
+                        stance=st, plan=plan, views=views, fit=res_fit, timings=timings, notes=notes)
+
+
+def first_view_of(views, index: int = 0):
+    """One view of a Views container as a one-view Views."""
+    return V.Views(**{f.name: (getattr(views, f.name)[index:index + 1]
+                               if isinstance(getattr(views, f.name), (np.ndarray, jax.Array))
+                               and f.name not in ("class_ids",) else getattr(views, f.name))
+                      for f in dataclasses.fields(views)})

@@ -1,0 +1,80 @@
+"""ground(): instruction + first view -> target and stance, on a tiny rendered scene."""
+import dataclasses
+import os
+import sys
+
+import numpy as np
+import pytest
+
+sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+
+from jaxemg.features.oracle import OracleFeatures, text_embedding  # noqa: E402
+from jaxemg.grounding import pipeline as P  # noqa: E402
+from jaxemg.sim import objects as O  # noqa: E402
+
+W, H = 64, 48
+
+
+def test_target_phrase():
+    voc = O.CLASS_NAMES[1:]
+    assert P.target_phrase("Put the banana in the bowl", voc) == "banana"
+    assert P.target_phrase("put the bowl next to the banana", voc) == "bowl"
+    assert P.target_phrase("grasp the plush toy", ("plush toy", "toy")) == "plush toy"
+    assert P.target_phrase("pick up the red cup on the table") == "red cup"
+    with pytest.raises(ValueError, match="empty"):
+        P.target_phrase("  ")
+
+
+@pytest.fixture(scope="module")
+def setup(gl):
+    from bench import grounding as B
+    from jaxemg.sim import render as R
+    from jaxemg.sim import scenes as S
+    scene = S.make_tabletop_scene(0, B.scene_config("single", 0))
+    bp, bq, q0, T1 = B.robot_setup(scene, W, H)
+    r = R.ViewRenderer(scene, W, H)
+    first = r.render(T1[None])
+    yield scene, bp, bq, q0, first, r, OracleFeatures(B.oracle_config(W, None, 0.0))
+    r.close()
+
+
+def _cfg(mode):
+    from bench import grounding as B
+    import argparse
+    args = argparse.Namespace(width=W, height=H, capacity=None, iterations=40, set=[])
+    return dataclasses.replace(B.pipeline_config(args), view_mode=mode)
+
+
+def test_ground_active_finds_the_target_and_plans_feasible_views(setup):
+    scene, bp, bq, q0, first, r, orc = setup
+    captured = []
+
+    def capture(T, q):
+        captured.append((np.asarray(T), np.asarray(q)))
+        return r.render(np.asarray(T, np.float64))
+
+    out = P.ground(f"please pick up the {scene.target.class_name}", first, capture, _cfg("active"),
+                   feature_source=orc, encode_text=text_embedding, q_current=q0, base_pos=bp, base_quat=bq,
+                   vocabulary=O.CLASS_NAMES[1:])
+    assert out.phrase == scene.target.class_name and out.found, out.summary()
+    err = np.linalg.norm(out.position_world - scene.target_pos)
+    assert err < 0.05, (err, out.summary())
+    T, q = captured[0]
+    assert T.shape == (4, 4, 4) and q.shape == (4, 6) and out.plan.ok.all()
+    assert {"phrase", "features_first", "plan", "capture", "features", "fit", "localize", "stance",
+            "total"} <= set(out.timings)
+    # the stance stands behind the object along the base's x, crouching iff the object is low
+    assert abs(float(out.stance.x) - (out.position_world[0] - 0.35)) < 1e-4
+    assert int(out.stance.mode) == int(out.position_world[2] < 0.30)
+    # footprint frame: x, y from the base (yaw 0 here), z = height above the floor
+    np.testing.assert_allclose(out.position_base, out.position_world - bp * [1, 1, 0], atol=1e-5)
+
+
+def test_ground_single_view_and_absent_object(setup):
+    scene, bp, bq, q0, first, r, orc = setup
+    absent = [c for c in O.TARGET_CLASSES if c not in {o.class_name for o in scene.objects}][0]
+    out = P.ground(f"pick up the {absent}", first, None, _cfg("single"), feature_source=orc,
+                   encode_text=text_embedding, q_current=q0, base_pos=bp, base_quat=bq, vocabulary=O.CLASS_NAMES[1:])
+    assert out.status == "not found" and out.plan is None, out.summary()
+    with pytest.raises(ValueError, match="view_mode"):
+        P.PipelineConfig(view_mode="best").validate()
