@@ -310,6 +310,40 @@ def project(points, K, T_cw):
     return xp.stack([u, v], axis=-1), z
 
 
+PER_VIEW_FIELDS = ("images", "K", "T_cw", "depth", "points", "conf", "masks")
+"""Fields of :class:`Views` with a leading view axis."""
+
+
+def concat_views(*parts: "Views") -> "Views":
+    """One Views of the views of ``parts`` in order (same image size and world frame; masks on
+    all or none, one instance table: ``class_ids`` / ``class_names`` of the first part, which
+    the others must share)."""
+    if not parts:
+        raise ValueError("concat_views: nothing to concatenate")
+    a = parts[0]
+    for i, b in enumerate(parts[1:], 1):
+        if (b.height, b.width) != (a.height, a.width):
+            raise ValueError(f"concat_views: part {i} is {b.width}x{b.height}, part 0 {a.width}x{a.height}")
+        if (b.masks is None) != (a.masks is None):
+            raise ValueError(f"concat_views: part {i} {'has no' if b.masks is None else 'has'} masks, part 0 "
+                             f"{'has no' if a.masks is None else 'has'}")
+        if a.class_ids is not None and (b.class_ids is None or not np.array_equal(np.asarray(a.class_ids),
+                                                                                    np.asarray(b.class_ids))):
+            raise ValueError(f"concat_views: part {i} has another instance table (class_ids)")
+    out = {}
+    for name in PER_VIEW_FIELDS:
+        vals = [getattr(p, name) for p in parts]
+        out[name] = None if vals[0] is None else np.concatenate([np.asarray(v) for v in vals], axis=0)
+    return Views(class_ids=a.class_ids, class_names=a.class_names, **out)
+
+
+def select_views(views: "Views", index) -> "Views":
+    """The views ``index`` (an int, a slice or an index array) of ``views`` as a Views."""
+    idx = np.atleast_1d(np.arange(views.num_views)[index])
+    return views.replace(**{name: (None if getattr(views, name) is None else np.asarray(getattr(views, name))[idx])
+                            for name in PER_VIEW_FIELDS})
+
+
 def coverage(target: "Views", sources: "Views", rel_tol: float = 0.02, abs_tol: float = 0.01) -> np.ndarray:
     """Which pixels of the ``target`` views show a surface point that some ``sources`` view saw.
 

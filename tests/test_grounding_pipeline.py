@@ -60,7 +60,8 @@ def test_ground_active_finds_the_target_and_plans_feasible_views(setup):
     err = np.linalg.norm(out.position_world - scene.target_pos)
     assert err < 0.05, (err, out.summary())
     T, q = captured[0]
-    assert T.shape == (4, 4, 4) and q.shape == (4, 6) and out.plan.ok.all()
+    assert T.shape == (3, 4, 4) and q.shape == (3, 6) and out.plan.ok.all()
+    assert out.views.num_views == 4                     # the first view + 3 planned ones
     assert {"phrase", "features_first", "plan", "capture", "features", "fit", "localize", "stance",
             "total"} <= set(out.timings)
     # the stance stands behind the object along the base's x, crouching iff the object is low

@@ -230,3 +230,18 @@ def test_coverage_of_shifted_and_occluded_views():
     assert not V.coverage(b0, a).any()
     with pytest.raises(ValueError, match="depth"):
         V.coverage(b, a.replace(depth=None))
+
+
+def test_concat_and_select_views():
+    v = _views()
+    both = V.concat_views(v, V.select_views(v, 1))
+    assert both.num_views == 3
+    np.testing.assert_array_equal(both.images[2], v.images[1])
+    np.testing.assert_array_equal(both.T_cw[:2], v.T_cw)
+    assert both.class_names == v.class_names
+    one = V.select_views(v, 0)
+    assert one.num_views == 1 and one.masks.shape == (1, H, W)
+    with pytest.raises(ValueError, match="masks"):
+        V.concat_views(v, _views(masks=False))
+    with pytest.raises(ValueError, match="nothing"):
+        V.concat_views()

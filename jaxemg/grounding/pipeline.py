@@ -7,8 +7,9 @@
 2. ``features_first``: CLIP/DINO maps of the first view (``feature_source.extract``);
 3. ``plan``: the wrist views to capture (``config.view_mode``): "active" (the paper's J(v)
    greedy plan from the first view's coarse support, IK-feasible,
-   :func:`jaxemg.grounding.active_views.plan_views`), "random" (``num_views`` feasible
+   :func:`jaxemg.grounding.active_views.plan_views`), "random" (``views.num_views`` feasible
    candidates of the same plan drawn with ``config.seed``) or "single" (the first view only);
+   with ``include_first_view`` the first view joins the captured ones (1 + 3 = the paper's 4);
 4. ``capture``: ``capture_fn(T_cw (K, 4, 4), q (K, 6)) -> Views`` (a simulator render, or the
    robot moving its arm and returning VGGT-convention views);
 5. ``features``: maps of the captured views;
@@ -52,8 +53,11 @@ class PipelineConfig:
     """"active" (the paper's plan), "random" (random feasible candidates) or "single"."""
     grounding: GroundingConfig = GroundingConfig()
     """Localization (relevance, support, candidates, planar check)."""
-    views: ViewPlanConfig = ViewPlanConfig()
-    """View planning (candidate rings, IK, J(v) weights, number of views)."""
+    views: ViewPlanConfig = ViewPlanConfig(num_views=3)
+    """View planning (candidate rings, IK, J(v) weights, number of planned views)."""
+    include_first_view: bool = True
+    """Fit the first view together with the planned ones ("active" / "random"): the paper's 4
+    views are the first image plus 3 planned ones (``views.num_views=3``)."""
     fit: FitConfig = FitConfig(capacity=20_000, overflow="warn")
     """Semantic Gaussian fit of the captured views."""
     stance_d_x: float = 0.35
@@ -194,6 +198,8 @@ def ground(instruction: str, first_view, capture_fn: Callable, config: PipelineC
             views = first_view
         else:
             views = _timed(timings, "capture", capture_fn, T_sel, q_sel)
+            if cfg.include_first_view:
+                views = V.concat_views(first_view, views)
     fm = _timed(timings, "features", feature_source.extract, views)
     res_fit = fit(views, cfg.fit, fm)
     timings["fit"] = res_fit.timings["total"] - res_fit.timings["compile"]
@@ -214,9 +220,3 @@ def ground(instruction: str, first_view, capture_fn: Callable, config: PipelineC
                         stance=st, plan=plan, views=views, fit=res_fit, timings=timings, notes=notes)
 
 
-def first_view_of(views, index: int = 0):
-    """One view of a Views container as a one-view Views."""
-    return V.Views(**{f.name: (getattr(views, f.name)[index:index + 1]
-                               if isinstance(getattr(views, f.name), (np.ndarray, jax.Array))
-                               and f.name not in ("class_ids",) else getattr(views, f.name))
-                      for f in dataclasses.fields(views)})
