@@ -25,13 +25,16 @@ class PlanarConfig:
 
     enabled: bool = True
     """Run the check (False: never status 2)."""
-    flat_ratio: float = 0.15
+    flat_ratio: float = 0.25
     """Flat if std_3 / std_2 < flat_ratio (principal standard deviations of the support means,
-    std_1 >= std_2 >= std_3). A picture's Gaussians lie on a plane up to fitting noise (ratio
-    ~0.05); a banana or bottle on a table has std_3 / std_2 of 0.3-1 (it has height)."""
-    max_thickness: float = 0.004
-    """... and std_3 < max_thickness, m (a few mm: splat fitting noise on a flat screen is
-    ~1-2 mm; a real 3 cm thick object seen only from above still has std_3 ~5 mm)."""
+    std_1 >= std_2 >= std_3). A picture's Gaussians lie on a plane up to fitting noise; a banana
+    or bottle on a table has std_3 / std_2 of 0.3-1 (it has height). Fitted photo displays
+    (bench/grounding.py, 128 x 96, the picture 2 mm in front of its frame, both matching the
+    phrase) measured 0.07-0.21, real targets 0.42-0.71."""
+    max_thickness: float = 0.008
+    """... and std_3 < max_thickness, m. Fitted photo displays measured std_3 = 3.1-4.7 mm (the
+    frame/picture step and fitting noise), real targets 10-17 mm (synthetic unit tests: a
+    banana-like surface 7 mm)."""
     min_tilt: float = 0.5236
     """... and the plane is display-like: its tilt from horizontal (angle between the plane
     normal and world z) >= min_tilt, rad (30 deg: upright tablets, propped frames). A flat
