@@ -50,6 +50,7 @@ metres and radians. The array math is JAX (jit, vmap over candidates); :func:`pl
 """
 from __future__ import annotations
 
+import dataclasses
 import functools
 import math
 
@@ -431,6 +432,21 @@ class ViewPlan:
     visible: np.ndarray
 
 
+def _cluster_centres(points: np.ndarray, valid: np.ndarray, radius: float, camera: np.ndarray):
+    """Greedy spatial clusters of the valid support points (seed = the remaining point nearest
+    to ``camera``, members within ``radius`` of it), nearest cluster first: [(centre (3,) =
+    the members' mean, members (N_s,) bool)]."""
+    left = np.asarray(valid, bool).copy()
+    out = []
+    while left.any():
+        idx = np.flatnonzero(left)
+        seed = points[idx[np.argmin(np.linalg.norm(points[idx] - camera, axis=1))]]
+        mem = left & (np.linalg.norm(points - seed, axis=1) <= radius)
+        out.append((points[mem].mean(0).astype(np.float64), mem))
+        left &= ~mem
+    return out
+
+
 def plan_views(first_view: V.Views, clip_map, e_pos, e_neg, q_current, base_pos=None, base_quat=None,
                cfg: ViewPlanConfig = ViewPlanConfig(), grounding: GroundingConfig = GroundingConfig(),
                masks=None) -> ViewPlan:
@@ -444,7 +460,9 @@ def plan_views(first_view: V.Views, clip_map, e_pos, e_neg, q_current, base_pos=
       base_pos: (3,) fixed Go2 base position, m; base_quat: (4,) wxyz (None = origin / identity).
     Returns:
       :class:`ViewPlan`. With an empty support the rings are centred on the first view's surface
-      point at the image centre (or 0.4 m along its optical axis) and C_sem is 0 for all.
+      point at the image centre (or 0.4 m along its optical axis) and C_sem is 0 for all. When
+      no candidate around the support centroid is IK-feasible, the rings are centred on the
+      support's spatial clusters in turn (nearest to the first camera first) until one is.
     """
     cfg = cfg.validate()
     sup = coarse_support(first_view, clip_map, e_pos, e_neg, cfg, grounding, masks)
@@ -458,6 +476,20 @@ def plan_views(first_view: V.Views, clip_map, e_pos, e_neg, q_current, base_pos=
             else c1 + 0.4 * R_wc1[:, 2]
     targets, _ = candidate_poses(centroid, base_pos, cfg)
     ik = camera_ik(targets, q_current, base_pos, base_quat, cfg)
+    if not bool(np.any(np.asarray(ik.feasible))) and not bool(sup.empty):
+        # Nothing reachable around the centroid (e.g. the support is a photo of the target far
+        # behind it, and the robust step kept the photo): try the spatial clusters of the support
+        # without the robust step, nearest to the camera first, scoring that cluster only.
+        full = coarse_support(first_view, clip_map, e_pos, e_neg, cfg,
+                              dataclasses.replace(grounding, outlier_radius=None), masks)
+        for c, members in _cluster_centres(np.asarray(full.points), np.asarray(full.valid),
+                                           grounding.cluster_radius, c1):
+            t2, _ = candidate_poses(c, base_pos, cfg)
+            ik2 = camera_ik(t2, q_current, base_pos, base_quat, cfg)
+            if bool(np.any(np.asarray(ik2.feasible))):
+                centroid, targets, ik = c, t2, ik2
+                sup = full.replace(valid=jnp.asarray(members), centroid=jnp.asarray(c, F32))
+                break
     K = jnp.asarray(first_view.K[0], F32)
     vis = candidate_visibility(sup, ik.T_cw, K, first_view.width, first_view.height, cfg)
     T_wc = V.invert_rigid(ik.T_cw)
