@@ -42,6 +42,11 @@ def machine() -> dict:
     }
 
 
+def machine_line(m: dict) -> str:
+    """One line naming the machine of :func:`machine`, for a bench's printed table."""
+    return f"{m['device']} | {m['cpu']} | jax {m['jax']} | {m['date']} | commit {m['commit']}"
+
+
 def timed(fn, *args, repeats: int = 3) -> tuple[float, float, object]:
     """(compile+first-run seconds, best of ``repeats`` seconds, last output)."""
     t0 = time.perf_counter()

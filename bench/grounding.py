@@ -35,7 +35,7 @@ sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
 import numpy as np  # noqa: E402
 
-from bench._common import machine, table  # noqa: E402
+from bench._common import machine, machine_line, table  # noqa: E402
 from jaxemg import config as C  # noqa: E402
 from jaxemg import views as V  # noqa: E402
 from jaxemg.features.oracle import OracleConfig, OracleFeatures, text_embedding  # noqa: E402
@@ -46,8 +46,8 @@ from jaxemg.robot import arm_kinematics as ak  # noqa: E402
 from jaxemg.sim import objects as O  # noqa: E402
 from jaxemg.sim import render as R  # noqa: E402
 from jaxemg.sim import scenes as S  # noqa: E402
+from bench.splat_fit import fit_raster  # noqa: E402
 from jaxemg.splat.fit import FitConfig  # noqa: E402
-from jaxemg.splat.rasterize import RasterConfig  # noqa: E402
 
 SETTINGS = ("single", "clutter", "photo", "heights")
 MODES = ("active", "single", "random")
@@ -70,7 +70,7 @@ def scene_config(setting: str, seed: int) -> S.SceneConfig:
     raise ValueError(f"setting: expected one of {SETTINGS}, got {setting!r}")
 
 
-def robot_setup(scene: S.Scene, width: int, height: int):
+def robot_setup(scene: S.Scene):
     """(base_pos, base_quat, q_first, T_first) of the fixed base and the first wrist view.
 
     The base stands ``BASE_BACK`` behind the target along world x (facing +x, at the standing
@@ -129,19 +129,14 @@ def oracle_config(width: int, depicts: str | None, noise: float) -> OracleConfig
 def pipeline_config(args) -> PipelineConfig:
     px = 4 * args.width * args.height
     cap = args.capacity or int(min(50_000, max(1_000, round(0.08 * px / 500) * 500)))
-    if args.width * args.height <= 320 * 240:
-        tiles = -(-args.width // 8) * -(-args.height // 8)
-        raster = RasterConfig(tile_size=8, max_per_tile=448, max_tiles_per_gaussian=min(tiles, 256),
-                              tile_batch=tiles, remat=False)
-    else:
-        raster = FitConfig().raster
-    fit = FitConfig(capacity=cap, raster=raster, overflow="warn", iterations=args.iterations)
+    fit = FitConfig(capacity=cap, raster=fit_raster(args.width, args.height), overflow="warn",
+                    iterations=args.iterations)
     return C.apply_overrides(PipelineConfig(fit=fit), args.set)
 
 
 def run_trial(setting: str, seed: int, modes, args, cfg: PipelineConfig) -> list[dict]:
     scene = S.make_tabletop_scene(seed, scene_config(setting, seed))
-    base_pos, base_quat, q0, T1 = robot_setup(scene, args.width, args.height)
+    base_pos, base_quat, q0, T1 = robot_setup(scene)
     depicts = scene.target.class_name if setting == "photo" else None
     oracle = OracleFeatures(oracle_config(args.width, depicts, args.noise))
     recs = []
@@ -224,7 +219,7 @@ def main(argv=None) -> dict:
     rows = summarize(recs)
     m = machine()
     print()
-    print(f"{m['device']} | {m['cpu']} | jax {m['jax']} | {m['date']} | commit {m['commit']}")
+    print(machine_line(m))
     print(f"{args.width}x{args.height}, fit {cfg.fit.iterations} iterations, {cfg.fit.capacity} Gaussians, "
           f"{args.scenes} scenes per setting")
     stage_names = ("features_first", "plan", "capture", "features", "fit", "localize", "stance", "total")

@@ -45,7 +45,7 @@ sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
 import numpy as np  # noqa: E402
 
-from bench._common import machine, table  # noqa: E402
+from bench._common import machine, machine_line, table  # noqa: E402
 from jaxemg import config as C  # noqa: E402
 from jaxemg import views as V  # noqa: E402
 from jaxemg.features.oracle import OracleConfig, OracleFeatures  # noqa: E402
@@ -54,19 +54,22 @@ from jaxemg.splat.init import init_from_views  # noqa: E402
 from jaxemg.splat.rasterize import RasterConfig  # noqa: E402
 
 
-def default_config(width: int, height: int, iterations: int | None, capacity: int | None) -> FitConfig:
-    """The bench's FitConfig: FitConfig defaults, with capacity 0.1 Gaussians per pixel of the 4
-    views (at most 50k, FitConfig's default), and for small images (<= 320 x 240, the CPU
-    check) 8 px tiles, all tiles in one batch and no remat (memory is no issue there)."""
-    px = 4 * width * height
-    cap = capacity or int(min(50_000, max(2_000, round(0.1 * px / 1000) * 1000)))
+def fit_raster(width: int, height: int) -> RasterConfig:
+    """The benches' rasterizer settings: FitConfig's (16 px tiles) for large images; for small
+    ones (<= 320 x 240, CPU checks) 8 px tiles, all tiles in one batch and no remat."""
     if width * height <= 320 * 240:
         tiles = -(-width // 8) * -(-height // 8)
-        raster = RasterConfig(tile_size=8, max_per_tile=448, max_tiles_per_gaussian=min(tiles, 256),
-                              tile_batch=tiles, remat=False)
-    else:
-        raster = FitConfig().raster
-    cfg = FitConfig(capacity=cap, raster=raster, overflow="warn")
+        return RasterConfig(tile_size=8, max_per_tile=448, max_tiles_per_gaussian=min(tiles, 256),
+                            tile_batch=tiles, remat=False)
+    return FitConfig().raster
+
+
+def default_config(width: int, height: int, iterations: int | None, capacity: int | None) -> FitConfig:
+    """The bench's FitConfig: FitConfig defaults, with capacity 0.1 Gaussians per pixel of the 4
+    views (at most 50k, FitConfig's default), and :func:`fit_raster`'s rasterizer settings."""
+    px = 4 * width * height
+    cap = capacity or int(min(50_000, max(2_000, round(0.1 * px / 1000) * 1000)))
+    cfg = FitConfig(capacity=cap, raster=fit_raster(width, height), overflow="warn")
     if iterations:
         cfg = dataclasses.replace(cfg, iterations=iterations)
     return cfg
@@ -208,7 +211,7 @@ def main(argv=None) -> dict:
                  f"{mean['compile_s']:.1f}", ""])
     m = machine()
     print()
-    print(f"{m['device']} | {m['cpu']} | jax {m['jax']} | {m['date']} | commit {m['commit']}")
+    print(machine_line(m))
     print(f"{args.width}x{args.height}, {args.views} fitting + {args.heldout} held-out views ({args.heldout_mode}), "
           f"iterations {cfg.iterations}, capacity {cfg.capacity}, mode {cfg.mode}, latent {cfg.latent_dim}, "
           f"CLIP {args.clip_dim} / DINO {args.dino_dim} at {args.map_width} px wide, noise {args.noise}")

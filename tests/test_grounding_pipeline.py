@@ -31,7 +31,7 @@ def setup(gl):
     from jaxemg.sim import render as R
     from jaxemg.sim import scenes as S
     scene = S.make_tabletop_scene(0, B.scene_config("single", 0))
-    bp, bq, q0, T1 = B.robot_setup(scene, W, H)
+    bp, bq, q0, T1 = B.robot_setup(scene)
     r = R.ViewRenderer(scene, W, H)
     first = r.render(T1[None])
     yield scene, bp, bq, q0, first, r, OracleFeatures(B.oracle_config(W, None, 0.0))

@@ -41,7 +41,7 @@ import hashlib
 import jax
 import numpy as np
 
-from jaxemg.features.types import FeatureMaps
+from jaxemg.features.types import FeatureMaps, nearest_pixel_index
 
 CLIP_DIM = 512
 """Default CLIP width (ViT-B/16, as LERF / LangSplat; ViT-L/14 would be 768)."""
@@ -207,7 +207,6 @@ class OracleFeatures:
             out = [np.asarray(jax.image.resize(g, (V, h, w, g.shape[-1]), "linear")) for g in out]
 
         # Step 5: nearest segment id under each feature pixel's centre.
-        ri = np.minimum(((np.arange(h) + 0.5) * H / h).astype(np.int64), H - 1)
-        ci = np.minimum(((np.arange(w) + 0.5) * W / w).astype(np.int64), W - 1)
+        ri, ci = nearest_pixel_index(H, W, h, w)
         masks = seg[:, ri][:, :, ci].astype(np.int32)
         return FeatureMaps(clip=out[0], dino=out[1], masks=masks).validate(V)

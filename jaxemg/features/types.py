@@ -31,6 +31,14 @@ import numpy as np
 from flax import struct
 
 
+def nearest_pixel_index(height: int, width: int, h: int, w: int) -> tuple[np.ndarray, np.ndarray]:
+    """(rows (h,), cols (w,)) int64: the (height, width) image pixel under the centre of each
+    feature pixel of an (h, w) map (the convention above; nearest, as masks are resized)."""
+    ri = np.minimum(((np.arange(h) + 0.5) * height / h).astype(np.int64), height - 1)
+    ci = np.minimum(((np.arange(w) + 0.5) * width / w).astype(np.int64), width - 1)
+    return ri, ci
+
+
 @struct.dataclass
 class FeatureMaps:
     """Per-view CLIP and DINO feature maps with segment masks (module docstring)."""

@@ -61,6 +61,7 @@ from flax import struct
 
 from jaxemg import views as V
 from jaxemg.features.pooling import mask_average_pool
+from jaxemg.features.types import nearest_pixel_index
 from jaxemg.grounding.config import GroundingConfig, ViewPlanConfig
 from jaxemg.grounding.relevance import relevance
 from jaxemg.robot import arm_kinematics as ak
@@ -116,20 +117,13 @@ def subsample(mask: jax.Array, capacity: int) -> tuple[jax.Array, jax.Array, jax
     return idx, j < n, n
 
 
-def map_pixel_index(height: int, width: int, map_h: int, map_w: int) -> tuple[np.ndarray, np.ndarray]:
-    """(rows (h,), cols (w,)) image pixel under each feature-map pixel's centre (nearest)."""
-    ri = np.minimum(((np.arange(map_h) + 0.5) * height / map_h).astype(np.int64), height - 1)
-    ci = np.minimum(((np.arange(map_w) + 0.5) * width / map_w).astype(np.int64), width - 1)
-    return ri, ci
-
-
 @functools.partial(jax.jit, static_argnames=("tau", "delta", "mode", "outlier_radius",
                                              "support_capacity", "occluder_capacity"))
 def _coarse_support(points, valid, clip, e_pos, e_neg, tau, delta, mode, outlier_radius,
                     support_capacity, occluder_capacity):
     H, W = valid.shape
     h, w, D = clip.shape
-    ri, ci = map_pixel_index(H, W, h, w)
+    ri, ci = nearest_pixel_index(H, W, h, w)
     p_map = points[ri][:, ci].reshape(h * w, 3)
     v_map = valid[ri][:, ci].reshape(h * w)
     s = relevance(clip.reshape(h * w, D), e_pos, e_neg, tau=tau, mode=mode)
@@ -506,7 +500,7 @@ def plan_views(first_view: V.Views, clip_map, e_pos, e_neg, q_current, base_pos=
                     targets=targets, visible=np.asarray(vis))
 
 
-__all__ = ("TERM_NAMES", "CoarseSupport", "subsample", "map_pixel_index", "coarse_support",
+__all__ = ("TERM_NAMES", "CoarseSupport", "subsample", "coarse_support",
            "candidate_poses", "CameraIK", "fk_camera_T_cw", "camera_ik", "zbuffer_shape",
            "support_visibility", "candidate_visibility", "Selection", "normalize_term", "greedy_select", "ViewPlan",
            "plan_views")

@@ -26,6 +26,7 @@ import jax
 import jax.numpy as jnp
 from flax import struct
 
+from jaxemg.grounding.localize import weighted_quantile
 from jaxemg.posture.stance import world_to_footprint
 from jaxemg.splat.camera import Camera
 from jaxemg.splat.gaussians import Gaussians
@@ -65,14 +66,6 @@ class Cues:
     pose: jax.Array
 
 
-def _weighted_quantile(x: jax.Array, w: jax.Array, q: float) -> jax.Array:
-    """q-quantile (q in [0, 1]) of x (N,) under weights w (N,) >= 0 (sum > 0)."""
-    order = jnp.argsort(x)
-    cw = jnp.cumsum(w[order])
-    idx = jnp.searchsorted(cw, q * cw[-1])
-    return x[order][jnp.clip(idx, 0, x.shape[0] - 1)]
-
-
 def semantic_pca(f_clip: jax.Array, weights: jax.Array, percentile: float = 1.0) -> jax.Array:
     """(N, 3) in [0, 1]: the per-Gaussian features' first three weighted principal components.
 
@@ -96,8 +89,8 @@ def semantic_pca(f_clip: jax.Array, weights: jax.Array, percentile: float = 1.0)
     p = percentile / 100.0
     cols = []
     for i in range(3):
-        lo = _weighted_quantile(y[:, i], w, p)
-        hi = _weighted_quantile(y[:, i], w, 1.0 - p)
+        lo = weighted_quantile(y[:, i], w, p)
+        hi = weighted_quantile(y[:, i], w, 1.0 - p)
         cols.append(jnp.clip((y[:, i] - lo) / jnp.maximum(hi - lo, 1e-8), 0.0, 1.0))
     return jnp.stack(cols, axis=-1) * (weights > 0)[:, None]
 

@@ -84,13 +84,18 @@ def gaussian_weights(g: Gaussians, trace_eps: float = 1e-8) -> jax.Array:
     return jnp.where(g.valid, g.opacity() / tr, 0.0)
 
 
-def weighted_median(x: jax.Array, w: jax.Array) -> jax.Array:
-    """() lower weighted median of x (N,) with weights w (N,) >= 0 (the smallest x whose
-    cumulative weight reaches half the total); any x if all weights are 0."""
+def weighted_quantile(x: jax.Array, w: jax.Array, q) -> jax.Array:
+    """() lower weighted q-quantile (q in [0, 1]) of x (N,) with weights w (N,) >= 0: the
+    smallest x whose cumulative weight reaches q times the total; any x if all weights are 0."""
     order = jnp.argsort(x)
     cw = jnp.cumsum(w[order])
-    i = jnp.searchsorted(cw, 0.5 * cw[-1], side="left")
+    i = jnp.searchsorted(cw, q * cw[-1], side="left")
     return x[order][jnp.clip(i, 0, x.shape[0] - 1)]
+
+
+def weighted_median(x: jax.Array, w: jax.Array) -> jax.Array:
+    """() lower weighted median of x (N,) with weights w (N,) >= 0 (:func:`weighted_quantile`, 0.5)."""
+    return weighted_quantile(x, w, 0.5)
 
 
 def localize_from_relevance(g: Gaussians, s: jax.Array, cfg: GroundingConfig = GroundingConfig()

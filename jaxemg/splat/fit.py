@@ -63,7 +63,7 @@ import numpy as np
 import optax
 
 from jaxemg.features.pooling import mask_average_pool, num_segments_of
-from jaxemg.features.types import FeatureMaps
+from jaxemg.features.types import FeatureMaps, nearest_pixel_index
 from jaxemg.splat import decoder as dec_mod
 from jaxemg.splat import losses
 from jaxemg.splat.camera import Camera
@@ -289,9 +289,7 @@ def area_resize(x: jax.Array, h: int, w: int) -> jax.Array:
 
 
 def _nearest_masks(masks: np.ndarray, h: int, w: int) -> np.ndarray:
-    V, H, W = masks.shape
-    ri = np.minimum(((np.arange(h) + 0.5) * H / h).astype(np.int64), H - 1)
-    ci = np.minimum(((np.arange(w) + 0.5) * W / w).astype(np.int64), W - 1)
+    ri, ci = nearest_pixel_index(masks.shape[1], masks.shape[2], h, w)
     return masks[:, ri][:, :, ci]
 
 
@@ -663,9 +661,11 @@ def composite(out: RenderOutput, background) -> jax.Array:
 
 
 @functools.partial(jax.jit, static_argnames=("padding",))
-def _image_metrics(out: RenderOutput, bg, images, padding: str):
+def _image_metrics(out: RenderOutput, bg, images, padding: str, seen=None):
+    """(psnr, ssim, l1, psnr over ``seen`` or None), each (V,)."""
     rgb = jnp.clip(composite(out, bg), 0.0, 1.0)
-    return losses.psnr(rgb, images), losses.ssim(rgb, images, padding), losses.l1(rgb, images)
+    psnr_seen = None if seen is None else losses.masked_psnr(rgb, images, seen)
+    return losses.psnr(rgb, images), losses.ssim(rgb, images, padding), losses.l1(rgb, images), psnr_seen
 
 
 @functools.partial(jax.jit, static_argnames=("normalize",))
@@ -699,14 +699,15 @@ def evaluate_views(gaussians: Gaussians, decoder: dict | None, views, features: 
     V, H, W = images.shape[:3]
     bg = config.raster.background if background is None else background
     out = render_all(gaussians, views.K, views.T_cw, W, H, dataclasses.replace(config.raster, background=(0.0, 0.0, 0.0)))
-    psnr, ssim, l1 = _image_metrics(out, jnp.asarray(bg, jnp.float32), jnp.asarray(images), config.ssim_padding)
-    res = {"psnr": np.asarray(psnr).tolist(), "ssim": np.asarray(ssim).tolist(), "l1": np.asarray(l1).tolist()}
     if seen is not None:
         seen = np.asarray(seen, bool)
         if seen.shape != (V, H, W):
             raise ValueError(f"seen: expected a (V, H, W) = {(V, H, W)} bool mask, got shape {seen.shape}")
-        rgb = jnp.clip(composite(out, jnp.asarray(bg, jnp.float32)), 0.0, 1.0)
-        res["psnr_seen"] = np.asarray(losses.masked_psnr(rgb, jnp.asarray(images), jnp.asarray(seen))).tolist()
+    psnr, ssim, l1, psnr_seen = _image_metrics(out, jnp.asarray(bg, jnp.float32), jnp.asarray(images),
+                                               config.ssim_padding, None if seen is None else jnp.asarray(seen))
+    res = {"psnr": np.asarray(psnr).tolist(), "ssim": np.asarray(ssim).tolist(), "l1": np.asarray(l1).tolist()}
+    if seen is not None:
+        res["psnr_seen"] = np.asarray(psnr_seen).tolist()
         res["seen_fraction"] = seen.reshape(V, -1).mean(axis=1).tolist()
     if features is not None and decoder is not None:
         tg = prepare_targets(features, V, config.feature_map_size)
