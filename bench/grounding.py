@@ -196,6 +196,7 @@ def main(argv=None) -> dict:
     ap.add_argument("--success-radius", type=float, default=0.05)
     ap.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="PipelineConfig override")
     ap.add_argument("--json", default=None)
+    ap.add_argument("--jsonl", default=None, help="append each trial's records here as it finishes (partial runs keep them)")
     args = ap.parse_args(argv)
     settings = [s for s in args.settings.split(",") if s]
     modes = [m for m in args.modes.split(",") if m]
@@ -212,7 +213,12 @@ def main(argv=None) -> dict:
     for s in settings:
         for k in range(args.scenes):
             try:
-                recs.extend(run_trial(s, args.seed0 + k, modes, args, cfg))
+                new = run_trial(s, args.seed0 + k, modes, args, cfg)
+                recs.extend(new)
+                if args.jsonl:
+                    with open(args.jsonl, "a") as f:
+                        for r in new:
+                            f.write(json.dumps(r, default=str) + "\n")
             except RuntimeError as e:     # a scene that cannot be set up (placement, first-view IK)
                 print(f"{s:8s} seed {args.seed0 + k:3d} skipped: {e}", flush=True)
                 failed.append({"setting": s, "seed": args.seed0 + k, "error": str(e)})
