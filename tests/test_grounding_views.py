@@ -299,3 +299,45 @@ def test_view_plan_config_validates(bad):
     from jaxemg.config import ConfigError
     with pytest.raises(ConfigError):
         ViewPlanConfig(**bad).validate()
+
+
+def test_plan_falls_back_to_the_nearest_reachable_cluster():
+    """The robust step keeps the larger, unreachable part of the support (a photo of the target
+    2 m away): no ring around its centroid is IK-feasible, so the planner re-centres on the
+    support's clusters, nearest to the camera first, and plans around the reachable one."""
+    base_pos = np.array([0.0, 0.0, 0.335])
+    tp = base_pos + np.array([0.35, 0.0, 0.1])
+    T0 = V.look_at(tp + np.array([-0.22, 0.0, 0.22]), tp)[None]
+    q0 = np.asarray(A.camera_ik(T0, np.asarray(ARM.ready), base_pos, BASE_QUAT, CFG).q[0])
+    T = np.asarray(A.fk_camera_T_cw(q0, base_pos, BASE_QUAT), np.float32)
+    H, W, D = 12, 16, 16
+    K = V.intrinsics_from_fov(20.0, W, H)                 # narrow: the far patch spans ~13 cm
+    near_d = float((T @ np.append(tp, 1.0))[2])            # depth of the target point, ~0.31 m
+    depth = np.full((H, W), near_d + 0.05, np.float32)     # a table-like background behind it
+    near = np.zeros((H, W), bool)
+    near[5:7, 7:9] = True                                  # 4 px of the real target
+    far = np.zeros((H, W), bool)
+    far[0:3, 0:4] = True                                   # 12 px of the "photo", 2 m away
+    depth[near] = near_d
+    depth[far] = 2.0
+    pts = V.unproject(depth, K, T)
+    view = V.Views(images=np.zeros((1, H, W, 3), np.float32), K=K[None], T_cw=T[None], depth=depth[None],
+                   points=pts[None], conf=np.full((1, H, W), 100.0, np.float32)).validate()
+    rng = np.random.default_rng(1)
+    e_pos = rng.normal(size=D).astype(np.float32)
+    e_neg = rng.normal(size=(3, D)).astype(np.float32)
+    clip = np.tile(e_neg[0], (H, W, 1))
+    clip[near | far] = e_pos
+    plan = A.plan_views(view, clip[None], e_pos, e_neg, q0, base_pos, BASE_QUAT, CFG)
+    # without the fallback: the centroid of the robust support is the far patch, nothing reachable
+    sup = A.coarse_support(view, clip[None], e_pos, e_neg, CFG)
+    assert int(sup.count) == 12 and int(sup.outliers) == 4
+    far_ik = A.camera_ik(A.candidate_poses(np.asarray(sup.centroid), base_pos, CFG)[0], q0, base_pos, BASE_QUAT, CFG)
+    assert not np.asarray(far_ik.feasible).any()
+    # with it: re-centred on the 4 near pixels, feasible views planned around them
+    np.testing.assert_allclose(np.asarray(plan.support.centroid), pts[near].mean(0), atol=1e-5)
+    assert int(np.asarray(plan.support.valid).sum()) == 4
+    assert plan.num_feasible > 0 and plan.ok.any()
+    for i in np.flatnonzero(plan.ok):  # each planned camera looks at the near cluster
+        c = np.asarray(V.project(pts[near].mean(0)[None], K, plan.T_cw[i])[0])[0]
+        assert 0 <= c[0] < W and 0 <= c[1] < H
