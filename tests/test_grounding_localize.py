@@ -353,3 +353,50 @@ def test_candidates_find_the_real_object_beside_its_photo():
     # nothing matching at all -> not found
     c3, _ = L.localize_candidates(g2, f2, _query("mug"), neg)
     assert int(c3.status) == L.NOT_FOUND
+
+
+def _surface(rng, n, centre, radius, facing, below=None):
+    """n points on the sphere's surface whose normals face ``facing`` (dot > 0), optionally
+    only above height ``below``."""
+    u = rng.standard_normal((4 * n, 3))
+    u /= np.linalg.norm(u, axis=1, keepdims=True)
+    keep = u @ np.asarray(facing, float) > 0.0
+    return (centre + radius * u[keep])[:n]
+
+
+def test_symmetric_completion_recovers_the_centre_of_a_one_sided_support():
+    rng = np.random.default_rng(5)
+    centre = np.array([0.6, 0.0, TABLE_Z + 0.06])
+    cams = np.array([[0.2, -0.15, 1.05], [0.2, 0.15, 1.05], [0.25, 0.0, 1.1]])   # all on the -x side
+    front = _surface(rng, 400, centre, 0.05, [-1.0, 0.0, 0.0])               # the visible half
+    parts = [(front, "plush toy", 0.9, 0.004), (_table(rng), "table", 0.9, 0.004)]
+    g, f, labels = _scene(parts, rng)
+    q = _query("plush toy")
+    plain = L.localize(g, f, q, jnp.asarray(E_NEG), GroundingConfig(completion="none"), jnp.asarray(cams))
+    done = L.localize(g, f, q, jnp.asarray(E_NEG), GroundingConfig(), jnp.asarray(cams))
+    no_cams = L.localize(g, f, q, jnp.asarray(E_NEG))
+    np.testing.assert_allclose(np.asarray(no_cams.position), np.asarray(plain.position), atol=1e-6)
+    err_plain = np.linalg.norm(np.asarray(plain.position) - centre)
+    err_done = np.linalg.norm(np.asarray(done.position) - centre)
+    assert 0.02 < err_plain < 0.03          # half the radius short, towards the cameras
+    assert err_done < 0.005, (err_plain, err_done)
+    # reference: the shift along the horizontal camera-to-object direction, from the extents
+    pts = np.asarray(g.means)[np.asarray(done.support)]
+    p0 = np.asarray(plain.position)
+    d = p0 - cams.mean(0)
+    u = np.array([d[0], d[1], 0.0]) / np.hypot(d[0], d[1])
+    v = np.array([-u[1], u[0], 0.0])
+    ext = lambda x: x.max() - x.min()  # noqa: E731
+    want = p0 + 0.5 * max(0.0, min(ext(pts @ v), ext(pts[:, 2])) - ext(pts @ u)) * u
+    np.testing.assert_allclose(np.asarray(done.position), want, atol=1e-5)
+    # a support seen from all around does not move; neither does a flat lying object
+    full = _surface(rng, 400, centre, 0.05, [0.0, 0.0, 1.0])  # upper half: full depth visible
+    g2, f2, _ = _scene([(full, "plush toy", 0.9, 0.004), (_table(rng), "table", 0.9, 0.004)], rng)
+    a = L.localize(g2, f2, q, jnp.asarray(E_NEG), GroundingConfig(completion="none"), jnp.asarray(cams))
+    b = L.localize(g2, f2, q, jnp.asarray(E_NEG), GroundingConfig(), jnp.asarray(cams))
+    np.testing.assert_allclose(np.asarray(b.position), np.asarray(a.position), atol=1e-6)
+    flat = np.stack([rng.uniform(0.58, 0.62, 300), rng.uniform(-0.1, 0.1, 300), TABLE_Z + rng.uniform(0, 0.01, 300)], 1)
+    g3, f3, _ = _scene([(flat, "book", 0.9, 0.004), (_table(rng), "table", 0.9, 0.004)], rng)
+    a = L.localize(g3, f3, _query("book"), jnp.asarray(E_NEG), GroundingConfig(completion="none"), jnp.asarray(cams))
+    b = L.localize(g3, f3, _query("book"), jnp.asarray(E_NEG), GroundingConfig(), jnp.asarray(cams))
+    assert np.linalg.norm(np.asarray(b.position) - np.asarray(a.position)) < 0.006   # <= half its 1 cm height

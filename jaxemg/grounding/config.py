@@ -117,6 +117,12 @@ class GroundingConfig:
     the near half of an object gets more and smaller Gaussians (larger w) than the far half and
     the centroid is pulled towards the cameras: measured 4-6 cm on a 18 cm book at 128 x 96
     (the centroid of the visible surface pixels themselves is 4 cm off), the box centre 0.8 cm."""
+    completion: str = "symmetric"
+    """With camera centres given (the pipeline passes its views'): "symmetric" = assume the
+    hidden depth of a one-sided support equals its smaller visible cross extent and move the
+    position away from the cameras by the missing half (:func:`jaxemg.grounding.localize.completion_shift`);
+    "none" = the box centre of the visible support. Measured at 128 x 96 in clutter: a plush toy
+    (10 cm deep) seen only from the front was 3-6 cm short of its centre without it."""
     num_candidates: int = 3
     """:func:`localize_candidates`: the support is split into at most this many spatial
     clusters (a real object and a photo of it both match the phrase); each is localized and
@@ -140,6 +146,8 @@ class GroundingConfig:
         require(self.icp_iterations >= 0 and self.icp_capacity >= 3,
                 "icp_iterations must be >= 0 and icp_capacity >= 3")
         require(self.position in ("box", "mean"), f"position: expected 'box' or 'mean', got {self.position!r}")
+        require(self.completion in ("symmetric", "none"),
+                f"completion: expected 'symmetric' or 'none', got {self.completion!r}")
         require(self.num_candidates >= 1, "num_candidates must be >= 1")
         require(self.cluster_radius > 0, "cluster_radius must be > 0")
         self.planar.validate()

@@ -16,6 +16,8 @@ Steps of :func:`localize` (thresholds: :class:`GroundingConfig`; world frame, me
    max - min of the support means along each principal axis (full side lengths of the oriented
    box of the centres, m; it excludes the Gaussians' own spread); the position is that box's
    centre (``cfg.position="box"``, the default) or the centroid (``"mean"``; see the config);
+   given the fitted views' camera centres, ``cfg.completion="symmetric"`` then moves it away
+   from the cameras by the depth the one-sided support misses (:func:`completion_shift`);
 5. "not found" if |K| < min_support_count or sum_K alpha < min_support_mass;
 6. planar check (:mod:`jaxemg.grounding.planar`) -> "rejected: planar";
 7. confidence = mean_K(s_k) * (1 - exp(-sum_K(alpha_k) / mass_scale)) in [0, 1): how clearly
@@ -98,9 +100,43 @@ def weighted_median(x: jax.Array, w: jax.Array) -> jax.Array:
     return weighted_quantile(x, w, 0.5)
 
 
-def localize_from_relevance(g: Gaussians, s: jax.Array, cfg: GroundingConfig = GroundingConfig()
-                            ) -> GroundingResult:
-    """Steps 2-7 of the module docstring for given relevance s (N,) (not jitted by itself)."""
+def completion_shift(means: jax.Array, support: jax.Array, centre: jax.Array, cameras: jax.Array) -> jax.Array:
+    """Symmetric amodal completion of a support seen from one side (``cfg.completion``).
+
+    Wrist views all come from the robot side, so the support covers an object's near surface
+    only and its box centre lies in front of the true centre (a sphere of radius r seen from the
+    front: the visible cap spans r in depth, its centre is r/2 short). Assuming the hidden depth
+    of the object equals its smaller visible cross extent, the centre moves away from the
+    cameras by max(0, min(e_v, e_z) - e_u) / 2, where u = horizontal direction from the mean
+    camera centre to ``centre``, v = z x u, and e_* = extents of the support means along u, v
+    and world z. A support seen from around (e_u already full) or a flat lying object (e_z small)
+    does not move.
+
+    Args:
+      means: (N, 3) Gaussian centres, world, m; support: (N,) bool; centre: (3,) current estimate;
+      cameras: (V, 3) camera centres of the fitted views, world, m.
+    Returns:
+      (3,) shift to add to ``centre``, m (zero when the horizontal direction is undefined).
+    """
+    d = centre - jnp.mean(cameras, axis=0)
+    d = d.at[2].set(0.0)
+    n = jnp.linalg.norm(d)
+    u = d / jnp.maximum(n, 1e-9)
+    v = jnp.array([-u[1], u[0], 0.0], u.dtype)
+
+    def extent(x):
+        return (jnp.max(jnp.where(support, x, -jnp.inf)) - jnp.min(jnp.where(support, x, jnp.inf)))
+
+    any_support = jnp.any(support)
+    e_u, e_v, e_z = extent(means @ u), extent(means @ v), extent(means[:, 2])
+    shift = 0.5 * jnp.maximum(0.0, jnp.minimum(e_v, e_z) - e_u)
+    return jnp.where(any_support & (n > 1e-3), shift, 0.0) * u
+
+
+def localize_from_relevance(g: Gaussians, s: jax.Array, cfg: GroundingConfig = GroundingConfig(),
+                            cameras: jax.Array | None = None) -> GroundingResult:
+    """Steps 2-7 of the module docstring for given relevance s (N,) (not jitted by itself);
+    ``cameras`` (V, 3) world camera centres enable ``cfg.completion`` (:func:`completion_shift`)."""
     w_all = gaussian_weights(g, cfg.trace_eps)
     support = g.valid & (s > cfg.delta)
     if cfg.outlier_radius is not None:
@@ -119,6 +155,8 @@ def localize_from_relevance(g: Gaussians, s: jax.Array, cfg: GroundingConfig = G
     extent = jnp.where(any_support, hi - lo, 0.0)
     if cfg.position == "box":
         c = c + R @ jnp.where(any_support, 0.5 * (hi + lo), 0.0)
+    if cameras is not None and cfg.completion == "symmetric":
+        c = c + completion_shift(g.means, support, c, jnp.asarray(cameras, c.dtype))
 
     planar = planar_check(g.means, alpha, g.valid, support, w_all, cfg.planar)
     few, light = count < cfg.min_support_count, mass < cfg.min_support_mass
@@ -137,19 +175,20 @@ def localize_from_relevance(g: Gaussians, s: jax.Array, cfg: GroundingConfig = G
 
 @functools.partial(jax.jit, static_argnames=("cfg",))
 def localize(g: Gaussians, f_clip: jax.Array, e_pos: jax.Array, e_neg: jax.Array,
-             cfg: GroundingConfig = GroundingConfig()) -> GroundingResult:
+             cfg: GroundingConfig = GroundingConfig(), cameras: jax.Array | None = None) -> GroundingResult:
     """Localize the phrase with embedding ``e_pos`` in the Gaussians (module docstring).
 
     Args:
       g: Gaussians (N rows, world frame); f_clip: (N, D) per-Gaussian CLIP-space vectors
         (e.g. ``decode_gaussians(params, g)[0]``); e_pos: (D,) target phrase embedding; e_neg:
         (M, D) negative phrase embeddings (``cfg.negatives`` through the same encoder);
-      cfg: static GroundingConfig.
+      cfg: static GroundingConfig; cameras: (V, 3) world centres of the cameras the Gaussians
+        were fitted from (enables ``cfg.completion``; None = no completion).
     Batch over queries with ``jax.vmap(localize, in_axes=(None, None, 0, None))`` or over
     scenes (same N) with ``in_axes=(0, 0, None, None)``.
     """
     s = relevance(f_clip, e_pos, e_neg, g.valid, cfg.tau, cfg.relevance_mode)
-    return localize_from_relevance(g, s, cfg)
+    return localize_from_relevance(g, s, cfg, cameras)
 
 
 def _cluster(g: Gaussians, remaining: jax.Array, radius: float, steps: int = 3) -> jax.Array:
@@ -168,7 +207,8 @@ def _cluster(g: Gaussians, remaining: jax.Array, radius: float, steps: int = 3) 
 
 @functools.partial(jax.jit, static_argnames=("cfg",))
 def localize_candidates(g: Gaussians, f_clip: jax.Array, e_pos: jax.Array, e_neg: jax.Array,
-                        cfg: GroundingConfig = GroundingConfig()) -> tuple[GroundingResult, GroundingResult]:
+                        cfg: GroundingConfig = GroundingConfig(), cameras: jax.Array | None = None
+                        ) -> tuple[GroundingResult, GroundingResult]:
     """Localization that survives several matching objects (a real banana and a photo of one).
 
     The support {valid, s_k > delta} is split greedily into ``cfg.num_candidates`` spatial
@@ -186,7 +226,7 @@ def localize_candidates(g: Gaussians, f_clip: jax.Array, e_pos: jax.Array, e_neg
 
     def step(remaining, _):
         members = _cluster(g, remaining, cfg.cluster_radius)
-        res = localize_from_relevance(g, jnp.where(members, s, 0.0), cfg)
+        res = localize_from_relevance(g, jnp.where(members, s, 0.0), cfg, cameras)
         return remaining & ~members, res
 
     base = g.valid & (s > cfg.delta)

@@ -205,9 +205,11 @@ def ground(instruction: str, first_view, capture_fn: Callable, config: PipelineC
     timings["fit"] = res_fit.timings["total"] - res_fit.timings["compile"]
     timings["compile_fit"] = res_fit.timings["compile"]
 
+    cameras = jnp.asarray(V.invert_rigid(np.asarray(views.T_cw))[:, :3, 3], jnp.float32)  # (V, 3) world
+
     def _loc(g, dec):
         f_clip, _ = decode_gaussians(dec, g)
-        return localize_candidates(g, f_clip, e_pos, e_neg, cfg.grounding)
+        return localize_candidates(g, f_clip, e_pos, e_neg, cfg.grounding, cameras)
 
     chosen, cands = _timed(timings, "localize", _loc, res_fit.gaussians, res_fit.decoder)
     p = jnp.asarray(chosen.position, jnp.float32)
