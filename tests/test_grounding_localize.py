@@ -180,7 +180,7 @@ def test_robust_step_drops_stray_gaussians():
     assert int(res.status) == L.FOUND
     np.testing.assert_array_equal(np.asarray(res.support), blob)
     assert np.linalg.norm(np.asarray(res.position) - _weighted_centroid(g, blob)) < 1e-3
-    naive = L.localize(g, f, _query("banana"), jnp.asarray(E_NEG), GroundingConfig(outlier_radius=None, position="mean"))
+    naive = L.localize(g, f, _query("banana"), jnp.asarray(E_NEG), GroundingConfig(outlier_radius=None, component_link=None, position="mean"))
     assert np.linalg.norm(np.asarray(naive.position) - _weighted_centroid(g, blob)) > 0.05
 
 
@@ -400,3 +400,25 @@ def test_symmetric_completion_recovers_the_centre_of_a_one_sided_support():
     a = L.localize(g3, f3, _query("book"), jnp.asarray(E_NEG), GroundingConfig(completion="none"), jnp.asarray(cams))
     b = L.localize(g3, f3, _query("book"), jnp.asarray(E_NEG), GroundingConfig(), jnp.asarray(cams))
     assert np.linalg.norm(np.asarray(b.position) - np.asarray(a.position)) < 0.006   # <= half its 1 cm height
+
+
+def test_support_components_match_bfs_reference_and_drop_a_light_stray_part():
+    from jaxemg.grounding.components import component_keep, component_keep_reference
+    rng = np.random.default_rng(7)
+    big = _ellipsoid(rng, 300, (0.6, 0.0, 0.8), (0.05, 0.05, 0.08))
+    half2 = _ellipsoid(rng, 200, (0.6, 0.2, 0.8), (0.05, 0.04, 0.05))      # a second large part, 10 cm away
+    stray = _ellipsoid(rng, 20, (0.5, 0.0, 0.85), (0.01, 0.01, 0.005))     # 3 cm in front, light
+    other = _ellipsoid(rng, 100, (0.3, -0.2, 0.8), (0.04, 0.04, 0.04))     # not in the support
+    means = np.concatenate([big, half2, stray, other]).astype(np.float32)
+    alpha = np.concatenate([rng.uniform(0.5, 1, 500), rng.uniform(0.1, 0.4, 20), rng.uniform(0.5, 1, 100)]).astype(np.float32)
+    support = np.arange(len(means)) < 520
+    for cap in (1024, 128):   # all support Gaussians are nodes / most join through their nearest node
+        c = component_keep(jnp.asarray(means), jnp.asarray(alpha), jnp.asarray(support), 0.03, 0.2, capacity=cap)
+        ref = component_keep_reference(means, alpha, support, 0.03, 0.2, capacity=cap)
+        np.testing.assert_array_equal(np.asarray(c.keep), ref)
+        assert bool(c.converged) and bool(c.overflow) == (cap < 520)
+    c = component_keep(jnp.asarray(means), jnp.asarray(alpha), jnp.asarray(support), 0.03, 0.2)
+    keep = np.asarray(c.keep)
+    assert keep[:500].all() and not keep[500:].any()       # both large parts kept, the stray and non-support not
+    assert int(c.num_components) == 3
+    np.testing.assert_allclose(float(c.dropped_mass), alpha[500:520].sum(), rtol=1e-5)

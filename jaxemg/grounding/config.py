@@ -97,6 +97,17 @@ class GroundingConfig:
     """Robust step: drop support Gaussians farther than this (m) from the coordinate-wise
     alpha-weighted median of the support, then recompute. 0.15 m keeps a whole 30 cm object (the
     median is inside it); None disables the step."""
+    component_link: float | None = 0.03
+    """After the robust step, split the support into spatial components (Gaussian centres closer
+    than this, m, are linked) and drop the light ones (:mod:`jaxemg.grounding.components`);
+    None disables it. 3 cm: a fitted surface at 128 x 96 has its centres ~1 cm apart, and a
+    mug's rim 3 cm in front of a plush toy (clutter seed 4) stays a separate component."""
+    component_min_fraction: float = 0.2
+    """Keep components with at least this fraction of the heaviest one's alpha mass (an object
+    cut in two by an occluder keeps both parts)."""
+    component_capacity: int = 1024
+    """Graph nodes (the support's most opaque Gaussians; the rest join their nearest node).
+    Memory and time grow with its square."""
     trace_eps: float = 1e-8
     """Added to trace(Sigma_k), m^2 (0.06 mm std), so degenerate Gaussians get finite weights."""
     skew_eps: float = 0.1
@@ -141,6 +152,9 @@ class GroundingConfig:
         require(self.min_support_mass >= 0 and self.mass_scale > 0,
                 "min_support_mass must be >= 0 and mass_scale > 0")
         require(self.outlier_radius is None or self.outlier_radius > 0, "outlier_radius must be > 0 or None")
+        require(self.component_link is None or self.component_link > 0, "component_link must be > 0 or None")
+        require(0 <= self.component_min_fraction <= 1, "component_min_fraction must be in [0, 1]")
+        require(self.component_capacity >= 1, "component_capacity must be >= 1")
         require(self.trace_eps > 0, "trace_eps must be > 0")
         require(self.skew_eps >= 0, "skew_eps must be >= 0")
         require(self.icp_iterations >= 0 and self.icp_capacity >= 3,

@@ -35,6 +35,7 @@ import jax.numpy as jnp
 import numpy as np
 from flax import struct
 
+from jaxemg.grounding.components import component_keep
 from jaxemg.grounding.config import GroundingConfig
 from jaxemg.grounding.planar import PLANAR_REASONS, PlanarCheck, planar_check
 from jaxemg.grounding.pose import icp, pca_frame
@@ -143,6 +144,9 @@ def localize_from_relevance(g: Gaussians, s: jax.Array, cfg: GroundingConfig = G
         w0 = jnp.where(support, g.opacity(), 0.0)     # votes by alpha, not alpha / trace (below)
         centre = jax.vmap(weighted_median, in_axes=(1, None))(g.means, w0)
         support = support & (jnp.linalg.norm(g.means - centre, axis=-1) <= cfg.outlier_radius)
+    if cfg.component_link is not None:
+        support = component_keep(g.means, g.opacity(), support, cfg.component_link, cfg.component_min_fraction,
+                                 cfg.component_capacity).keep
     w = jnp.where(support, w_all, 0.0)
     c, R, std = pca_frame(g.means, w, cfg.skew_eps)
     proj = (g.means - c) @ R
