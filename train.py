@@ -2,6 +2,15 @@
 """Train the posture policy with PPO.
 
   python train.py [--config configs/posture_cpu.py] [--set key=value ...] [--resume RUN_DIR]
+                  [--devices all|N] [--coordinator HOST:PORT --num-processes P --process-id I]
+
+``--devices`` (default all local devices) trains data-parallel: ``ppo.num_envs`` is split over
+the devices (it must be divisible by their number), parameters are replicated, gradients
+averaged (jaxemg/rl/sharding.py). Multi-host: start the same command on every host with
+``--coordinator`` (host:port of process 0), ``--num-processes`` and that host's
+``--process-id`` (or the env vars JAX_COORDINATOR_ADDRESS, JAX_NUM_PROCESSES, JAX_PROCESS_ID);
+``ppo.num_envs`` is then the global count over all hosts' devices and only process 0 writes
+the run directory (resuming needs it readable by every host, e.g. a shared filesystem).
 
 Writes runs/<name>/ (config.json, metrics.csv, tb/, checkpoints/). ``--resume RUN_DIR``
 continues a run from its latest checkpoint with its saved config (``--set`` may still
@@ -25,7 +34,23 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--resume", default=None, metavar="RUN_DIR", help="continue this run from its latest checkpoint")
     p.add_argument("--stop-after", type=int, default=None, metavar="N",
                    help="stop after N new iterations (writes a checkpoint; resume later)")
+    p.add_argument("--devices", default="all", metavar="all|N",
+                   help="local devices to train on, data-parallel (default: all)")
+    env = os.environ.get
+    p.add_argument("--coordinator", default=env("JAX_COORDINATOR_ADDRESS"), metavar="HOST:PORT",
+                   help="multi-host: address of process 0's coordinator (jax.distributed.initialize)")
+    p.add_argument("--num-processes", type=int, default=env("JAX_NUM_PROCESSES"), metavar="P",
+                   help="multi-host: number of processes")
+    p.add_argument("--process-id", type=int, default=env("JAX_PROCESS_ID"), metavar="I",
+                   help="multi-host: this process's index in [0, P)")
     args = p.parse_args(argv)
+    from jaxemg.rl import sharding
+
+    try:  # before anything touches a device
+        sharding.initialize_distributed(args.coordinator, args.num_processes, args.process_id)
+    except C.ConfigError as e:
+        print(f"train.py: {e}", file=sys.stderr)
+        return 2
     from jaxemg.posture.train_config import TrainConfig
 
     try:
@@ -47,17 +72,29 @@ def main(argv: list[str] | None = None) -> int:
     if args.stop_after is not None and args.stop_after < 1:
         print("train.py: --stop-after must be >= 1", file=sys.stderr)
         return 2
+    try:
+        devices = sharding.select_devices(args.devices)
+        sharding.check_divisible(cfg.ppo.num_envs, len(devices))
+    except C.ConfigError as e:
+        print(f"train.py: {e}", file=sys.stderr)
+        return 2
+
+    import jax
 
     from jaxemg.posture.env import PostureEnv
     from jaxemg.rl import runner
 
+    primary = jax.process_index() == 0
     env = PostureEnv(cfg.env)
-    print(f"task={cfg.env.task} backend={cfg.env.physics.backend} envs={cfg.ppo.num_envs} "
-          f"iterations={cfg.ppo.num_iterations} ({cfg.ppo.num_iterations * cfg.ppo.batch_size:,} env steps); "
-          f"obs {env.observation_size}, critic obs {env.privileged_observation_size}, actions {env.action_size}")
-    run_dir = args.resume or runner.new_run_dir(cfg.run.runs_dir, cfg.run.name)
+    if primary:
+        print(f"devices={len(devices)} ({devices[0].platform}, {jax.process_count()} process(es)) "
+              f"task={cfg.env.task} backend={cfg.env.physics.backend} envs={cfg.ppo.num_envs} "
+              f"iterations={cfg.ppo.num_iterations} ({cfg.ppo.num_iterations * cfg.ppo.batch_size:,} env steps); "
+              f"obs {env.observation_size}, critic obs {env.privileged_observation_size}, actions {env.action_size}")
+    run_dir = args.resume or (runner.new_run_dir(cfg.run.runs_dir, cfg.run.name) if primary else None)
     try:
-        _, run_dir = runner.train(cfg, env, run_dir=run_dir, resume=bool(args.resume), stop_after=args.stop_after)
+        _, run_dir = runner.train(cfg, env, run_dir=run_dir, resume=bool(args.resume), stop_after=args.stop_after,
+                                  devices=args.devices)
     except runner.TrainingDiverged as e:
         print(f"train.py: training diverged: {e}", file=sys.stderr)
         return 3
@@ -65,7 +102,8 @@ def main(argv: list[str] | None = None) -> int:
         print(f"\ntrain.py: interrupted; continue with: python train.py --resume {run_dir or '<run dir>'}",
               file=sys.stderr)
         return 130
-    print(f"run directory: {run_dir}")
+    if primary:
+        print(f"run directory: {run_dir}")
     return 0
 
 

@@ -212,12 +212,13 @@ def check_range(name: str, lo_hi: tuple[float, float], lo: float | None = None, 
         require(b <= hi, f"{name}: high {b} above {hi}")
 
 
-def save_json(cfg: Any, path: str | os.PathLike) -> None:
-    """Writes the resolved config as JSON (atomically: temp file + rename)."""
+def save_json(cfg: Any, path: str | os.PathLike, extra: dict | None = None) -> None:
+    """Writes the resolved config as JSON (atomically: temp file + rename); ``extra`` adds
+    top-level keys beside ``type`` and ``config`` (e.g. the launch's device count)."""
     tmp = f"{path}.tmp"
     with open(tmp, "w") as f:
-        json.dump({"type": f"{type(cfg).__module__}.{type(cfg).__qualname__}", "config": to_dict(cfg)},
-                  f, indent=2, sort_keys=False)
+        json.dump({"type": f"{type(cfg).__module__}.{type(cfg).__qualname__}", "config": to_dict(cfg),
+                   **(extra or {})}, f, indent=2, sort_keys=False)
     os.replace(tmp, path)
 
 

@@ -1,11 +1,9 @@
 """Training runs end to end on a tiny config (C MuJoCo backend: fast to compile): run
 directory contents, exact resume (N + M iterations in two runs = N + M in one), divergence
-stops with the last good checkpoint kept, and the train.py command line."""
+stops with the last good checkpoint kept. The train.py command line (run, resume, evaluate's
+loader) is tested with two devices in tests/test_sharding.py."""
 import csv
-import json
 import os
-import subprocess
-import sys
 
 import jax
 import numpy as np
@@ -17,7 +15,6 @@ from jaxemg.posture.train_config import TrainConfig
 from jaxemg.rl import checkpoint as ckpt
 from jaxemg.rl import runner
 
-ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 TINY = ["env.physics.backend=mujoco", "env.episode_length=20", "ppo.num_envs=4", "ppo.unroll_length=8",
         "ppo.num_minibatches=2", "ppo.update_epochs=1", "ppo.actor_hidden=[16]", "ppo.critic_hidden=[16]",
         "ppo.num_iterations=4", "run.checkpoint_every=2", "run.tensorboard=false"]
@@ -70,19 +67,3 @@ def test_divergence_stops_and_keeps_last_good_checkpoint(tiny, tmp_path):
     assert meta["iteration"] == 2
     assert all(np.all(np.isfinite(np.asarray(x))) for x in jax.tree.leaves(state.actor_params))
     assert len(_rows(run_dir)) == 2  # no row for the diverged iteration
-
-
-def test_train_cli_and_resume(tmp_path):
-    sets = [a for kv in TINY + [f"run.runs_dir={tmp_path}", "run.name=cli", "ppo.num_iterations=2"]
-            for a in ("--set", kv)]
-    r = subprocess.run([sys.executable, "train.py", *sets], cwd=ROOT, capture_output=True, text=True, timeout=600)
-    assert r.returncode == 0, r.stderr[-2000:]
-    run_dir = os.path.join(tmp_path, "cli")
-    assert f"run directory: {run_dir}" in r.stdout
-    assert "it 2/2" in r.stderr  # progress bar
-    assert json.load(open(os.path.join(run_dir, "config.json")))["config"]["ppo"]["num_envs"] == 4
-    r = subprocess.run([sys.executable, "train.py", "--resume", run_dir, "--set", "ppo.num_iterations=3"],
-                       cwd=ROOT, capture_output=True, text=True, timeout=600)
-    assert r.returncode == 0, r.stderr[-2000:]
-    assert "resumed" in r.stdout and ckpt.latest_step(run_dir) == 3
-    assert len(_rows(run_dir)) == 3

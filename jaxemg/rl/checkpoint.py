@@ -23,11 +23,21 @@ def _dir(run_dir: str | os.PathLike) -> str:
 
 
 def manager(run_dir: str | os.PathLike, max_to_keep: int | None = 3, create: bool = True) -> ocp.CheckpointManager:
-    """Checkpoint manager of a run (keeps the newest ``max_to_keep`` checkpoints)."""
+    """Checkpoint manager of a run (keeps the newest ``max_to_keep`` checkpoints).
+
+    In a multi-process JAX run the manager is local to the calling process (no cross-process
+    barriers): states are saved as host arrays by process 0 alone (``runner.save_checkpoint``)
+    and every process reads checkpoints on its own.
+    """
     path = _dir(run_dir)
     if not create and not os.path.isdir(path):
         raise FileNotFoundError(f"no checkpoints directory at {path!r}")
-    return ocp.CheckpointManager(path, options=ocp.CheckpointManagerOptions(max_to_keep=max_to_keep, create=create))
+    extra = {}
+    if jax.process_count() > 1:
+        me = jax.process_index()
+        extra["multiprocessing_options"] = ocp.options.MultiprocessingOptions(primary_host=me, active_processes={me})
+    return ocp.CheckpointManager(path, options=ocp.CheckpointManagerOptions(max_to_keep=max_to_keep, create=create,
+                                                                            **extra))
 
 
 def _flat(tree: Any) -> dict[str, Any]:

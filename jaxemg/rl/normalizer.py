@@ -12,6 +12,12 @@ weight form:
 with the batch's own mean / var computed two-pass. All terms are O(var), so accuracy does not
 degrade as the count grows (float32 counts stay exact up to 2^24 and, for power-of-two batch
 sizes, far beyond; a relative error ~1e-7 in w_b is harmless anyway).
+
+Data-parallel training (:mod:`jaxemg.rl.sharding`) passes ``axis_name``: each shard holds part
+of the batch, and the batch's count, mean and var are those of the *global* batch, computed
+exactly as one device would (two passes: ``psum`` of the counts and of the row sums gives
+the global mean, then ``psum`` of the squared deviations from that global mean gives the
+global population variance), so every shard ends with the same statistics.
 """
 from __future__ import annotations
 
@@ -39,13 +45,22 @@ def init(size: int) -> RunningStats:
                         var=jnp.ones((size,), jnp.float32))
 
 
-def update(stats: RunningStats, batch: jax.Array) -> RunningStats:
-    """Merges every row of ``batch`` (..., size) (all leading axes are samples) into ``stats``."""
+def update(stats: RunningStats, batch: jax.Array, axis_name: str | None = None) -> RunningStats:
+    """Merges every row of ``batch`` (..., size) (all leading axes are samples) into ``stats``.
+
+    With ``axis_name`` (inside ``shard_map``/``vmap`` over that axis), ``batch`` is this shard's
+    part and the merged batch is the union of all shards' parts (module docstring).
+    """
     size = stats.mean.shape[-1]
     x = jnp.asarray(batch, jnp.float32).reshape(-1, size)
     n_b = jnp.asarray(x.shape[0], jnp.float32)
-    mean_b = jnp.mean(x, axis=0)
-    var_b = jnp.mean(jnp.square(x - mean_b), axis=0)
+    if axis_name is None:
+        mean_b = jnp.mean(x, axis=0)
+        var_b = jnp.mean(jnp.square(x - mean_b), axis=0)
+    else:
+        n_b = jax.lax.psum(n_b, axis_name)
+        mean_b = jax.lax.psum(jnp.sum(x, axis=0), axis_name) / n_b
+        var_b = jax.lax.psum(jnp.sum(jnp.square(x - mean_b), axis=0), axis_name) / n_b
     n = stats.count + n_b
     w_b = n_b / jnp.maximum(n, 1.0)
     w_a = 1.0 - w_b                     # = 0 when stats is empty: the batch replaces var = 1

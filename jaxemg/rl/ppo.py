@@ -45,6 +45,17 @@ One PPO iteration (:func:`Trainer.update`):
    ``0.5 * mean(max((V - R)^2, (V_old + clip(V - V_old, -eps, eps) - R)^2))`` (the max is
    dropped with ``clip_value_loss=False``).
 
+Data parallelism (:mod:`jaxemg.rl.sharding`): ``update(state, axis_name="data")`` is the program
+of one shard inside ``shard_map`` (or ``vmap(..., axis_name=...)``): ``state.env_state`` and the
+episode accumulators hold this shard's envs (the batch size is read from them), parameters,
+optimizer state, normalizers and rng are replicated. The shard's rollout and minibatch keys are
+the iteration's keys folded with ``lax.axis_index``; the normalizers absorb the global batch
+(:func:`jaxemg.rl.normalizer.update`); each shard shuffles its own samples and minibatch ``j``
+is slice ``j`` of every shard, so a minibatch holds the same number of samples of every shard;
+per minibatch the advantages are normalized with the global minibatch mean/std and the gradient
+is the ``pmean`` of the shards' gradients, i.e. the gradient of the loss over the global
+minibatch; metrics are global. With ``axis_name=None`` (one device) it is the plain algorithm.
+
 Metrics of one iteration (scalars): ``reward`` (mean step reward), ``episode_return`` /
 ``episode_length`` (mean over the episodes that finished during the rollout; NaN when none did),
 ``episodes`` (their count), ``policy_loss``, ``value_loss``, ``entropy``, ``total_loss``,
@@ -57,6 +68,7 @@ normalizer statistic is not finite. Nothing raises inside jit; the caller stops 
 from __future__ import annotations
 
 import dataclasses
+import functools
 import math
 from typing import Any, Callable, Literal, NamedTuple
 
@@ -211,6 +223,10 @@ class Trainer:
       ``jax.vmap(lambda k: trainer.train(k, n))(keys)``
     - ``rollout(state) -> (state, Transition)``: step 1 of an iteration alone, the very rollout
       ``update(state)`` would collect (for inspection and tests; parameters are not updated)
+    - ``sgd_step((params, opt_state), minibatch, axis_name=None) -> ((params, opt_state), aux)``:
+      one Adam step on one minibatch (dict of (M, ...) arrays: ``obs`` and ``priv`` normalized,
+      ``raw``, ``logp``, ``adv``, ``ret``, ``value``); ``params = {"actor": ..., "critic": ...}``.
+      With ``axis_name`` the minibatch is this shard's slice of the global one
     - ``policy_fn(state, deterministic=True) -> fn(obs, key=None) -> action`` (see there)
     """
 
@@ -228,6 +244,7 @@ class Trainer:
     run: Callable[[TrainState, int], tuple[TrainState, dict]]
     train: Callable[..., tuple[TrainState, dict]]
     rollout: Callable[[TrainState], tuple[TrainState, Transition]]
+    sgd_step: Callable[..., tuple[tuple[Any, Any], dict]]
     policy_fn: Callable[..., Callable]
 
 
@@ -254,9 +271,22 @@ def _env_sizes(env) -> tuple[int, int, int]:
     return int(sizes[0]), int(sizes[1]), int(sizes[2])
 
 
-def _explained_variance(pred: jax.Array, target: jax.Array) -> jax.Array:
-    var = jnp.var(target)
-    return jnp.where(var > 0, 1.0 - jnp.var(target - pred) / jnp.where(var > 0, var, 1.0), jnp.nan)
+def _mean(x: jax.Array, axis_name: str | None) -> jax.Array:
+    """Mean over all elements of ``x`` on every shard of ``axis_name`` (shards hold equal sizes)."""
+    m = jnp.mean(x)
+    return m if axis_name is None else jax.lax.pmean(m, axis_name)
+
+
+def _var(x: jax.Array, axis_name: str | None) -> jax.Array:
+    """Population variance over all shards (two-pass: global mean, then global mean square)."""
+    if axis_name is None:
+        return jnp.var(x)
+    return _mean(jnp.square(x - _mean(x, axis_name)), axis_name)
+
+
+def _explained_variance(pred: jax.Array, target: jax.Array, axis_name: str | None = None) -> jax.Array:
+    var = _var(target, axis_name)
+    return jnp.where(var > 0, 1.0 - _var(target - pred, axis_name) / jnp.where(var > 0, var, 1.0), jnp.nan)
 
 
 def _all_finite(tree) -> jax.Array:
@@ -307,7 +337,7 @@ def make_train(env, cfg: PPOConfig = PPOConfig()) -> Trainer:
         done = nxt.done > 0
 
         def reset(_):
-            fresh = _like(v_reset(jax.random.split(key, B)), nxt)
+            fresh = _like(v_reset(jax.random.split(key, done.shape[0])), nxt)
 
             def pick(f, n):
                 mask = done.reshape(done.shape + (1,) * (n.ndim - 1))
@@ -345,19 +375,22 @@ def make_train(env, cfg: PPOConfig = PPOConfig()) -> Trainer:
                              episode_length=ep_len), traj
 
     def rollout(state: TrainState) -> tuple[TrainState, Transition]:
-        rng, k_roll, _ = jax.random.split(state.rng, 3)  # the same keys as update(state) uses
+        rng, k_roll, _ = jax.random.split(state.rng, 3)  # the same keys as update(state) uses (one device)
         new, traj = _rollout(state, k_roll)
         return new.replace(rng=rng), traj
 
     # ------------------------------------------------------------------ loss
-    def loss_fn(params, mb):
+    def loss_fn(params, mb, axis_name=None):
         dist = actor.apply(params["actor"], mb["obs"])
         logp = D.log_prob(dist, mb["raw"])
         log_ratio = logp - mb["logp"]
         ratio = jnp.exp(log_ratio)
         adv = mb["adv"]
         if cfg.normalize_advantage:
-            adv = (adv - jnp.mean(adv)) / (jnp.std(adv) + 1e-8)
+            if axis_name is None:
+                adv = (adv - jnp.mean(adv)) / (jnp.std(adv) + 1e-8)
+            else:  # the global minibatch's statistics (constants: no gradient flows through them)
+                adv = (adv - _mean(adv, axis_name)) / (jnp.sqrt(_var(adv, axis_name)) + 1e-8)
         pg = -jnp.mean(jnp.minimum(ratio * adv, jnp.clip(ratio, 1.0 - cfg.clip_eps, 1.0 + cfg.clip_eps) * adv))
         value = critic.apply(params["critic"], mb["priv"])
         v_err = jnp.square(value - mb["ret"])
@@ -372,9 +405,13 @@ def make_train(env, cfg: PPOConfig = PPOConfig()) -> Trainer:
                "clip_fraction": jnp.mean((jnp.abs(ratio - 1.0) > cfg.clip_eps).astype(jnp.float32))}
         return total, aux
 
-    def sgd_step(carry, mb):
+    def sgd_step(carry, mb, axis_name=None):
         params, opt_state = carry
-        (_, aux), grads = jax.value_and_grad(loss_fn, has_aux=True)(params, mb)
+        (_, aux), grads = jax.value_and_grad(loss_fn, has_aux=True)(params, mb, axis_name)
+        if axis_name is not None:
+            # Every shard's loss is the mean over its equal-sized slice: the gradient of the global
+            # minibatch loss is the mean of the shards' gradients (and likewise the aux means).
+            grads, aux = jax.lax.pmean((grads, aux), axis_name)
         gnorm = optax.global_norm(grads)
         updates, opt_state = optimizer.update(grads, opt_state, params)
         params = optax.apply_updates(params, updates)
@@ -383,18 +420,24 @@ def make_train(env, cfg: PPOConfig = PPOConfig()) -> Trainer:
         return (params, opt_state), aux
 
     # ------------------------------------------------------------------ update
-    def update(state: TrainState) -> tuple[TrainState, dict]:
+    def update(state: TrainState, axis_name: str | None = None) -> tuple[TrainState, dict]:
         rng, k_roll, k_perm = jax.random.split(state.rng, 3)
+        if axis_name is not None:  # each shard its own rollout and shuffle keys
+            shard = jax.lax.axis_index(axis_name)
+            k_roll, k_perm = jax.random.fold_in(k_roll, shard), jax.random.fold_in(k_perm, shard)
         state, traj = _rollout(state, k_roll)
-        obs_stats = N.update(state.obs_stats, traj.obs)
-        priv_stats = N.update(state.priv_stats, traj.privileged_obs)
+        obs_stats = N.update(state.obs_stats, traj.obs, axis_name)
+        priv_stats = N.update(state.priv_stats, traj.privileged_obs, axis_name)
 
         priv_n = norm_obs(priv_stats, traj.privileged_obs)
         values = critic.apply(state.critic_params, priv_n)
         next_values = critic.apply(state.critic_params, norm_obs(priv_stats, traj.final_privileged_obs))
         adv, ret = gae(traj.reward, values, next_values, traj.done, traj.truncated, cfg.gamma, cfg.gae_lambda)
 
-        n = B * T
+        n = traj.reward.shape[0] * traj.reward.shape[1]  # this shard's samples
+        if n % cfg.num_minibatches:
+            raise ValueError(f"ppo.num_minibatches={cfg.num_minibatches} must divide the samples per shard "
+                             f"{traj.reward.shape[1]} envs x {T} steps = {n}")
         flat = lambda x: x.reshape((n,) + x.shape[2:])  # noqa: E731
         data = {"obs": flat(norm_obs(obs_stats, traj.obs)), "priv": flat(priv_n), "raw": flat(traj.raw_action),
                 "logp": flat(traj.log_prob), "adv": flat(adv), "ret": flat(ret), "value": flat(values)}
@@ -402,31 +445,37 @@ def make_train(env, cfg: PPOConfig = PPOConfig()) -> Trainer:
         def epoch(carry, k):
             perm = jax.random.permutation(k, n)
             mbs = jax.tree.map(lambda x: x[perm].reshape((cfg.num_minibatches, -1) + x.shape[1:]), data)
-            return jax.lax.scan(sgd_step, carry, mbs)
+            return jax.lax.scan(functools.partial(sgd_step, axis_name=axis_name), carry, mbs)
 
         params = {"actor": state.actor_params, "critic": state.critic_params}
         (params, opt_state), losses = jax.lax.scan(epoch, (params, state.opt_state),
                                                    jax.random.split(k_perm, cfg.update_epochs))
         finite = jnp.all(losses.pop("finite")) & _all_finite(params) & _all_finite((obs_stats, priv_stats))
+        if axis_name is not None:
+            finite = jax.lax.pmin(finite.astype(jnp.int32), axis_name) > 0
+            n = n * jax.lax.axis_size(axis_name)
+
+        def total(x):
+            return jnp.sum(x) if axis_name is None else jax.lax.psum(jnp.sum(x), axis_name)
 
         count = state.iteration * updates_per_iteration
-        episodes = jnp.sum(traj.done)
+        episodes = total(traj.done)
         metrics = {k: jnp.mean(v) for k, v in losses.items()}
         metrics.update({
-            "reward": jnp.mean(traj.reward),
+            "reward": _mean(traj.reward, axis_name),
             "episodes": episodes,
-            "episode_return": jnp.where(episodes > 0, jnp.sum(traj.finished_return) / jnp.maximum(episodes, 1.0),
+            "episode_return": jnp.where(episodes > 0, total(traj.finished_return) / jnp.maximum(episodes, 1.0),
                                         jnp.nan),
-            "episode_length": jnp.where(episodes > 0, jnp.sum(traj.finished_length) / jnp.maximum(episodes, 1.0),
+            "episode_length": jnp.where(episodes > 0, total(traj.finished_length) / jnp.maximum(episodes, 1.0),
                                         jnp.nan),
-            "switch_prob": jnp.mean(traj.switch_prob),
-            "action_std": jnp.mean(traj.action_std),
-            "value_mean": jnp.mean(values),
-            "explained_variance": _explained_variance(values, ret),
+            "switch_prob": _mean(traj.switch_prob, axis_name),
+            "action_std": _mean(traj.action_std, axis_name),
+            "value_mean": _mean(values, axis_name),
+            "explained_variance": _explained_variance(values, ret, axis_name),
             "learning_rate": jnp.asarray(schedule(count), jnp.float32),
             "nonfinite": ~finite,
         })
-        metrics.update({f"env/{k}": jnp.mean(v) for k, v in traj.metrics.items()})
+        metrics.update({f"env/{k}": _mean(v, axis_name) for k, v in traj.metrics.items()})
         new = state.replace(
             actor_params=params["actor"], critic_params=params["critic"], opt_state=opt_state,
             obs_stats=obs_stats, priv_stats=priv_stats, rng=rng, iteration=state.iteration + 1,
@@ -459,4 +508,4 @@ def make_train(env, cfg: PPOConfig = PPOConfig()) -> Trainer:
 
     return Trainer(config=cfg, env=env, actor=actor, critic=critic, optimizer=optimizer, schedule=schedule,
                    obs_size=obs_size, privileged_obs_size=priv_size, action_size=action_size, init=init,
-                   update=update, run=run, train=train, rollout=rollout, policy_fn=policy_fn)
+                   update=update, run=run, train=train, rollout=rollout, sgd_step=sgd_step, policy_fn=policy_fn)

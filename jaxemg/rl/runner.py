@@ -9,6 +9,13 @@
 
 Each PPO iteration is one call of a jitted ``update``, so a run resumed from a checkpoint
 continues exactly as the uninterrupted run would have (same state, same rng stream).
+
+Several devices (``devices``, default all local ones): the update runs data-parallel over a
+device mesh (:mod:`jaxemg.rl.sharding`); the env batch is split, parameters are replicated.
+Checkpoints hold the global state gathered to host memory, written once (by process 0 of a
+multi-host run, which alone writes config.json, metrics and progress), and restore onto any
+device count (resuming with another count continues in distribution, not bitwise). The device
+and process counts are recorded in config.json (``launch``) and in every checkpoint's meta.
 """
 from __future__ import annotations
 
@@ -26,6 +33,7 @@ import numpy as np
 from jaxemg import config as C
 from jaxemg.posture.env import episode_success
 from jaxemg.rl import checkpoint as ckpt
+from jaxemg.rl import sharding
 from jaxemg.rl.ppo import make_train
 
 
@@ -129,36 +137,65 @@ def _meta(cfg, state, extra: dict) -> dict:
             "jax": jax.__version__, **extra}
 
 
+def save_checkpoint(run_dir: str, step: int, state, meta: dict, max_to_keep: int) -> None:
+    """Writes checkpoint ``step`` once: the state gathered to host memory (every process must call
+    this: the gather is a collective), saved by process 0 only."""
+    if not all(x.is_fully_addressable and len(x.sharding.device_set) == 1
+               for x in jax.tree.leaves(state) if isinstance(x, jax.Array)):
+        state = sharding.gather_state(state)
+    if jax.process_index() == 0:
+        ckpt.save(run_dir, step, state, meta, max_to_keep=max_to_keep)
+
+
 def train(cfg, env, run_dir: str | None = None, resume: bool = False, stop_after: int | None = None,
-          meta: dict | None = None, log: Callable[[str], None] = print) -> tuple[Any, str]:
+          meta: dict | None = None, log: Callable[[str], None] = print, devices: str | int | None = "all"
+          ) -> tuple[Any, str]:
     """Trains ``env`` with PPO for ``cfg.ppo.num_iterations`` iterations (minus those already
     done when ``resume``), writing into ``run_dir``. ``stop_after`` ends this call after that
-    many new iterations (a checkpoint is written). Returns (final TrainState, run_dir).
+    many new iterations (a checkpoint is written). ``devices``: "all" (default) or N local
+    devices per process (:func:`jaxemg.rl.sharding.select_devices`). Returns (final TrainState,
+    run_dir); with several devices the state's env fields are sharded over the mesh.
 
     Raises :class:`TrainingDiverged` on non-finite loss/gradients/parameters (nothing is
-    saved for the bad iteration; the previous checkpoint stays the latest).
+    saved for the bad iteration; the previous checkpoint stays the latest), ConfigError when
+    ``devices`` is unavailable or does not divide ``ppo.num_envs``.
     """
-    meta = dict(meta or {})
-    if run_dir is None:
-        run_dir = new_run_dir(cfg.run.runs_dir, cfg.run.name)
-    os.makedirs(run_dir, exist_ok=True)
-    C.save_json(cfg, os.path.join(run_dir, "config.json"))
+    mesh = sharding.make_mesh(sharding.select_devices(devices))
+    sharding.check_divisible(cfg.ppo.num_envs, mesh.size)
+    primary = jax.process_index() == 0
+    launch = {"devices": int(mesh.size), "processes": int(jax.process_count())}
+    meta = {**launch, **(meta or {})}
+    if not primary:
+        log = lambda *_: None  # noqa: E731
+    if run_dir is None:  # other processes never write; pass run_dir (e.g. --resume) to them for resuming
+        run_dir = new_run_dir(cfg.run.runs_dir, cfg.run.name) if primary else os.path.join(cfg.run.runs_dir,
+                                                                                           cfg.run.name)
+    if primary:
+        os.makedirs(run_dir, exist_ok=True)
+        C.save_json(cfg, os.path.join(run_dir, "config.json"), extra={"launch": launch})
     trainer = make_train(env, cfg.ppo)
     init = jax.jit(trainer.init)
-    update = jax.jit(trainer.update)
-    state = init(jax.random.PRNGKey(cfg.run.seed))
+    state = init(jax.random.PRNGKey(cfg.run.seed))  # on this process's first device
     if resume:
         state, saved = ckpt.restore(run_dir, state)
-        truncate_metrics(run_dir, int(state.iteration))
+        if primary:
+            truncate_metrics(run_dir, int(state.iteration))
         log(f"resumed {run_dir} at iteration {int(state.iteration)} ({int(state.env_steps):,} env steps)")
+    if mesh.size == 1:
+        update = jax.jit(trainer.update)
+    else:
+        update = sharding.make_update(trainer, mesh)
+        state = sharding.put_state(state, mesh)
+        log(f"data-parallel over {mesh.size} devices ({launch['processes']} process(es)): "
+            f"{cfg.ppo.num_envs // mesh.size} envs per device")
     total = cfg.ppo.num_iterations
     start = int(state.iteration)
     end = total if stop_after is None else min(total, start + stop_after)
     if start >= total:
         log(f"run already complete ({start}/{total} iterations)")
         return state, run_dir
-    metrics_log = MetricsLog(run_dir, cfg.run.tensorboard)
-    progress = Progress(total, start)
+    metrics_log = MetricsLog(run_dir, cfg.run.tensorboard) if primary else None
+    progress = Progress(total, start) if primary else None
     batch = cfg.ppo.batch_size
     it = start
     last_saved = start if resume else None
@@ -180,16 +217,18 @@ def train(cfg, env, run_dir: str | None = None, resume: bool = False, stop_after
             row.update({k: float(v) for k, v in m.items() if k != "nonfinite"})
             if "env/success_end" in row:
                 row["episode_success"] = episode_success(row)
-            metrics_log.write(row)
             ret = row.get("episode_return", float("nan"))
-            progress.update(it, int(state.env_steps), batch / dt, ret, row.get("episode_success", float("nan")),
-                            force=it == end)
+            if primary:
+                metrics_log.write(row)
+                progress.update(it, int(state.env_steps), batch / dt, ret, row.get("episode_success", float("nan")),
+                                force=it == end)
             if it % cfg.run.checkpoint_every == 0 or it == end:
-                ckpt.save(run_dir, it, state, _meta(cfg, state, meta), max_to_keep=cfg.run.keep_checkpoints)
+                save_checkpoint(run_dir, it, state, _meta(cfg, state, meta), cfg.run.keep_checkpoints)
                 last_saved = it
     finally:
-        progress.close()
-        metrics_log.close()
+        if primary:
+            progress.close()
+            metrics_log.close()
     log(f"trained {it - start} iterations ({int(state.env_steps):,} env steps total); checkpoint {last_saved} "
         f"in {run_dir}")
     return state, run_dir
