@@ -14,7 +14,7 @@ for p in $parts; do
   echo "=== $p $(date +%T)"
   case $p in
     fit)    timeout ${FIT_S:-150} python3 bench/splat_fit.py --width 640 --height 480 --cache .splatcache --json "$OUT/fit.json" 2>&1 | tail -25 ;;
-    splat)  timeout ${SPLAT_S:-240} python3 bench/splat.py --n 10000,100000,300000 --gsplat --anchor --repeats 10 --json "$OUT/splat.json" 2>&1 | tail -30 ;;
+    splat)  timeout ${SPLAT_S:-240} python3 bench/splat.py --n ${SPLAT_N:-10000,100000,300000} --gsplat --anchor --repeats ${REPEATS:-10} --json "$OUT/splat.json" 2>&1 | tail -30 ;;
     ground) timeout ${GROUND_S:-150} python3 bench/grounding.py --scenes ${SCENES:-1} --width ${GW:-640} --height ${GH:-480} \
               --jsonl "$OUT/ground.jsonl" --json "$OUT/ground.json" ${GROUND_ARGS:-} 2>&1 | tail -40 ;;
   esac
