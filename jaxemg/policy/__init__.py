@@ -17,4 +17,12 @@ Modules:
                   sample_actions (jitted chunk inference).
   train.py        epsilon-MSE loss and the jitted train step.
   checkpoint.py   params + normalisation stats + config in one orbax checkpoint.
+  tasks.py        the four MuJoCo tasks (banana->bowl, bottle->basket, ordered toy/banana/bottle
+                  ->bowl, cluttered banana->bowl): fixed-base Go2 + arm at a table, free objects
+                  from jaxemg.sim.objects, success detectors (in footprint, below rim, released,
+                  placement order).
+  expert.py       scripted IK-waypoint expert (approach, grasp, lift, move, place, retreat),
+                  recording 30 Hz joint targets + gripper, wrist RGB and proprioception.
+  demos.py        demo files (.npz per episode + metadata), the generator CLI
+                  (python -m jaxemg.policy.demos) with the expert's success rate per task.
 """

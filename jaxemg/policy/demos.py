@@ -1,0 +1,151 @@
+"""Demonstration datasets of the scripted expert: one ``.npz`` per episode, plus a generator CLI.
+
+File layout (:func:`save_episode` / :func:`load_episode`), T steps at ``fps`` (30 Hz):
+
+  images       (T, H, W, 3) uint8   wrist RGB, observation of step t (before its action)
+  qpos         (T, 6)  float32      arm joint positions, rad
+  qvel         (T, 6)  float32      arm joint velocities, rad/s
+  gripper      (T, 1)  float32      measured gripper opening in [0, 1] (1 = fully open)
+  proprio      (T, 7)  float32      [qpos, gripper] (``ObsEncoderConfig.proprio_dim``)
+  actions      (T, 7)  float32      [6 arm joint targets (rad), gripper command in [0, 1]]
+  instruction_embedding (E,) float32  ``jaxemg.features.oracle.text_embedding(instruction)``
+                                    (E = 512; the offline stand-in for CLIP's text tower)
+  first_placed (P,)    int32        control step of each pick object's first placement
+  meta         ()      str          JSON: task, instruction, seed, fps, image_size, success,
+                                    length, substeps, format version
+
+Generation (``python -m jaxemg.policy.demos --tasks banana_to_bowl --num 10 --out DIR``):
+episode seeds ``seed0, seed0 + 1, ...``; an episode whose expert fails (the task's success
+detector is false at the last step, or a waypoint is out of IK reach) is dropped and the next
+seed is tried, so ``DIR/<task>/ep<k>_seed<s>.npz`` holds only successes. ``DIR/summary.json``
+records per task the expert success rate (successes / tried seeds), the failed seeds and the
+mean episode length. The same seed always gives the same episode (bitwise, same machine).
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import pathlib
+import sys
+import time
+
+import numpy as np
+
+from jaxemg.policy import expert as E
+from jaxemg.policy import tasks as TK
+
+FORMAT_VERSION = 1
+ARRAYS = ("images", "qpos", "qvel", "gripper", "proprio", "actions")
+
+
+def instruction_embedding(instruction: str, dim: int = 512) -> np.ndarray:
+    """(dim,) float32 unit embedding of ``instruction`` (oracle text table, offline)."""
+    from jaxemg.features.oracle import text_embedding
+
+    return np.asarray(text_embedding(instruction, dim), np.float32)
+
+
+def episode_arrays(ep: E.Episode, embedding_dim: int = 512) -> dict[str, np.ndarray]:
+    """The arrays and metadata of ``ep`` as saved (module docstring)."""
+    out = {k: np.asarray(getattr(ep, k)) for k in ARRAYS}
+    out["instruction_embedding"] = instruction_embedding(ep.instruction, embedding_dim)
+    out["first_placed"] = np.asarray(ep.first_placed, np.int32)
+    meta = {"task": ep.task, "instruction": ep.instruction, "seed": ep.seed, "fps": ep.fps,
+            "image_size": list(ep.images.shape[1:3]), "success": ep.success, "length": ep.length,
+            "format": FORMAT_VERSION}
+    out["meta"] = np.asarray(json.dumps(meta))
+    return out
+
+
+def save_episode(path: str | pathlib.Path, ep: E.Episode, compress: bool = True) -> pathlib.Path:
+    """Writes ``ep`` to ``path`` (.npz); returns the path."""
+    path = pathlib.Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    (np.savez_compressed if compress else np.savez)(path, **episode_arrays(ep))
+    return path
+
+
+def load_episode(path: str | pathlib.Path) -> dict:
+    """Reads an episode file: a dict of the arrays plus ``"meta"`` (a dict)."""
+    with np.load(path, allow_pickle=False) as z:
+        out = {k: z[k] for k in z.files}
+    meta = json.loads(str(out["meta"]))
+    if meta.get("format") != FORMAT_VERSION:
+        raise ValueError(f"{path}: demo format {meta.get('format')!r}, expected {FORMAT_VERSION}")
+    out["meta"] = meta
+    return out
+
+
+def generate(task: str, num: int, out: str | pathlib.Path | None, seed0: int = 0,
+             cfg: E.ExpertConfig = E.ExpertConfig(), scene_cfg: TK.TaskSceneConfig | None = None,
+             max_tries: int | None = None, progress: bool = True) -> dict:
+    """Generates ``num`` successful demos of ``task`` (module docstring); returns its summary.
+
+    Args:
+      out: directory (files go to ``out/<task>/``) or None to keep nothing on disk.
+      max_tries: seeds tried at most (default 3 * num + 10).
+    """
+    spec = TK.get_task(task)
+    max_tries = max_tries or 3 * num + 10
+    kept, failed, lengths = [], [], []
+    t0 = time.time()
+    seed = seed0
+    while len(kept) < num and seed - seed0 < max_tries:
+        try:
+            ep = E.run_episode(spec.name, seed, cfg, scene_cfg)
+            ok = ep.success
+        except (E.ExpertError, RuntimeError) as e:
+            ep, ok = None, False
+            print(f"\n{spec.name} seed {seed}: {e}", file=sys.stderr)
+        if ok:
+            if out is not None:
+                save_episode(pathlib.Path(out) / spec.name / f"ep{len(kept):03d}_seed{seed}.npz", ep)
+            kept.append(seed)
+            lengths.append(ep.length)
+        else:
+            failed.append(seed)
+        seed += 1
+        if progress:
+            done = len(kept)
+            bar = "#" * int(20 * done / max(num, 1))
+            print(f"\r{spec.name:26s} [{bar:20s}] {done}/{num} kept, {len(failed)} failed, "
+                  f"{time.time() - t0:6.1f} s", end="", file=sys.stderr, flush=True)
+    if progress:
+        print(file=sys.stderr)
+    tried = len(kept) + len(failed)
+    return {"task": spec.name, "instruction": spec.instruction, "kept": len(kept), "tried": tried,
+            "success_rate": len(kept) / max(tried, 1), "kept_seeds": kept, "failed_seeds": failed,
+            "mean_length_steps": float(np.mean(lengths)) if lengths else 0.0,
+            "mean_length_s": float(np.mean(lengths)) / (scene_cfg or TK.TaskSceneConfig()).fps if lengths else 0.0,
+            "seconds": time.time() - t0}
+
+
+def main(argv: list[str] | None = None) -> dict:
+    p = argparse.ArgumentParser(description="Generate scripted-expert demos (npz per episode + summary.json).")
+    p.add_argument("--tasks", default=",".join(TK.TASKS), help=f"comma list of {', '.join(TK.TASKS)}")
+    p.add_argument("--num", type=int, default=10, help="successful demos per task")
+    p.add_argument("--seed", type=int, default=0, help="first episode seed")
+    p.add_argument("--out", default="demos", help="output directory")
+    p.add_argument("--height", type=int, default=96, help="wrist image height (0 = no images)")
+    p.add_argument("--width", type=int, default=128, help="wrist image width")
+    p.add_argument("--noise", type=float, default=E.ExpertConfig().noise, help="waypoint xy jitter, m")
+    args = p.parse_args(argv)
+    tasks = [t.strip() for t in args.tasks.split(",") if t.strip()]
+    for t in tasks:
+        TK.get_task(t)   # fail early on a bad name
+    cfg = E.ExpertConfig(image_size=(args.height, args.width), noise=args.noise)
+    summary = {"fps": TK.TaskSceneConfig().fps, "image_size": [args.height, args.width], "seed": args.seed,
+               "tasks": {}}
+    for t in tasks:
+        summary["tasks"][t] = generate(t, args.num, args.out, args.seed, cfg)
+    out = pathlib.Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "summary.json").write_text(json.dumps(summary, indent=2))
+    for t, s in summary["tasks"].items():
+        print(f"{t:26s} success {s['kept']}/{s['tried']} = {s['success_rate']:.2f}, "
+              f"mean length {s['mean_length_steps']:.0f} steps ({s['mean_length_s']:.1f} s)")
+    return summary
+
+
+if __name__ == "__main__":
+    main()

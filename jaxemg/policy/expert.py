@@ -1,0 +1,315 @@
+"""Scripted pick-and-place expert for the tasks of :mod:`jaxemg.policy.tasks`, recording demos.
+
+For each pick object (in the task's order) the expert reads the object's current pose from the
+simulator and plans top-down TCP waypoints (world frame, metres):
+
+  pre-grasp (``hover`` above the grasp point) -> grasp -> close -> lift (object bottom
+  ``clearance`` above the container rim and above the top of every other object, or above
+  the rim only where that is out of reach) -> above the drop point -> descend (object bottom
+  ``drop_height`` above the container floor) -> open -> retreat (back to the lift height)
+
+and after the last object returns to :data:`~jaxemg.policy.tasks.HOME_Q`. The pre-grasp and
+the carry height keep the finger pads ``clearance`` above the container rim. Orientation: the TCP's x axis
+(approach) points straight down and the finger closing axis (TCP y) is across the object
+(the banana's arc axis, else perpendicular to the arm's radial direction); of the two
+equivalent roll angles the one closer to the current wrist roll is used. Every waypoint is
+solved with :func:`jaxemg.robot.arm_kinematics.solve_ik_multi_seed` (seeded with the previous
+waypoint's solution first, so consecutive solutions stay on one branch), with the fixed base pose.
+Between waypoints joint targets follow a smoothstep in joint space, duration
+``max(min_segment, max |dq| / joint_speed)``; the gripper command ramps over ``grip_time``.
+
+Recording (control rate ``fps``, default 30 Hz), per step t, *before* the step's action acts:
+  ``images``      (T, H, W, 3) uint8 wrist RGB (camera ``wrist_cam``, mujoco.Renderer)
+  ``qpos``        (T, 6) float32 arm joint positions, rad
+  ``qvel``        (T, 6) float32 arm joint velocities, rad/s
+  ``gripper``     (T, 1) float32 measured opening, mean finger travel / max travel, in [0, 1]
+  ``proprio``     (T, 7) float32 = [qpos, gripper] (the policy's ObsEncoderConfig.proprio_dim)
+  ``actions``     (T, 7) float32 = [6 arm joint targets (rad), gripper command in [0, 1],
+                  1 = open (finger servo target = command * finger_range[1])]
+Waypoint noise: each waypoint's xy is jittered by ``noise`` metres (uniform, from the episode
+seed), so episodes of one scene seed differ only through that seed; the same seed gives
+bitwise the same episode (deterministic C MuJoCo on one machine, IK in float32 on CPU).
+"""
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import jax.numpy as jnp
+import mujoco
+import numpy as np
+
+from jaxemg.policy import tasks as TK
+from jaxemg.robot import arm_kinematics as ak
+from jaxemg.robot.arm_params import ARM
+
+
+@dataclasses.dataclass(frozen=True)
+class ExpertConfig:
+    """Scripted expert and recording parameters (metres, seconds, rad/s)."""
+
+    image_size: tuple[int, int] = (96, 128)
+    """(H, W) of the recorded wrist RGB; (0, 0) records no images (physics-only runs)."""
+    shadows: bool = False
+    """Render shadows in the wrist images (software EGL: ~10 ms per 96x128 frame without,
+    ~40 ms with)."""
+    hover: float = 0.08
+    """Pre-grasp height above the grasp point."""
+    clearance: float = 0.04
+    """Object bottom above the container rim while carrying."""
+    drop_height: float = 0.02
+    """Object bottom above the container floor when the gripper opens."""
+    joint_speed: float = 1.5
+    """Largest joint speed of the joint-space interpolation, rad/s."""
+    min_segment: float = 0.4
+    """Shortest segment duration, s."""
+    grip_time: float = 0.5
+    """Duration of a gripper close/open ramp; the arm then holds another ``grip_time / 2``."""
+    settle_time: float = 0.5
+    """Hold at the end (success is judged on the last step)."""
+    noise: float = 0.004
+    """Uniform xy jitter of the grasp and drop points, metres (0 = none)."""
+    ik_iterations: int = 80
+
+
+@dataclasses.dataclass
+class Episode:
+    """One recorded episode (arrays as in the module docstring, T steps at ``fps``)."""
+
+    task: str
+    instruction: str
+    seed: int
+    fps: int
+    success: bool
+    images: np.ndarray
+    qpos: np.ndarray
+    qvel: np.ndarray
+    gripper: np.ndarray
+    proprio: np.ndarray
+    actions: np.ndarray
+    first_placed: tuple[int, ...] = ()
+
+    @property
+    def length(self) -> int:
+        return int(self.actions.shape[0])
+
+
+FINGER_REACH = 0.025
+"""How far the finger pads reach below the TCP, m (pad half-length 0.02 + margin)."""
+
+
+class ExpertError(RuntimeError):
+    """A waypoint has no IK-feasible solution."""
+
+
+def _down_rot(yaw: float) -> np.ndarray:
+    """(3, 3) TCP-to-world rotation: TCP x down, TCP y (finger axis) at ``yaw`` in the xy plane."""
+    x = np.array([0.0, 0.0, -1.0])
+    y = np.array([-math.sin(yaw), math.cos(yaw), 0.0])
+    return np.stack([x, y, np.cross(x, y)], 1)
+
+
+def _body_yaw(data: mujoco.MjData, body_id: int) -> float:
+    R = data.xmat[body_id].reshape(3, 3)
+    return math.atan2(R[1, 0], R[0, 0])
+
+
+class ScriptedExpert:
+    """Plans joint-space waypoints with IK for one :class:`~jaxemg.policy.tasks.TaskScene`."""
+
+    def __init__(self, scene: TK.TaskScene, cfg: ExpertConfig = ExpertConfig(), seed: int = 0):
+        self.scene, self.cfg = scene, cfg
+        self.rng = np.random.default_rng([int(seed), 7_31])
+        self.base_pos = jnp.asarray(scene.base_pos, jnp.float32)
+        self.base_quat = jnp.asarray(scene.base_quat, jnp.float32)
+        self.seeds = np.asarray(ak.ik_seeds())
+        self.lo = np.asarray([l.range[0] for l in ARM.links])
+        self.hi = np.asarray([l.range[1] for l in ARM.links])
+
+    def ik(self, pos, yaw: float, q_prev: np.ndarray) -> np.ndarray:
+        """(6,) joints putting the TCP at ``pos`` (3,) pointing down with finger-axis ``yaw``;
+        tries yaw and yaw + pi, returns the feasible one closest to ``q_prev``."""
+        best, cost = None, np.inf
+        for y in (yaw, yaw + math.pi):
+            seeds = jnp.asarray(np.concatenate([q_prev[None], self.seeds]), jnp.float32)
+            r = ak.solve_ik_multi_seed(jnp.asarray(pos, jnp.float32), seeds, self.base_pos, self.base_quat,
+                                       jnp.asarray(_down_rot(y), jnp.float32), iterations=self.cfg.ik_iterations,
+                                       pos_tol=2e-3, rot_tol=2e-2)
+            if bool(r.feasible):
+                q = np.asarray(r.q, np.float64)
+                c = float(np.max(np.abs(q - q_prev)))
+                if c < cost:
+                    best, cost = q, c
+        if best is None:
+            raise ExpertError(f"no IK solution for a top-down TCP at {np.round(pos, 3).tolist()} m")
+        return best
+
+    def _jitter(self) -> np.ndarray:
+        n = self.cfg.noise
+        return np.r_[self.rng.uniform(-n, n, 2), 0.0] if n > 0 else np.zeros(3)
+
+    def plan_pick_place(self, data: mujoco.MjData, k: int, drop_xy: np.ndarray,
+                        q_now: np.ndarray) -> list[tuple[np.ndarray, float, str]]:
+        """Waypoints (q (6,), gripper command, label) to move object ``k`` to ``drop_xy`` (2,)."""
+        s, c = self.scene, self.cfg
+        o = s.objects[k]
+        R = data.xmat[o.body_id].reshape(3, 3)
+        if R[2, 2] > 0.9 or o.class_name == "banana":     # upright (the banana lies by design)
+            grasp = data.xpos[o.body_id] + R @ o.grasp + self._jitter()
+            bottom = float(data.xpos[o.body_id][2])       # object frame origin = lowest point
+            if o.class_name == "banana":
+                yaw = _body_yaw(data, o.body_id) + o.grasp_yaw   # fingers along the object's y axis
+            else:
+                yaw = math.atan2(grasp[1] - s.base_pos[1], grasp[0] - s.base_pos[0])
+        else:   # toppled (e.g. a bottle knocked over): grasp the centre, fingers across its z axis
+            grasp = s.object_center(data, k) + self._jitter()
+            bottom = float(s.table_top)
+            yaw = math.atan2(R[1, 2], R[0, 2]) + 0.5 * math.pi
+        # the pads reach FINGER_REACH below the TCP: keep their tips just above the table
+        grasp[2] = max(grasp[2], s.table_top + FINGER_REACH - 0.004)
+        g_rel = float(grasp[2] - bottom)                  # grasp point above the object's bottom
+        # carry above the rim and above every other object still on the table
+        obstacle = max([s.container.rim_z] + [float(s.object_center(data, j)[2] + s.objects[j].half_size[2])
+                                              for j in range(len(s.objects)) if j != k])
+        rim_lift = max(grasp[2] + c.hover, s.container.rim_z + c.clearance + max(g_rel, FINGER_REACH))
+        lift_z = max(rim_lift, obstacle + c.clearance + max(g_rel, FINGER_REACH))
+        drop = np.r_[drop_xy, 0.0] + self._jitter()
+        # keep the object's offset from the TCP: the drop point is for the grasp point
+        drop_z = s.container.floor_z + c.drop_height + g_rel
+        pre_z = max(grasp[2] + c.hover, s.container.rim_z + c.clearance + FINGER_REACH)
+        dyaw = math.atan2(drop[1] - s.base_pos[1], drop[0] - s.base_pos[0]) - \
+            math.atan2(grasp[1] - s.base_pos[1], grasp[0] - s.base_pos[0])
+
+        def plan(z):
+            wps = []
+            q = self.ik(np.r_[grasp[:2], pre_z], yaw, q_now)
+            wps.append((q, 1.0, "pre_grasp"))
+            q = self.ik(grasp, yaw, q)
+            wps.append((q, 1.0, "grasp"))
+            wps.append((q, 0.0, "close"))
+            q = self.ik(np.r_[grasp[:2], z], yaw, q)
+            wps.append((q, 0.0, "lift"))
+            q = self.ik(np.r_[drop[:2], z], yaw + dyaw, q)
+            wps.append((q, 0.0, "move"))
+            q = self.ik(np.r_[drop[:2], drop_z], yaw + dyaw, q)
+            wps.append((q, 0.0, "place"))
+            wps.append((q, 1.0, "open"))
+            q = self.ik(np.r_[drop[:2], z], yaw + dyaw, q)
+            wps.append((q, 1.0, "retreat"))
+            return wps
+
+        try:
+            return plan(lift_z)
+        except ExpertError:
+            if lift_z <= rim_lift:
+                raise
+            return plan(rim_lift)   # the high carry is out of reach: clear the rim only
+
+    def segment(self, q0: np.ndarray, g0: float, q1: np.ndarray, g1: float) -> list[tuple[np.ndarray, float]]:
+        """Per-control-step (joint targets (6,), gripper command) from (q0, g0) to (q1, g1)."""
+        c, fps = self.cfg, self.scene.config.fps
+        if g0 != g1:          # gripper ramp (arm holds), then a hold
+            n = max(1, int(round(c.grip_time * fps)))
+            ramp = [(q1.copy(), g0 + (g1 - g0) * (i + 1) / n) for i in range(n)]
+            return ramp + [(q1.copy(), g1)] * max(1, n // 2)
+        T = max(c.min_segment, float(np.max(np.abs(q1 - q0))) / c.joint_speed)
+        n = max(1, int(math.ceil(T * fps)))
+        out = []
+        for i in range(n):
+            u = (i + 1) / n
+            sm = u * u * (3 - 2 * u)
+            out.append((q0 + (q1 - q0) * sm, g1))
+        return out
+
+
+def _render(renderer, data, cam, shadows: bool) -> np.ndarray:
+    renderer.update_scene(data, camera=cam)
+    renderer.scene.flags[mujoco.mjtRndFlag.mjRND_SHADOW] = int(shadows)
+    return renderer.render().copy()
+
+
+def run_episode(task: str, seed: int, cfg: ExpertConfig = ExpertConfig(),
+                scene_cfg: TK.TaskSceneConfig | None = None, max_steps: int | None = None) -> Episode:
+    """Builds the scene of ``task`` / ``seed``, runs the scripted expert and records it.
+
+    Args:
+      task: a :data:`~jaxemg.policy.tasks.TASKS` name.
+      seed: scene and waypoint-noise seed.
+      cfg: expert config (image size, speeds, noise).
+      scene_cfg: scene config (fps, substeps, physics).
+      max_steps: stop recording after this many control steps (tests; success then only if reached).
+    Returns:
+      :class:`Episode`; ``success`` from the task's :class:`~jaxemg.policy.tasks.SuccessTracker`
+      at the last step. Raises :class:`ExpertError` if a waypoint is out of reach.
+    """
+    scene = TK.build_task_scene(task, seed, scene_cfg)
+    m = scene.model
+    d = mujoco.MjData(m)
+    scene.reset(d)
+    expert = ScriptedExpert(scene, cfg, seed)
+    tracker = TK.SuccessTracker(scene)
+    H, W = cfg.image_size
+    renderer = None
+    if H > 0 and W > 0:
+        from jaxemg.sim.render import ensure_gl
+
+        ensure_gl()
+        renderer = mujoco.Renderer(m, H, W)
+    fmax = ARM.finger_range[1]
+    nsub = scene.config.substeps
+    rec = {k: [] for k in ("images", "qpos", "qvel", "gripper", "actions")}
+    q_cmd = d.qpos[scene.arm_qpos].copy()
+    g_cmd = 1.0
+    steps = 0
+
+    def act(q_t, g_t) -> bool:
+        nonlocal steps
+        if max_steps is not None and steps >= max_steps:
+            return False
+        if renderer is not None:
+            rec["images"].append(_render(renderer, d, scene.wrist_camera, cfg.shadows))
+        rec["qpos"].append(d.qpos[scene.arm_qpos].astype(np.float32))
+        rec["qvel"].append(d.qvel[scene.arm_qvel].astype(np.float32))
+        rec["gripper"].append(np.float32([np.mean(d.qpos[scene.finger_qpos]) / fmax]))
+        rec["actions"].append(np.r_[q_t, g_t].astype(np.float32))
+        d.ctrl[scene.arm_ctrl] = q_t
+        d.ctrl[scene.finger_ctrl] = g_t * fmax
+        mujoco.mj_step(m, d, nstep=nsub)
+        tracker.update(d)
+        steps += 1
+        return True
+
+    try:
+        # settle the objects on the table for a few steps with the arm holding its pose
+        running = all(act(q_cmd, g_cmd) for _ in range(5))
+        picks = [k for k, o in enumerate(scene.objects) if o.role == "pick"]
+        drops = scene.container.place_points(len(picks))
+        for k, drop in zip(picks, drops):
+            if not running:
+                break
+            for q, g, _ in expert.plan_pick_place(d, k, drop, q_cmd):
+                for q_t, g_t in expert.segment(q_cmd, g_cmd, q, g):
+                    if not act(q_t, g_t):
+                        running = False
+                        break
+                q_cmd, g_cmd = q, g
+                if not running:
+                    break
+        if running:
+            q_home = np.asarray(TK.HOME_Q, np.float64)
+            for q_t, g_t in expert.segment(q_cmd, g_cmd, q_home, 1.0) + \
+                    [(q_home, 1.0)] * int(round(cfg.settle_time * scene.config.fps)):
+                if not act(q_t, g_t):
+                    break
+    finally:
+        if renderer is not None:
+            renderer.close()
+    success = TK.task_success(scene, d) and tracker.order_ok()
+    T = len(rec["actions"])
+    images = np.stack(rec["images"]) if rec["images"] else np.zeros((T, 0, 0, 3), np.uint8)
+    qpos, gripper = np.stack(rec["qpos"]), np.stack(rec["gripper"])
+    return Episode(task=scene.task.name, instruction=scene.task.instruction, seed=int(seed),
+                   fps=scene.config.fps, success=bool(success), images=images, qpos=qpos,
+                   qvel=np.stack(rec["qvel"]), gripper=gripper,
+                   proprio=np.concatenate([qpos, gripper], 1).astype(np.float32),
+                   actions=np.stack(rec["actions"]), first_placed=tuple(tracker.first_placed))

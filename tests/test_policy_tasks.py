@@ -1,0 +1,188 @@
+"""Manipulation tasks, success detectors, the scripted expert and the demo files
+(jaxemg.policy.tasks / expert / demos)."""
+import json
+
+import mujoco
+import numpy as np
+import pytest
+
+from jaxemg.policy import demos as D
+from jaxemg.policy import expert as E
+from jaxemg.policy import tasks as TK
+from jaxemg.robot import arm_kinematics as ak
+
+SMALL = E.ExpertConfig(image_size=(24, 32))
+
+
+def _put(scene, data, k, center_xyz, yaw=0.0):
+    """Moves free object k so that the centre of its bounds is at ``center_xyz`` (upright)."""
+    o = scene.objects[k]
+    R = np.array([[np.cos(yaw), -np.sin(yaw), 0], [np.sin(yaw), np.cos(yaw), 0], [0, 0, 1]])
+    a = o.qpos_adr
+    data.qpos[a:a + 3] = np.asarray(center_xyz) - R @ o.center_offset
+    data.qpos[a + 3:a + 7] = [np.cos(yaw / 2), 0, 0, np.sin(yaw / 2)]
+    mujoco.mj_forward(scene.model, data)
+
+
+def _scene(task, seed=0):
+    s = TK.build_task_scene(task, seed)
+    d = mujoco.MjData(s.model)
+    s.reset(d)
+    return s, d
+
+
+def test_unknown_task_names_the_known_ones():
+    with pytest.raises(ValueError, match="banana_to_bowl"):
+        TK.get_task("banana_to_basket")
+    with pytest.raises(ValueError, match="unknown task"):
+        TK.build_task_scene("nope", 0)
+
+
+@pytest.mark.parametrize("task", list(TK.TASKS))
+def test_scene_layout(task):
+    s, d = _scene(task, 3)
+    spec = TK.TASKS[task]
+    assert [o.class_name for o in s.picks] == list(spec.picks)
+    assert len(s.objects) == len(spec.picks) + len(spec.distractors)
+    assert s.model.opt.timestep == pytest.approx(1 / 480)
+    assert s.model.nq == 20 + 7 * len(s.objects)   # no free base joint
+    assert s.arm_qpos == slice(12, 18) and s.finger_qpos == slice(18, 20) and s.leg_qpos == slice(0, 12)
+    np.testing.assert_allclose(d.qpos[s.arm_qpos], TK.HOME_Q)
+    np.testing.assert_allclose(d.site("tcp").xpos, [0.28, 0.0, 0.56], atol=0.01)   # HOME_Q's docstring
+    for k in range(len(s.objects)):          # every object starts on the table, outside the container
+        assert not TK.placed(s, d, k)
+        assert abs(d.xpos[s.objects[k].body_id][2] - s.table_top) < 1e-9
+    # same seed, same scene; another seed, another layout
+    s2 = TK.build_task_scene(task, 3)
+    np.testing.assert_array_equal(s2.init_qpos, s.init_qpos)
+    assert not np.array_equal(TK.build_task_scene(task, 4).init_qpos, s.init_qpos)
+
+
+def test_bowl_detector_inside_outside_rim():
+    s, d = _scene("banana_to_bowl")
+    c = s.container
+    assert not TK.placed(s, d, 0)                                  # on the table
+    _put(s, d, 0, c.pos + [0, 0, 0.02])
+    assert TK.in_container(s, d, 0) and TK.placed(s, d, 0) and TK.task_success(s, d)
+    _put(s, d, 0, c.pos + [c.inner_half[0] + 0.01, 0, 0.02])       # beyond the inner footprint
+    assert not TK.in_container(s, d, 0)
+    _put(s, d, 0, np.r_[c.pos[:2], c.rim_z + 0.02])                # above the rim (carried over it)
+    assert not TK.in_container(s, d, 0)
+
+
+def test_basket_detector_rectangle():
+    s, d = _scene("bottle_to_basket")
+    c = s.container
+    ex, ey = np.cos(c.yaw), np.sin(c.yaw)
+    _put(s, d, 0, c.pos + [0, 0, 0.05])
+    assert TK.placed(s, d, 0)
+    # inside along the long side, outside along the short side at the same distance
+    r = 0.5 * (c.inner_half[0] + c.inner_half[1])
+    _put(s, d, 0, c.pos + [r * ex, r * ey, 0.05])
+    assert TK.in_container(s, d, 0)
+    _put(s, d, 0, c.pos + [-r * ey, r * ex, 0.05])
+    assert not TK.in_container(s, d, 0)
+
+
+def test_still_grasped_is_not_success():
+    s, d = _scene("banana_to_bowl")
+    c = s.container
+    tcp = c.pos + [0, 0, 0.03]
+    R = E._down_rot(0.0)
+    ik = ak.solve_ik_multi_seed(tcp.astype(np.float32), ak.ik_seeds(), s.base_pos.astype(np.float32), None,
+                                R.astype(np.float32))
+    assert bool(ik.feasible)
+    d.qpos[s.arm_qpos] = np.asarray(ik.q)
+    d.qpos[s.finger_qpos] = 0.0            # closed: both pads inside the banana
+    _put(s, d, 0, tcp, yaw=0.0)            # banana axis along x, across the pads' closing axis (y)
+    assert TK.in_container(s, d, 0)
+    assert TK.finger_contact(s, d, 0)
+    assert not TK.placed(s, d, 0) and not TK.task_success(s, d)
+    d.qpos[s.arm_qpos] = TK.HOME_Q          # hand away: released
+    mujoco.mj_forward(s.model, d)
+    assert TK.placed(s, d, 0)
+
+
+def test_ordered_tracker_needs_the_instruction_order():
+    s, d = _scene("ordered_into_bowl")
+    pts = s.container.place_points(3)
+    z = s.container.floor_z + 0.03
+    home = [s.object_center(d, k) for k in range(3)]
+
+    def run(order):
+        for k in range(3):
+            _put(s, d, k, home[k])
+        tr = TK.SuccessTracker(s)
+        tr.update(d)
+        for k in order:                      # one placement per step
+            _put(s, d, k, np.r_[pts[k], z])
+            tr.update(d)
+        return tr
+
+    good = run([0, 1, 2])
+    assert good.success and good.first_placed == [1, 2, 3] and good.success_step == 3
+    bad = run([2, 0, 1])
+    assert TK.task_success(s, d)             # all three are in the bowl ...
+    assert not bad.success and not bad.order_ok()   # ... but the bottle went first
+
+
+def test_expert_episode_succeeds_and_is_reproducible(tmp_path):
+    ep = E.run_episode("banana_to_bowl", 0, SMALL)
+    assert ep.success, ep.first_placed
+    T = ep.length
+    assert 60 < T < 400 and ep.fps == 30
+    assert ep.images.shape == (T, 24, 32, 3) and ep.images.dtype == np.uint8
+    assert ep.images.std() > 5               # not a blank frame
+    for name, shape in (("qpos", (T, 6)), ("qvel", (T, 6)), ("gripper", (T, 1)), ("proprio", (T, 7)),
+                        ("actions", (T, 7))):
+        a = getattr(ep, name)
+        assert a.shape == shape and a.dtype == np.float32, name
+    np.testing.assert_array_equal(ep.proprio[:, :6], ep.qpos)
+    lo, hi = (np.asarray(x) for x in ak.joint_limits())
+    assert np.all(ep.actions[:, :6] >= lo - 1e-6) and np.all(ep.actions[:, :6] <= hi + 1e-6)
+    g = ep.actions[:, 6]
+    assert g.min() == 0.0 and g.max() == 1.0 and np.all((g >= 0) & (g <= 1))
+    # 30 Hz joint targets are smooth: no step larger than joint_speed / fps (plus slack)
+    assert np.abs(np.diff(ep.actions[:, :6], axis=0)).max() < 2.0 * SMALL.joint_speed / 30
+    # the gripper is closed (command 0) while carrying and open at the end
+    assert ep.gripper[-1, 0] > 0.9 and ep.gripper[:, 0].min() < 0.5
+
+    again = E.run_episode("banana_to_bowl", 0, SMALL)
+    for name in D.ARRAYS:
+        np.testing.assert_array_equal(getattr(again, name), getattr(ep, name), err_msg=name)
+
+    path = D.save_episode(tmp_path / "ep.npz", ep)
+    back = D.load_episode(path)
+    for name in D.ARRAYS:
+        np.testing.assert_array_equal(back[name], getattr(ep, name), err_msg=name)
+    assert back["meta"]["task"] == "banana_to_bowl" and back["meta"]["fps"] == 30
+    assert back["meta"]["image_size"] == [24, 32] and back["meta"]["success"] is True
+    assert back["instruction_embedding"].shape == (512,)
+    np.testing.assert_allclose(np.linalg.norm(back["instruction_embedding"]), 1.0, rtol=1e-5)
+
+
+def test_generate_keeps_successes_and_writes_summary(tmp_path):
+    cfg = E.ExpertConfig(image_size=(0, 0))          # physics only: fast
+    s = D.generate("bottle_to_basket", 2, tmp_path, seed0=0, cfg=cfg, progress=False)
+    assert s["kept"] == 2 and s["tried"] >= 2 and 0 < s["success_rate"] <= 1
+    files = sorted((tmp_path / "bottle_to_basket").glob("*.npz"))
+    assert len(files) == 2
+    for f in files:
+        assert D.load_episode(f)["meta"]["success"] is True
+    summary = D.main(["--tasks", "banana_to_bowl", "--num", "1", "--out", str(tmp_path / "cli"),
+                      "--height", "0"])
+    written = json.loads((tmp_path / "cli" / "summary.json").read_text())
+    assert written["tasks"]["banana_to_bowl"]["kept"] == 1 == summary["tasks"]["banana_to_bowl"]["kept"]
+    with pytest.raises(ValueError, match="unknown task"):
+        D.main(["--tasks", "banana,bowl", "--num", "1", "--out", str(tmp_path / "bad")])
+
+
+@pytest.mark.parametrize("task", list(TK.TASKS))
+def test_expert_solves_every_task_physics_only(task):
+    ep = E.run_episode(task, 1, E.ExpertConfig(image_size=(0, 0)))
+    assert ep.success, ep.first_placed
+    assert ep.images.shape == (ep.length, 0, 0, 3)
+    fp = ep.first_placed
+    assert len(fp) == len(TK.TASKS[task].picks) and min(fp) > 0
+    if TK.TASKS[task].ordered:
+        assert list(fp) == sorted(fp)
