@@ -182,6 +182,31 @@ def summarize(recs: list[dict]) -> list[dict]:
     return rows
 
 
+def plot_errors(recs: list[dict], path: str, title: str = "") -> None:
+    """Box plot of the position error (cm) per setting and view mode, success rate on top."""
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    keys = sorted({(r["setting"], r["mode"]) for r in recs}, key=lambda k: (SETTINGS.index(k[0]), MODES.index(k[1])))
+    colors = {"active": "tab:green", "single": "tab:gray", "random": "tab:orange"}
+    fig, ax = plt.subplots(figsize=(1.0 + 0.6 * len(keys), 3.6))
+    for i, (s, m) in enumerate(keys):
+        rr = [r for r in recs if r["setting"] == s and r["mode"] == m]
+        e = [100 * r["error_m"] for r in rr if r["error_m"] is not None]
+        if e:
+            bp = ax.boxplot([e], positions=[i], widths=0.6, patch_artist=True, showfliers=True)
+            bp["boxes"][0].set_facecolor(colors.get(m, "white"))
+        ok = np.mean([r["success"] for r in rr])
+        ax.text(i, 1.02, f"{100 * ok:.0f}%", transform=ax.get_xaxis_transform(), ha="center", fontsize=7)
+    ax.set_xticks(range(len(keys)), [f"{s}\n{m}" for s, m in keys], fontsize=7)
+    ax.axhline(2.0, color="k", lw=0.6, ls="--")
+    ax.set_ylabel("position error, cm")
+    ax.set_title(title or "grounding error per setting and view mode (success on top; dashed: 2 cm)", fontsize=8, pad=14)
+    fig.tight_layout()
+    fig.savefig(path, dpi=130)
+    plt.close(fig)
+
+
 def main(argv=None) -> dict:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--scenes", type=int, default=3, help="scenes per setting")
@@ -196,6 +221,7 @@ def main(argv=None) -> dict:
     ap.add_argument("--success-radius", type=float, default=0.05)
     ap.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="PipelineConfig override")
     ap.add_argument("--json", default=None)
+    ap.add_argument("--plot", default=None, help="write a box plot of the errors here (.png)")
     ap.add_argument("--jsonl", default=None, help="append each trial's records here as it finishes (partial runs keep them)")
     args = ap.parse_args(argv)
     settings = [s for s in args.settings.split(",") if s]
@@ -243,6 +269,9 @@ def main(argv=None) -> dict:
     if args.json:
         with open(args.json, "w") as f:
             json.dump(out, f, indent=1, default=str)
+    if args.plot and recs:
+        plot_errors(recs, args.plot, f"{args.width}x{args.height}, {args.scenes} scenes per setting, {m['device']}, "
+                                     f"commit {m['commit']}")
     return out
 
 
