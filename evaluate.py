@@ -19,6 +19,16 @@ methods, the very episodes of the evaluation, rendered offscreen by MuJoCo into 
 (jaxemg/posture/video.py). It needs ``pip install 'jaxemg[video]'`` and an OpenGL backend
 (MUJOCO_GL=egl, the default it sets: Debian/Ubuntu libegl1 + libgl1 with Mesa or the NVIDIA
 driver; or MUJOCO_GL=osmesa: libosmesa6); both are checked before the evaluation starts.
+
+Policy runs (RUN_DIR of ``train.py --config configs/policy_cpu.py``, config.json ``kind``
+"policy"): an offline metric only (closed-loop evaluation is issue 7 item 5):
+
+  python evaluate.py RUN_DIR --demos DIR [--checkpoint STEP] [--samples N] [--seed S] [--out DIR]
+
+the action MSE (raw units, real steps) of sampled chunks against the demo chunks of N random
+steps of the held-out demos DIR/<task>/*.npz of the run's tasks (e.g. ``python -m
+jaxemg.policy.demos --seed 1000 --num 2 --height 24 --width 32 --cues --out DIR``; stage 2
+needs ``--cues``); writes OUT/offline.json (OUT defaults to RUN_DIR/eval).
 Exit status: 0 done, 2 bad run directory, checkpoint or arguments, or no video (missing OpenGL
 backend or writer; the evaluation's files are written before the video is rendered).
 """
@@ -50,7 +60,11 @@ def main(argv: list[str] | None = None) -> int:
                    help="with --video: methods filmed, comma-separated (default policy; e.g. policy,rule_switch)")
     p.add_argument("--fps", type=float, default=25.0, help="with --video: frames per second (default 25)")
     p.add_argument("--size", default="640x480", metavar="WxH", help="with --video: frame size (default 640x480)")
+    p.add_argument("--demos", default=None, metavar="DIR", help="policy runs: held-out demos for the offline metric")
+    p.add_argument("--samples", type=int, default=64, help="policy runs: demo steps of the offline metric (default 64)")
     args = p.parse_args(argv)
+    if _is_policy_run(args.run_dir):
+        return _evaluate_policy(args)
 
     video = None
     if args.video is not None:  # before anything imports mujoco: it reads MUJOCO_GL on import
@@ -92,6 +106,46 @@ def main(argv: list[str] | None = None) -> int:
             t = ep["first_frame"] / info["fps"]
             verdict = f"success (settled after {ep['settle_time_s']:.2f} s)" if ep["success"] else "failure"
             print(f"  {t:6.1f} s  {ep['method']} {ep['setting']} episode {ep['episode']}: {verdict}")
+    return 0
+
+
+def _is_policy_run(run_dir: str) -> bool:
+    import json
+    import os
+
+    path = os.path.join(run_dir, "config.json")
+    if not os.path.exists(path):
+        return False
+    with open(path) as f:
+        return json.load(f).get("kind") == "policy"
+
+
+def _evaluate_policy(args) -> int:
+    import json
+    import os
+
+    if args.demos is None:
+        print("evaluate.py: a policy run needs --demos DIR (held-out demos)", file=sys.stderr)
+        return 2
+    from jaxemg import config as C
+    from jaxemg.policy import training as PT
+    from jaxemg.policy.dataset import load_demos
+
+    with open(os.path.join(args.run_dir, "config.json")) as f:
+        cfg = C.from_dict(PT.PolicyTrainConfig, json.load(f)["config"])
+    try:
+        episodes = load_demos(args.demos, tuple(cfg.tasks))
+        blob = PT.offline_action_mse(args.run_dir, episodes, args.samples, args.seed, args.checkpoint)
+    except (FileNotFoundError, ValueError) as e:
+        print(f"evaluate.py: {e}", file=sys.stderr)
+        return 2
+    out = args.out or os.path.join(args.run_dir, "eval")
+    os.makedirs(out, exist_ok=True)
+    blob = {**blob, "demos": os.path.abspath(args.demos), "episodes": len(episodes), "seed": args.seed}
+    with open(os.path.join(out, "offline.json"), "w") as f:
+        json.dump(blob, f, indent=2)
+    print(f"stage {blob['stage']}: action MSE {blob['action_mse']:.5f} over {blob['samples']} chunks "
+          f"of {len(episodes)} held-out episodes; wrote {out}/offline.json")
     return 0
 
 

@@ -1,8 +1,14 @@
 #!/usr/bin/env python3
-"""Train the posture policy with PPO.
+"""Train the posture policy with PPO, or the diffusion VLA policy (two stages).
 
   python train.py [--config configs/posture_cpu.py] [--set key=value ...] [--resume RUN_DIR]
                   [--devices all|N] [--coordinator HOST:PORT --num-processes P --process-id I]
+  python train.py --config configs/policy_cpu.py [--set stage=2 --set init_from=RUN_DIR] [--set ...]
+
+A config file whose CONFIG is a jaxemg.policy.training.PolicyTrainConfig trains the VLA policy
+(stage 1: encoder + expert on scripted demos; stage 2: the injector on a frozen stage 1; see
+jaxemg/policy/training.py for the run directory); --resume, --stop-after and the device options
+are for the posture PPO only.
 
 ``--devices`` (default all local devices) trains data-parallel: ``ppo.num_envs`` is split over
 the devices (it must be divisible by their number), parameters are replicated, gradients
@@ -53,6 +59,16 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     from jaxemg.posture.train_config import TrainConfig
 
+    if not args.resume:
+        try:
+            cfg = resolve_config(args)
+        except (C.ConfigError, FileNotFoundError) as e:
+            print(f"train.py: config error: {e}", file=sys.stderr)
+            return 2
+        from jaxemg.policy.training import PolicyTrainConfig
+
+        if isinstance(cfg, PolicyTrainConfig):
+            return _train_policy(cfg, args)
     try:
         if args.resume:
             path = os.path.join(args.resume, "config.json")
@@ -104,6 +120,31 @@ def main(argv: list[str] | None = None) -> int:
         return 130
     if primary:
         print(f"run directory: {run_dir}")
+    return 0
+
+
+def _train_policy(cfg, args) -> int:
+    from jaxemg.policy import training as PT
+
+    if args.help_config:
+        print("\n".join(C.describe(cfg)))
+        return 0
+    if args.stop_after is not None:
+        print("train.py: --stop-after is not supported for policy configs", file=sys.stderr)
+        return 2
+    try:
+        cfg.check_run()
+        _, run_dir = PT.train(cfg)
+    except (C.ConfigError, FileNotFoundError) as e:
+        print(f"train.py: config error: {e}", file=sys.stderr)
+        return 2
+    except PT.TrainingDiverged as e:
+        print(f"train.py: training diverged: {e}", file=sys.stderr)
+        return 3
+    except KeyboardInterrupt:
+        print("\ntrain.py: interrupted (the last checkpoint is kept)", file=sys.stderr)
+        return 130
+    print(f"run directory: {run_dir}")
     return 0
 
 

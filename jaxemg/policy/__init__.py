@@ -22,7 +22,12 @@ Modules:
                   from jaxemg.sim.objects, success detectors (in footprint, below rim, released,
                   placement order).
   expert.py       scripted IK-waypoint expert (approach, grasp, lift, move, place, retreat),
-                  recording 30 Hz joint targets + gripper, wrist RGB and proprioception.
+                  recording 30 Hz joint targets + gripper, wrist RGB and proprioception
+                  (optionally ground-truth target / object masks, classes and r_t).
   demos.py        demo files (.npz per episode + metadata), the generator CLI
                   (python -m jaxemg.policy.demos) with the expert's success rate per task.
+  dataset.py      demos -> samples: 2 frames + proprio + instruction, 15-step chunk (last action
+                  repeated, mask), ground-truth stand-in cues for stage 2; min-max stats; seeded batches.
+  training.py     PolicyTrainConfig; stage 1 / stage 2 loops (train.py --config configs/policy_cpu.py),
+                  metrics.csv, self-describing checkpoints; offline action-MSE metric (evaluate.py).
 """

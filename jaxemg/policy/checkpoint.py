@@ -3,11 +3,19 @@
 Uses :mod:`jaxemg.rl.checkpoint` (atomic orbax saves under ``RUN_DIR/checkpoints``). The state
 is ``{"params": ..., "stats": PolicyStats}`` (the min-max statistics travel with the weights,
 so inference needs nothing else); the JSON meta holds the resolved :class:`PolicyConfig`, the
-stage (1 or 2) and anything the caller adds.
+stage (1 or 2) and anything the caller adds. Training checkpoints
+(:mod:`jaxemg.policy.training`) add ``train_state`` (optimizer state, rng: ``{"train": ...}``
+in the state, ``meta["train_state"] = True``); :func:`restore` reads params and stats of either
+kind (inference needs nothing else), :func:`restore_train_state` the rest given its structure.
 """
 from __future__ import annotations
 
 import os
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import orbax.checkpoint as ocp
 
 from jaxemg import config as C
 from jaxemg.policy import model as M
@@ -16,12 +24,42 @@ from jaxemg.rl import checkpoint as ckpt
 
 
 def save(run_dir: str | os.PathLike, step: int, cfg: PolicyConfig, stage: int, params: dict,
-         stats: M.PolicyStats, meta: dict | None = None, max_to_keep: int | None = 3) -> str:
-    """Writes checkpoint ``step``; returns its directory."""
+         stats: M.PolicyStats, meta: dict | None = None, max_to_keep: int | None = 3,
+         train_state=None) -> str:
+    """Writes checkpoint ``step``; returns its directory. ``train_state``: optional pytree
+    (optimizer state, rng) stored beside params and stats."""
     if stage not in (1, 2):
         raise ValueError(f"stage: expected 1 or 2, got {stage!r}")
     full = {"config": C.to_dict(cfg), "stage": int(stage), **(meta or {})}
-    return ckpt.save(run_dir, step, {"params": params, "stats": stats}, full, max_to_keep)
+    state = {"params": params, "stats": stats}
+    if train_state is not None:
+        state["train"] = train_state
+        full["train_state"] = True
+    return ckpt.save(run_dir, step, state, full, max_to_keep)
+
+
+def _restore_subset(run_dir, like: dict, step) -> dict:
+    """The subtrees ``like`` (a dict of top-level state entries) of a checkpoint holding more."""
+    step = ckpt._resolve(run_dir, step)
+    with ckpt.manager(run_dir, create=False) as mgr:
+        values = mgr.restore(step, args=ocp.args.Composite(state=ocp.args.StandardRestore()))["state"]
+    leaves, treedef = jax.tree_util.tree_flatten_with_path(like)
+    out = []
+    for path, leaf in leaves:
+        if np.size(leaf) == 0:
+            out.append(jnp.zeros(leaf.shape, leaf.dtype))
+            continue
+        k = ckpt._key(path)
+        if k not in values or tuple(np.shape(values[k])) != tuple(leaf.shape):
+            raise ValueError(f"checkpoint {step} of {os.fspath(run_dir)!r}: leaf {k!r} missing or of another "
+                             f"shape (expected {tuple(leaf.shape)})")
+        out.append(jnp.asarray(values[k], leaf.dtype))
+    return jax.tree_util.tree_unflatten(treedef, out)
+
+
+def restore_train_state(run_dir: str | os.PathLike, like, step: int | None = None):
+    """The ``train_state`` saved with checkpoint ``step``; ``like`` gives its structure."""
+    return _restore_subset(run_dir, {"train": like}, step)["train"]
 
 
 def restore(run_dir: str | os.PathLike, step: int | None = None):
@@ -30,5 +68,8 @@ def restore(run_dir: str | os.PathLike, step: int | None = None):
     cfg = C.from_dict(PolicyConfig, meta["config"])
     stage = int(meta["stage"])
     like = {"params": M.param_shapes(cfg, stage == 2), "stats": M.identity_stats(cfg)}
-    state, meta = ckpt.restore(run_dir, like, step)
+    if meta.get("train_state"):
+        state = _restore_subset(run_dir, like, step)
+    else:
+        state, meta = ckpt.restore(run_dir, like, step)
     return cfg, stage, state["params"], state["stats"], meta

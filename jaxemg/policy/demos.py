@@ -11,6 +11,8 @@ File layout (:func:`save_episode` / :func:`load_episode`), T steps at ``fps`` (3
   instruction_embedding (E,) float32  ``jaxemg.features.oracle.text_embedding(instruction)``
                                     (E = 512; the offline stand-in for CLIP's text tower)
   first_placed (P,)    int32        control step of each pick object's first placement
+  target_mask, object_mask, class_map (T, H, W) uint8, target_pose (T, 4) float32: only for
+                                    demos recorded with ``ExpertConfig.record_cues`` (expert.py)
   meta         ()      str          JSON: task, instruction, seed, fps, image_size, success,
                                     length, substeps, format version
 
@@ -50,6 +52,8 @@ def episode_arrays(ep: E.Episode, embedding_dim: int = 512) -> dict[str, np.ndar
     out = {k: np.asarray(getattr(ep, k)) for k in ARRAYS}
     out["instruction_embedding"] = instruction_embedding(ep.instruction, embedding_dim)
     out["first_placed"] = np.asarray(ep.first_placed, np.int32)
+    for k, v in (ep.cues or {}).items():
+        out[k] = np.asarray(v)
     meta = {"task": ep.task, "instruction": ep.instruction, "seed": ep.seed, "fps": ep.fps,
             "image_size": list(ep.images.shape[1:3]), "success": ep.success, "length": ep.length,
             "format": FORMAT_VERSION}
@@ -129,11 +133,13 @@ def main(argv: list[str] | None = None) -> dict:
     p.add_argument("--height", type=int, default=96, help="wrist image height (0 = no images)")
     p.add_argument("--width", type=int, default=128, help="wrist image width")
     p.add_argument("--noise", type=float, default=E.ExpertConfig().noise, help="waypoint xy jitter, m")
+    p.add_argument("--cues", action="store_true",
+                   help="also record the ground-truth cue arrays (stage-2 training / evaluation data)")
     args = p.parse_args(argv)
     tasks = [t.strip() for t in args.tasks.split(",") if t.strip()]
     for t in tasks:
         TK.get_task(t)   # fail early on a bad name
-    cfg = E.ExpertConfig(image_size=(args.height, args.width), noise=args.noise)
+    cfg = E.ExpertConfig(image_size=(args.height, args.width), noise=args.noise, record_cues=args.cues)
     summary = {"fps": TK.TaskSceneConfig().fps, "image_size": [args.height, args.width], "seed": args.seed,
                "tasks": {}}
     for t in tasks:

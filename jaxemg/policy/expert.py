@@ -26,6 +26,14 @@ Recording (control rate ``fps``, default 30 Hz), per step t, *before* the step's
   ``proprio``     (T, 7) float32 = [qpos, gripper] (the policy's ObsEncoderConfig.proprio_dim)
   ``actions``     (T, 7) float32 = [6 arm joint targets (rad), gripper command in [0, 1],
                   1 = open (finger servo target = command * finger_range[1])]
+Optional ground-truth cue recording (``ExpertConfig.record_cues``, default off; needs images),
+the training-data stand-in for the grounding cues (jaxemg.policy.dataset):
+  ``target_mask`` (T, H, W) uint8  wrist-camera segmentation mask of the current pick object
+                  (the one being handled; the first before any, the last after all)
+  ``object_mask`` (T, H, W) uint8  mask of every other task object and the container
+  ``class_map``   (T, H, W) uint8  per pixel 1 + index into :data:`CUE_CLASSES` (0 = none)
+  ``target_pose`` (T, 4) float32   r_t = [current pick object's centre in the base footprint
+                  frame (m, jaxemg.posture.stance.world_to_footprint), h = 0 (standing)]
 Waypoint noise: each waypoint's xy is jittered by ``noise`` metres (uniform, from the episode
 seed), so episodes of one scene seed differ only through that seed; the same seed gives
 bitwise the same episode (deterministic C MuJoCo on one machine, IK in float32 on CPU).
@@ -70,6 +78,13 @@ class ExpertConfig:
     noise: float = 0.004
     """Uniform xy jitter of the grasp and drop points, metres (0 = none)."""
     ik_iterations: int = 80
+    record_cues: bool = False
+    """Also record the ground-truth cue arrays (module docstring; one segmentation render per
+    step). Off by default: episodes are then exactly as before."""
+
+
+CUE_CLASSES = ("banana", "bottle", "plush_toy", "bowl", "basket")
+"""Object classes of the recorded ``class_map`` (value = 1 + index; other classes map to 0)."""
 
 
 @dataclasses.dataclass
@@ -88,6 +103,8 @@ class Episode:
     proprio: np.ndarray
     actions: np.ndarray
     first_placed: tuple[int, ...] = ()
+    cues: dict | None = None
+    """With ``ExpertConfig.record_cues``: target_mask, object_mask, class_map, target_pose."""
 
     @property
     def length(self) -> int:
@@ -257,7 +274,34 @@ def run_episode(task: str, seed: int, cfg: ExpertConfig = ExpertConfig(),
         renderer = mujoco.Renderer(m, H, W)
     fmax = ARM.finger_range[1]
     nsub = scene.config.substeps
-    rec = {k: [] for k in ("images", "qpos", "qvel", "gripper", "actions")}
+    rec = {k: [] for k in ("images", "qpos", "qvel", "gripper", "actions", "target_mask", "object_mask",
+                           "class_map", "target_xyz")}
+    seg = None
+    current = [next(k for k, o in enumerate(scene.objects) if o.role == "pick")]
+    if cfg.record_cues and renderer is not None:
+        seg = mujoco.Renderer(m, H, W)
+        seg.enable_segmentation_rendering()
+        root = m.body_rootid
+        # geom id -> task-object index (objects), len(objects) (container), -1 (anything else)
+        geom_owner = np.full(m.ngeom + 1, -1, np.int64)
+        geom_class = np.zeros(m.ngeom + 1, np.uint8)
+        owners = [(o.body_id, o.class_name) for o in scene.objects] + \
+                 [(scene.container.body_id, scene.container.class_name)]
+        for g in range(m.ngeom):
+            for j, (b, cname) in enumerate(owners):
+                if root[m.geom_bodyid[g]] == b or m.geom_bodyid[g] == b:
+                    geom_owner[g] = j
+                    geom_class[g] = 1 + CUE_CLASSES.index(cname) if cname in CUE_CLASSES else 0
+
+    def record_cues():
+        seg.update_scene(d, camera=scene.wrist_camera)
+        ids = seg.render()
+        gid = np.where(ids[..., 1] == int(mujoco.mjtObj.mjOBJ_GEOM), ids[..., 0], -1)
+        owner = geom_owner[gid]                 # gid -1 indexes the trailing -1 / 0 entries
+        rec["target_mask"].append((owner == current[0]).astype(np.uint8))
+        rec["object_mask"].append(((owner >= 0) & (owner != current[0])).astype(np.uint8))
+        rec["class_map"].append(geom_class[gid])
+        rec["target_xyz"].append(scene.object_center(d, current[0]).astype(np.float32))
     q_cmd = d.qpos[scene.arm_qpos].copy()
     g_cmd = 1.0
     steps = 0
@@ -268,6 +312,8 @@ def run_episode(task: str, seed: int, cfg: ExpertConfig = ExpertConfig(),
             return False
         if renderer is not None:
             rec["images"].append(_render(renderer, d, scene.wrist_camera, cfg.shadows))
+        if seg is not None:
+            record_cues()
         rec["qpos"].append(d.qpos[scene.arm_qpos].astype(np.float32))
         rec["qvel"].append(d.qvel[scene.arm_qvel].astype(np.float32))
         rec["gripper"].append(np.float32([np.mean(d.qpos[scene.finger_qpos]) / fmax]))
@@ -287,6 +333,7 @@ def run_episode(task: str, seed: int, cfg: ExpertConfig = ExpertConfig(),
         for k, drop in zip(picks, drops):
             if not running:
                 break
+            current[0] = k
             for q, g, _ in expert.plan_pick_place(d, k, drop, q_cmd):
                 for q_t, g_t in expert.segment(q_cmd, g_cmd, q, g):
                     if not act(q_t, g_t):
@@ -304,6 +351,8 @@ def run_episode(task: str, seed: int, cfg: ExpertConfig = ExpertConfig(),
     finally:
         if renderer is not None:
             renderer.close()
+        if seg is not None:
+            seg.close()
     success = TK.task_success(scene, d) and tracker.order_ok()
     T = len(rec["actions"])
     images = np.stack(rec["images"]) if rec["images"] else np.zeros((T, 0, 0, 3), np.uint8)
@@ -312,4 +361,16 @@ def run_episode(task: str, seed: int, cfg: ExpertConfig = ExpertConfig(),
                    fps=scene.config.fps, success=bool(success), images=images, qpos=qpos,
                    qvel=np.stack(rec["qvel"]), gripper=gripper,
                    proprio=np.concatenate([qpos, gripper], 1).astype(np.float32),
-                   actions=np.stack(rec["actions"]), first_placed=tuple(tracker.first_placed))
+                   actions=np.stack(rec["actions"]), first_placed=tuple(tracker.first_placed),
+                   cues=_cue_arrays(rec, scene) if seg is not None else None)
+
+
+def _cue_arrays(rec: dict, scene: TK.TaskScene) -> dict[str, np.ndarray]:
+    from jaxemg.posture.stance import world_to_footprint
+
+    xyz = np.stack(rec["target_xyz"])
+    p_b = np.asarray(world_to_footprint(xyz, np.asarray(scene.base_pos, np.float32)[None],
+                                        np.asarray(scene.base_quat, np.float32)[None]), np.float32)
+    return {"target_mask": np.stack(rec["target_mask"]), "object_mask": np.stack(rec["object_mask"]),
+            "class_map": np.stack(rec["class_map"]),
+            "target_pose": np.concatenate([p_b, np.zeros((len(xyz), 1), np.float32)], 1)}

@@ -1,0 +1,166 @@
+"""Demonstration episodes -> fixed-shape training samples of the diffusion policy.
+
+One sample per control step t of every episode (the format of :mod:`jaxemg.policy.demos`):
+
+  observation  images (F, H, W, 3) float32 in [0, 1]: the F (= ``obs.frames``, 2) most recent
+               wrist frames t-F+1 .. t, oldest first; before the episode's start the first
+               frame is repeated. proprio (7,) raw at t. instruction (E,): the episode's
+               ``instruction_embedding`` when its width is ``obs.instruction_dim``, else
+               recomputed at that width from the instruction text (same oracle table).
+  actions      (T, 7) raw, the chunk a_t .. a_{t+T-1} (T = ``expert.chunk``, 15). Past the
+               episode's end the last action is repeated (the robot holds its final command)
+               and ``mask`` (T,) is 0 there, 1 on real steps: the loss
+               (jaxemg.policy.train.diffusion_loss) averages over real steps only.
+  cues         (stage 2) the ground-truth stand-in for the grounding cues, from the demo's
+               ``target_mask`` / ``object_mask`` / ``class_map`` / ``target_pose``
+               (recorded with ``ExpertConfig(record_cues=True)``) at step t:
+                 H_t heatmap   = the current pick object's wrist-camera mask (0/1)
+                 O_t occupancy = every other task object's and the container's mask (0/1)
+                 P_t pca       = a fixed colour per object class (:data:`CLASS_COLOURS`), 0 elsewhere
+                 alpha         = any task object or container (0/1)
+                 r_t pose      = [pick object centre in the base footprint frame (m), h = 0]
+               (the policy at test time gets the same fields from the Gaussian field,
+               jaxemg.grounding.cues.render_cues).
+
+Images must already be at ``obs.image_size`` (generate the demos at that size). Samples are
+gathered lazily from per-episode arrays (no copy of the frames per sample). Normaliser: the
+min-max statistics of every recorded action and proprio vector (:func:`fit_stats`).
+Batches (:meth:`DemoDataset.batch`): step ``s`` of seed ``seed`` draws ``batch`` distinct
+sample indices with ``np.random.default_rng([seed, s])`` (reproducible and resumable per step).
+"""
+from __future__ import annotations
+
+import dataclasses
+import pathlib
+
+import jax.numpy as jnp
+import numpy as np
+
+from jaxemg.grounding.cues import Cues
+from jaxemg.policy import demos as DM
+from jaxemg.policy import normalizer as N
+from jaxemg.policy.config import PolicyConfig
+from jaxemg.policy.expert import CUE_CLASSES
+from jaxemg.policy.model import Observation, PolicyStats
+from jaxemg.policy.train import Batch
+
+CUE_ARRAYS = ("target_mask", "object_mask", "class_map", "target_pose")
+
+CLASS_COLOURS = np.asarray([[0.0, 0.0, 0.0],      # 0: no task object
+                            [1.0, 0.85, 0.1],     # banana
+                            [0.1, 0.6, 1.0],      # bottle
+                            [1.0, 0.3, 0.6],      # plush_toy
+                            [0.3, 0.9, 0.3],      # bowl
+                            [0.6, 0.4, 0.2]],     # basket
+                           np.float32)
+"""P_t stand-in colour of each ``class_map`` value (1 + index into expert.CUE_CLASSES)."""
+assert len(CLASS_COLOURS) == 1 + len(CUE_CLASSES)
+
+
+def load_demos(root: str | pathlib.Path, tasks: tuple[str, ...] | None = None,
+               per_task: int | None = None) -> list[dict]:
+    """Episodes under ``root/<task>/*.npz`` (sorted by file name), the first ``per_task`` of
+    each task in ``tasks`` (default: every task directory)."""
+    root = pathlib.Path(root)
+    names = tasks or tuple(sorted(p.name for p in root.iterdir() if p.is_dir()))
+    out = []
+    for t in names:
+        files = sorted((root / t).glob("*.npz"))
+        if not files:
+            raise FileNotFoundError(f"no demos of task {t!r} under {root / t}")
+        if per_task is not None:
+            if len(files) < per_task:
+                raise FileNotFoundError(f"{root / t}: {len(files)} demos, {per_task} wanted")
+            files = files[:per_task]
+        out.extend(DM.load_episode(f) for f in files)
+    return out
+
+
+def fit_stats(episodes: list[dict]) -> PolicyStats:
+    """Min-max statistics of all actions and proprio vectors of ``episodes``."""
+    return PolicyStats(action=N.fit(np.concatenate([e["actions"] for e in episodes])),
+                       proprio=N.fit(np.concatenate([e["proprio"] for e in episodes])))
+
+
+def _instruction(ep: dict, dim: int) -> np.ndarray:
+    emb = np.asarray(ep["instruction_embedding"], np.float32)
+    return emb if emb.shape == (dim,) else DM.instruction_embedding(ep["meta"]["instruction"], dim)
+
+
+@dataclasses.dataclass
+class DemoDataset:
+    """Samples of a list of episodes (module docstring); ``index`` (N, 2) = (episode, t)."""
+
+    cfg: PolicyConfig
+    episodes: list[dict]
+    semantic: bool
+    index: np.ndarray
+    instructions: list[np.ndarray]
+
+    @classmethod
+    def build(cls, cfg: PolicyConfig, episodes: list[dict], semantic: bool = False) -> "DemoDataset":
+        if not episodes:
+            raise ValueError("no episodes")
+        h, w = cfg.obs.image_size
+        for i, ep in enumerate(episodes):
+            shape = tuple(ep["images"].shape[1:3])
+            if shape != (h, w):
+                raise ValueError(f"episode {i} ({ep['meta'].get('task')}, seed {ep['meta'].get('seed')}): images "
+                                 f"{shape}, the policy config wants obs.image_size {(h, w)} (generate the demos "
+                                 "at that size)")
+            if ep["actions"].shape[1] != cfg.expert.action_dim or ep["proprio"].shape[1] != cfg.obs.proprio_dim:
+                raise ValueError(f"episode {i}: actions {ep['actions'].shape} / proprio {ep['proprio'].shape} do not "
+                                 f"match action_dim {cfg.expert.action_dim} / proprio_dim {cfg.obs.proprio_dim}")
+            if semantic and not all(k in ep for k in CUE_ARRAYS):
+                raise ValueError(f"episode {i}: stage 2 needs the cue arrays {CUE_ARRAYS} (demos recorded with "
+                                 "ExpertConfig(record_cues=True))")
+        index = np.concatenate([np.stack([np.full(len(e["actions"]), i), np.arange(len(e["actions"]))], 1)
+                                for i, e in enumerate(episodes)]).astype(np.int64)
+        inst = [_instruction(e, cfg.obs.instruction_dim) for e in episodes]
+        return cls(cfg, episodes, semantic, index, inst)
+
+    def __len__(self) -> int:
+        return len(self.index)
+
+    def samples(self, idx) -> Batch:
+        """The Batch of sample indices ``idx`` (numpy -> jnp arrays)."""
+        cfg = self.cfg
+        F, T = cfg.obs.frames, cfg.expert.chunk
+        imgs, prop, inst, acts, mask = [], [], [], [], []
+        heat, occ, pca, alpha, pose = [], [], [], [], []
+        for i in np.asarray(idx):
+            e, t = self.index[i]
+            ep = self.episodes[e]
+            L = len(ep["actions"])
+            frames = np.clip(np.arange(t - F + 1, t + 1), 0, None)
+            imgs.append(ep["images"][frames])
+            prop.append(ep["proprio"][t])
+            inst.append(self.instructions[e])
+            steps = np.arange(t, t + T)
+            acts.append(ep["actions"][np.minimum(steps, L - 1)])
+            mask.append(steps < L)
+            if self.semantic:
+                heat.append(ep["target_mask"][t])
+                occ.append(ep["object_mask"][t])
+                cm = ep["class_map"][t]
+                pca.append(CLASS_COLOURS[np.minimum(cm, len(CLASS_COLOURS) - 1)])
+                alpha.append(cm > 0)
+                pose.append(ep["target_pose"][t])
+        obs = Observation(images=jnp.asarray(np.stack(imgs), jnp.float32) / 255.0,
+                          proprio=jnp.asarray(np.stack(prop), jnp.float32),
+                          instruction=jnp.asarray(np.stack(inst), jnp.float32))
+        cues = None
+        if self.semantic:
+            f = lambda x: jnp.asarray(np.stack(x), jnp.float32)   # noqa: E731
+            cues = Cues(heatmap=f(heat), occupancy=f(occ), pca=f(pca), alpha=f(alpha), pose=f(pose))
+        return Batch(obs=obs, actions=jnp.asarray(np.stack(acts), jnp.float32), cues=cues,
+                     mask=jnp.asarray(np.stack(mask), jnp.float32))
+
+    def batch_indices(self, batch: int, seed: int, step: int) -> np.ndarray:
+        """Step ``step``'s sample indices: ``batch`` distinct ones (with replacement only if
+        the dataset is smaller than a batch)."""
+        rng = np.random.default_rng([int(seed), int(step)])
+        return rng.choice(len(self), size=batch, replace=len(self) < batch)
+
+    def batch(self, batch: int, seed: int, step: int) -> Batch:
+        return self.samples(self.batch_indices(batch, seed, step))

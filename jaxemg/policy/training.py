@@ -1,0 +1,281 @@
+"""Two-stage training of the diffusion VLA policy (paper; issue 7 item 4).
+
+* Stage 1 (``stage=1``): observation encoder + action expert, all parameters trained, no
+  semantic token, on ``stage1_demos`` scripted demos per task over ``tasks`` (the stand-in for
+  the pretrained prior). Normaliser: min-max of the stage-1 demos' actions and proprio.
+* Stage 2 (``stage=2``, ``init_from=STAGE1_RUN_DIR``): :func:`jaxemg.policy.model.init_stage2`
+  from the stage-1 checkpoint (Proj zero: the policy starts exactly as stage 1), the stage-1
+  normaliser kept, :func:`~jaxemg.policy.model.stage2_optimizer` training only the injector
+  and the action head, on ``stage2_demos`` (paper: 10) demos per task with the cues of
+  :mod:`jaxemg.policy.dataset`. The stage-1 checkpoint's expert / observation-encoder /
+  diffusion config is used (the file's ``policy.injector`` applies); the resolved config is
+  what config.json records.
+
+Demos: read from ``demos_dir/<task>/*.npz`` (the first N files of each task), or, when
+``demos_dir`` is empty, generated (seeded: ``demo_seed``, ``demo_seed + 1``, ... per task,
+failures skipped; jaxemg.policy.demos.generate) into ``RUN_DIR/demos`` at the policy's image
+size with the ground-truth cues recorded; stage 2 first reuses ``init_from/demos`` when it
+holds enough demos of every task. Both stages with the same ``demo_seed`` use the
+same seed stream, so stage 2's demos are the first ``stage2_demos`` of stage 1's.
+
+Each step is one call of the jitted :func:`jaxemg.policy.train.make_train_step` on a batch
+drawn with ``(seed, step)`` (dataset.py) and key ``fold_in(train_key, step)``.
+
+``RUN_DIR`` layout (as the posture runs, jaxemg/rl/runner.py)::
+
+  config.json        the resolved PolicyTrainConfig
+  metrics.csv        step, loss, grad_norm, samples_per_s, seconds (every ``log_every`` steps)
+  demos/             generated demos (when demos_dir is empty) + summary.json
+  checkpoints/<s>/   params, normaliser stats, optimizer state, rng; meta: config (policy),
+                     stage, step, train_config (jaxemg.policy.checkpoint)
+"""
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+import os
+import sys
+import time
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import optax
+
+from jaxemg import config as C
+from jaxemg.config import require
+from jaxemg.policy import checkpoint as PC
+from jaxemg.policy import demos as DM
+from jaxemg.policy import model as M
+from jaxemg.policy import tasks as TK
+from jaxemg.policy.config import EXPERT_PRESETS, InjectorConfig, ObsEncoderConfig, PolicyConfig
+from jaxemg.policy.dataset import DemoDataset, load_demos, fit_stats
+from jaxemg.policy.expert import ExpertConfig
+from jaxemg.policy.train import make_train_step
+
+
+def cpu_policy() -> PolicyConfig:
+    """The tiny policy of configs/policy_cpu.py and the tests: ``test`` expert (6 blocks,
+    width 32), 24x32 images, one conv stage, 16-d instruction embedding."""
+    return PolicyConfig(
+        expert=EXPERT_PRESETS["test"],
+        obs=ObsEncoderConfig(image_size=(24, 32), channels=(8,), hidden=32, cond_dim=32, instruction_dim=16),
+        injector=InjectorConfig(sem_dim=16, channels=(8,), pose_hidden=16),
+    )
+
+
+@dataclasses.dataclass(frozen=True)
+class PolicyTrainConfig:
+    """A policy training run (module docstring)."""
+
+    name: str = "policy"
+    """Run directory name under runs_dir (a timestamp is appended if it exists)."""
+    runs_dir: str = "runs"
+    """Parent directory of run directories."""
+    stage: int = 1
+    """1: pretrain encoder + expert (no semantic token); 2: train the injector on a frozen stage 1."""
+    init_from: str = ""
+    """Stage 2: the stage-1 run directory (its checkpoint ``init_step``)."""
+    init_step: int = -1
+    """Checkpoint step of init_from; -1 = latest."""
+    policy: PolicyConfig = PolicyConfig()
+    """Network, injector and diffusion config (stage 2 takes all but the injector from init_from)."""
+    demos_dir: str = ""
+    """Demo root (DIR/<task>/*.npz at policy.obs.image_size); empty = generate into RUN_DIR/demos."""
+    tasks: tuple[str, ...] = tuple(TK.TASKS)
+    """Tasks to train on."""
+    stage1_demos: int = 50
+    """Demos per task of stage 1 ("many scripted demos")."""
+    stage2_demos: int = 10
+    """Demos per task of stage 2 (paper: 10)."""
+    demo_seed: int = 0
+    """First episode seed of generated demos."""
+    steps: int = 10_000
+    """Gradient steps."""
+    batch_size: int = 64
+    """Samples per step."""
+    learning_rate: float = 1e-4
+    """AdamW learning rate (constant after warmup_steps of linear warmup)."""
+    warmup_steps: int = 0
+    """Linear learning-rate warmup steps."""
+    weight_decay: float = 1e-6
+    """AdamW weight decay."""
+    grad_clip: float = 1.0
+    """Global gradient-norm clip (0 = none)."""
+    seed: int = 0
+    """Parameter init, batch order and diffusion noise seed."""
+    log_every: int = 10
+    """metrics.csv row and progress line every this many steps (and at the last)."""
+    checkpoint_every: int = 1000
+    """Checkpoint every this many steps (and at the last)."""
+    max_to_keep: int = 3
+    """Checkpoints kept."""
+
+    def validate(self) -> "PolicyTrainConfig":
+        require(self.stage in (1, 2), f"stage must be 1 or 2, got {self.stage}")
+        for t in self.tasks:
+            TK.get_task(t)
+        require(len(self.tasks) >= 1, "tasks: at least one task")
+        for n in ("stage1_demos", "stage2_demos", "steps", "batch_size", "log_every", "checkpoint_every",
+                  "max_to_keep"):
+            require(getattr(self, n) >= 1, f"{n} must be >= 1, got {getattr(self, n)}")
+        require(self.learning_rate > 0, f"learning_rate must be > 0, got {self.learning_rate}")
+        require(self.warmup_steps >= 0 and self.weight_decay >= 0 and self.grad_clip >= 0,
+                "warmup_steps, weight_decay and grad_clip must be >= 0")
+        return self
+
+    def check_run(self) -> "PolicyTrainConfig":
+        """Cross-field checks of a complete config (not in validate(): --set applies and
+        validates one field at a time, e.g. stage=2 before init_from=...)."""
+        self.validate()
+        require(self.stage == 1 or bool(self.init_from), "stage 2 needs init_from=STAGE1_RUN_DIR")
+        return self
+
+    @property
+    def demos_per_task(self) -> int:
+        return self.stage1_demos if self.stage == 1 else self.stage2_demos
+
+
+class TrainingDiverged(RuntimeError):
+    """The loss or the gradient norm became non-finite (the last checkpoint is kept)."""
+
+
+def base_optimizer(cfg: PolicyTrainConfig) -> optax.GradientTransformation:
+    lr = cfg.learning_rate if cfg.warmup_steps == 0 else optax.linear_schedule(0.0, cfg.learning_rate,
+                                                                               cfg.warmup_steps)
+    parts = ([optax.clip_by_global_norm(cfg.grad_clip)] if cfg.grad_clip > 0 else []) + \
+        [optax.adamw(lr, weight_decay=cfg.weight_decay)]
+    return optax.chain(*parts)
+
+
+def get_demos(cfg: PolicyTrainConfig, run_dir: str, progress: bool = True) -> list[dict]:
+    """The run's episodes: from ``demos_dir`` or generated into ``run_dir/demos``."""
+    n = cfg.demos_per_task
+    if cfg.demos_dir:
+        return load_demos(cfg.demos_dir, tuple(cfg.tasks), n)
+    prior = os.path.join(cfg.init_from, "demos") if cfg.stage == 2 and cfg.init_from else ""
+    if prior and all(len([f for f in os.listdir(os.path.join(prior, t)) if f.endswith(".npz")]) >= n
+                     for t in cfg.tasks if os.path.isdir(os.path.join(prior, t))) \
+            and all(os.path.isdir(os.path.join(prior, t)) for t in cfg.tasks):
+        return load_demos(prior, tuple(cfg.tasks), n)   # the stage-1 run's demos (same seed stream)
+    out = os.path.join(run_dir, "demos")
+    ecfg = ExpertConfig(image_size=tuple(cfg.policy.obs.image_size), record_cues=True)
+    summary = {t: DM.generate(t, n, out, cfg.demo_seed, ecfg, progress=progress) for t in cfg.tasks}
+    with open(os.path.join(out, "summary.json"), "w") as f:
+        json.dump({"seed": cfg.demo_seed, "image_size": list(ecfg.image_size), "tasks": summary}, f, indent=2)
+    for t, s in summary.items():
+        if s["kept"] < n:
+            raise RuntimeError(f"only {s['kept']}/{n} successful demos of {t} in {s['tried']} seeds")
+    return load_demos(out, tuple(cfg.tasks), n)
+
+
+def _stage2_start(cfg: PolicyTrainConfig, key):
+    """(policy config, params, stats) of stage 2 from the stage-1 checkpoint."""
+    step = None if cfg.init_step < 0 else cfg.init_step
+    cfg1, stage, params1, stats, _ = PC.restore(cfg.init_from, step)
+    if stage != 1:
+        raise C.ConfigError(f"init_from {cfg.init_from!r} holds a stage-{stage} checkpoint; stage 2 needs stage 1")
+    pcfg = dataclasses.replace(cfg1, injector=cfg.policy.injector).validate()
+    return pcfg, M.init_stage2(pcfg, key, params1), stats
+
+
+def _progress(step: int, total: int, loss: float, rate: float, t0: float, stream=sys.stderr) -> None:
+    frac = step / max(total, 1)
+    eta = (total - step) / rate if rate > 0 else float("inf")
+    bar = "#" * int(30 * frac) + "." * (30 - int(30 * frac))
+    eta_s = "--" if not math.isfinite(eta) else f"{eta:.0f} s"
+    stream.write(f"[{bar}] step {step}/{total} | loss {loss:.4f} | {rate:.1f} steps/s | "
+                 f"{time.time() - t0:.0f} s | ETA {eta_s}\n")
+    stream.flush()
+
+
+def train(cfg: PolicyTrainConfig, run_dir: str | None = None, progress: bool = True,
+          episodes: list[dict] | None = None) -> tuple[dict, str]:
+    """Runs a training job (module docstring); returns (final state, run_dir).
+
+    ``episodes``: use these instead of reading / generating demos (tests). The state is
+    ``{"params", "stats", "opt_state", "rng", "step", "policy"}`` (``policy``: the resolved
+    PolicyConfig).
+    """
+    from jaxemg.rl import runner
+
+    cfg.check_run()
+    C.validate(cfg.policy)
+    run_dir = run_dir or runner.new_run_dir(cfg.runs_dir, cfg.name)
+    os.makedirs(run_dir, exist_ok=True)
+    key = jax.random.PRNGKey(cfg.seed)
+    k_init, k_train = jax.random.split(key)
+    semantic = cfg.stage == 2
+    if semantic:
+        pcfg, params, stats = _stage2_start(cfg, k_init)
+        cfg = dataclasses.replace(cfg, policy=pcfg)
+    else:
+        pcfg = cfg.policy.validate()
+    C.save_json(cfg, os.path.join(run_dir, "config.json"), {"kind": "policy"})
+    if episodes is None:
+        episodes = get_demos(cfg, run_dir, progress)
+    ds = DemoDataset.build(pcfg, episodes, semantic)
+    if not semantic:
+        params = M.init_stage1(pcfg, k_init)
+        stats = fit_stats(episodes)
+    base = base_optimizer(cfg)
+    if semantic:
+        labels = M.stage2_labels(params)
+        tx = M.stage2_optimizer(base, params)
+    else:
+        labels, tx = None, base
+    opt_state = tx.init(params)
+    step_fn = make_train_step(pcfg, semantic, tx, labels)
+    if progress:
+        print(f"stage {cfg.stage}: {len(episodes)} episodes ({len(cfg.tasks)} tasks), {len(ds)} samples, "
+              f"{M.count_params(params):,} parameters, {cfg.steps} steps x {cfg.batch_size}; run {run_dir}",
+              file=sys.stderr)
+    log = runner.MetricsLog(run_dir, tensorboard=False)
+    meta = {"train_config": C.to_dict(cfg)}
+
+    def save(step):
+        PC.save(run_dir, step, pcfg, cfg.stage, params, stats, {**meta, "step": step}, cfg.max_to_keep,
+                train_state={"opt_state": opt_state, "rng": k_train})
+
+    t0 = time.time()
+    t_last, s_last = t0, 0
+    try:
+        for s in range(cfg.steps):
+            batch = ds.batch(cfg.batch_size, cfg.seed, s)
+            params, opt_state, m = step_fn(params, opt_state, stats, batch, jax.random.fold_in(k_train, s))
+            done = s + 1
+            if done % cfg.log_every == 0 or done == cfg.steps:
+                loss, gn = float(m["loss"]), float(m["grad_norm"])
+                if not (math.isfinite(loss) and math.isfinite(gn)):
+                    raise TrainingDiverged(f"step {done}: loss {loss}, grad_norm {gn}")
+                now = time.time()
+                rate = (done - s_last) / max(now - t_last, 1e-9)
+                t_last, s_last = now, done
+                log.write({"step": done, "loss": loss, "grad_norm": gn, "samples_per_s": rate * cfg.batch_size,
+                           "seconds": now - t0})
+                if progress:
+                    _progress(done, cfg.steps, loss, rate, t0)
+            if done % cfg.checkpoint_every == 0 or done == cfg.steps:
+                save(done)
+    finally:
+        log.close()
+    state = {"params": params, "stats": stats, "opt_state": opt_state, "rng": k_train, "step": cfg.steps,
+             "policy": pcfg}
+    return state, run_dir
+
+
+def offline_action_mse(run_dir: str, episodes: list[dict], samples: int = 64, seed: int = 0,
+                       step: int | None = None) -> dict:
+    """Offline metric: MSE (raw units) between sampled chunks of checkpoint ``step`` and the demo
+    chunks of ``samples`` random steps of ``episodes`` (real steps only), per action dimension
+    and overall. Not a closed-loop success rate."""
+    pcfg, stage, params, stats, _ = PC.restore(run_dir, step)
+    semantic = stage == 2
+    ds = DemoDataset.build(pcfg, episodes, semantic)
+    b = ds.samples(np.random.default_rng(seed).choice(len(ds), size=min(samples, len(ds)), replace=False))
+    pred = M.sample_actions(pcfg, semantic, params, stats, b.obs, b.cues, jax.random.PRNGKey(seed))
+    err = jnp.square(pred - b.actions) * b.mask[..., None]
+    per_dim = jnp.sum(err, axis=(0, 1)) / jnp.maximum(jnp.sum(b.mask), 1.0)
+    return {"stage": stage, "samples": int(b.actions.shape[0]), "action_mse": float(jnp.mean(per_dim)),
+            "action_mse_per_dim": [float(x) for x in per_dim]}

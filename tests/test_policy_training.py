@@ -1,0 +1,153 @@
+"""Policy dataset, two-stage training loops and checkpoints (issue 7 item 4), on one tiny
+recorded episode (24x32 banana-to-bowl, cues recorded, 40 steps)."""
+import dataclasses
+import json
+import os
+
+import jax
+import numpy as np
+import pytest
+
+from jaxemg import config as C
+from jaxemg.policy import checkpoint as PC
+from jaxemg.policy import dataset as DS
+from jaxemg.policy import demos as DM
+from jaxemg.policy import expert as E
+from jaxemg.policy import model as M
+from jaxemg.policy import training as TR
+
+STEPS = 40
+
+
+@pytest.fixture(scope="module")
+def episode_file(tmp_path_factory):
+    ep = E.run_episode("banana_to_bowl", 0, E.ExpertConfig(image_size=(24, 32), record_cues=True),
+                       max_steps=STEPS)
+    return DM.save_episode(tmp_path_factory.mktemp("demos") / "banana_to_bowl" / "ep000_seed0.npz", ep)
+
+
+@pytest.fixture(scope="module")
+def episode(episode_file):
+    return DM.load_episode(episode_file)
+
+
+def _cfg(tmp, **kw):
+    base = dict(name="t", runs_dir=str(tmp), policy=TR.cpu_policy(), tasks=("banana_to_bowl",), stage1_demos=1,
+                stage2_demos=1, steps=30, batch_size=8, learning_rate=3e-3, log_every=10, checkpoint_every=30)
+    return TR.PolicyTrainConfig(**{**base, **kw})
+
+
+def test_cue_recording_is_optional_and_consistent(episode):
+    assert episode["target_mask"].shape == (STEPS, 24, 32) and episode["target_pose"].shape == (STEPS, 4)
+    tm, om, cm = episode["target_mask"], episode["object_mask"], episode["class_map"]
+    assert tm.any() and om.any() and not (tm & om).any()
+    assert np.all((cm > 0) == ((tm | om) > 0))            # class map covers exactly the task objects
+    assert np.all(cm[tm > 0] == 1 + E.CUE_CLASSES.index("banana"))
+    assert np.all(episode["target_pose"][:, 3] == 0) and 0.05 < episode["target_pose"][0, 0] < 1.0
+    short = E.run_episode("banana_to_bowl", 0, E.ExpertConfig(image_size=(24, 32)), max_steps=3)
+    assert short.cues is None and "target_mask" not in DM.episode_arrays(short)
+    np.testing.assert_array_equal(short.images, episode["images"][:3])   # recording unchanged
+
+
+def test_dataset_shapes_padding_and_stats(episode):
+    cfg = TR.cpu_policy()
+    ds = DS.DemoDataset.build(cfg, [episode], semantic=True)
+    assert len(ds) == STEPS
+    b = ds.samples([0, STEPS - 5, STEPS - 1])
+    assert b.obs.images.shape == (3, 2, 24, 32, 3) and b.obs.proprio.shape == (3, 7)
+    assert b.obs.instruction.shape == (3, 16) and b.actions.shape == (3, 15, 7)
+    imgs = episode["images"].astype(np.float32) / 255
+    np.testing.assert_allclose(b.obs.images[0, 0], imgs[0]); np.testing.assert_allclose(b.obs.images[0, 1], imgs[0])
+    np.testing.assert_allclose(b.obs.images[1, 0], imgs[STEPS - 6]); np.testing.assert_allclose(b.obs.images[1, 1], imgs[STEPS - 5])
+    np.testing.assert_array_equal(b.mask[0], 1)
+    np.testing.assert_array_equal(b.mask[1], [1] * 5 + [0] * 10)
+    np.testing.assert_array_equal(b.actions[1, :5], episode["actions"][STEPS - 5:])
+    np.testing.assert_array_equal(b.actions[1, 5:], np.repeat(episode["actions"][-1:], 10, 0))   # last repeated
+    np.testing.assert_array_equal(b.mask[2], [1] + [0] * 14)
+    assert b.cues.heatmap.shape == (3, 24, 32) and b.cues.pca.shape == (3, 24, 32, 3) and b.cues.pose.shape == (3, 4)
+    np.testing.assert_array_equal(b.cues.heatmap[1], episode["target_mask"][STEPS - 5])
+    stats = DS.fit_stats([episode])
+    np.testing.assert_array_equal(stats.action.max, episode["actions"].max(0))
+    np.testing.assert_array_equal(stats.proprio.min, episode["proprio"].min(0))
+    # seeded batches: the same (seed, step) -> the same indices, distinct within a batch
+    i1, i2 = ds.batch_indices(8, 3, 5), ds.batch_indices(8, 3, 5)
+    np.testing.assert_array_equal(i1, i2)
+    assert len(set(i1.tolist())) == 8 and not np.array_equal(i1, ds.batch_indices(8, 3, 6))
+    with pytest.raises(ValueError, match="image_size"):
+        DS.DemoDataset.build(dataclasses.replace(cfg, obs=dataclasses.replace(cfg.obs, image_size=(16, 16))), [episode])
+    no_cues = {k: v for k, v in episode.items() if k not in DS.CUE_ARRAYS}
+    with pytest.raises(ValueError, match="record_cues"):
+        DS.DemoDataset.build(cfg, [no_cues], semantic=True)
+
+
+@pytest.fixture(scope="module")
+def stage1_run(tmp_path_factory, episode_file):
+    tmp = tmp_path_factory.mktemp("runs")
+    cfg = _cfg(tmp, demos_dir=str(episode_file.parent.parent), steps=60, checkpoint_every=30)
+    state, run_dir = TR.train(cfg, os.path.join(tmp, "s1"), progress=False)
+    return cfg, state, run_dir
+
+
+def test_stage1_reduces_the_loss_and_writes_the_run(stage1_run):
+    cfg, state, run_dir = stage1_run
+    import csv
+    rows = list(csv.DictReader(open(os.path.join(run_dir, "metrics.csv"))))
+    assert [int(r["step"]) for r in rows] == [10, 20, 30, 40, 50, 60]
+    first, last = float(rows[0]["loss"]), float(rows[-1]["loss"])
+    assert last < 0.7 * first, (first, last)
+    saved = json.load(open(os.path.join(run_dir, "config.json")))
+    assert saved["kind"] == "policy" and C.from_dict(TR.PolicyTrainConfig, saved["config"]) == cfg
+
+
+def test_checkpoint_round_trip_restores_config_stats_and_train_state(stage1_run):
+    cfg, state, run_dir = stage1_run
+    pcfg, stage, params, stats, meta = PC.restore(run_dir)
+    assert pcfg == cfg.policy and stage == 1 and meta["step"] == 60
+    assert C.from_dict(TR.PolicyTrainConfig, meta["train_config"]) == cfg
+    for a, b in zip(jax.tree_util.tree_leaves((params, stats)), jax.tree_util.tree_leaves((state["params"], state["stats"]))):
+        np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+    like = {"opt_state": state["opt_state"], "rng": state["rng"]}
+    back = PC.restore_train_state(run_dir, like)
+    for a, b in zip(jax.tree_util.tree_leaves(back), jax.tree_util.tree_leaves(like)):
+        np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+    assert PC.restore(run_dir, 30)[4]["step"] == 30
+
+
+def test_stage2_starts_equal_and_freezes_the_prior(stage1_run, episode):
+    cfg1, s1, run1 = stage1_run
+    tmp = os.path.dirname(run1)
+    # 0 steps is not a run; sample from init_stage2 directly for the step-0 equality
+    cfg2 = _cfg(tmp, stage=2, init_from=run1, steps=10, log_every=5, checkpoint_every=10)
+    pcfg, p2_init, stats = TR._stage2_start(cfg2, jax.random.split(jax.random.PRNGKey(cfg2.seed))[0])
+    ds = DS.DemoDataset.build(pcfg, [episode], semantic=True)
+    b = ds.samples([0, 10, 30])
+    key = jax.random.PRNGKey(4)
+    a1 = M.sample_actions(pcfg, False, s1["params"], s1["stats"], b.obs, None, key)
+    a2 = M.sample_actions(pcfg, True, p2_init, stats, b.obs, b.cues, key)
+    np.testing.assert_array_equal(np.asarray(a1), np.asarray(a2))
+    s2, run2 = TR.train(cfg2, os.path.join(tmp, "s2"), progress=False, episodes=[episode])
+    labels = jax.tree_util.tree_leaves(M.stage2_labels(s2["params"]))
+    before = jax.tree_util.tree_leaves(p2_init)
+    after = jax.tree_util.tree_leaves(s2["params"])
+    moved = [not np.array_equal(np.asarray(x), np.asarray(y)) for x, y in zip(before, after)]
+    assert all(not m for m, l in zip(moved, labels) if l == "freeze")
+    assert any(m for m, l in zip(moved, labels) if l == "train")
+    np.testing.assert_array_equal(np.asarray(s2["stats"].action.max), np.asarray(s1["stats"].action.max))
+    pcfg2, stage, p_back, _, meta = PC.restore(run2)
+    assert stage == 2 and pcfg2 == pcfg and meta["step"] == 10
+    r = TR.offline_action_mse(run2, [episode], samples=3)   # batch 3: the sampler compiled above
+    assert r["stage"] == 2 and np.isfinite(r["action_mse"]) and len(r["action_mse_per_dim"]) == 7
+
+
+def test_train_cli_detects_policy_configs(capsys, monkeypatch):
+    root = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+    monkeypatch.syspath_prepend(root)
+    import train
+
+    cfg = os.path.join(root, "configs", "policy_cpu.py")
+    assert train.main(["--config", cfg, "--help-config"]) == 0
+    out = capsys.readouterr().out
+    assert "stage = 1" in out and "stage2_demos = 2" in out and "policy.expert.depth = 6" in out
+    assert train.main(["--config", cfg, "--set", "stage=2"]) == 2          # no init_from
+    assert "init_from" in capsys.readouterr().err
+    assert train.main(["--config", cfg, "--set", "stage=3"]) == 2
