@@ -125,6 +125,7 @@ def main(argv: list[str] | None = None) -> int:
 
 def _train_policy(cfg, args) -> int:
     from jaxemg.policy import training as PT
+    from jaxemg.rl import runner
 
     if args.help_config:
         print("\n".join(C.describe(cfg)))
@@ -138,7 +139,7 @@ def _train_policy(cfg, args) -> int:
     except (C.ConfigError, FileNotFoundError) as e:
         print(f"train.py: config error: {e}", file=sys.stderr)
         return 2
-    except PT.TrainingDiverged as e:
+    except runner.TrainingDiverged as e:
         print(f"train.py: training diverged: {e}", file=sys.stderr)
         return 3
     except KeyboardInterrupt:

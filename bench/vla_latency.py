@@ -31,21 +31,10 @@ import jax  # noqa: E402
 import jax.numpy as jnp  # noqa: E402
 
 from bench._common import machine, machine_line, table  # noqa: E402
-from jaxemg.grounding.cues import Cues  # noqa: E402
 from jaxemg.policy import model as M  # noqa: E402
 from jaxemg.policy.config import InjectorConfig, PolicyConfig, expert_preset  # noqa: E402
 
 
-def _inputs(cfg: PolicyConfig, batch: int, key: jax.Array):
-    k = jax.random.split(key, 7)
-    h, w = cfg.obs.image_size
-    obs = M.Observation(images=jax.random.uniform(k[0], (batch, cfg.obs.frames, h, w, 3)),
-                        proprio=jax.random.uniform(k[1], (batch, cfg.obs.proprio_dim), minval=-1, maxval=1),
-                        instruction=jax.random.normal(k[2], (batch, cfg.obs.instruction_dim)))
-    cues = Cues(heatmap=jax.random.uniform(k[3], (batch, h, w)), occupancy=jax.random.uniform(k[4], (batch, h, w)),
-                pca=jax.random.uniform(k[5], (batch, h, w, 3)), alpha=jnp.ones((batch, h, w)),
-                pose=jax.random.normal(k[6], (batch, cfg.injector.pose_dim)))
-    return obs, cues
 
 
 def _time(fn, args, warmup: int, repeats: int) -> tuple[float, float, float]:
@@ -81,7 +70,7 @@ def measure(size: str, dtype: str, injected, batch: int, warmup: int, repeats: i
     jax.block_until_ready(params)
     init_s = time.perf_counter() - t0
     stats = M.identity_stats(cfg)
-    obs, cues = _inputs(cfg, batch, jax.random.fold_in(key, 2))
+    obs, cues = M.random_inputs(cfg, batch, jax.random.fold_in(key, 2))
     sample_key = jax.random.PRNGKey(3)
     first, med, best = _time(lambda p, o, c, k: M.sample_actions(cfg, True, p, stats, o, c, k),
                              (params, obs, cues, sample_key), warmup, repeats)

@@ -10,7 +10,6 @@ import optax
 import pytest
 
 from jaxemg import config as C
-from jaxemg.grounding.cues import Cues
 from jaxemg.policy import diffusion as D
 from jaxemg.policy import model as M
 from jaxemg.policy import normalizer as N
@@ -26,15 +25,7 @@ def _with(mode):
 
 
 def _inputs(batch=B, seed=0):
-    k = jax.random.split(jax.random.PRNGKey(seed), 8)
-    h, w = CFG.obs.image_size
-    obs = M.Observation(images=jax.random.uniform(k[0], (batch, CFG.obs.frames, h, w, 3)),
-                        proprio=jax.random.uniform(k[1], (batch, CFG.obs.proprio_dim), minval=-1.0, maxval=1.0),
-                        instruction=jax.random.normal(k[2], (batch, CFG.obs.instruction_dim)))
-    cues = Cues(heatmap=jax.random.uniform(k[3], (batch, h, w)), occupancy=jax.random.uniform(k[4], (batch, h, w)),
-                pca=jax.random.uniform(k[5], (batch, h, w, 3)), alpha=jnp.ones((batch, h, w)),
-                pose=jax.random.normal(k[6], (batch, 4)))
-    return obs, cues
+    return M.random_inputs(CFG, batch, jax.random.PRNGKey(seed))
 
 
 def _xt():

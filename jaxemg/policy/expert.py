@@ -78,6 +78,7 @@ class ExpertConfig:
     noise: float = 0.004
     """Uniform xy jitter of the grasp and drop points, metres (0 = none)."""
     ik_iterations: int = 80
+    """IK iterations per waypoint (jaxemg.robot.arm_kinematics.solve_ik_multi_seed)."""
     record_cues: bool = False
     """Also record the ground-truth cue arrays (module docstring; one segmentation render per
     step). Off by default: episodes are then exactly as before."""

@@ -124,6 +124,20 @@ def dummy_inputs(cfg: PolicyConfig, batch: int = 1):
     return x, t, obs, cues
 
 
+def random_inputs(cfg: PolicyConfig, batch: int, key: jax.Array) -> tuple[Observation, Cues]:
+    """Random (obs, cues) of the right shapes (tests, benchmarks): images, cue maps in [0, 1),
+    proprio in [-1, 1), instruction and r_t standard normal, cue alpha 1."""
+    k = jax.random.split(key, 8)
+    h, w = cfg.obs.image_size
+    obs = Observation(images=jax.random.uniform(k[0], (batch, cfg.obs.frames, h, w, 3)),
+                      proprio=jax.random.uniform(k[1], (batch, cfg.obs.proprio_dim), minval=-1.0, maxval=1.0),
+                      instruction=jax.random.normal(k[2], (batch, cfg.obs.instruction_dim)))
+    cues = Cues(heatmap=jax.random.uniform(k[3], (batch, h, w)), occupancy=jax.random.uniform(k[4], (batch, h, w)),
+                pca=jax.random.uniform(k[5], (batch, h, w, 3)), alpha=jnp.ones((batch, h, w)),
+                pose=jax.random.normal(k[6], (batch, cfg.injector.pose_dim)))
+    return obs, cues
+
+
 # Initialisation is per module: one compiled init per distinct module (the observation
 # encoder, the expert without blocks, one DiT block reused with a key per block, the semantic
 # encoder, one adapter reused per injected block), assembled into the model's tree and checked

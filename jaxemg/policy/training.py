@@ -53,6 +53,7 @@ from jaxemg.policy.config import EXPERT_PRESETS, InjectorConfig, ObsEncoderConfi
 from jaxemg.policy.dataset import DemoDataset, load_demos, fit_stats
 from jaxemg.policy.expert import ExpertConfig
 from jaxemg.policy.train import make_train_step
+from jaxemg.rl import runner
 
 
 def cpu_policy() -> PolicyConfig:
@@ -137,10 +138,6 @@ class PolicyTrainConfig:
         return self.stage1_demos if self.stage == 1 else self.stage2_demos
 
 
-class TrainingDiverged(RuntimeError):
-    """The loss or the gradient norm became non-finite (the last checkpoint is kept)."""
-
-
 def base_optimizer(cfg: PolicyTrainConfig) -> optax.GradientTransformation:
     lr = cfg.learning_rate if cfg.warmup_steps == 0 else optax.linear_schedule(0.0, cfg.learning_rate,
                                                                                cfg.warmup_steps)
@@ -181,11 +178,9 @@ def _stage2_start(cfg: PolicyTrainConfig, key):
 
 
 def _progress(step: int, total: int, loss: float, rate: float, t0: float, stream=sys.stderr) -> None:
-    frac = step / max(total, 1)
     eta = (total - step) / rate if rate > 0 else float("inf")
-    bar = "#" * int(30 * frac) + "." * (30 - int(30 * frac))
     eta_s = "--" if not math.isfinite(eta) else f"{eta:.0f} s"
-    stream.write(f"[{bar}] step {step}/{total} | loss {loss:.4f} | {rate:.1f} steps/s | "
+    stream.write(f"[{runner.bar(step / max(total, 1))}] step {step}/{total} | loss {loss:.4f} | {rate:.1f} steps/s | "
                  f"{time.time() - t0:.0f} s | ETA {eta_s}\n")
     stream.flush()
 
@@ -198,8 +193,6 @@ def train(cfg: PolicyTrainConfig, run_dir: str | None = None, progress: bool = T
     ``{"params", "stats", "opt_state", "rng", "step", "policy"}`` (``policy``: the resolved
     PolicyConfig).
     """
-    from jaxemg.rl import runner
-
     cfg.check_run()
     C.validate(cfg.policy)
     run_dir = run_dir or runner.new_run_dir(cfg.runs_dir, cfg.name)
@@ -248,7 +241,7 @@ def train(cfg: PolicyTrainConfig, run_dir: str | None = None, progress: bool = T
             if done % cfg.log_every == 0 or done == cfg.steps:
                 loss, gn = float(m["loss"]), float(m["grad_norm"])
                 if not (math.isfinite(loss) and math.isfinite(gn)):
-                    raise TrainingDiverged(f"step {done}: loss {loss}, grad_norm {gn}")
+                    raise runner.TrainingDiverged(f"step {done}: loss {loss}, grad_norm {gn}")
                 now = time.time()
                 rate = (done - s_last) / max(now - t_last, 1e-9)
                 t_last, s_last = now, done

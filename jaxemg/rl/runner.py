@@ -49,6 +49,12 @@ def new_run_dir(runs_dir: str, name: str) -> str:
     return path
 
 
+def bar(frac: float, width: int = 30) -> str:
+    """The progress bar's body: ``width`` characters, '#' for the done fraction, '.' for the rest."""
+    n = int(width * frac)
+    return "#" * n + "." * (width - n)
+
+
 class Progress:
     """One-line progress bar on stderr (a newline every ``every`` s when not a terminal)."""
 
@@ -66,10 +72,8 @@ class Progress:
         done = it - self.start
         rate = done / max(now - self.t0, 1e-9)
         eta = (self.total - it) / rate if rate > 0 else float("inf")
-        frac = it / max(self.total, 1)
-        bar = "#" * int(30 * frac) + "." * (30 - int(30 * frac))
         eta_s = "--" if not math.isfinite(eta) else str(datetime.timedelta(seconds=int(eta)))
-        line = (f"[{bar}] it {it}/{self.total} | {env_steps:,} steps | {steps_per_s:,.0f} steps/s | "
+        line = (f"[{bar(it / max(self.total, 1))}] it {it}/{self.total} | {env_steps:,} steps | {steps_per_s:,.0f} steps/s | "
                 f"return {ret:.2f} | success {success:.2f} | ETA {eta_s}")
         self.stream.write(("\r" + line) if self.tty else (line + "\n"))
         self.stream.flush()
