@@ -40,21 +40,13 @@ from jaxemg.grounding.cues import Cues
 from jaxemg.policy import demos as DM
 from jaxemg.policy import normalizer as N
 from jaxemg.policy.config import PolicyConfig
-from jaxemg.policy.expert import CUE_CLASSES
+from jaxemg.policy import sim_cues as SC
 from jaxemg.policy.model import Observation, PolicyStats
 from jaxemg.policy.train import Batch
 
 CUE_ARRAYS = ("target_mask", "object_mask", "class_map", "target_pose")
 
-CLASS_COLOURS = np.asarray([[0.0, 0.0, 0.0],      # 0: no task object
-                            [1.0, 0.85, 0.1],     # banana
-                            [0.1, 0.6, 1.0],      # bottle
-                            [1.0, 0.3, 0.6],      # plush_toy
-                            [0.3, 0.9, 0.3],      # bowl
-                            [0.6, 0.4, 0.2]],     # basket
-                           np.float32)
-"""P_t stand-in colour of each ``class_map`` value (1 + index into expert.CUE_CLASSES)."""
-assert len(CLASS_COLOURS) == 1 + len(CUE_CLASSES)
+CLASS_COLOURS = SC.CLASS_COLOURS
 
 
 def load_demos(root: str | pathlib.Path, tasks: tuple[str, ...] | None = None,
@@ -127,7 +119,7 @@ class DemoDataset:
         cfg = self.cfg
         F, T = cfg.obs.frames, cfg.expert.chunk
         imgs, prop, inst, acts, mask = [], [], [], [], []
-        heat, occ, pca, alpha, pose = [], [], [], [], []
+        raw = {k: [] for k in CUE_ARRAYS}
         for i in np.asarray(idx):
             e, t = self.index[i]
             ep = self.episodes[e]
@@ -140,19 +132,15 @@ class DemoDataset:
             acts.append(ep["actions"][np.minimum(steps, L - 1)])
             mask.append(steps < L)
             if self.semantic:
-                heat.append(ep["target_mask"][t])
-                occ.append(ep["object_mask"][t])
-                cm = ep["class_map"][t]
-                pca.append(CLASS_COLOURS[np.minimum(cm, len(CLASS_COLOURS) - 1)])
-                alpha.append(cm > 0)
-                pose.append(ep["target_pose"][t])
+                for k in CUE_ARRAYS:
+                    raw[k].append(ep[k][t])
         obs = Observation(images=jnp.asarray(np.stack(imgs), jnp.float32) / 255.0,
                           proprio=jnp.asarray(np.stack(prop), jnp.float32),
                           instruction=jnp.asarray(np.stack(inst), jnp.float32))
         cues = None
         if self.semantic:
-            f = lambda x: jnp.asarray(np.stack(x), jnp.float32)   # noqa: E731
-            cues = Cues(heatmap=f(heat), occupancy=f(occ), pca=f(pca), alpha=f(alpha), pose=f(pose))
+            fields = SC.cue_fields(*(np.stack(raw[k]) for k in CUE_ARRAYS))
+            cues = Cues(**{k: jnp.asarray(v) for k, v in fields.items()})
         return Batch(obs=obs, actions=jnp.asarray(np.stack(acts), jnp.float32), cues=cues,
                      mask=jnp.asarray(np.stack(mask), jnp.float32))
 

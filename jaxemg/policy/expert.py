@@ -47,6 +47,7 @@ import jax.numpy as jnp
 import mujoco
 import numpy as np
 
+from jaxemg.policy import sim_cues as SC
 from jaxemg.policy import tasks as TK
 from jaxemg.robot import arm_kinematics as ak
 from jaxemg.robot.arm_params import ARM
@@ -84,8 +85,8 @@ class ExpertConfig:
     step). Off by default: episodes are then exactly as before."""
 
 
-CUE_CLASSES = ("banana", "bottle", "plush_toy", "bowl", "basket")
-"""Object classes of the recorded ``class_map`` (value = 1 + index; other classes map to 0)."""
+CUE_CLASSES = SC.CUE_CLASSES
+"""Object classes of the recorded ``class_map`` (jaxemg.policy.sim_cues)."""
 
 
 @dataclasses.dataclass
@@ -280,28 +281,13 @@ def run_episode(task: str, seed: int, cfg: ExpertConfig = ExpertConfig(),
     seg = None
     current = [next(k for k, o in enumerate(scene.objects) if o.role == "pick")]
     if cfg.record_cues and renderer is not None:
-        seg = mujoco.Renderer(m, H, W)
-        seg.enable_segmentation_rendering()
-        root = m.body_rootid
-        # geom id -> task-object index (objects), len(objects) (container), -1 (anything else)
-        geom_owner = np.full(m.ngeom + 1, -1, np.int64)
-        geom_class = np.zeros(m.ngeom + 1, np.uint8)
-        owners = [(o.body_id, o.class_name) for o in scene.objects] + \
-                 [(scene.container.body_id, scene.container.class_name)]
-        for g in range(m.ngeom):
-            for j, (b, cname) in enumerate(owners):
-                if root[m.geom_bodyid[g]] == b or m.geom_bodyid[g] == b:
-                    geom_owner[g] = j
-                    geom_class[g] = 1 + CUE_CLASSES.index(cname) if cname in CUE_CLASSES else 0
+        seg = SC.SegmentationCues(scene, H, W)
 
     def record_cues():
-        seg.update_scene(d, camera=scene.wrist_camera)
-        ids = seg.render()
-        gid = np.where(ids[..., 1] == int(mujoco.mjtObj.mjOBJ_GEOM), ids[..., 0], -1)
-        owner = geom_owner[gid]                 # gid -1 indexes the trailing -1 / 0 entries
-        rec["target_mask"].append((owner == current[0]).astype(np.uint8))
-        rec["object_mask"].append(((owner >= 0) & (owner != current[0])).astype(np.uint8))
-        rec["class_map"].append(geom_class[gid])
+        tm, om, cm = seg.render(d, current[0])
+        rec["target_mask"].append(tm)
+        rec["object_mask"].append(om)
+        rec["class_map"].append(cm)
         rec["target_xyz"].append(scene.object_center(d, current[0]).astype(np.float32))
     q_cmd = d.qpos[scene.arm_qpos].copy()
     g_cmd = 1.0
@@ -367,11 +353,5 @@ def run_episode(task: str, seed: int, cfg: ExpertConfig = ExpertConfig(),
 
 
 def _cue_arrays(rec: dict, scene: TK.TaskScene) -> dict[str, np.ndarray]:
-    from jaxemg.posture.stance import world_to_footprint
-
-    xyz = np.stack(rec["target_xyz"])
-    p_b = np.asarray(world_to_footprint(xyz, np.asarray(scene.base_pos, np.float32)[None],
-                                        np.asarray(scene.base_quat, np.float32)[None]), np.float32)
     return {"target_mask": np.stack(rec["target_mask"]), "object_mask": np.stack(rec["object_mask"]),
-            "class_map": np.stack(rec["class_map"]),
-            "target_pose": np.concatenate([p_b, np.zeros((len(xyz), 1), np.float32)], 1)}
+            "class_map": np.stack(rec["class_map"]), "target_pose": SC.target_pose(scene, np.stack(rec["target_xyz"]))}

@@ -1,0 +1,38 @@
+"""CPU config of the closed-loop injection comparison (bench/vla.py; docs/results.md).
+
+A 12-block expert (so that "last5" = blocks 7..11 and "all" = 0..11 differ, unlike the 6-block
+test size), 24x32 wrist images, 50 stage-1 demos per task. Trains on 2 CPU cores in tens of
+minutes per stage. The whole comparison (demos with cues at 24x32 in DEMOS)::
+
+  python -m jaxemg.policy.demos --num 50 --height 24 --width 32 --cues --out DEMOS
+  python train.py --config configs/policy_eval_cpu.py --set demos_dir=DEMOS
+  for m in none last5 all; do
+    python train.py --config configs/policy_eval_cpu.py --set demos_dir=DEMOS --set stage=2 \\
+        --set init_from=runs/policy_eval_cpu --set policy.injector.injected=$m --set name=s2_$m
+  done
+  python bench/vla.py --method none=runs/s2_none --method last5=runs/s2_last5 --method all=runs/s2_all \\
+      --trials 50 --json vla.json --plot vla.png
+
+Stage 2 (10 demos per task, as in the paper) trains only the injector and the action head
+(``none``: the action head alone, the DexVLA-like baseline fine-tuned on the same demos).
+"""
+from jaxemg.policy.config import ExpertConfig, InjectorConfig, ObsEncoderConfig, PolicyConfig
+from jaxemg.policy.training import PolicyTrainConfig
+
+CONFIG = PolicyTrainConfig(
+    name="policy_eval_cpu",
+    stage=1,
+    policy=PolicyConfig(
+        expert=ExpertConfig(width=64, depth=12, heads=4, mlp_ratio=2.0, time_freq_dim=64),
+        obs=ObsEncoderConfig(image_size=(24, 32), channels=(16, 32), hidden=64, cond_dim=64, instruction_dim=16),
+        injector=InjectorConfig(sem_dim=32, channels=(16, 32), pose_hidden=32),
+    ),
+    stage1_demos=50,
+    stage2_demos=10,
+    steps=20_000,
+    batch_size=64,
+    learning_rate=1e-3,
+    warmup_steps=500,
+    log_every=200,
+    checkpoint_every=2000,
+)

@@ -1,0 +1,368 @@
+"""Closed-loop trials of a manipulation policy in the task scenes (issue 7 item 5).
+
+One trial (:func:`run_trial`): build the scene of ``(task, seed)`` (:func:`jaxemg.policy.tasks.build_task_scene`,
+the demos' scene generator; evaluation seeds should not overlap the training demos' seeds), reset,
+and at every control step (30 Hz), exactly as the demo recorder does:
+
+  1. observe: wrist RGB at the policy's image size (the ``frames`` most recent, the first one
+     repeated at the start), proprio [arm qpos (6, rad), gripper opening in [0, 1]], and, for
+     an actor that wants them, the raw cue arrays of the current pick object
+     (:mod:`jaxemg.policy.sim_cues`: ground-truth segmentation, the same fields the stage-2
+     demos carry);
+  2. when the action queue is empty, ask the actor for a chunk (T, 7) and queue its first
+     :attr:`RolloutConfig.execute` actions (receding horizon);
+  3. apply the next action (6 arm joint targets, rad; gripper command clipped to [0, 1]),
+     step the physics ``substeps`` times, update the success tracker and the monitors.
+
+The trial ends at success (the task's detector, :class:`~jaxemg.policy.tasks.SuccessTracker`:
+every pick object inside the container and released, in order for the ordered task) or at the
+time budget (:data:`TIME_BUDGETS`, about 2.5x the scripted expert's mean episode).
+
+Monitors (:class:`TrialMonitor`), per control step:
+
+* **collision**: an arm link (the visual capsules of the arm bodies, which have no collision
+  geometry: signed distance by ``mujoco.mj_geomDistance``) penetrates the table, the container
+  or a free object other than the current pick object (the wrist capsule closes around the
+  object it grasps) by more than :attr:`RolloutConfig.penetration`; or a finger pad touches
+  (MuJoCo contact) the container or an object other than the current pick object; or a
+  distractor is pushed more than :attr:`RolloutConfig.knock_distance` (xy) from its start.
+* **false grasp**: an object that is not the current pick object (a distractor, or another pick
+  object out of the instruction's order) is *held*: both finger pads touch it and it is lifted
+  :attr:`RolloutConfig.lift_height` above its start.
+
+Actors (anything with ``reset(scene)`` and ``act(obs) -> (T, 7)``, ``needs_cues``):
+:class:`CheckpointActor` (a trained policy run directory), :class:`ReplayActor` (a recorded
+action sequence, open loop: tests and the expert's own numbers) and :class:`HoldActor`.
+"""
+from __future__ import annotations
+
+import dataclasses
+import math
+import time
+
+import mujoco
+import numpy as np
+
+from jaxemg.policy import sim_cues as SC
+from jaxemg.policy import tasks as TK
+from jaxemg.robot.arm_params import ARM
+
+TIME_BUDGETS: dict[str, float] = {"banana_to_bowl": 15.0, "bottle_to_basket": 15.0,
+                                  "ordered_into_bowl": 45.0, "cluttered_banana_to_bowl": 15.0}
+"""Default trial length per task, s (scripted expert: ~5.8 s per single pick, ~17 s ordered)."""
+
+ARM_BODIES = ("arm_yaw", "arm_shoulder", "arm_elbow", "arm_forearm_roll", "arm_wrist_pitch",
+              "arm_wrist_roll", "finger_left", "finger_right")
+"""Bodies whose geoms are checked for collisions (the arm from the yaw link to the fingers)."""
+
+
+@dataclasses.dataclass(frozen=True)
+class RolloutConfig:
+    """Closed-loop trial settings (lengths in metres, times in seconds)."""
+
+    execute: int = 8
+    """Actions of each sampled chunk executed before the next chunk is sampled (Diffusion
+    Policy executes 8 of 16); at most the chunk length."""
+    time_budget: float = 0.0
+    """Trial length limit, s; 0 = :data:`TIME_BUDGETS` of the task."""
+    penetration: float = 0.003
+    """An arm link deeper than this inside the table, container or an object is a collision."""
+    knock_distance: float = 0.03
+    """A distractor moved farther than this (xy) from its start counts as a collision."""
+    lift_height: float = 0.02
+    """A wrong object held by both pads and this far above its start is a false grasp."""
+    stop_on_success: bool = True
+    """End the trial at the first successful step."""
+    shadows: bool = False
+    """Render shadows in the wrist images (must match the demos; default off as there)."""
+
+    def validate(self) -> "RolloutConfig":
+        if self.execute < 1:
+            raise ValueError(f"execute must be >= 1, got {self.execute}")
+        for n in ("time_budget", "penetration", "knock_distance", "lift_height"):
+            if not (math.isfinite(getattr(self, n)) and getattr(self, n) >= 0):
+                raise ValueError(f"{n} must be a finite number >= 0, got {getattr(self, n)}")
+        return self
+
+
+@dataclasses.dataclass
+class TrialResult:
+    """Outcome of one trial (module docstring for the definitions).
+
+    Attributes:
+      task, seed: the scene; method: the actor's label.
+      success: the task succeeded within the budget; success_time: seconds to it (nan if not).
+      collision: any collision event; collision_with: name of the first thing hit ("" if none).
+      false_grasp: a wrong object was held; false_grasp_object: its body name ("" if none).
+      steps: control steps run; seconds: simulated time.
+      chunks: chunks sampled; act_ms: mean wall time of one ``act`` call, ms.
+      wall_s: wall time of the whole trial (rendering, physics and policy), s.
+    """
+
+    task: str
+    seed: int
+    method: str
+    success: bool
+    success_time: float
+    collision: bool
+    collision_with: str
+    false_grasp: bool
+    false_grasp_object: str
+    steps: int
+    seconds: float
+    chunks: int
+    act_ms: float
+    wall_s: float
+
+    def to_dict(self) -> dict:
+        return dataclasses.asdict(self)
+
+
+class TrialMonitor:
+    """Collision and false-grasp detector of one trial (module docstring)."""
+
+    def __init__(self, scene: TK.TaskScene, data: mujoco.MjData, cfg: RolloutConfig):
+        m = scene.model
+        self.scene, self.cfg, self.m = scene, cfg, m
+        arm_bodies = {mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_BODY, b) for b in ARM_BODIES}
+        pads = set(scene.finger_geoms)
+        self.links = np.asarray([g for g in range(m.ngeom) if m.geom_bodyid[g] in arm_bodies and g not in pads])
+        table = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_GEOM, "table_top")
+        cont = [g for g in range(m.ngeom) if m.geom_bodyid[g] == scene.container.body_id
+                and (m.geom_contype[g] or m.geom_conaffinity[g])]
+        self.obstacles, self.names = [table] + cont, ["table"] + ["container"] * len(cont)
+        self.owner = {}                                   # object geom -> object index
+        for k, o in enumerate(scene.objects):
+            for g in o.geom_ids:
+                self.owner[g] = k
+                self.obstacles.append(g)
+                self.names.append(o.body)
+        self.obstacles = np.asarray(self.obstacles)
+        self.container_geoms = set(cont)
+        self.pads = tuple(scene.finger_geoms)
+        self.start = np.stack([scene.object_center(data, k) for k in range(len(scene.objects))])
+        self.collision_with = ""
+        self.false_grasp_object = ""
+        self._fromto = np.zeros(6)
+
+    def _first(self, attr: str, value: str) -> None:
+        if not getattr(self, attr):
+            setattr(self, attr, value)
+
+    def update(self, data: mujoco.MjData, current: int) -> None:
+        """Checks the state after a control step; ``current``: the current pick object's index."""
+        m, cfg, scene = self.m, self.cfg, self.scene
+        # arm links vs obstacles: bounding-sphere prefilter, then the exact signed distance
+        pa, ra = data.geom_xpos[self.links], m.geom_rbound[self.links]
+        pb, rb = data.geom_xpos[self.obstacles], m.geom_rbound[self.obstacles]
+        gap = np.linalg.norm(pa[:, None] - pb[None], axis=-1) - ra[:, None] - rb[None]
+        for i, j in zip(*np.nonzero(gap < 0)):
+            if self.owner.get(int(self.obstacles[j])) == current:
+                continue          # the wrist closes around the object it grasps
+            dist = mujoco.mj_geomDistance(m, data, int(self.links[i]), int(self.obstacles[j]), 0.01, self._fromto)
+            if dist < -cfg.penetration:
+                self._first("collision_with", f"{m.body(m.geom_bodyid[self.links[i]]).name}->{self.names[j]}")
+        # finger pads: contacts with the container or a non-current object; both pads on one object
+        touching = {p: set() for p in self.pads}
+        for c in range(data.ncon):
+            con = data.contact[c]
+            a, b = int(con.geom1), int(con.geom2)
+            for p, other in ((a, b), (b, a)):
+                if p not in touching:
+                    continue
+                if other in self.container_geoms:
+                    self._first("collision_with", "finger_pad->container")
+                k = self.owner.get(other)
+                if k is not None:
+                    touching[p].add(k)
+                    if k != current:
+                        self._first("collision_with", f"finger_pad->{scene.objects[k].body}")
+        held = set.intersection(*touching.values()) if touching else set()
+        for k in held:
+            if k != current and scene.object_center(data, k)[2] > self.start[k, 2] + cfg.lift_height:
+                self._first("false_grasp_object", scene.objects[k].body)
+        for k, o in enumerate(scene.objects):
+            if o.role == "distractor":
+                moved = float(np.hypot(*(scene.object_center(data, k)[:2] - self.start[k, :2])))
+                if moved > cfg.knock_distance:
+                    self._first("collision_with", f"knocked {o.body}")
+
+
+# ----------------------------------------------------------------------------- actors
+
+
+class HoldActor:
+    """Holds the arm's reset joint targets with the gripper open (the do-nothing baseline)."""
+
+    needs_cues = False
+    label = "hold"
+
+    def reset(self, scene: TK.TaskScene) -> None:
+        self.q = np.asarray(scene.init_ctrl[scene.arm_ctrl], np.float32)
+
+    def act(self, obs: dict) -> np.ndarray:
+        return np.tile(np.r_[self.q, 1.0].astype(np.float32), (15, 1))
+
+
+class ReplayActor:
+    """Replays a recorded (L, 7) action sequence open loop (past its end: the last action)."""
+
+    needs_cues = False
+    label = "replay"
+
+    def __init__(self, actions: np.ndarray, chunk: int = 15):
+        self.actions, self.chunk = np.asarray(actions, np.float32), chunk
+
+    def reset(self, scene: TK.TaskScene) -> None:
+        self.t = 0
+
+    def act(self, obs: dict) -> np.ndarray:
+        idx = np.minimum(obs["step"] + np.arange(self.chunk), len(self.actions) - 1)
+        return self.actions[idx]
+
+
+class CheckpointActor:
+    """A trained policy run (``jaxemg.policy.checkpoint``): stage 1 ignores cues, stage 2 reads
+    the sim cues. Chunk k of a trial is sampled with ``fold_in(PRNGKey(seed), k)``.
+
+    Args:
+      run_dir: the training run directory; step: checkpoint step (None = latest).
+      seed: diffusion noise seed of the trial (set per trial by :func:`run_trial`).
+      label: method name in the results (default: the run's injection mode).
+    """
+
+    def __init__(self, run_dir: str, step: int | None = None, label: str | None = None):
+        import jax
+
+        from jaxemg.policy import checkpoint as PC
+        from jaxemg.policy import demos as DM
+
+        self.jax = jax
+        self.cfg, stage, self.params, self.stats, _ = PC.restore(run_dir, step)
+        self.semantic = stage == 2
+        self.needs_cues = self.semantic
+        self.image_size = tuple(self.cfg.obs.image_size)
+        self.frames = self.cfg.obs.frames
+        self.chunk = self.cfg.expert.chunk
+        self.label = label or (self.cfg.injector.injected if self.semantic else "stage1")
+        if not isinstance(self.label, str):
+            self.label = "blocks" + "_".join(map(str, self.label))
+        self._embed = DM.instruction_embedding
+        self.seed = 0
+
+    def reset(self, scene: TK.TaskScene) -> None:
+        self.instruction = self._embed(scene.task.instruction, self.cfg.obs.instruction_dim)[None]
+        self.key = self.jax.random.PRNGKey(self.seed)
+        self.k = 0
+
+    def act(self, obs: dict) -> np.ndarray:
+        import jax.numpy as jnp
+
+        from jaxemg.grounding.cues import Cues
+        from jaxemg.policy import model as M
+
+        o = M.Observation(images=jnp.asarray(obs["images"][None], jnp.float32) / 255.0,
+                          proprio=jnp.asarray(obs["proprio"][None], jnp.float32),
+                          instruction=jnp.asarray(self.instruction))
+        cues = None
+        if self.semantic:
+            f = SC.cue_fields(obs["target_mask"], obs["object_mask"], obs["class_map"], obs["target_pose"])
+            cues = Cues(**{k: jnp.asarray(v)[None] for k, v in f.items()})
+        out = M.sample_actions(self.cfg, self.semantic, self.params, self.stats, o, cues,
+                               self.jax.random.fold_in(self.key, self.k))
+        self.k += 1
+        return np.asarray(out[0])
+
+
+# ----------------------------------------------------------------------------- trial
+
+
+def run_trial(actor, task: str, seed: int, cfg: RolloutConfig = RolloutConfig(),
+              scene_cfg: TK.TaskSceneConfig | None = None, image_size: tuple[int, int] | None = None,
+              frames: int | None = None, record: bool = False) -> tuple[TrialResult, dict | None]:
+    """Runs one closed-loop trial (module docstring).
+
+    Args:
+      actor: the policy (``reset``, ``act``, ``needs_cues``, ``label``; ``image_size`` / ``frames``
+        / ``seed`` attributes are used when present: a CheckpointActor's seed is set to ``seed``).
+      task, seed: the scene. image_size, frames: observation images (default: the actor's, else
+        (24, 32) and 2).
+      record: also return the per-step arrays (images, actions, proprio) for videos / debugging.
+    Returns:
+      (TrialResult, record dict or None).
+    """
+    cfg.validate()
+    spec = TK.get_task(task)
+    scene = TK.build_task_scene(spec.name, seed, scene_cfg)
+    m = scene.model
+    d = mujoco.MjData(m)
+    scene.reset(d)
+    H, W = image_size or getattr(actor, "image_size", (24, 32))
+    F = frames or getattr(actor, "frames", 2)
+    if hasattr(actor, "seed"):
+        actor.seed = int(seed)
+    actor.reset(scene)
+    from jaxemg.sim.render import ensure_gl
+
+    ensure_gl()
+    renderer = mujoco.Renderer(m, H, W)
+    seg = SC.SegmentationCues(scene, H, W) if actor.needs_cues else None
+    tracker = TK.SuccessTracker(scene)
+    monitor = TrialMonitor(scene, d, cfg)
+    fmax = ARM.finger_range[1]
+    nsub = scene.config.substeps
+    budget = cfg.time_budget or TIME_BUDGETS[spec.name]
+    max_steps = int(round(budget * scene.config.fps))
+    history, queue = [], []
+    act_s, chunks, steps = 0.0, 0, 0
+    rec = {"images": [], "actions": [], "proprio": []} if record else None
+    t_start = time.perf_counter()
+    try:
+        for step in range(max_steps):
+            renderer.update_scene(d, camera=scene.wrist_camera)
+            renderer.scene.flags[mujoco.mjtRndFlag.mjRND_SHADOW] = int(cfg.shadows)
+            img = renderer.render().copy()
+            history = (history or [img] * F)[1:] + [img]
+            proprio = np.r_[d.qpos[scene.arm_qpos], np.mean(d.qpos[scene.finger_qpos]) / fmax].astype(np.float32)
+            current = SC.current_pick(scene, tracker.first_placed)
+            if not queue:
+                obs = {"images": np.stack(history), "proprio": proprio, "step": step}
+                if seg is not None:
+                    tm, om, cm = seg.render(d, current)
+                    obs.update(target_mask=tm, object_mask=om, class_map=cm,
+                               target_pose=SC.target_pose(scene, scene.object_center(d, current))[0])
+                t0 = time.perf_counter()
+                chunk = np.asarray(actor.act(obs), np.float64)
+                act_s += time.perf_counter() - t0
+                chunks += 1
+                if chunk.ndim != 2 or chunk.shape[1] != 7 or not np.all(np.isfinite(chunk)):
+                    raise ValueError(f"{getattr(actor, 'label', actor)}: act() returned {chunk.shape} "
+                                     f"(finite: {bool(np.all(np.isfinite(chunk)))}), expected finite (T, 7)")
+                queue = list(chunk[:cfg.execute])
+            a = queue.pop(0)
+            if rec is not None:
+                rec["images"].append(img)
+                rec["actions"].append(a.astype(np.float32))
+                rec["proprio"].append(proprio)
+            d.ctrl[scene.arm_ctrl] = a[:6]
+            d.ctrl[scene.finger_ctrl] = float(np.clip(a[6], 0.0, 1.0)) * fmax
+            mujoco.mj_step(m, d, nstep=nsub)
+            ok = tracker.update(d)
+            monitor.update(d, current)
+            steps = step + 1
+            if ok and cfg.stop_on_success:
+                break
+    finally:
+        renderer.close()
+        if seg is not None:
+            seg.close()
+    fps = scene.config.fps
+    res = TrialResult(task=spec.name, seed=int(seed), method=getattr(actor, "label", type(actor).__name__),
+                      success=tracker.success, success_time=(tracker.success_step + 1) / fps if tracker.success
+                      else float("nan"), collision=bool(monitor.collision_with), collision_with=monitor.collision_with,
+                      false_grasp=bool(monitor.false_grasp_object), false_grasp_object=monitor.false_grasp_object,
+                      steps=steps, seconds=steps / fps, chunks=chunks, act_ms=1e3 * act_s / max(chunks, 1),
+                      wall_s=time.perf_counter() - t_start)
+    if rec is not None:
+        rec = {k: np.stack(v) for k, v in rec.items()}
+    return res, rec

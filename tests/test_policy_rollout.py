@@ -1,0 +1,193 @@
+"""Closed-loop trials (jaxemg.policy.rollout) and their evaluation summary (jaxemg.policy.evaluation)."""
+import json
+import math
+
+import jax
+import numpy as np
+import pytest
+
+from jaxemg.policy import checkpoint as PC
+from jaxemg.policy import evaluation as EV
+from jaxemg.policy import expert as E
+from jaxemg.policy import model as M
+from jaxemg.policy import rollout as R
+from jaxemg.policy import sim_cues as SC
+from jaxemg.policy import tasks as TK
+from jaxemg.policy.config import tiny_config
+
+NO_IMAGES = E.ExpertConfig(image_size=(0, 0))
+
+
+def _plan_actions(task: str, seed: int, target: int, settle: int = 5) -> np.ndarray:
+    """The scripted expert's (L, 7) actions for moving object ``target`` (index into
+    scene.objects, any role) to the container, planned at the reset state."""
+    scene = TK.build_task_scene(task, seed)
+    import mujoco
+
+    d = mujoco.MjData(scene.model)
+    scene.reset(d)
+    ex = E.ScriptedExpert(scene, NO_IMAGES, seed)
+    q = d.qpos[scene.arm_qpos].copy()
+    g = 1.0
+    acts = [np.r_[q, g]] * settle
+    for q1, g1, _ in ex.plan_pick_place(d, target, scene.container.place_points(1)[0], q):
+        acts += [np.r_[a, b] for a, b in ex.segment(q, g, q1, g1)]
+        q, g = q1, g1
+    return np.asarray(acts, np.float32)
+
+
+def test_expert_replay_succeeds_without_collision_or_false_grasp():
+    ep = E.run_episode("banana_to_bowl", 3, NO_IMAGES)
+    assert ep.success
+    res, rec = R.run_trial(R.ReplayActor(ep.actions), "banana_to_bowl", 3, image_size=(12, 16), record=True)
+    assert res.success and not res.collision and not res.false_grasp, res
+    # the trial stops at the first successful step, which the expert's own tracker also saw
+    assert res.steps < ep.length and res.success_time == pytest.approx(res.steps / 30)
+    assert ep.first_placed[0] < res.steps
+    np.testing.assert_allclose(rec["actions"], ep.actions[:res.steps])
+    # chunks of 15, 8 executed each
+    assert res.chunks == math.ceil(res.steps / 8)
+
+
+def test_hold_fails_at_the_time_budget():
+    res, _ = R.run_trial(R.HoldActor(), "bottle_to_basket", 0, R.RolloutConfig(time_budget=1.0), image_size=(12, 16))
+    assert not res.success and math.isnan(res.success_time)
+    assert res.steps == 30 and not res.collision and not res.false_grasp
+
+
+def test_grasping_a_distractor_is_a_false_grasp_and_a_collision():
+    # the first (seed, distractor cube) the expert can reach: plan the pick of it instead of the banana
+    for seed in range(10):
+        scene = TK.build_task_scene("cluttered_banana_to_bowl", seed)
+        for k, o in enumerate(scene.objects):
+            if o.role == "distractor" and o.class_name == "cube":
+                try:
+                    acts = _plan_actions("cluttered_banana_to_bowl", seed, k)
+                    break
+                except E.ExpertError:
+                    continue
+        else:
+            continue
+        break
+    res, _ = R.run_trial(R.ReplayActor(acts), "cluttered_banana_to_bowl", seed,
+                         R.RolloutConfig(time_budget=len(acts) / 30), image_size=(12, 16))
+    assert not res.success
+    assert res.false_grasp and res.false_grasp_object == scene.objects[k].body
+    # the wrist capsule or a pad touches the cube first
+    assert res.collision and res.collision_with.endswith(f"->{scene.objects[k].body}"), res.collision_with
+
+
+def test_arm_link_into_the_table_is_a_collision():
+    scene = TK.build_task_scene("banana_to_bowl", 0)
+    import mujoco
+
+    d = mujoco.MjData(scene.model)
+    scene.reset(d)
+    ex = E.ScriptedExpert(scene, NO_IMAGES, 0)
+    q0 = d.qpos[scene.arm_qpos].copy()
+    # a TCP 2 cm into the table top at the free spot of the pick region farthest from every
+    # object and the container: the wrist goes through the table
+    things = np.stack([scene.object_center(d, k)[:2] for k in range(len(scene.objects))] + [scene.container.pos[:2]])
+    (x0, x1), (y0, y1) = scene.config.pick_region
+    grid = np.stack(np.meshgrid(np.linspace(x0, x0 + 0.06, 4), np.linspace(y0 + 0.06, y1 - 0.06, 13)), -1).reshape(-1, 2)
+    grid = grid + scene.base_pos[:2]
+    xy = grid[np.argmax(np.min(np.linalg.norm(grid[:, None] - things[None], axis=-1), 1))]
+    q1 = ex.ik(np.r_[xy, scene.table_top + 0.15], np.pi / 2, q0)   # above the spot, fingers along x
+    q2 = ex.ik(np.r_[xy, scene.table_top - 0.02], np.pi / 2, q1)
+    above = [np.r_[a, 1.0] for a, _ in ex.segment(q0, 1.0, q1, 1.0)] + [np.r_[q1, 1.0]] * 10
+    down = [np.r_[a, 1.0] for a, _ in ex.segment(q1, 1.0, q2, 1.0)] + [np.r_[q2, 1.0]] * 30
+    cfg = R.RolloutConfig(time_budget=len(above) / 30)
+    res, _ = R.run_trial(R.ReplayActor(np.asarray(above, np.float32)), "banana_to_bowl", 0, cfg, image_size=(12, 16))
+    assert not res.collision, res.collision_with
+    cfg = R.RolloutConfig(time_budget=(len(above) + len(down)) / 30)
+    res, _ = R.run_trial(R.ReplayActor(np.asarray(above + down, np.float32)), "banana_to_bowl", 0, cfg,
+                         image_size=(12, 16))
+    assert res.collision and res.collision_with.endswith("->table"), res.collision_with
+
+
+def test_checkpoint_actor_is_deterministic_per_seed(tmp_path):
+    cfg = tiny_config()
+    key = jax.random.PRNGKey(0)
+    p1 = M.init_stage1(cfg, key)
+    params = M.init_stage2(cfg, jax.random.PRNGKey(1), p1)
+    # make the injector matter: random (not zero) Proj, so the cues change the actions
+    params = jax.tree_util.tree_map_with_path(
+        lambda path, x: jax.random.normal(jax.random.PRNGKey(2), x.shape) * 0.3 if "sem_proj" in M._path(path) else x,
+        params)
+    PC.save(tmp_path, 0, cfg, 2, params, M.identity_stats(cfg), {"step": 0})
+    actor = R.CheckpointActor(str(tmp_path))
+    assert actor.needs_cues and actor.image_size == (16, 16)
+    rcfg = R.RolloutConfig(time_budget=0.5)
+    a, ra = R.run_trial(actor, "banana_to_bowl", 5, rcfg, record=True)
+    b, rb = R.run_trial(actor, "banana_to_bowl", 5, rcfg, record=True)
+    np.testing.assert_array_equal(ra["actions"], rb["actions"])
+    assert a.chunks == 2 and a.method == "last5"
+    c, rc = R.run_trial(actor, "banana_to_bowl", 6, rcfg, record=True)
+    assert not np.array_equal(ra["actions"], rc["actions"])
+
+
+def test_segmentation_cues_match_the_recorded_demo_cues():
+    ep = E.run_episode("cluttered_banana_to_bowl", 0, E.ExpertConfig(image_size=(12, 16), record_cues=True),
+                       max_steps=3)
+    scene = TK.build_task_scene("cluttered_banana_to_bowl", 0)
+    import mujoco
+
+    d = mujoco.MjData(scene.model)
+    scene.reset(d)
+    with SC.SegmentationCues(scene, 12, 16) as seg:
+        tm, om, cm = seg.render(d, SC.current_pick(scene, [-1]))
+    np.testing.assert_array_equal(tm, ep.cues["target_mask"][0])
+    np.testing.assert_array_equal(om, ep.cues["object_mask"][0])
+    np.testing.assert_array_equal(cm, ep.cues["class_map"][0])
+    f = SC.cue_fields(tm, om, cm, ep.cues["target_pose"][0])
+    np.testing.assert_array_equal(f["pca"][cm == 0], 0.0)
+    np.testing.assert_array_equal(f["pca"][tm > 0], SC.CLASS_COLOURS[1 + SC.CUE_CLASSES.index("banana")][None]
+                                  .repeat(int(tm.sum()), 0))
+
+
+def test_current_pick_follows_the_instruction_order():
+    scene = TK.build_task_scene("ordered_into_bowl", 0)
+    picks = [k for k, o in enumerate(scene.objects) if o.role == "pick"]
+    assert SC.current_pick(scene, [-1, -1, -1]) == picks[0]
+    assert SC.current_pick(scene, [10, -1, -1]) == picks[1]
+    assert SC.current_pick(scene, [10, 20, 30]) == picks[2]
+
+
+def test_summary_rates_intervals_and_resume(tmp_path):
+    calls = []
+
+    class Fake:
+        needs_cues = False
+
+        def __init__(self, ok):
+            self.ok = ok
+
+    def fake_trial(actor, task, seed, cfg):
+        calls.append((actor.label, seed))
+        s = bool(actor.ok(seed))
+        return R.TrialResult(task, seed, actor.label, s, 2.0 if s else float("nan"), seed % 3 == 0, "",
+                             False, "", 10, 1.0, 2, 1.5, 0.1), None
+
+    mp = pytest.MonkeyPatch()
+    mp.setattr(R, "run_trial", fake_trial)
+    try:
+        path = str(tmp_path / "t.jsonl")
+        actors = {"a": Fake(lambda s: s % 2 == 0), "b": Fake(lambda s: True)}
+        trials = EV.evaluate_methods(actors, ["banana_to_bowl"], 6, seed0=0, jsonl=path, progress=False)
+        assert len(calls) == 12 and len(trials) == 12
+        calls.clear()
+        again = EV.evaluate_methods(actors, ["banana_to_bowl"], 6, seed0=0, jsonl=path, progress=False)
+        assert calls == [] and again == json.loads(json.dumps(trials))
+    finally:
+        mp.undo()
+    rows = {r["method"]: r for r in EV.summarize(trials)}
+    assert rows["a"]["success"]["k"] == 3 and rows["a"]["success"]["n"] == 6
+    assert rows["b"]["success"]["rate"] == 1.0 and rows["b"]["success"]["hi"] == 1.0
+    assert rows["a"]["collision_free"]["k"] == 4          # seeds 0 and 3 collide
+    assert rows["a"]["success_time"] == 2.0
+    lo, hi = rows["a"]["success"]["lo"], rows["a"]["success"]["hi"]
+    assert 0.1 < lo < 0.5 < hi < 0.9
+    table = EV.markdown(list(rows.values()))
+    assert "| banana_to_bowl | a | 6 | 50 % [" in table
+    EV.plot(list(rows.values()), str(tmp_path / "p.png"))
+    assert (tmp_path / "p.png").stat().st_size > 1000
