@@ -7,8 +7,9 @@
 
 A config file whose CONFIG is a jaxemg.policy.training.PolicyTrainConfig trains the VLA policy
 (stage 1: encoder + expert on scripted demos; stage 2: the injector on a frozen stage 1; see
-jaxemg/policy/training.py for the run directory); --resume, --stop-after and the device options
-are for the posture PPO only.
+jaxemg/policy/training.py for the run directory); ``--resume`` and ``--stop-after`` work for
+both kinds of run (a policy run continues at its checkpoint's step), the device options are
+for the posture PPO only.
 
 ``--devices`` (default all local devices) trains data-parallel: ``ppo.num_envs`` is split over
 the devices (it must be divisible by their number), parameters are replicated, gradients
@@ -27,6 +28,7 @@ override, e.g. ``--set ppo.num_iterations=400`` to extend it). Exit status: 0 do
 from __future__ import annotations
 
 import argparse
+import json
 import os
 import sys
 
@@ -59,6 +61,15 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     from jaxemg.posture.train_config import TrainConfig
 
+    if args.resume and _is_policy_run(args.resume):
+        from jaxemg.policy import training as PT
+
+        try:
+            cfg = C.apply_overrides(PT.load_run_config(args.resume), args.overrides)
+        except (C.ConfigError, FileNotFoundError) as e:
+            print(f"train.py: config error: {e}", file=sys.stderr)
+            return 2
+        return _train_policy(cfg, args)
     if not args.resume:
         try:
             cfg = resolve_config(args)
@@ -123,6 +134,14 @@ def main(argv: list[str] | None = None) -> int:
     return 0
 
 
+def _is_policy_run(run_dir: str) -> bool:
+    path = os.path.join(run_dir, "config.json")
+    if not os.path.exists(path):
+        return False
+    with open(path) as f:
+        return json.load(f).get("kind") == "policy"
+
+
 def _train_policy(cfg, args) -> int:
     from jaxemg.policy import training as PT
     from jaxemg.rl import runner
@@ -130,12 +149,15 @@ def _train_policy(cfg, args) -> int:
     if args.help_config:
         print("\n".join(C.describe(cfg)))
         return 0
-    if args.stop_after is not None:
-        print("train.py: --stop-after is not supported for policy configs", file=sys.stderr)
+    if args.stop_after is not None and args.stop_after < 1:
+        print("train.py: --stop-after must be >= 1", file=sys.stderr)
         return 2
+    run_dir = args.resume
     try:
         cfg.check_run()
-        _, run_dir = PT.train(cfg)
+        if run_dir is None:
+            run_dir = runner.new_run_dir(cfg.runs_dir, cfg.name)
+        _, run_dir = PT.train(cfg, run_dir, resume=bool(args.resume), stop_after=args.stop_after)
     except (C.ConfigError, FileNotFoundError) as e:
         print(f"train.py: config error: {e}", file=sys.stderr)
         return 2
@@ -143,7 +165,8 @@ def _train_policy(cfg, args) -> int:
         print(f"train.py: training diverged: {e}", file=sys.stderr)
         return 3
     except KeyboardInterrupt:
-        print("\ntrain.py: interrupted (the last checkpoint is kept)", file=sys.stderr)
+        print(f"\ntrain.py: interrupted; continue from the last checkpoint with: python train.py --resume {run_dir}",
+              file=sys.stderr)
         return 130
     print(f"run directory: {run_dir}")
     return 0

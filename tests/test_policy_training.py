@@ -113,6 +113,32 @@ def test_checkpoint_round_trip_restores_config_stats_and_train_state(stage1_run)
     assert PC.restore(run_dir, 30)[4]["step"] == 30
 
 
+def test_resume_continues_bitwise(stage1_run, monkeypatch, capsys):
+    """30 steps, stop, then ``train.py --resume`` for 30 more == the 60-step run."""
+    cfg, state, run_dir = stage1_run
+    two = os.path.join(os.path.dirname(run_dir), "two")
+    _, _ = TR.train(cfg, two, progress=False, stop_after=30)
+    assert PC.restore(two)[4]["step"] == 30
+    with open(os.path.join(two, "metrics.csv"), "a") as f:   # a row logged after the checkpoint
+        f.write("40,9,9,9,9\n")
+    root = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+    monkeypatch.syspath_prepend(root)
+    import train
+
+    assert train.main(["--resume", two]) == 0
+    _, _, params, stats, meta = PC.restore(two)
+    assert meta["step"] == 60
+    for a, b in zip(jax.tree_util.tree_leaves(params), jax.tree_util.tree_leaves(state["params"])):
+        np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+    import csv
+    rows = list(csv.DictReader(open(os.path.join(two, "metrics.csv"))))
+    assert [int(r["step"]) for r in rows] == [10, 20, 30, 40, 50, 60]
+    ref = list(csv.DictReader(open(os.path.join(run_dir, "metrics.csv"))))
+    assert [r["loss"] for r in rows] == [r["loss"] for r in ref]
+    assert train.main(["--resume", two, "--set", "stage=2"]) == 2       # stage 2 without init_from
+    capsys.readouterr()
+
+
 def test_stage2_starts_equal_and_freezes_the_prior(stage1_run, episode):
     cfg1, s1, run1 = stage1_run
     tmp = os.path.dirname(run1)

@@ -185,22 +185,66 @@ def _progress(step: int, total: int, loss: float, rate: float, t0: float, stream
     stream.flush()
 
 
+def load_run_config(run_dir: str) -> PolicyTrainConfig:
+    """The resolved PolicyTrainConfig of a policy run directory (its config.json)."""
+    path = os.path.join(run_dir, "config.json")
+    if not os.path.exists(path):
+        raise FileNotFoundError(f"{run_dir!r} is not a run directory (no config.json)")
+    with open(path) as f:
+        blob = json.load(f)
+    if blob.get("kind") != "policy":
+        raise C.ConfigError(f"{path} is not a policy run's config")
+    return C.from_dict(PolicyTrainConfig, blob["config"])
+
+
+def _truncate_metrics(run_dir: str, step: int) -> None:
+    """Drops metrics.csv rows after ``step`` (logged after the checkpoint a resume starts from)."""
+    path = os.path.join(run_dir, "metrics.csv")
+    if not os.path.exists(path):
+        return
+    with open(path) as f:
+        lines = f.read().splitlines()
+    keep = lines[:1] + [ln for ln in lines[1:] if ln and int(float(ln.split(",", 1)[0])) <= step]
+    with open(path + ".tmp", "w") as f:
+        f.write("\n".join(keep) + "\n")
+    os.replace(path + ".tmp", path)
+
+
 def train(cfg: PolicyTrainConfig, run_dir: str | None = None, progress: bool = True,
-          episodes: list[dict] | None = None) -> tuple[dict, str]:
+          episodes: list[dict] | None = None, resume: bool = False,
+          stop_after: int | None = None) -> tuple[dict, str]:
     """Runs a training job (module docstring); returns (final state, run_dir).
 
-    ``episodes``: use these instead of reading / generating demos (tests). The state is
-    ``{"params", "stats", "opt_state", "rng", "step", "policy"}`` (``policy``: the resolved
-    PolicyConfig).
+    Args:
+      episodes: use these instead of reading / generating demos (tests).
+      resume: continue ``run_dir`` from its latest checkpoint (params, normaliser, optimizer
+        state, rng and step; ``cfg`` is the run's config.json, possibly with more ``steps``).
+        Batches and noise depend only on (seed, step), so N + M steps in two runs equal N + M
+        in one.
+      stop_after: stop after this many new steps (checkpointed; resume later).
+    The state is ``{"params", "stats", "opt_state", "rng", "step", "policy"}`` (``policy``: the
+    resolved PolicyConfig).
     """
     cfg.check_run()
     C.validate(cfg.policy)
+    if resume and not run_dir:
+        raise ValueError("resume needs run_dir")
+    if stop_after is not None and stop_after < 1:
+        raise ValueError(f"stop_after must be >= 1, got {stop_after}")
     run_dir = run_dir or runner.new_run_dir(cfg.runs_dir, cfg.name)
     os.makedirs(run_dir, exist_ok=True)
     key = jax.random.PRNGKey(cfg.seed)
     k_init, k_train = jax.random.split(key)
     semantic = cfg.stage == 2
-    if semantic:
+    start = 0
+    if resume:
+        pcfg, stage, params, stats, meta = PC.restore(run_dir)
+        if stage != cfg.stage:
+            raise C.ConfigError(f"{run_dir}: checkpoint of stage {stage}, config says stage {cfg.stage}")
+        start = int(meta["step"])
+        cfg = dataclasses.replace(cfg, policy=pcfg)
+        _truncate_metrics(run_dir, start)
+    elif semantic:
         pcfg, params, stats = _stage2_start(cfg, k_init)
         cfg = dataclasses.replace(cfg, policy=pcfg)
     else:
@@ -209,7 +253,7 @@ def train(cfg: PolicyTrainConfig, run_dir: str | None = None, progress: bool = T
     if episodes is None:
         episodes = get_demos(cfg, run_dir, progress)
     ds = DemoDataset.build(pcfg, episodes, semantic)
-    if not semantic:
+    if not semantic and not resume:
         params = M.init_stage1(pcfg, k_init)
         stats = fit_stats(episodes)
     base = base_optimizer(cfg)
@@ -219,6 +263,9 @@ def train(cfg: PolicyTrainConfig, run_dir: str | None = None, progress: bool = T
     else:
         labels, tx = None, base
     opt_state = tx.init(params)
+    if resume:
+        restored = PC.restore_train_state(run_dir, {"opt_state": opt_state, "rng": k_train})
+        opt_state, k_train = restored["opt_state"], restored["rng"]
     step_fn = make_train_step(pcfg, semantic, tx, labels)
     if progress:
         print(f"stage {cfg.stage}: {len(episodes)} episodes ({len(cfg.tasks)} tasks), {len(ds)} samples, "
@@ -232,13 +279,15 @@ def train(cfg: PolicyTrainConfig, run_dir: str | None = None, progress: bool = T
                 train_state={"opt_state": opt_state, "rng": k_train})
 
     t0 = time.time()
-    t_last, s_last = t0, 0
+    t_last, s_last = t0, start
+    end = cfg.steps if stop_after is None else min(cfg.steps, start + stop_after)
+    done = start
     try:
-        for s in range(cfg.steps):
+        for s in range(start, end):
             batch = ds.batch(cfg.batch_size, cfg.seed, s)
             params, opt_state, m = step_fn(params, opt_state, stats, batch, jax.random.fold_in(k_train, s))
             done = s + 1
-            if done % cfg.log_every == 0 or done == cfg.steps:
+            if done % cfg.log_every == 0 or done in (cfg.steps, end):
                 loss, gn = float(m["loss"]), float(m["grad_norm"])
                 if not (math.isfinite(loss) and math.isfinite(gn)):
                     raise runner.TrainingDiverged(f"step {done}: loss {loss}, grad_norm {gn}")
@@ -249,11 +298,11 @@ def train(cfg: PolicyTrainConfig, run_dir: str | None = None, progress: bool = T
                            "seconds": now - t0})
                 if progress:
                     _progress(done, cfg.steps, loss, rate, t0)
-            if done % cfg.checkpoint_every == 0 or done == cfg.steps:
+            if done % cfg.checkpoint_every == 0 or done in (cfg.steps, end):
                 save(done)
     finally:
         log.close()
-    state = {"params": params, "stats": stats, "opt_state": opt_state, "rng": k_train, "step": cfg.steps,
+    state = {"params": params, "stats": stats, "opt_state": opt_state, "rng": k_train, "step": done,
              "policy": pcfg}
     return state, run_dir
 
