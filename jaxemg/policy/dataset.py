@@ -16,11 +16,13 @@ One sample per control step t of every episode (the format of :mod:`jaxemg.polic
                (recorded with ``ExpertConfig(record_cues=True)``) at step t:
                  H_t heatmap   = the current pick object's wrist-camera mask (0/1)
                  O_t occupancy = every other task object's and the container's mask (0/1)
-                 P_t pca       = a fixed colour per object class (:data:`CLASS_COLOURS`), 0 elsewhere
+                 P_t pca       = a fixed colour per object class (sim_cues.CLASS_COLOURS), 0 elsewhere
                  alpha         = any task object or container (0/1)
                  r_t pose      = [pick object centre in the base footprint frame (m), h = 0]
-               (the policy at test time gets the same fields from the Gaussian field,
-               jaxemg.grounding.cues.render_cues).
+               (jaxemg.policy.sim_cues computes them; the closed-loop trials of
+               jaxemg.policy.rollout give the policy the same fields at test time. The
+               Gaussian-field cues, jaxemg.grounding.cues.render_cues, are not used in
+               training or trials yet.)
 
 Images must already be at ``obs.image_size`` (generate the demos at that size). Samples are
 gathered lazily from per-episode arrays (no copy of the frames per sample). Normaliser: the
