@@ -159,10 +159,17 @@ def override(cfg: Any, assignment: str) -> Any:
         raise ConfigError(f"override {assignment!r} must look like key=value")
     path, text = assignment.split("=", 1)
     keys = path.strip().split(".")
-    return _set_path(cfg, keys, _parse_value(text.strip()), "")
+    return _set_path(cfg, keys, _parse_value(text.strip()), "", text.strip())
 
 
-def _set_path(cfg: Any, keys: list[str], value: Any, where: str) -> Any:
+def _admits(tp: Any, kind: type) -> bool:
+    """Whether type ``tp`` (possibly a union) admits values of ``kind``."""
+    if typing.get_origin(tp) in (typing.Union, types.UnionType):
+        return any(_admits(a, kind) for a in typing.get_args(tp))
+    return tp is kind or tp is Any
+
+
+def _set_path(cfg: Any, keys: list[str], value: Any, where: str, raw: str | None = None) -> Any:
     if not _is_dc(cfg):
         raise ConfigError(f"{where.rstrip('.')} is not a config section; cannot set {'.'.join(keys)}")
     names = [f.name for f in dataclasses.fields(cfg)]
@@ -170,9 +177,12 @@ def _set_path(cfg: Any, keys: list[str], value: Any, where: str) -> Any:
     if key not in names:
         raise _unknown(key, names, where)
     if len(keys) == 1:
-        new = _coerce(value, _hints(type(cfg))[key], where + key)
+        tp = _hints(type(cfg))[key]
+        if value is None and raw is not None and not _admits(tp, type(None)) and _admits(tp, str):
+            value = raw          # a bare "none" for a string field (e.g. injector.injected=none)
+        new = _coerce(value, tp, where + key)
     else:
-        new = _set_path(getattr(cfg, key), keys[1:], value, where + key + ".")
+        new = _set_path(getattr(cfg, key), keys[1:], value, where + key + ".", raw)
     out = dataclasses.replace(cfg, **{key: new})
     validate(out)
     return out

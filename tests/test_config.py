@@ -16,6 +16,16 @@ def test_override_nested_and_types():
     assert cfg.reward.scales.reach == RewardScales().reach  # the original is untouched (frozen)
 
 
+def test_bare_none_is_a_string_for_string_fields():
+    from jaxemg.policy.config import InjectorConfig, tiny_config
+
+    cfg = tiny_config()
+    assert C.override(cfg, "injector.injected=none").injector.injected == "none"
+    assert C.override(cfg, "injector.injected=(1, 2)").injector.injected == (1, 2)
+    assert C.override(cfg, "injector.early_blocks=none").injector.early_blocks is None   # int | None: None
+    assert InjectorConfig().early_blocks is None
+
+
 @pytest.mark.parametrize("assignment, message", [
     ("reward.scales.reech=1", "did you mean reach"),
     ("nonsense=1", "unknown config key 'nonsense'"),

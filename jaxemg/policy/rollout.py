@@ -95,7 +95,8 @@ class TrialResult:
       collision: any collision event; collision_with: name of the first thing hit ("" if none).
       false_grasp: a wrong object was held; false_grasp_object: its body name ("" if none).
       steps: control steps run; seconds: simulated time.
-      chunks: chunks sampled; act_ms: mean wall time of one ``act`` call, ms.
+      chunks: chunks sampled; act_ms: median wall time of one ``act`` call, ms (the median
+        keeps a first call's jit compilation out).
       wall_s: wall time of the whole trial (rendering, physics and policy), s.
     """
 
@@ -314,7 +315,7 @@ def run_trial(actor, task: str, seed: int, cfg: RolloutConfig = RolloutConfig(),
     budget = cfg.time_budget or TIME_BUDGETS[spec.name]
     max_steps = int(round(budget * scene.config.fps))
     history, queue = [], []
-    act_s, chunks, steps = 0.0, 0, 0
+    act_times, chunks, steps = [], 0, 0
     rec = {"images": [], "actions": [], "proprio": []} if record else None
     t_start = time.perf_counter()
     try:
@@ -333,7 +334,7 @@ def run_trial(actor, task: str, seed: int, cfg: RolloutConfig = RolloutConfig(),
                                target_pose=SC.target_pose(scene, scene.object_center(d, current))[0])
                 t0 = time.perf_counter()
                 chunk = np.asarray(actor.act(obs), np.float64)
-                act_s += time.perf_counter() - t0
+                act_times.append(time.perf_counter() - t0)
                 chunks += 1
                 if chunk.ndim != 2 or chunk.shape[1] != 7 or not np.all(np.isfinite(chunk)):
                     raise ValueError(f"{getattr(actor, 'label', actor)}: act() returned {chunk.shape} "
@@ -361,7 +362,7 @@ def run_trial(actor, task: str, seed: int, cfg: RolloutConfig = RolloutConfig(),
                       success=tracker.success, success_time=(tracker.success_step + 1) / fps if tracker.success
                       else float("nan"), collision=bool(monitor.collision_with), collision_with=monitor.collision_with,
                       false_grasp=bool(monitor.false_grasp_object), false_grasp_object=monitor.false_grasp_object,
-                      steps=steps, seconds=steps / fps, chunks=chunks, act_ms=1e3 * act_s / max(chunks, 1),
+                      steps=steps, seconds=steps / fps, chunks=chunks, act_ms=1e3 * float(np.median(act_times)) if act_times else 0.0,
                       wall_s=time.perf_counter() - t_start)
     if rec is not None:
         rec = {k: np.stack(v) for k, v in rec.items()}
