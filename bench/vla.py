@@ -1,7 +1,7 @@
 """Closed-loop evaluation of VLA policy methods (issue 7 item 5): trials per method and task.
 
 Each method is a trained policy run directory (``train.py --config configs/policy_cpu.py ...``;
-stage 2 runs read the simulation's ground-truth cues, :mod:`jaxemg.policy.sim_cues`); every
+stage 2 runs read scene cues, by default the simulation's ground truth: see below); every
 method runs the same scene seeds ``--seed0 ..``. Prints the table (success, collision-free and
 false-grasp rates with 95 % Wilson intervals, time to success, chunk latency) and writes
 ``--json`` (trials + summary), ``--jsonl`` (one line per trial as it finishes; rerunning with
@@ -12,6 +12,19 @@ the same file resumes) and ``--plot`` (success bars with error bars).
       --tasks cluttered_banana_to_bowl --trials 50 --json vla.json --plot vla.png
 
 ``--method hold`` adds the do-nothing baseline (arm holds its start pose).
+
+Cues of the stage-2 methods (``jaxemg.policy.rollout.CUE_SOURCES``): ``--cues oracle`` (default,
+ground-truth segmentation), ``gaussians`` (rendered from the semantic Gaussian field fitted at
+the start of each trial from the first wrist view + 3 active views, the paper's) or
+``gaussians_single`` (the field of the first view only: the single-view-semantics ablation);
+``--ground-size HxW`` and ``--ground-iterations`` set the fit (``GaussianCueConfig``). A method
+overrides ``--cues`` with ``LABEL=RUN_DIR@CUES``, e.g. the paper's "late five" with full and
+with single-view semantics on one table:
+
+  PYTHONPATH=. MUJOCO_GL=egl python bench/vla.py --cues gaussians \\
+      --method last5=runs/s2_last5 --method last5_single=runs/s2_last5@gaussians_single ...
+
+Each trial records its cue source (``cues``) and grounding wall time (``ground_s``).
 """
 from __future__ import annotations
 
@@ -34,15 +47,35 @@ def _actor(spec: str):
     if label == "hold" and not path:
         return label, R.HoldActor()
     if not path:
-        raise SystemExit(f"--method {spec!r}: expected LABEL=RUN_DIR (or 'hold')")
+        raise SystemExit(f"--method {spec!r}: expected LABEL=RUN_DIR[@CUES] (or 'hold')")
+    cues = None
+    head, at, tail = path.rpartition("@")
+    if at and not os.path.isdir(path):
+        if tail not in R.CUE_SOURCES:
+            raise SystemExit(f"--method {spec!r}: cues {tail!r} not one of {', '.join(R.CUE_SOURCES)}")
+        path, cues = head, tail
     if not os.path.isdir(path):
         raise SystemExit(f"--method {spec!r}: no run directory {path}")
-    return label, R.CheckpointActor(path, label=label)
+    return label, R.CheckpointActor(path, label=label, cues=cues)
+
+
+def _size(text: str) -> tuple[int, int]:
+    try:
+        h, w = (int(x) for x in text.lower().split("x"))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected HxW, got {text!r}") from None
+    return h, w
 
 
 def main(argv: list[str] | None = None) -> dict:
     p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    p.add_argument("--method", action="append", required=True, help="LABEL=RUN_DIR (repeat), or 'hold'")
+    p.add_argument("--method", action="append", required=True,
+                   help="LABEL=RUN_DIR[@CUES] (repeat), or 'hold'")
+    p.add_argument("--cues", default="oracle", choices=R.CUE_SOURCES, help="cue source of stage-2 methods")
+    p.add_argument("--ground-size", type=_size, default=R.GaussianCueConfig().fit_size,
+                   help="HxW of the grounding views (gaussians cues)")
+    p.add_argument("--ground-iterations", type=int, default=R.GaussianCueConfig().iterations,
+                   help="fit iterations of the Gaussian field (gaussians cues)")
     p.add_argument("--tasks", default=",".join(TK.TASKS), help="comma list of tasks")
     p.add_argument("--trials", type=int, default=50, help="trials per method and task")
     p.add_argument("--seed0", type=int, default=10_000, help="first scene seed (keep clear of the demo seeds)")
@@ -56,7 +89,12 @@ def main(argv: list[str] | None = None) -> dict:
     for t in tasks:
         TK.get_task(t)
     actors = dict(_actor(s) for s in args.method)
-    cfg = R.RolloutConfig(execute=args.execute, time_budget=args.time_budget).validate()
+    try:
+        cfg = R.RolloutConfig(execute=args.execute, time_budget=args.time_budget, cues=args.cues,
+                              gaussian=R.GaussianCueConfig(fit_size=args.ground_size,
+                                                           iterations=args.ground_iterations)).validate()
+    except ValueError as e:
+        raise SystemExit(str(e)) from None
     trials = EV.evaluate_methods(actors, tasks, args.trials, args.seed0, cfg, args.jsonl)
     rows = EV.summarize(trials)
     mach = machine()
@@ -64,7 +102,9 @@ def main(argv: list[str] | None = None) -> dict:
     print(EV.markdown(rows))
     blob = {"machine": mach, "rollout": dataclasses.asdict(cfg), "seed0": args.seed0, "trials_per_cell": args.trials,
             "methods": {k: a.__class__.__name__ for k, a in actors.items()},
-            "runs": {s.partition("=")[0]: s.partition("=")[2] for s in args.method}, "summary": rows, "trials": trials}
+            "runs": {s.partition("=")[0]: s.partition("=")[2] for s in args.method},
+            "cues": {k: getattr(a, "cues", None) or (cfg.cues if getattr(a, "needs_cues", False) else "")
+                     for k, a in actors.items()}, "summary": rows, "trials": trials}
     if args.json:
         with open(args.json, "w") as f:
             json.dump(blob, f, indent=1)

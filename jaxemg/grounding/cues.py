@@ -110,6 +110,28 @@ def target_pose_cue(target_pos: jax.Array, stance_mode: jax.Array, base_pos: jax
     return jnp.concatenate([p_b, jnp.reshape(jnp.asarray(stance_mode, p_b.dtype), (1,))])
 
 
+def cue_values(g: Gaussians, f_clip: jax.Array, relevance: jax.Array, support: jax.Array,
+               target_pos: jax.Array, cfg: CueConfig = CueConfig(), pca: jax.Array | None = None) -> jax.Array:
+    """(N, 5) per-Gaussian cue values [s_k, obstacle indicator, P_t (3)] (module docstring); they
+    do not depend on the camera, so a caller rendering many frames of one field and target
+    computes them once (:func:`render_cue_values`). Arguments as :func:`render_cues`; ``pca``:
+    optional precomputed (N, 3) :func:`semantic_pca` of the field (it depends on neither the
+    target nor the camera; default: computed here)."""
+    if pca is None:
+        pca = semantic_pca(f_clip, g.opacity() * g.valid, cfg.pca_percentile)
+    occ = obstacle_mask(g, support, target_pos, cfg).astype(g.means.dtype)
+    return jnp.concatenate([(relevance * g.valid)[:, None], occ[:, None], pca], axis=-1).astype(g.means.dtype)
+
+
+def render_cue_values(g: Gaussians, values: jax.Array, target_pos: jax.Array, stance_mode, base_pos: jax.Array,
+                      base_quat: jax.Array, camera: Camera, raster: RasterConfig) -> Cues:
+    """Cues of precomputed :func:`cue_values` (N, 5) from ``camera``; jit-able (other arguments as
+    :func:`render_cues`)."""
+    out = rasterize(g.replace(features=values), camera, dataclasses.replace(raster, background=(0.0, 0.0, 0.0)))
+    return Cues(heatmap=out.features[..., 0], occupancy=out.features[..., 1], pca=out.features[..., 2:5],
+                alpha=out.alpha, pose=target_pose_cue(target_pos, stance_mode, base_pos, base_quat))
+
+
 def render_cues(g: Gaussians, f_clip: jax.Array, relevance: jax.Array, support: jax.Array,
                 target_pos: jax.Array, stance_mode, base_pos: jax.Array, base_quat: jax.Array,
                 camera: Camera, raster: RasterConfig, cfg: CueConfig = CueConfig()) -> Cues:
@@ -122,15 +144,13 @@ def render_cues(g: Gaussians, f_clip: jax.Array, relevance: jax.Array, support: 
       in the world; camera: the wrist camera; raster: rasterizer capacities (its background is
       replaced by black).
     """
-    w = g.opacity() * g.valid
-    pca = semantic_pca(f_clip, w, cfg.pca_percentile)
-    occ = obstacle_mask(g, support, target_pos, cfg).astype(g.means.dtype)
-    vals = jnp.concatenate([(relevance * g.valid)[:, None], occ[:, None], pca], axis=-1)
-    out = rasterize(g.replace(features=vals.astype(g.means.dtype)), camera,
-                    dataclasses.replace(raster, background=(0.0, 0.0, 0.0)))
-    return Cues(heatmap=out.features[..., 0], occupancy=out.features[..., 1], pca=out.features[..., 2:5],
-                alpha=out.alpha, pose=target_pose_cue(target_pos, stance_mode, base_pos, base_quat))
+    vals = cue_values(g, f_clip, relevance, support, target_pos, cfg)
+    return render_cue_values(g, vals, target_pos, stance_mode, base_pos, base_quat, camera, raster)
 
 
 render_cues_jit = jax.jit(render_cues, static_argnames=("raster", "cfg"))
 """Jitted :func:`render_cues` (raster and cfg static)."""
+cue_values_jit = jax.jit(cue_values, static_argnames=("cfg",))
+"""Jitted :func:`cue_values` (cfg static)."""
+render_cue_values_jit = jax.jit(render_cue_values, static_argnames=("raster",))
+"""Jitted :func:`render_cue_values` (raster static)."""

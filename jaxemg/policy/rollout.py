@@ -6,9 +6,17 @@ and at every control step (30 Hz), exactly as the demo recorder does:
 
   1. observe: wrist RGB at the policy's image size (the ``frames`` most recent, the first one
      repeated at the start), proprio [arm qpos (6, rad), gripper opening in [0, 1]], and, for
-     an actor that wants them, the raw cue arrays of the current pick object
-     (:mod:`jaxemg.policy.sim_cues`: ground-truth segmentation, the same fields the stage-2
-     demos carry);
+     an actor that wants them, the cues of the current pick object from the cue source
+     :attr:`RolloutConfig.cues` (the actor's own ``cues`` attribute, when set, overrides it):
+
+     * "oracle": the raw cue arrays (:mod:`jaxemg.policy.sim_cues`: ground-truth segmentation,
+       the same fields the stage-2 demos carry) as ``obs`` keys target_mask, object_mask,
+       class_map, target_pose;
+     * "gaussians" / "gaussians_single": the fields rendered from the semantic Gaussian field
+       fitted at step 0 from the wrist views (:class:`jaxemg.policy.gaussian_cues.GaussianCueSource`:
+       the first view + 3 active views, or the first view only), as ``obs["cues"]`` (the keys
+       of :func:`jaxemg.policy.sim_cues.cue_fields`); the grounding's wall time is
+       :attr:`TrialResult.ground_s` (included in ``wall_s``);
   2. when the action queue is empty, ask the actor for a chunk (T, 7) and queue its first
      :attr:`RolloutConfig.execute` actions (receding horizon);
   3. apply the next action (6 arm joint targets, rad; gripper command clipped to [0, 1]),
@@ -45,7 +53,19 @@ import numpy as np
 
 from jaxemg.policy import sim_cues as SC
 from jaxemg.policy import tasks as TK
+from jaxemg.policy.gaussian_cues import GaussianCueConfig
 from jaxemg.robot.arm_params import ARM
+
+CUE_SOURCES = ("oracle", "gaussians", "gaussians_single")
+"""Values of :attr:`RolloutConfig.cues` (module docstring)."""
+
+
+def check_cues(name: str) -> str:
+    """``name`` if it is one of :data:`CUE_SOURCES`, else ValueError naming them."""
+    if name not in CUE_SOURCES:
+        raise ValueError(f"cues: expected one of {CUE_SOURCES}, got {name!r}")
+    return name
+
 
 TIME_BUDGETS: dict[str, float] = {"banana_to_bowl": 15.0, "bottle_to_basket": 15.0,
                                   "ordered_into_bowl": 45.0, "cluttered_banana_to_bowl": 15.0}
@@ -75,8 +95,14 @@ class RolloutConfig:
     """End the trial at the first successful step."""
     shadows: bool = False
     """Render shadows in the wrist images (must match the demos; default off as there)."""
+    cues: str = "oracle"
+    """Cue source of actors that need cues, one of :data:`CUE_SOURCES` (module docstring)."""
+    gaussian: GaussianCueConfig = GaussianCueConfig()
+    """Fit settings of the "gaussians*" sources (:class:`jaxemg.policy.gaussian_cues.GaussianCueConfig`)."""
 
     def validate(self) -> "RolloutConfig":
+        check_cues(self.cues)
+        self.gaussian.validate()
         if self.execute < 1:
             raise ValueError(f"execute must be >= 1, got {self.execute}")
         for n in ("time_budget", "penetration", "knock_distance", "lift_height"):
@@ -96,7 +122,11 @@ class TrialResult:
       false_grasp: a wrong object was held; false_grasp_object: its body name ("" if none).
       steps: control steps run; seconds: simulated time.
       chunks: chunks sampled; act_ms: mean wall time of one ``act`` call, ms.
-      wall_s: wall time of the whole trial (rendering, physics and policy), s.
+      wall_s: wall time of the whole trial (rendering, physics, policy and grounding), s.
+      cues: the cue source used ("" for an actor without cues); ground_s: wall time of the
+      Gaussian-field grounding at step 0, s (0 for other sources); ground_status: its result
+      per pick object in the task's order, comma separated ("found", "not found",
+      "rejected: planar"; "" for other sources).
     """
 
     task: str
@@ -113,6 +143,9 @@ class TrialResult:
     chunks: int
     act_ms: float
     wall_s: float
+    cues: str = ""
+    ground_s: float = 0.0
+    ground_status: str = ""
 
     def to_dict(self) -> dict:
         return dataclasses.asdict(self)
@@ -229,15 +262,19 @@ class CheckpointActor:
       run_dir: the training run directory; step: checkpoint step (None = latest).
       seed: diffusion noise seed of the trial (set per trial by :func:`run_trial`).
       label: method name in the results (default: the run's injection mode).
+      cues: cue source of this actor (:data:`CUE_SOURCES`; None = the trial's
+        :attr:`RolloutConfig.cues`).
     """
 
-    def __init__(self, run_dir: str, step: int | None = None, label: str | None = None):
+    def __init__(self, run_dir: str, step: int | None = None, label: str | None = None,
+                 cues: str | None = None):
         import jax
 
         from jaxemg.policy import checkpoint as PC
         from jaxemg.policy import demos as DM
 
         self.jax = jax
+        self.cues = None if cues is None else check_cues(cues)
         self.cfg, stage, self.params, self.stats, _ = PC.restore(run_dir, step)
         self.semantic = stage == 2
         self.needs_cues = self.semantic
@@ -266,7 +303,9 @@ class CheckpointActor:
                           instruction=jnp.asarray(self.instruction))
         cues = None
         if self.semantic:
-            f = SC.cue_fields(obs["target_mask"], obs["object_mask"], obs["class_map"], obs["target_pose"])
+            f = obs.get("cues")
+            if f is None:
+                f = SC.cue_fields(obs["target_mask"], obs["object_mask"], obs["class_map"], obs["target_pose"])
             cues = Cues(**{k: jnp.asarray(v)[None] for k, v in f.items()})
         out = M.sample_actions(self.cfg, self.semantic, self.params, self.stats, o, cues,
                                self.jax.random.fold_in(self.key, self.k))
@@ -287,7 +326,9 @@ def run_trial(actor, task: str, seed: int, cfg: RolloutConfig = RolloutConfig(),
         / ``seed`` attributes are used when present: a CheckpointActor's seed is set to ``seed``).
       task, seed: the scene. image_size, frames: observation images (default: the actor's, else
         (24, 32) and 2).
-      record: also return the per-step arrays (images, actions, proprio) for videos / debugging.
+      record: also return the per-step arrays (images, actions, proprio) for videos / debugging,
+        plus, with a Gaussian cue source, ``cues`` (per chunk: the cue fields the actor got,
+        stacked) and ``cue_source`` (the GaussianCueSource itself).
     Returns:
       (TrialResult, record dict or None).
     """
@@ -305,8 +346,19 @@ def run_trial(actor, task: str, seed: int, cfg: RolloutConfig = RolloutConfig(),
     from jaxemg.sim.render import ensure_gl
 
     ensure_gl()
+    source = check_cues(getattr(actor, "cues", None) or cfg.cues) if actor.needs_cues else ""
+    t_start = time.perf_counter()
+    seg = gauss = None
+    ground_s = 0.0
+    if source == "oracle":
+        seg = SC.SegmentationCues(scene, H, W)
+    elif source:
+        from jaxemg.policy.gaussian_cues import GaussianCueSource
+
+        gauss = GaussianCueSource(scene, d, d.qpos[scene.arm_qpos].copy(), (H, W),
+                                  "single" if source == "gaussians_single" else "active", cfg.gaussian)
+        ground_s = gauss.ground_s
     renderer = mujoco.Renderer(m, H, W)
-    seg = SC.SegmentationCues(scene, H, W) if actor.needs_cues else None
     tracker = TK.SuccessTracker(scene)
     monitor = TrialMonitor(scene, d, cfg)
     fmax = ARM.finger_range[1]
@@ -316,7 +368,7 @@ def run_trial(actor, task: str, seed: int, cfg: RolloutConfig = RolloutConfig(),
     history, queue = [], []
     act_s, chunks, steps = 0.0, 0, 0
     rec = {"images": [], "actions": [], "proprio": []} if record else None
-    t_start = time.perf_counter()
+    cue_rec = []
     try:
         for step in range(max_steps):
             renderer.update_scene(d, camera=scene.wrist_camera)
@@ -331,6 +383,10 @@ def run_trial(actor, task: str, seed: int, cfg: RolloutConfig = RolloutConfig(),
                     tm, om, cm = seg.render(d, current)
                     obs.update(target_mask=tm, object_mask=om, class_map=cm,
                                target_pose=SC.target_pose(scene, scene.object_center(d, current))[0])
+                elif gauss is not None:
+                    obs["cues"] = gauss.render(d.qpos[scene.arm_qpos], current)
+                    if rec is not None:
+                        cue_rec.append(obs["cues"])
                 t0 = time.perf_counter()
                 chunk = np.asarray(actor.act(obs), np.float64)
                 act_s += time.perf_counter() - t0
@@ -362,7 +418,11 @@ def run_trial(actor, task: str, seed: int, cfg: RolloutConfig = RolloutConfig(),
                       else float("nan"), collision=bool(monitor.collision_with), collision_with=monitor.collision_with,
                       false_grasp=bool(monitor.false_grasp_object), false_grasp_object=monitor.false_grasp_object,
                       steps=steps, seconds=steps / fps, chunks=chunks, act_ms=1e3 * act_s / max(chunks, 1),
-                      wall_s=time.perf_counter() - t_start)
+                      wall_s=time.perf_counter() - t_start, cues=source, ground_s=float(ground_s),
+                      ground_status=",".join(gauss.status[k] for k in gauss.picks) if gauss is not None else "")
     if rec is not None:
         rec = {k: np.stack(v) for k, v in rec.items()}
+        if gauss is not None:
+            rec["cues"] = {k: np.stack([c[k] for c in cue_rec]) for k in cue_rec[0]} if cue_rec else {}
+            rec["cue_source"] = gauss
     return res, rec

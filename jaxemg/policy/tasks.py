@@ -30,6 +30,9 @@ Scene (:func:`build_task_scene`, one integer seed -> one scene, ``numpy.random.d
   table (contact bits below), condim 4, friction ``finger_friction``; finger servos get
   ``finger_kp``; the arm links get gravity compensation and ``arm_kp_scale`` x the builder's
   joint gains (position-controlled servos hold their target under load like a real arm's).
+* Cameras: the arm's ``wrist_cam`` (the policy's images) and a movable world camera
+  :data:`VIEW_CAMERA` that only renderers use (the grounding views of
+  :mod:`jaxemg.policy.task_views`; it does not change the physics).
 * Physics: ``timestep = 1 / (fps * substeps)`` (default 1/480 s), implicit-fast integrator,
   elliptic friction cones, 30 solver iterations.
 
@@ -63,6 +66,8 @@ OBJ_CONTYPE, OBJ_CONAFFINITY = 4, 7
 FINGER_CONTYPE, FINGER_CONAFFINITY = 8, 6
 BOWL_WALL_SEGMENTS = 16
 FINGERS = ("finger_left", "finger_right")
+VIEW_CAMERA = "jaxemg_view"
+"""Name of the movable world camera of every task scene (grounding views, :mod:`jaxemg.policy.task_views`)."""
 HOME_Q: tuple[float, ...] = (0.0, -1.25, 1.43, 0.0, 1.39, 0.0)
 """(6,) arm joints of the task start / end pose, rad: TCP about (0.28, 0, 0.56) m in the world
 (0.26 m above the table), pointing down, wrist camera looking at the table (IK, fixed base)."""
@@ -267,6 +272,8 @@ class TaskScene:
       arm_ctrl, finger_ctrl: slices of ctrl.
       finger_geoms: ids of the two finger pad geoms.
       wrist_camera: id of camera ``wrist_cam``.
+      view_camera: id of the movable world camera :data:`VIEW_CAMERA` (no physics; renderers
+        move it, :mod:`jaxemg.policy.task_views`).
       init_qpos: (nq,) reset state; init_ctrl: (nu,) reset controls.
     """
 
@@ -289,6 +296,7 @@ class TaskScene:
     wrist_camera: int
     init_qpos: np.ndarray
     init_ctrl: np.ndarray
+    view_camera: int = -1
 
     @property
     def picks(self) -> tuple[TaskObject, ...]:
@@ -584,6 +592,9 @@ def build_task_scene(task: str | TaskSpec, seed: int, config: TaskSceneConfig | 
         geoms = _add_free_object(spec, obj, name, (xy[0], xy[1], top), yaw, cfg)
         placed.append((role, cls, obj, name, geoms, yaw))
 
+    # a movable world camera for the grounding renders (jaxemg.policy.task_views); no physics
+    cam = spec.worldbody.add_camera()
+    cam.name, cam.fovy, cam.pos = VIEW_CAMERA, float(ARM.camera_fovy), [0.0, 0.0, 1.0]
     model = spec.compile()
     jid = lambda n: mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_JOINT, n)  # noqa: E731
     gid = lambda n: mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_GEOM, n)  # noqa: E731
@@ -623,7 +634,7 @@ def build_task_scene(task: str | TaskSpec, seed: int, config: TaskSceneConfig | 
         leg_qpos=slice(l0, l0 + 12), arm_ctrl=slice(ac0, ac0 + 6), finger_ctrl=slice(fc0, fc0 + 2),
         finger_geoms=(gid("finger_left_pad"), gid("finger_right_pad")),
         wrist_camera=mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_CAMERA, "wrist_cam"),
-        init_qpos=qpos, init_ctrl=ctrl)
+        init_qpos=qpos, init_ctrl=ctrl, view_camera=mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_CAMERA, VIEW_CAMERA))
 
 
 # ----------------------------------------------------------------------------- success
