@@ -17,7 +17,8 @@ Cues of the stage-2 methods (``jaxemg.policy.rollout.CUE_SOURCES``): ``--cues or
 ground-truth segmentation), ``gaussians`` (rendered from the semantic Gaussian field fitted at
 the start of each trial from the first wrist view + 3 active views, the paper's) or
 ``gaussians_single`` (the field of the first view only: the single-view-semantics ablation);
-``--ground-size HxW`` and ``--ground-iterations`` set the fit (``GaussianCueConfig``). A method
+``--ground-size HxW`` and ``--ground-iterations`` set the fit (``GaussianCueConfig``), and
+``--ground-heatmap`` what H_t composites (default ``support``: binary, like the training masks). A method
 overrides ``--cues`` with ``LABEL=RUN_DIR@CUES``, e.g. the paper's "late five" with full and
 with single-view semantics on one table:
 
@@ -38,6 +39,7 @@ sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
 from bench._common import machine, machine_line  # noqa: E402
 from jaxemg.policy import evaluation as EV  # noqa: E402
+from jaxemg.policy import gaussian_cues as G  # noqa: E402
 from jaxemg.policy import rollout as R  # noqa: E402
 from jaxemg.policy import tasks as TK  # noqa: E402
 
@@ -76,6 +78,8 @@ def main(argv: list[str] | None = None) -> dict:
                    help="HxW of the grounding views (gaussians cues)")
     p.add_argument("--ground-iterations", type=int, default=R.GaussianCueConfig().iterations,
                    help="fit iterations of the Gaussian field (gaussians cues)")
+    p.add_argument("--ground-heatmap", default=R.GaussianCueConfig().heatmap, choices=G.HEATMAPS,
+                   help="H_t from the Gaussians: the support's indicator (as the training masks) or the soft relevance")
     p.add_argument("--tasks", default=",".join(TK.TASKS), help="comma list of tasks")
     p.add_argument("--trials", type=int, default=50, help="trials per method and task")
     p.add_argument("--seed0", type=int, default=10_000, help="first scene seed (keep clear of the demo seeds)")
@@ -92,7 +96,8 @@ def main(argv: list[str] | None = None) -> dict:
     try:
         cfg = R.RolloutConfig(execute=args.execute, time_budget=args.time_budget, cues=args.cues,
                               gaussian=R.GaussianCueConfig(fit_size=args.ground_size,
-                                                           iterations=args.ground_iterations)).validate()
+                                                           iterations=args.ground_iterations,
+                                                           heatmap=args.ground_heatmap)).validate()
     except ValueError as e:
         raise SystemExit(str(e)) from None
     trials = EV.evaluate_methods(actors, tasks, args.trials, args.seed0, cfg, args.jsonl)

@@ -9,6 +9,7 @@ import mujoco
 import numpy as np
 import pytest
 
+from jaxemg.grounding import cues as GC
 from jaxemg.policy import checkpoint as PC
 from jaxemg.policy import gaussian_cues as G
 from jaxemg.policy import model as M
@@ -19,6 +20,7 @@ from jaxemg.policy import tasks as TK
 from jaxemg.policy.config import tiny_config
 from jaxemg.robot.arm_params import ARM
 from jaxemg.sim.render import arm_camera_pose, wrist_camera_K
+from jaxemg.splat.camera import make_camera
 
 FIT = G.GaussianCueConfig(fit_size=(48, 64), iterations=40, clip_dim=128, dino_dim=32)
 TASK, SEED = "banana_to_bowl", 0
@@ -83,6 +85,8 @@ def test_bad_config_values():
         G.GaussianCueConfig(iterations=0).validate()
     with pytest.raises(ValueError, match="fit_size"):
         G.GaussianCueConfig(fit_size=(4, 64)).validate()
+    with pytest.raises(ValueError, match="heatmap"):
+        G.GaussianCueConfig(heatmap="soft").validate()
     with pytest.raises(ValueError, match="cues"):
         R.RolloutConfig(cues="gaussian").validate()
     scene, d = _reset()
@@ -142,8 +146,16 @@ def test_heatmap_overlaps_the_true_target_mask(trial):
     pred = hm > 0.5
     iou = (pred & gt).sum() / (pred | gt).sum()
     assert gt.sum() > 40 and iou > 0.6, (iou, gt.sum(), pred.sum())   # measured 0.89
-    # inside the banana the relevance is high, elsewhere at the softmax floor (1 / (1 + 4 negatives))
-    assert hm[gt].mean() > 0.7 and hm[~gt].mean() < 0.3, (hm[gt].mean(), hm[~gt].mean())
+    # H_t (default heatmap="support") is near-binary, like the training masks: high on the banana,
+    # near 0 elsewhere; the soft relevance of the same field sits at the softmax floor off the target
+    assert src.config.heatmap == "support"
+    assert hm[gt].mean() > 0.7 and hm[~gt].mean() < 0.05, (hm[gt].mean(), hm[~gt].mean())
+    res = src.out.result
+    soft = GC.cue_values_jit(src.gaussians, src.f_clip, res.relevance, res.support, res.position, pca=src.pca)
+    cam = make_camera(wrist_camera_K(W, H), arm_camera_pose(q0, scene.base_pos, scene.base_quat), W, H)
+    hs = np.asarray(GC.render_cue_values_jit(src.gaussians, soft, res.position, 0.0, src._base_pos32,
+                                             src._base_quat32, cam, G.raster_config(W, H)).heatmap)
+    assert hs[gt].mean() > 0.7 and 0.05 < hs[~gt].mean() < 0.3, (hs[gt].mean(), hs[~gt].mean())
     # r_t: the grounded banana in the base footprint frame, within 3 cm of the truth, standing
     truth = SC.target_pose(scene, scene.object_center(d, 0))[0]
     assert np.linalg.norm(f["pose"][:3] - truth[:3]) < 0.03 and f["pose"][3] == 0.0

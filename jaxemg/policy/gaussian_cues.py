@@ -30,9 +30,9 @@ agree) at the policy's image size, as :func:`jaxemg.grounding.cues.render_cues` 
 computed once per target: :func:`~jaxemg.grounding.cues.cue_values`): the
 same keys, shapes and dtypes as :func:`jaxemg.policy.sim_cues.cue_fields` (heatmap,
 occupancy, alpha (H, W), pca (H, W, 3), pose (4,) = [target in the base footprint frame (m),
-h* (0 stand / 1 crouch)], all float32). Unlike the ground truth, the fields are soft
-(composited relevance, opacity) and nothing occludes the objects (the fingers are not in the
-field).
+h* (0 stand / 1 crouch)], all float32). Unlike the ground truth, the fields are soft at the
+edges (composited opacity; with ``GaussianCueConfig.heatmap="relevance"`` H_t is the soft
+relevance everywhere) and nothing occludes the objects (the fingers are not in the field).
 """
 from __future__ import annotations
 
@@ -56,6 +56,7 @@ from jaxemg.splat.fit import FitConfig
 from jaxemg.splat.rasterize import RasterConfig
 
 VIEW_MODES = ("active", "single")
+HEATMAPS = ("support", "relevance")
 PHRASES: dict[str, tuple[str, ...]] = {"plush_toy": ("plush_toy", "plush toy", "toy")}
 """Words of the instructions that name a class (default: the class name itself); all of them
 encode to the class's oracle text embedding."""
@@ -82,6 +83,12 @@ class GaussianCueConfig:
     """Width of the oracle's DINO vectors."""
     show_robot: bool = False
     """Render the robot in the grounding views (:mod:`jaxemg.policy.task_views`)."""
+    heatmap: str = "support"
+    """What H_t composites: "support" (the target support's indicator, 1 on the localized
+    object's Gaussians, 0 elsewhere: the binary form of the ground-truth masks the stage-2
+    policies are trained on, :mod:`jaxemg.policy.sim_cues`) or "relevance" (the soft s_k of
+    :func:`jaxemg.grounding.cues.cue_values`, the paper's; its floor off the target is the
+    softmax's 1 / (1 + negatives), a cue a mask-trained policy never saw)."""
 
     def validate(self) -> "GaussianCueConfig":
         if len(self.fit_size) != 2 or min(self.fit_size) < 8:
@@ -91,6 +98,8 @@ class GaussianCueConfig:
                 raise ValueError(f"{n} must be >= 1, got {getattr(self, n)}")
         if self.capacity < 0:
             raise ValueError(f"capacity must be >= 0 (0 = auto), got {self.capacity}")
+        if self.heatmap not in HEATMAPS:
+            raise ValueError(f"heatmap: expected one of {HEATMAPS}, got {self.heatmap!r}")
         if not self.oracle_noise >= 0:
             raise ValueError(f"oracle_noise must be >= 0, got {self.oracle_noise}")
         return self
@@ -185,7 +194,8 @@ class GaussianCueSource:
     def _target_of(self, k: int, res) -> tuple:
         p = jnp.asarray(res.position, jnp.float32)
         mode = jnp.float32(float(p[2]) < self._crouch_below)
-        vals = jax.block_until_ready(GC.cue_values_jit(self.gaussians, self.f_clip, res.relevance, res.support, p,
+        heat = res.support.astype(jnp.float32) if self.config.heatmap == "support" else res.relevance
+        vals = jax.block_until_ready(GC.cue_values_jit(self.gaussians, self.f_clip, heat, res.support, p,
                                                        pca=self.pca))
         self.status[k] = STATUS_NAMES[int(res.status)]
         return vals, p, mode, int(res.status) == FOUND
