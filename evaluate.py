@@ -63,7 +63,9 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--demos", default=None, metavar="DIR", help="policy runs: held-out demos for the offline metric")
     p.add_argument("--samples", type=int, default=64, help="policy runs: demo steps of the offline metric (default 64)")
     args = p.parse_args(argv)
-    if _is_policy_run(args.run_dir):
+    from jaxemg.cli import is_policy_run
+
+    if is_policy_run(args.run_dir):
         return _evaluate_policy(args)
 
     video = None
@@ -109,17 +111,6 @@ def main(argv: list[str] | None = None) -> int:
     return 0
 
 
-def _is_policy_run(run_dir: str) -> bool:
-    import json
-    import os
-
-    path = os.path.join(run_dir, "config.json")
-    if not os.path.exists(path):
-        return False
-    with open(path) as f:
-        return json.load(f).get("kind") == "policy"
-
-
 def _evaluate_policy(args) -> int:
     import json
     import os
@@ -127,13 +118,11 @@ def _evaluate_policy(args) -> int:
     if args.demos is None:
         print("evaluate.py: a policy run needs --demos DIR (held-out demos)", file=sys.stderr)
         return 2
-    from jaxemg import config as C
     from jaxemg.policy import training as PT
     from jaxemg.policy.dataset import load_demos
 
-    with open(os.path.join(args.run_dir, "config.json")) as f:
-        cfg = C.from_dict(PT.PolicyTrainConfig, json.load(f)["config"])
     try:
+        cfg = PT.load_run_config(args.run_dir)
         episodes = load_demos(args.demos, tuple(cfg.tasks))
         blob = PT.offline_action_mse(args.run_dir, episodes, args.samples, args.seed, args.checkpoint)
     except (FileNotFoundError, ValueError) as e:

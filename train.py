@@ -28,12 +28,11 @@ override, e.g. ``--set ppo.num_iterations=400`` to extend it). Exit status: 0 do
 from __future__ import annotations
 
 import argparse
-import json
 import os
 import sys
 
 from jaxemg import config as C
-from jaxemg.cli import add_config_args, resolve_config
+from jaxemg.cli import add_config_args, is_policy_run, resolve_config
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -61,27 +60,12 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     from jaxemg.posture.train_config import TrainConfig
 
-    if args.resume and _is_policy_run(args.resume):
-        from jaxemg.policy import training as PT
-
-        try:
-            cfg = C.apply_overrides(PT.load_run_config(args.resume), args.overrides)
-        except (C.ConfigError, FileNotFoundError) as e:
-            print(f"train.py: config error: {e}", file=sys.stderr)
-            return 2
-        return _train_policy(cfg, args)
-    if not args.resume:
-        try:
-            cfg = resolve_config(args)
-        except (C.ConfigError, FileNotFoundError) as e:
-            print(f"train.py: config error: {e}", file=sys.stderr)
-            return 2
-        from jaxemg.policy.training import PolicyTrainConfig
-
-        if isinstance(cfg, PolicyTrainConfig):
-            return _train_policy(cfg, args)
     try:
-        if args.resume:
+        if args.resume and is_policy_run(args.resume):
+            from jaxemg.policy import training as PT
+
+            cfg = C.apply_overrides(PT.load_run_config(args.resume), args.overrides)
+        elif args.resume:
             path = os.path.join(args.resume, "config.json")
             if not os.path.exists(path):
                 raise FileNotFoundError(f"{args.resume!r} is not a run directory (no config.json)")
@@ -89,7 +73,11 @@ def main(argv: list[str] | None = None) -> int:
         else:
             cfg = resolve_config(args)
         if not isinstance(cfg, TrainConfig):
-            raise C.ConfigError(f"{args.config!r} defines a {type(cfg).__name__}; train.py needs a TrainConfig")
+            from jaxemg.policy.training import PolicyTrainConfig
+
+            if not isinstance(cfg, PolicyTrainConfig):
+                raise C.ConfigError(f"{args.config!r} defines a {type(cfg).__name__}; "
+                                    "train.py needs a TrainConfig or a PolicyTrainConfig")
     except (C.ConfigError, FileNotFoundError) as e:
         print(f"train.py: config error: {e}", file=sys.stderr)
         return 2
@@ -99,6 +87,8 @@ def main(argv: list[str] | None = None) -> int:
     if args.stop_after is not None and args.stop_after < 1:
         print("train.py: --stop-after must be >= 1", file=sys.stderr)
         return 2
+    if not isinstance(cfg, TrainConfig):
+        return _train_policy(cfg, args)
     try:
         devices = sharding.select_devices(args.devices)
         sharding.check_divisible(cfg.ppo.num_envs, len(devices))
@@ -119,45 +109,19 @@ def main(argv: list[str] | None = None) -> int:
               f"iterations={cfg.ppo.num_iterations} ({cfg.ppo.num_iterations * cfg.ppo.batch_size:,} env steps); "
               f"obs {env.observation_size}, critic obs {env.privileged_observation_size}, actions {env.action_size}")
     run_dir = args.resume or (runner.new_run_dir(cfg.run.runs_dir, cfg.run.name) if primary else None)
-    try:
-        _, run_dir = runner.train(cfg, env, run_dir=run_dir, resume=bool(args.resume), stop_after=args.stop_after,
-                                  devices=args.devices)
-    except runner.TrainingDiverged as e:
-        print(f"train.py: training diverged: {e}", file=sys.stderr)
-        return 3
-    except KeyboardInterrupt:
-        print(f"\ntrain.py: interrupted; continue with: python train.py --resume {run_dir or '<run dir>'}",
-              file=sys.stderr)
-        return 130
-    if primary:
-        print(f"run directory: {run_dir}")
-    return 0
+    return _guarded_train(lambda: runner.train(cfg, env, run_dir=run_dir, resume=bool(args.resume),
+                                               stop_after=args.stop_after, devices=args.devices)[1],
+                          run_dir, announce=primary)
 
 
-def _is_policy_run(run_dir: str) -> bool:
-    path = os.path.join(run_dir, "config.json")
-    if not os.path.exists(path):
-        return False
-    with open(path) as f:
-        return json.load(f).get("kind") == "policy"
-
-
-def _train_policy(cfg, args) -> int:
-    from jaxemg.policy import training as PT
+def _guarded_train(train, run_dir: str | None, announce: bool = True) -> int:
+    """Runs ``train() -> run directory`` with train.py's exit codes: 0 (prints the run directory
+    when ``announce``), 2 config error, 3 diverged, 130 interrupted (with the resume command of
+    ``run_dir``)."""
     from jaxemg.rl import runner
 
-    if args.help_config:
-        print("\n".join(C.describe(cfg)))
-        return 0
-    if args.stop_after is not None and args.stop_after < 1:
-        print("train.py: --stop-after must be >= 1", file=sys.stderr)
-        return 2
-    run_dir = args.resume
     try:
-        cfg.check_run()
-        if run_dir is None:
-            run_dir = runner.new_run_dir(cfg.runs_dir, cfg.name)
-        _, run_dir = PT.train(cfg, run_dir, resume=bool(args.resume), stop_after=args.stop_after)
+        run_dir = train()
     except (C.ConfigError, FileNotFoundError) as e:
         print(f"train.py: config error: {e}", file=sys.stderr)
         return 2
@@ -165,11 +129,29 @@ def _train_policy(cfg, args) -> int:
         print(f"train.py: training diverged: {e}", file=sys.stderr)
         return 3
     except KeyboardInterrupt:
-        print(f"\ntrain.py: interrupted; continue from the last checkpoint with: python train.py --resume {run_dir}",
-              file=sys.stderr)
+        print(f"\ntrain.py: interrupted; continue from the last checkpoint with: "
+              f"python train.py --resume {run_dir or '<run dir>'}", file=sys.stderr)
         return 130
-    print(f"run directory: {run_dir}")
+    if announce:
+        print(f"run directory: {run_dir}")
     return 0
+
+
+def _train_policy(cfg, args) -> int:
+    """A VLA policy run (stage 1 or 2) of ``cfg`` (PolicyTrainConfig): new, or ``--resume``d."""
+    from jaxemg.policy import training as PT
+    from jaxemg.rl import runner
+
+    run_dir = args.resume
+    try:
+        cfg.check_run()
+        if run_dir is None:
+            run_dir = runner.new_run_dir(cfg.runs_dir, cfg.name)
+    except (C.ConfigError, FileNotFoundError) as e:
+        print(f"train.py: config error: {e}", file=sys.stderr)
+        return 2
+    return _guarded_train(lambda: PT.train(cfg, run_dir, resume=bool(args.resume), stop_after=args.stop_after)[1],
+                          run_dir)
 
 
 if __name__ == "__main__":

@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import argparse
+import json
 import os
 
 from jaxemg import config as C
@@ -20,3 +21,13 @@ def resolve_config(args: argparse.Namespace):
     """Loads ``--config`` and applies ``--set``; raises ConfigError/FileNotFoundError with the bad name."""
     cfg = C.load_config_file(args.config)
     return C.apply_overrides(cfg, args.overrides)
+
+
+def is_policy_run(run_dir: str) -> bool:
+    """Whether ``run_dir`` holds a VLA policy run (its config.json says ``"kind": "policy"``;
+    posture runs and directories without a config.json are not)."""
+    path = os.path.join(run_dir, "config.json")
+    if not os.path.exists(path):
+        return False
+    with open(path) as f:
+        return json.load(f).get("kind") == "policy"
