@@ -41,6 +41,9 @@ def test_expert_replay_succeeds_without_collision_or_false_grasp():
     assert ep.success
     res, rec = R.run_trial(R.ReplayActor(ep.actions), "banana_to_bowl", 3, image_size=(12, 16), record=True)
     assert res.success and not res.collision and not res.false_grasp, res
+    assert res.lifted == 1 and res.failure == ""
+    # the expert closes the pads around the banana's middle (a grasp aimed beside it is several cm off)
+    assert 0.0 < res.close_offset_cm < 2.5
     # the trial stops at the first successful step, which the expert's own tracker also saw
     assert res.steps < ep.length and res.success_time == pytest.approx(res.steps / 30)
     assert ep.first_placed[0] < res.steps
@@ -53,6 +56,16 @@ def test_hold_fails_at_the_time_budget():
     res, _ = R.run_trial(R.HoldActor(), "bottle_to_basket", 0, R.RolloutConfig(time_budget=1.0), image_size=(12, 16))
     assert not res.success and math.isnan(res.success_time)
     assert res.steps == 30 and not res.collision and not res.false_grasp
+    assert res.failure == "missed grasp" and res.lifted == 0 and math.isnan(res.close_offset_cm)
+
+
+def test_lifted_but_not_released_is_not_placed():
+    ep = E.run_episode("banana_to_bowl", 3, NO_IMAGES)
+    close = int(np.argmax(ep.actions[:, 6] < 0.5))
+    # the expert's actions up to 40 steps after the close (grasped and lifting), then held there
+    res, _ = R.run_trial(R.ReplayActor(ep.actions[:close + 40]), "banana_to_bowl", 3,
+                         R.RolloutConfig(time_budget=4.0), image_size=(12, 16))
+    assert not res.success and res.lifted == 1 and res.failure == "not placed"
 
 
 def test_grasping_a_distractor_is_a_false_grasp_and_a_collision():
@@ -75,6 +88,8 @@ def test_grasping_a_distractor_is_a_false_grasp_and_a_collision():
     assert res.false_grasp and res.false_grasp_object == scene.objects[k].body
     # the wrist capsule or a pad touches the cube first
     assert res.collision and res.collision_with.endswith(f"->{scene.objects[k].body}"), res.collision_with
+    # the banana was never lifted, and the pads closed far from it
+    assert res.failure == "missed grasp" and res.lifted == 0 and res.close_offset_cm > 5.0
 
 
 def test_arm_link_into_the_table_is_a_collision():
@@ -189,5 +204,7 @@ def test_summary_rates_intervals_and_resume(tmp_path):
     assert 0.1 < lo < 0.5 < hi < 0.9
     table = EV.markdown(list(rows.values()))
     assert "| banana_to_bowl | a | 6 | 50 % [" in table
+    # trials without the failure fields (recorded before they existed) count as not missed
+    assert rows["a"]["missed_grasp"]["k"] == 0 and math.isnan(rows["a"]["close_offset_cm"])
     EV.plot(list(rows.values()), str(tmp_path / "p.png"))
     assert (tmp_path / "p.png").stat().st_size > 1000

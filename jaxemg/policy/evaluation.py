@@ -4,9 +4,9 @@
 per (method, task) on scene seeds ``seed0, seed0 + 1, ...`` (the same seeds for every method,
 so methods are compared on the same scenes), optionally appending each trial to a JSONL file
 as it finishes (a rerun with the same file skips the trials it already holds: interrupted
-evaluations resume). :func:`summarize` gives per (method, task) the success, collision-free and
-false-grasp rates with 95 % Wilson intervals (:func:`jaxemg.stats.rate`), the mean time to
-success and the mean chunk latency; :func:`markdown` and :func:`plot` render it.
+evaluations resume). :func:`summarize` gives per (method, task) the success, collision-free,
+false-grasp and missed-grasp rates with 95 % Wilson intervals (:func:`jaxemg.stats.rate`), the
+median gripper-close offset, the mean time to success and the mean chunk latency; :func:`markdown` and :func:`plot` render it.
 """
 from __future__ import annotations
 
@@ -77,8 +77,10 @@ def evaluate_methods(actors: dict, tasks, trials: int, seed0: int = 10_000,
 
 
 def summarize(trials: list[dict]) -> list[dict]:
-    """Per (method, task) in first-seen order: n, success / collision_free / false_grasp rate
-    dicts ({k, n, rate, lo, hi}), mean success time (s, nan if none), mean act_ms."""
+    """Per (method, task) in first-seen order: n, success / collision_free / false_grasp /
+    missed_grasp rate dicts ({k, n, rate, lo, hi}; missed_grasp: failure "missed grasp", see
+    :mod:`jaxemg.policy.rollout`), median close_offset_cm (nan if unknown: trials recorded before
+    it existed), mean success time (s, nan if none), mean act_ms."""
     groups: dict[tuple[str, str], list[dict]] = {}
     for d in trials:
         groups.setdefault((d["method"], d["task"]), []).append(d)
@@ -90,9 +92,17 @@ def summarize(trials: list[dict]) -> list[dict]:
                      "success": S.rate(succ),
                      "collision_free": S.rate(np.asarray([not d["collision"] for d in ds])),
                      "false_grasp": S.rate(np.asarray([d["false_grasp"] for d in ds])),
+                     "missed_grasp": S.rate(np.asarray([d.get("failure") == "missed grasp" for d in ds])),
+                     "close_offset_cm": _nanmedian([d.get("close_offset_cm", float("nan")) for d in ds]),
                      "success_time": float(np.mean(times)) if times else float("nan"),
                      "act_ms": float(np.mean([d["act_ms"] for d in ds]))})
     return rows
+
+
+def _nanmedian(x) -> float:
+    x = np.asarray(x, np.float64)
+    x = x[np.isfinite(x)]
+    return float(np.median(x)) if x.size else float("nan")
 
 
 def _pct(r: dict) -> str:
@@ -101,12 +111,14 @@ def _pct(r: dict) -> str:
 
 def markdown(rows: list[dict]) -> str:
     """A markdown table of :func:`summarize` rows (rates with 95 % Wilson intervals)."""
-    lines = ["| task | method | n | success [95 % CI] | collision-free | false grasps | time to success s | chunk ms |",
-             "|---|---|---|---|---|---|---|---|"]
+    lines = ["| task | method | n | success [95 % CI] | collision-free | false grasps | missed grasps | "
+             "close offset cm | time to success s | chunk ms |",
+             "|---|---|---|---|---|---|---|---|---|---|"]
     for r in sorted(rows, key=lambda r: (r["task"], r["method"])):
         t = "" if math.isnan(r["success_time"]) else f"{r['success_time']:.1f}"
         lines.append(f"| {r['task']} | {r['method']} | {r['n']} | {_pct(r['success'])} | "
-                     f"{_pct(r['collision_free'])} | {_pct(r['false_grasp'])} | {t} | {r['act_ms']:.1f} |")
+                     f"{_pct(r['collision_free'])} | {_pct(r['false_grasp'])} | {_pct(r['missed_grasp'])} | "
+                     f"{r['close_offset_cm']:.1f} | {t} | {r['act_ms']:.1f} |")
     return "\n".join(lines)
 
 

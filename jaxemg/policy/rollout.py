@@ -37,6 +37,13 @@ Monitors (:class:`TrialMonitor`), per control step:
 * **false grasp**: an object that is not the current pick object (a distractor, or another pick
   object out of the instruction's order) is *held*: both finger pads touch it and it is lifted
   :attr:`RolloutConfig.lift_height` above its start.
+* **failure mode** of an unsuccessful trial (:attr:`TrialResult.failure`): "missed grasp" when
+  the pick object the trial ended on was never held and lifted (both pads on it,
+  :attr:`RolloutConfig.lift_height` above its start), else "not placed" (lifted, but not
+  released inside the container in time). :attr:`TrialResult.close_offset_cm`: distance from
+  the midpoint of the finger pads to the first pick object's centre at the first gripper-close
+  command (the command crossing 0.5 from open), which tells a grasp aimed beside the object from
+  one that slipped.
 
 Actors (anything with ``reset(scene)`` and ``act(obs) -> (T, 7)``, ``needs_cues``):
 :class:`CheckpointActor` (a trained policy run directory), :class:`ReplayActor` (a recorded
@@ -128,6 +135,9 @@ class TrialResult:
       Gaussian-field grounding at step 0, s (0 for other sources); ground_status: its result
       per pick object in the task's order, comma separated ("found", "not found",
       "rejected: planar"; "" for other sources).
+      lifted: pick objects held and lifted at some step; failure: "" (success), "missed grasp"
+      or "not placed"; close_offset_cm: pad midpoint to the first pick object's centre at the
+      first close command, cm (nan if the gripper never closed). Module docstring.
     """
 
     task: str
@@ -147,6 +157,9 @@ class TrialResult:
     cues: str = ""
     ground_s: float = 0.0
     ground_status: str = ""
+    lifted: int = 0
+    failure: str = ""
+    close_offset_cm: float = float("nan")
 
     def to_dict(self) -> dict:
         return dataclasses.asdict(self)
@@ -177,15 +190,23 @@ class TrialMonitor:
         self.start = np.stack([scene.object_center(data, k) for k in range(len(scene.objects))])
         self.collision_with = ""
         self.false_grasp_object = ""
+        self.lifted: set[int] = set()
+        self.close_offset = float("nan")
+        self._open = True
         self._fromto = np.zeros(6)
 
     def _first(self, attr: str, value: str) -> None:
         if not getattr(self, attr):
             setattr(self, attr, value)
 
-    def update(self, data: mujoco.MjData, current: int) -> None:
-        """Checks the state after a control step; ``current``: the current pick object's index."""
+    def update(self, data: mujoco.MjData, current: int, gripper: float = 1.0) -> None:
+        """Checks the state after a control step; ``current``: the current pick object's index;
+        ``gripper``: the step's gripper command in [0, 1] (1 = open)."""
         m, cfg, scene = self.m, self.cfg, self.scene
+        if self._open and gripper < 0.5 and math.isnan(self.close_offset):
+            mid = np.mean(data.geom_xpos[list(self.pads)], axis=0)
+            self.close_offset = float(np.linalg.norm(mid - scene.object_center(data, current)))
+        self._open = gripper >= 0.5
         # arm links vs obstacles: bounding-sphere prefilter, then the exact signed distance
         pa, ra = data.geom_xpos[self.links], m.geom_rbound[self.links]
         pb, rb = data.geom_xpos[self.obstacles], m.geom_rbound[self.obstacles]
@@ -213,6 +234,8 @@ class TrialMonitor:
                         self._first("collision_with", f"finger_pad->{scene.objects[k].body}")
         held = set.intersection(*touching.values()) if touching else set()
         for k in held:
+            if k == current and scene.object_center(data, k)[2] > self.start[k, 2] + cfg.lift_height:
+                self.lifted.add(k)
             if k != current and scene.object_center(data, k)[2] > self.start[k, 2] + cfg.lift_height:
                 self._first("false_grasp_object", scene.objects[k].body)
         for k, o in enumerate(scene.objects):
@@ -405,7 +428,7 @@ def run_trial(actor, task: str, seed: int, cfg: RolloutConfig = RolloutConfig(),
             d.ctrl[scene.finger_ctrl] = float(np.clip(a[6], 0.0, 1.0)) * fmax
             mujoco.mj_step(m, d, nstep=nsub)
             ok = tracker.update(d)
-            monitor.update(d, current)
+            monitor.update(d, current, float(np.clip(a[6], 0.0, 1.0)))
             steps = step + 1
             if ok and cfg.stop_on_success:
                 break
@@ -414,6 +437,8 @@ def run_trial(actor, task: str, seed: int, cfg: RolloutConfig = RolloutConfig(),
         if seg is not None:
             seg.close()
     fps = scene.config.fps
+    failure = "" if tracker.success else (
+        "missed grasp" if SC.current_pick(scene, tracker.first_placed) not in monitor.lifted else "not placed")
     res = TrialResult(task=spec.name, seed=int(seed), method=getattr(actor, "label", type(actor).__name__),
                       success=tracker.success, success_time=(tracker.success_step + 1) / fps if tracker.success
                       else float("nan"), collision=bool(monitor.collision_with), collision_with=monitor.collision_with,
@@ -421,7 +446,8 @@ def run_trial(actor, task: str, seed: int, cfg: RolloutConfig = RolloutConfig(),
                       steps=steps, seconds=steps / fps, chunks=chunks,
                       act_ms=1e3 * float(np.median(act_times)) if act_times else 0.0,
                       wall_s=time.perf_counter() - t_start, cues=source, ground_s=float(ground_s),
-                      ground_status=",".join(gauss.status[k] for k in gauss.picks) if gauss is not None else "")
+                      ground_status=",".join(gauss.status[k] for k in gauss.picks) if gauss is not None else "",
+                      lifted=len(monitor.lifted), failure=failure, close_offset_cm=100.0 * monitor.close_offset)
     if rec is not None:
         rec = {k: np.stack(v) for k, v in rec.items()}
         if gauss is not None:
