@@ -125,6 +125,9 @@ def _evaluate_policy(args) -> int:
         cfg = PT.load_run_config(args.run_dir)
         episodes = load_demos(args.demos, tuple(cfg.tasks))
         blob = PT.offline_action_mse(args.run_dir, episodes, args.samples, args.seed, args.checkpoint)
+        if blob["stage"] == 2:
+            blob["cue_reliance"] = PT.cue_reliance(args.run_dir, episodes, max(args.samples, 2), args.seed,
+                                                   args.checkpoint)
     except (FileNotFoundError, ValueError) as e:
         print(f"evaluate.py: {e}", file=sys.stderr)
         return 2
@@ -135,6 +138,10 @@ def _evaluate_policy(args) -> int:
         json.dump(blob, f, indent=2)
     print(f"stage {blob['stage']}: action MSE {blob['action_mse']:.5f} over {blob['samples']} chunks "
           f"of {len(episodes)} held-out episodes; wrote {out}/offline.json")
+    if "cue_reliance" in blob:
+        r = blob["cue_reliance"]
+        print(f"cue reliance: diffusion loss {r['loss_own_cues']:.5f} with each step's own cues, "
+              f"{r['loss_other_cues']:.5f} with another step's (ratio {r['ratio']:.3f}; 1 = cues ignored)")
     return 0
 
 

@@ -151,6 +151,8 @@ def test_stage2_starts_equal_and_freezes_the_prior(stage1_run, episode):
     a1 = M.sample_actions(pcfg, False, s1["params"], s1["stats"], b.obs, None, key)
     a2 = M.sample_actions(pcfg, True, p2_init, stats, b.obs, b.cues, key)
     np.testing.assert_array_equal(np.asarray(a1), np.asarray(a2))
+    own, other = TR.cue_reliance_losses(pcfg, p2_init, stats, b, key)
+    assert own == other                               # the zero-initialised Proj ignores the cues
     s2, run2 = TR.train(cfg2, os.path.join(tmp, "s2"), progress=False, episodes=[episode])
     labels = jax.tree_util.tree_leaves(M.stage2_labels(s2["params"]))
     before = jax.tree_util.tree_leaves(p2_init)
@@ -163,6 +165,10 @@ def test_stage2_starts_equal_and_freezes_the_prior(stage1_run, episode):
     assert stage == 2 and pcfg2 == pcfg and meta["step"] == 10
     r = TR.offline_action_mse(run2, [episode], samples=3)   # batch 3: the sampler compiled above
     assert r["stage"] == 2 and np.isfinite(r["action_mse"]) and len(r["action_mse_per_dim"]) == 7
+    rel = TR.cue_reliance(run2, [episode], samples=3)   # after 10 steps the token reaches the output
+    assert rel["samples"] == 3 and rel["loss_own_cues"] != rel["loss_other_cues"]
+    with pytest.raises(ValueError, match="stage-2 metric"):
+        TR.cue_reliance(run1, [episode], samples=3)
 
 
 def test_train_cli_detects_policy_configs(capsys, monkeypatch):

@@ -52,7 +52,7 @@ from jaxemg.policy import tasks as TK
 from jaxemg.policy.config import EXPERT_PRESETS, InjectorConfig, ObsEncoderConfig, PolicyConfig
 from jaxemg.policy.dataset import DemoDataset, load_demos, fit_stats
 from jaxemg.policy.expert import ExpertConfig
-from jaxemg.policy.train import make_train_step
+from jaxemg.policy.train import diffusion_loss, make_train_step
 from jaxemg.rl import runner
 
 
@@ -321,3 +321,34 @@ def offline_action_mse(run_dir: str, episodes: list[dict], samples: int = 64, se
     per_dim = jnp.sum(err, axis=(0, 1)) / jnp.maximum(jnp.sum(b.mask), 1.0)
     return {"stage": stage, "samples": int(b.actions.shape[0]), "action_mse": float(jnp.mean(per_dim)),
             "action_mse_per_dim": [float(x) for x in per_dim]}
+
+
+def cue_reliance_losses(pcfg, params: dict, stats, batch, key: jax.Array) -> tuple[float, float]:
+    """(loss with each sample's own cues, loss with the cues of the sample half a batch away) of
+    a stage-2 policy on ``batch`` (same diffusion noise and timesteps): the diffusion loss of
+    :func:`jaxemg.policy.train.diffusion_loss`. Equal when the policy ignores the semantic token
+    (exactly so at the start of stage 2: the zero-initialised Proj); the gap is how much the
+    policy's noise prediction leans on the cues."""
+    b = batch.actions.shape[0]
+    if b < 2 or batch.cues is None:
+        raise ValueError(f"cue reliance needs a stage-2 batch of >= 2 samples with cues (got {b}, "
+                         f"cues {'set' if batch.cues is not None else 'None'})")
+    shifted = jax.tree_util.tree_map(lambda x: jnp.roll(x, b // 2, axis=0), batch.cues)
+    own = diffusion_loss(pcfg, True, params, stats, batch, key)
+    other = diffusion_loss(pcfg, True, params, stats, batch.replace(cues=shifted), key)
+    return float(own), float(other)
+
+
+def cue_reliance(run_dir: str, episodes: list[dict], samples: int = 256, seed: int = 0,
+                 step: int | None = None) -> dict:
+    """Offline check that a stage-2 run uses its semantic token: :func:`cue_reliance_losses` on
+    ``samples`` random steps of ``episodes`` (with cue arrays). Returns {loss_own_cues,
+    loss_other_cues, ratio (other / own; 1 = the cues are ignored), samples}."""
+    pcfg, stage, params, stats, _ = PC.restore(run_dir, step)
+    if stage != 2:
+        raise ValueError(f"{run_dir}: cue reliance is a stage-2 metric (this run is stage {stage})")
+    ds = DemoDataset.build(pcfg, episodes, semantic=True)
+    b = ds.samples(np.random.default_rng(seed).choice(len(ds), size=min(samples, len(ds)), replace=False))
+    own, other = cue_reliance_losses(pcfg, params, stats, b, jax.random.PRNGKey(seed))
+    return {"loss_own_cues": own, "loss_other_cues": other, "ratio": other / max(own, 1e-12),
+            "samples": int(b.actions.shape[0])}
