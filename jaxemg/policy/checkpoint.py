@@ -62,10 +62,24 @@ def restore_train_state(run_dir: str | os.PathLike, like, step: int | None = Non
     return _restore_subset(run_dir, {"train": like}, step)["train"]
 
 
+LEGACY_FIELDS: dict[tuple[str, str], object] = {("obs", "pool"): "mean", ("injector", "pool"): "mean"}
+"""PolicyConfig fields added after runs were first written -> the value those older runs used
+(their saved configs lack the key; the current default would build other parameter shapes)."""
+
+
+def with_legacy_fields(policy: dict) -> dict:
+    """A copy of a saved PolicyConfig dict with :data:`LEGACY_FIELDS` filled in where missing."""
+    out = {k: (dict(v) if isinstance(v, dict) else v) for k, v in policy.items()}
+    for (section, key), value in LEGACY_FIELDS.items():
+        if isinstance(out.get(section), dict) and key not in out[section]:
+            out[section][key] = value
+    return out
+
+
 def restore(run_dir: str | os.PathLike, step: int | None = None):
     """(cfg, stage, params, stats, meta) of checkpoint ``step`` (default: latest)."""
     meta = ckpt.restore_meta(run_dir, step)
-    cfg = C.from_dict(PolicyConfig, meta["config"])
+    cfg = C.from_dict(PolicyConfig, with_legacy_fields(meta["config"]))
     stage = int(meta["stage"])
     like = {"params": M.param_shapes(cfg, stage == 2), "stats": M.identity_stats(cfg)}
     if meta.get("train_state"):

@@ -95,6 +95,9 @@ class ObsEncoderConfig:
     """Instruction embedding width (CLIP ViT-B/16 text embedding, computed offline)."""
     channels: tuple[int, ...] = (32, 64, 128)
     """Conv stages of the per-frame image encoder (3x3, stride 2, GELU each)."""
+    pool: str = "spatial_softmax"
+    """Readout of the conv stack: "spatial_softmax" (keypoint coordinates + mean features: keeps
+    where things are) or "mean" (global average pool: loses it); jaxemg.policy.obs_encoder."""
     hidden: int = 256
     """Width of the proprio / instruction MLPs and of the fusion MLP."""
     cond_dim: int = 512
@@ -107,6 +110,8 @@ class ObsEncoderConfig:
             require(getattr(self, name) >= 1, f"obs.{name} must be >= 1, got {getattr(self, name)}")
         require(len(self.channels) >= 1 and min(self.channels) >= 1,
                 f"obs.channels must be a non-empty tuple of positive ints, got {self.channels}")
+        require(self.pool in ("spatial_softmax", "mean"),
+                f"obs.pool: expected 'spatial_softmax' or 'mean', got {self.pool!r}")
         return self
 
 
@@ -129,6 +134,8 @@ class InjectorConfig:
     """r_t = [p^B_obj (3, m), h_t] (jaxemg.grounding.cues.target_pose_cue)."""
     channels: tuple[int, ...] = (32, 64, 128)
     """Conv stages of E_img (3x3, stride 2, GELU each)."""
+    pool: str = "spatial_softmax"
+    """Readout of E_img's conv stack ("spatial_softmax" or "mean", as ObsEncoderConfig.pool)."""
     pose_hidden: int = 64
     """Hidden width of the E_pose MLP."""
     adapter_hidden: int = 0
@@ -152,6 +159,8 @@ class InjectorConfig:
         require(self.adapter_hidden >= 0, f"injector.adapter_hidden must be >= 0, got {self.adapter_hidden}")
         require(len(self.channels) >= 1 and min(self.channels) >= 1,
                 f"injector.channels must be a non-empty tuple of positive ints, got {self.channels}")
+        require(self.pool in ("spatial_softmax", "mean"),
+                f"injector.pool: expected 'spatial_softmax' or 'mean', got {self.pool!r}")
         return self
 
     def blocks(self, depth: int) -> tuple[int, ...]:

@@ -9,7 +9,8 @@ I_t is the current wrist RGB frame (the last of the observation's frames); H_t, 
 r_t are :class:`jaxemg.grounding.cues.Cues` fields (heatmap (H, W), occupancy (H, W), pca
 (H, W, 3), pose (4,) = [p^B_obj (m), h_t]) rendered from the wrist camera at the image's
 resolution, here with a leading batch axis. E_img is a conv stack like the observation
-encoder's; E_pose a two-layer GELU MLP.
+encoder's (:class:`jaxemg.policy.obs_encoder.ConvStack`, readout ``InjectorConfig.pool``); E_pose a
+two-layer GELU MLP.
 
 ``Proj`` (Linear(128 -> d), kernel and bias zero-initialised) lives in the expert
 (``expert/sem_proj``) and is shared by the injected blocks; each adapter A_l is
@@ -76,7 +77,7 @@ class SemanticEncoder(nn.Module):
         pose = jnp.asarray(cues.pose, jnp.float32)
         if pose.shape != (x.shape[0], cfg.pose_dim):
             raise ValueError(f"cues.pose: expected ({x.shape[0]}, {cfg.pose_dim}) r_t, got {pose.shape}")
-        z_img = ConvStack(cfg.channels, cfg.sem_dim, self.dtype, name="e_img")(x.astype(dt) * 2 - 1)
+        z_img = ConvStack(cfg.channels, cfg.sem_dim, self.dtype, cfg.pool, name="e_img")(x.astype(dt) * 2 - 1)
         hp = nn.gelu(nn.Dense(cfg.pose_hidden, dtype=dt, kernel_init=LECUN_UNIFORM, name="e_pose_fc1")(pose.astype(dt)))
         z_pose = nn.Dense(cfg.sem_dim, dtype=dt, kernel_init=LECUN_UNIFORM, name="e_pose_fc2")(hp)
         return (z_img + z_pose).astype(jnp.float32)

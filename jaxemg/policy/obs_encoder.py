@@ -18,10 +18,20 @@ Inputs (batch B):
   vector per target phrase), so no tokenizer is needed.
 
 Each frame goes through the same conv stack (:class:`ConvStack`: 3x3 stride-2 convs with GELU,
-global average pool, Linear), the F frame features are concatenated (Diffusion Policy's
+then a readout, then Linear), the F frame features are concatenated (Diffusion Policy's
 multi-frame fusion), proprio and instruction get their own MLP / Linear, and a fusion MLP +
 LayerNorm gives the condition ``cond`` (B, C). The expert adds ``Linear(cond)`` to its timestep
 embedding (DexVLA's ``cond_obs_emb``).
+
+Readouts (:data:`POOLS`, ``ObsEncoderConfig.pool`` / ``InjectorConfig.pool``):
+
+* "spatial_softmax" (default; Diffusion Policy / robomimic's keypoint readout): a 1x1 conv to
+  K = last-stage channels keypoint maps, a softmax over the h x w positions of each, and their
+  expected image coordinates (x, y) in [-1, 1] (x right, y down; pixel centres), concatenated
+  with the mean-pooled features: (N, 3K). Where a thing is in the image survives the readout.
+* "mean": global average pooling only (N, K). It keeps what is in the image but throws away
+  where (only padding effects leak position), which made the closed-loop policies of
+  docs/results.md miss their grasps by several cm.
 """
 from __future__ import annotations
 
@@ -36,21 +46,46 @@ from jaxemg.policy.layers import LECUN_UNIFORM
 from jaxemg.policy.layers import compute_dtype as _dtype
 
 
+POOLS = ("spatial_softmax", "mean")
+"""Readouts of :class:`ConvStack` (module docstring)."""
+
+
+def spatial_softmax(logits: jax.Array) -> jax.Array:
+    """(N, h, w, K) keypoint logits -> (N, 2K) expected coordinates [x_1..x_K, y_1..y_K] in
+    [-1, 1] of the per-channel softmax over the h x w positions (x right, y down, at the pixel
+    centres of the h x w map), computed in float32."""
+    n, h, w, k = logits.shape
+    prob = jax.nn.softmax(logits.astype(jnp.float32).reshape(n, h * w, k), axis=1)
+    xs = (jnp.arange(w, dtype=jnp.float32) + 0.5) / w * 2 - 1
+    ys = (jnp.arange(h, dtype=jnp.float32) + 0.5) / h * 2 - 1
+    gx = jnp.tile(xs, h)                      # (h*w,), row-major: x varies fastest
+    gy = jnp.repeat(ys, w)
+    return jnp.concatenate([jnp.einsum("npk,p->nk", prob, gx), jnp.einsum("npk,p->nk", prob, gy)], axis=-1)
+
+
 class ConvStack(nn.Module):
-    """(N, H, W, C) images -> (N, out_dim): 3x3 stride-2 conv + GELU per stage, mean pool, Linear."""
+    """(N, H, W, C) images -> (N, out_dim): 3x3 stride-2 conv + GELU per stage, a readout
+    (``pool``, :data:`POOLS`), Linear."""
 
     channels: Sequence[int]
     out_dim: int
     dtype: str = "float32"
+    pool: str = "spatial_softmax"
 
     @nn.compact
     def __call__(self, x: jax.Array) -> jax.Array:
         dt = _dtype(self.dtype)
+        if self.pool not in POOLS:
+            raise ValueError(f"pool: expected one of {POOLS}, got {self.pool!r}")
         for i, c in enumerate(self.channels):
             conv = nn.Conv(c, (3, 3), strides=(2, 2), padding="SAME", dtype=dt, kernel_init=LECUN_UNIFORM,
                            name=f"conv_{i}")
             x = nn.gelu(conv(x))
-        return nn.Dense(self.out_dim, dtype=dt, kernel_init=LECUN_UNIFORM, name="out")(jnp.mean(x, axis=(1, 2)))
+        feat = jnp.mean(x, axis=(1, 2))
+        if self.pool == "spatial_softmax":
+            kp = nn.Conv(self.channels[-1], (1, 1), dtype=dt, kernel_init=LECUN_UNIFORM, name="keypoints")(x)
+            feat = jnp.concatenate([feat, spatial_softmax(kp).astype(feat.dtype)], axis=-1)
+        return nn.Dense(self.out_dim, dtype=dt, kernel_init=LECUN_UNIFORM, name="out")(feat)
 
 
 class ObsEncoder(nn.Module):
@@ -74,7 +109,7 @@ class ObsEncoder(nn.Module):
             raise ValueError(f"instruction: expected ({b}, {cfg.instruction_dim}) text embeddings, "
                              f"got {instruction.shape}")
         x = images.reshape((b * cfg.frames, h, w, 3)).astype(dt) * 2 - 1
-        f = ConvStack(cfg.channels, cfg.hidden, self.dtype, name="frames")(x).reshape(b, cfg.frames * cfg.hidden)
+        f = ConvStack(cfg.channels, cfg.hidden, self.dtype, cfg.pool, name="frames")(x).reshape(b, cfg.frames * cfg.hidden)
         p = nn.Dense(cfg.hidden, dtype=dt, kernel_init=LECUN_UNIFORM, name="proprio_fc1")(proprio.astype(dt))
         p = nn.Dense(cfg.hidden, dtype=dt, kernel_init=LECUN_UNIFORM, name="proprio_fc2")(nn.gelu(p))
         l = nn.Dense(cfg.hidden, dtype=dt, kernel_init=LECUN_UNIFORM, name="instruction")(instruction.astype(dt))

@@ -194,7 +194,10 @@ def load_run_config(run_dir: str) -> PolicyTrainConfig:
         blob = json.load(f)
     if blob.get("kind") != "policy":
         raise C.ConfigError(f"{path} is not a policy run's config")
-    return C.from_dict(PolicyTrainConfig, blob["config"])
+    run = dict(blob["config"])
+    if isinstance(run.get("policy"), dict):
+        run["policy"] = PC.with_legacy_fields(run["policy"])
+    return C.from_dict(PolicyTrainConfig, run)
 
 
 def _truncate_metrics(run_dir: str, step: int) -> None:
