@@ -177,6 +177,30 @@ def test_generate_keeps_successes_and_writes_summary(tmp_path):
         D.main(["--tasks", "banana,bowl", "--num", "1", "--out", str(tmp_path / "bad")])
 
 
+def test_generate_continues_a_directory_like_a_fresh_larger_run(tmp_path):
+    cfg = E.ExpertConfig(image_size=(0, 0))
+    D.generate("banana_to_bowl", 2, tmp_path / "grown", seed0=5, cfg=cfg, progress=False)
+    first = {f.name: f.read_bytes() for f in (tmp_path / "grown" / "banana_to_bowl").glob("*.npz")}
+    grown = D.generate("banana_to_bowl", 3, tmp_path / "grown", seed0=5, cfg=cfg, progress=False)
+    fresh = D.generate("banana_to_bowl", 3, tmp_path / "fresh", seed0=5, cfg=cfg, progress=False)
+    assert grown["kept_seeds"] == fresh["kept_seeds"] and grown["failed_seeds"] == fresh["failed_seeds"]
+    assert grown["mean_length_steps"] == fresh["mean_length_steps"]
+    files = sorted(f.name for f in (tmp_path / "grown" / "banana_to_bowl").glob("*.npz"))
+    assert files == sorted(f.name for f in (tmp_path / "fresh" / "banana_to_bowl").glob("*.npz"))
+    for name, data in first.items():             # the existing episodes were not rewritten
+        assert (tmp_path / "grown" / "banana_to_bowl" / name).read_bytes() == data
+    a = D.load_episode(tmp_path / "grown" / "banana_to_bowl" / files[-1])
+    b = D.load_episode(tmp_path / "fresh" / "banana_to_bowl" / files[-1])
+    np.testing.assert_array_equal(a["actions"], b["actions"])
+    # a directory made with other settings is refused, not mixed
+    with pytest.raises(ValueError, match="image size"):
+        D.generate("banana_to_bowl", 4, tmp_path / "grown", seed0=5, cfg=E.ExpertConfig(image_size=(8, 8)),
+                   progress=False)
+    with pytest.raises(ValueError, match="--seed 9"):
+        D.generate("banana_to_bowl", 4, tmp_path / "grown", seed0=9, cfg=cfg, progress=False)
+    assert len(list((tmp_path / "grown" / "banana_to_bowl").glob("*.npz"))) == 3
+
+
 @pytest.mark.parametrize("task", list(TK.TASKS))
 def test_expert_solves_every_task_physics_only(task):
     ep = E.run_episode(task, 1, E.ExpertConfig(image_size=(0, 0)))

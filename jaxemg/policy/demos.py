@@ -22,12 +22,19 @@ detector is false at the last step, or a waypoint is out of IK reach) is dropped
 seed is tried, so ``DIR/<task>/ep<k>_seed<s>.npz`` holds only successes. ``DIR/summary.json``
 records per task the expert success rate (successes / tried seeds), the failed seeds and the
 mean episode length. The same seed always gives the same episode (bitwise, same machine).
+
+A task directory that already holds episodes ep000..ep<n-1> (an interrupted run, or a smaller
+dataset being grown: ``--num 100`` over a directory of 50) is continued after its last seed
+instead of being regenerated, so the result equals a fresh run with the larger ``--num``. The
+existing files must come from the same first seed, image size and cue setting (else a
+ValueError names the mismatch and nothing is written).
 """
 from __future__ import annotations
 
 import argparse
 import json
 import pathlib
+import re
 import sys
 import time
 
@@ -80,6 +87,32 @@ def load_episode(path: str | pathlib.Path) -> dict:
     return out
 
 
+_EPISODE_FILE = re.compile(r"ep(\d+)_seed(\d+)\.npz$")
+
+
+def existing_episodes(task_dir: str | pathlib.Path, seed0: int, cfg: E.ExpertConfig) -> list[tuple[int, int]]:
+    """(seed, length) of the episodes already in ``task_dir`` (ep000.. in order; module
+    docstring), checked against a run from ``seed0`` with ``cfg``; [] if there are none."""
+    task_dir = pathlib.Path(task_dir)
+    if not task_dir.is_dir():
+        return []
+    found = sorted((int(m.group(1)), int(m.group(2)), f) for f in task_dir.iterdir()
+                   if (m := _EPISODE_FILE.match(f.name)))
+    out = []
+    for i, (k, seed, f) in enumerate(found):
+        if k != i or seed < seed0 or (out and seed <= out[-1][0]):
+            raise ValueError(f"{task_dir}: episode files are not ep000.. with increasing seeds from --seed "
+                             f"{seed0} (at {f.name}); use another --out or the seed they were made from")
+        with np.load(f, allow_pickle=False) as z:
+            meta, has_cues = json.loads(str(z["meta"])), "target_mask" in z.files
+        if tuple(meta["image_size"]) != tuple(cfg.image_size) or has_cues != cfg.record_cues:
+            raise ValueError(f"{f}: recorded at image size {tuple(meta['image_size'])} with"
+                             f"{'' if has_cues else 'out'} cues; this run wants {tuple(cfg.image_size)} with"
+                             f"{'' if cfg.record_cues else 'out'} cues (use another --out)")
+        out.append((seed, int(meta["length"])))
+    return out
+
+
 def generate(task: str, num: int, out: str | pathlib.Path | None, seed0: int = 0,
              cfg: E.ExpertConfig = E.ExpertConfig(), scene_cfg: TK.TaskSceneConfig | None = None,
              max_tries: int | None = None, progress: bool = True) -> dict:
@@ -94,6 +127,12 @@ def generate(task: str, num: int, out: str | pathlib.Path | None, seed0: int = 0
     kept, failed, lengths = [], [], []
     t0 = time.time()
     seed = seed0
+    if out is not None:                       # continue a directory that already holds episodes
+        prior = existing_episodes(pathlib.Path(out) / spec.name, seed0, cfg)[:num]
+        kept, lengths = [s for s, _ in prior], [n for _, n in prior]
+        if prior:
+            failed = sorted(set(range(seed0, kept[-1] + 1)) - set(kept))
+            seed = kept[-1] + 1
     while len(kept) < num and seed - seed0 < max_tries:
         try:
             ep = E.run_episode(spec.name, seed, cfg, scene_cfg)
