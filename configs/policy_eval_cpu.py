@@ -1,10 +1,11 @@
 """CPU config of the closed-loop injection comparison (bench/vla.py; docs/results.md).
 
 A 12-block expert (so that "last5" = blocks 7..11 and "all" = 0..11 differ, unlike the 6-block
-test size), 24x32 wrist images, 50 stage-1 demos per task. Trains on 2 CPU cores in tens of
-minutes per stage. The whole comparison (demos with cues at 24x32 in DEMOS)::
+test size), 24x32 wrist images with spatial-softmax readouts (ObsEncoderConfig.pool), 100
+stage-1 demos per task. Trains on 2 CPU cores in tens of minutes per stage. The whole comparison
+(demos with cues at 24x32 in DEMOS; a directory of 50 per task is grown to 100)::
 
-  python -m jaxemg.policy.demos --num 50 --height 24 --width 32 --cues --out DEMOS
+  python -m jaxemg.policy.demos --num 100 --height 24 --width 32 --cues --out DEMOS
   python train.py --config configs/policy_eval_cpu.py --set demos_dir=DEMOS
   for m in none last5 all; do
     python train.py --config configs/policy_eval_cpu.py --set demos_dir=DEMOS --set stage=2 \\
@@ -14,7 +15,12 @@ minutes per stage. The whole comparison (demos with cues at 24x32 in DEMOS)::
       --trials 50 --json vla.json --plot vla.png
 
 Stage 2 (10 demos per task, as in the paper) trains only the injector and the action head
-(``none``: the action head alone, the DexVLA-like baseline fine-tuned on the same demos).
+(``none``: the action head alone, the DexVLA-like baseline fine-tuned on the same demos); pass
+``--set steps=5000`` for the 5k steps of docs/results.md.
+
+docs/results.md's first comparison (commit cb51b45) used this config with 50 demos per task and
+mean-pooled image readouts: ``--set stage1_demos=50 --set policy.obs.pool=mean
+--set policy.injector.pool=mean``.
 """
 from jaxemg.policy.config import ExpertConfig, InjectorConfig, ObsEncoderConfig, PolicyConfig
 from jaxemg.policy.training import PolicyTrainConfig
@@ -27,7 +33,7 @@ CONFIG = PolicyTrainConfig(
         obs=ObsEncoderConfig(image_size=(24, 32), channels=(16, 32), hidden=64, cond_dim=64, instruction_dim=16),
         injector=InjectorConfig(sem_dim=32, channels=(16, 32), pose_hidden=32),
     ),
-    stage1_demos=50,
+    stage1_demos=100,
     stage2_demos=10,
     steps=20_000,
     batch_size=64,
