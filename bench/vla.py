@@ -2,8 +2,9 @@
 
 Each method is a trained policy run directory (``train.py --config configs/policy_cpu.py ...``;
 stage 2 runs read scene cues, by default the simulation's ground truth: see below); every
-method runs the same scene seeds ``--seed0 ..``. Prints the table (success, collision-free and
-false-grasp rates with 95 % Wilson intervals, time to success, chunk latency) and writes
+method runs the same scene seeds ``--seed0 ..``. Prints the table (success, collision-free,
+false-grasp and missed-grasp rates with 95 % Wilson intervals, the median gripper-close offset,
+time to success, chunk latency; definitions in jaxemg/policy/rollout.py) and writes
 ``--json`` (trials + summary), ``--jsonl`` (one line per trial as it finishes; rerunning with
 the same file resumes) and ``--plot`` (success bars with error bars).
 
