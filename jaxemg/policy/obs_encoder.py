@@ -30,8 +30,8 @@ Readouts (:data:`POOLS`, ``ObsEncoderConfig.pool`` / ``InjectorConfig.pool``):
   expected image coordinates (x, y) in [-1, 1] (x right, y down; pixel centres), concatenated
   with the mean-pooled features: (N, 3K). Where a thing is in the image survives the readout.
 * "mean": global average pooling only (N, K). It keeps what is in the image but throws away
-  where (only padding effects leak position), which made the closed-loop policies of
-  docs/results.md miss their grasps by several cm.
+  where (only padding effects leak position). Runs saved before the readout existed use it.
+  docs/results.md compares the two in closed loop.
 """
 from __future__ import annotations
 
