@@ -47,8 +47,8 @@ def _blob(col: int) -> np.ndarray:
 def test_spatial_softmax_readout_sees_where_a_blob_is():
     # A blob on a zero background (= the convs' zero padding; zero biases) moved by 8 px, a
     # multiple of the stack's total stride 4, both clear of the borders: the feature maps are the
-    # same maps shifted, so a mean pool cannot
-    # tell the two images apart while the keypoints' x coordinates move and their y stay.
+    # same maps shifted, so a mean pool cannot tell the two images apart while the keypoints'
+    # x coordinates move and their y stay.
     a, b = jnp.asarray(_blob(4)), jnp.asarray(_blob(12))
     mean_stack = OE.ConvStack((8, 8), 4, pool="mean")
     pm = mean_stack.init(jax.random.PRNGKey(0), a)

@@ -81,6 +81,10 @@ def expert_preset(name: str) -> ExpertConfig:
         raise ConfigError(f"unknown expert size {name!r}; choose from {sorted(EXPERT_PRESETS)}") from None
 
 
+POOLS = ("spatial_softmax", "mean")
+"""Readouts of the policy's conv stacks (jaxemg.policy.obs_encoder.ConvStack)."""
+
+
 @dataclasses.dataclass(frozen=True)
 class ObsEncoderConfig:
     """Observation encoder standing in for the frozen VLM backbone (:mod:`jaxemg.policy.obs_encoder`)."""
@@ -110,8 +114,7 @@ class ObsEncoderConfig:
             require(getattr(self, name) >= 1, f"obs.{name} must be >= 1, got {getattr(self, name)}")
         require(len(self.channels) >= 1 and min(self.channels) >= 1,
                 f"obs.channels must be a non-empty tuple of positive ints, got {self.channels}")
-        require(self.pool in ("spatial_softmax", "mean"),
-                f"obs.pool: expected 'spatial_softmax' or 'mean', got {self.pool!r}")
+        require(self.pool in POOLS, f"obs.pool: expected one of {POOLS}, got {self.pool!r}")
         return self
 
 
@@ -159,8 +162,7 @@ class InjectorConfig:
         require(self.adapter_hidden >= 0, f"injector.adapter_hidden must be >= 0, got {self.adapter_hidden}")
         require(len(self.channels) >= 1 and min(self.channels) >= 1,
                 f"injector.channels must be a non-empty tuple of positive ints, got {self.channels}")
-        require(self.pool in ("spatial_softmax", "mean"),
-                f"injector.pool: expected 'spatial_softmax' or 'mean', got {self.pool!r}")
+        require(self.pool in POOLS, f"injector.pool: expected one of {POOLS}, got {self.pool!r}")
         return self
 
     def blocks(self, depth: int) -> tuple[int, ...]:

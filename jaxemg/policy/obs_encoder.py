@@ -41,13 +41,9 @@ import flax.linen as nn
 import jax
 import jax.numpy as jnp
 
-from jaxemg.policy.config import ObsEncoderConfig
+from jaxemg.policy.config import POOLS, ObsEncoderConfig
 from jaxemg.policy.layers import LECUN_UNIFORM
 from jaxemg.policy.layers import compute_dtype as _dtype
-
-
-POOLS = ("spatial_softmax", "mean")
-"""Readouts of :class:`ConvStack` (module docstring)."""
 
 
 def spatial_softmax(logits: jax.Array) -> jax.Array:

@@ -234,10 +234,11 @@ class TrialMonitor:
                         self._first("collision_with", f"finger_pad->{scene.objects[k].body}")
         held = set.intersection(*touching.values()) if touching else set()
         for k in held:
-            if k == current and scene.object_center(data, k)[2] > self.start[k, 2] + cfg.lift_height:
-                self.lifted.add(k)
-            if k != current and scene.object_center(data, k)[2] > self.start[k, 2] + cfg.lift_height:
-                self._first("false_grasp_object", scene.objects[k].body)
+            if scene.object_center(data, k)[2] > self.start[k, 2] + cfg.lift_height:
+                if k == current:
+                    self.lifted.add(k)
+                else:
+                    self._first("false_grasp_object", scene.objects[k].body)
         for k, o in enumerate(scene.objects):
             if o.role == "distractor":
                 moved = float(np.hypot(*(scene.object_center(data, k)[:2] - self.start[k, :2])))
@@ -425,10 +426,11 @@ def run_trial(actor, task: str, seed: int, cfg: RolloutConfig = RolloutConfig(),
                 rec["actions"].append(a.astype(np.float32))
                 rec["proprio"].append(proprio)
             d.ctrl[scene.arm_ctrl] = a[:6]
-            d.ctrl[scene.finger_ctrl] = float(np.clip(a[6], 0.0, 1.0)) * fmax
+            grip = float(np.clip(a[6], 0.0, 1.0))
+            d.ctrl[scene.finger_ctrl] = grip * fmax
             mujoco.mj_step(m, d, nstep=nsub)
             ok = tracker.update(d)
-            monitor.update(d, current, float(np.clip(a[6], 0.0, 1.0)))
+            monitor.update(d, current, grip)
             steps = step + 1
             if ok and cfg.stop_on_success:
                 break

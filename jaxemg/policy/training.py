@@ -310,16 +310,22 @@ def train(cfg: PolicyTrainConfig, run_dir: str | None = None, progress: bool = T
     return state, run_dir
 
 
+def _demo_batch(run_dir: str, episodes: list[dict], samples: int, seed: int, step: int | None):
+    """(cfg, stage, params, stats, Batch) of checkpoint ``step`` and ``samples`` distinct random
+    steps of ``episodes`` (index draw seeded by ``seed``; cues included for a stage-2 run)."""
+    pcfg, stage, params, stats, _ = PC.restore(run_dir, step)
+    ds = DemoDataset.build(pcfg, episodes, stage == 2)
+    b = ds.samples(np.random.default_rng(seed).choice(len(ds), size=min(samples, len(ds)), replace=False))
+    return pcfg, stage, params, stats, b
+
+
 def offline_action_mse(run_dir: str, episodes: list[dict], samples: int = 64, seed: int = 0,
                        step: int | None = None) -> dict:
     """Offline metric: MSE (raw units) between sampled chunks of checkpoint ``step`` and the demo
     chunks of ``samples`` random steps of ``episodes`` (real steps only), per action dimension
     and overall. Not a closed-loop success rate."""
-    pcfg, stage, params, stats, _ = PC.restore(run_dir, step)
-    semantic = stage == 2
-    ds = DemoDataset.build(pcfg, episodes, semantic)
-    b = ds.samples(np.random.default_rng(seed).choice(len(ds), size=min(samples, len(ds)), replace=False))
-    pred = M.sample_actions(pcfg, semantic, params, stats, b.obs, b.cues, jax.random.PRNGKey(seed))
+    pcfg, stage, params, stats, b = _demo_batch(run_dir, episodes, samples, seed, step)
+    pred = M.sample_actions(pcfg, stage == 2, params, stats, b.obs, b.cues, jax.random.PRNGKey(seed))
     err = jnp.square(pred - b.actions) * b.mask[..., None]
     per_dim = jnp.sum(err, axis=(0, 1)) / jnp.maximum(jnp.sum(b.mask), 1.0)
     return {"stage": stage, "samples": int(b.actions.shape[0]), "action_mse": float(jnp.mean(per_dim)),
@@ -347,11 +353,9 @@ def cue_reliance(run_dir: str, episodes: list[dict], samples: int = 256, seed: i
     """Offline check that a stage-2 run uses its semantic token: :func:`cue_reliance_losses` on
     ``samples`` random steps of ``episodes`` (with cue arrays). Returns {loss_own_cues,
     loss_other_cues, ratio (other / own; 1 = the cues are ignored), samples}."""
-    pcfg, stage, params, stats, _ = PC.restore(run_dir, step)
+    pcfg, stage, params, stats, b = _demo_batch(run_dir, episodes, samples, seed, step)
     if stage != 2:
         raise ValueError(f"{run_dir}: cue reliance is a stage-2 metric (this run is stage {stage})")
-    ds = DemoDataset.build(pcfg, episodes, semantic=True)
-    b = ds.samples(np.random.default_rng(seed).choice(len(ds), size=min(samples, len(ds)), replace=False))
     own, other = cue_reliance_losses(pcfg, params, stats, b, jax.random.PRNGKey(seed))
     return {"loss_own_cues": own, "loss_other_cues": other, "ratio": other / max(own, 1e-12),
             "samples": int(b.actions.shape[0])}
