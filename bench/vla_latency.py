@@ -54,7 +54,8 @@ def _time(fn, args, warmup: int, repeats: int) -> tuple[float, float, float]:
 
 def _encode(cfg: PolicyConfig, params, stats, obs, cues):
     model = M.Policy(cfg, True)
-    return model.apply({"params": params}, M.normalize_observation(stats, obs), cues, method=M.Policy.encode)
+    return model.apply({"params": params}, M.normalize_observation(stats, obs), M.normalize_cues(stats, cues),
+                       method=M.Policy.encode)
 
 
 def measure(size: str, dtype: str, injected, batch: int, warmup: int, repeats: int, encode: bool,
@@ -69,7 +70,7 @@ def measure(size: str, dtype: str, injected, batch: int, warmup: int, repeats: i
                                         else v, params)
     jax.block_until_ready(params)
     init_s = time.perf_counter() - t0
-    stats = M.identity_stats(cfg)
+    stats = M.identity_stats(cfg, pose=True)        # a stage-2 run's statistics (r_t normalised too)
     obs, cues = M.random_inputs(cfg, batch, jax.random.fold_in(key, 2))
     sample_key = jax.random.PRNGKey(3)
     first, med, best = _time(lambda p, o, c, k: M.sample_actions(cfg, True, p, stats, o, c, k),

@@ -226,3 +226,31 @@ def test_hoisted_sampler_matches_the_plain_loop(stage1):
 
     fast = np.asarray(_outputs(cfg2, True, p2, obs, cues, key, *_xt())[0])
     np.testing.assert_allclose(fast, np.asarray(reference(p2, obs, cues, key)), rtol=1e-5, atol=1e-5)
+
+
+def test_pose_normaliser_is_applied_once_in_sampling_and_loss(stage1):
+    """With ``stats.pose`` set, the sampler and the training loss see r_t min-max normalised:
+    the same outputs as raw-pose statistics (pose None) fed a hand-normalised r_t, and other
+    outputs than the raw r_t (so the normaliser is neither skipped nor applied twice)."""
+    from jaxemg.policy.train import Batch, diffusion_loss
+
+    cfg2 = _with("last5")
+    p2 = M.init_stage2(cfg2, jax.random.PRNGKey(7), stage1)
+    p2["expert"]["sem_proj"] = jax.tree_util.tree_map(lambda v: v + 0.3, p2["expert"]["sem_proj"])
+    obs, cues = _inputs()
+    lo, hi = np.array([0.3, -0.2, 0.0, 0.0], np.float32), np.array([0.6, 0.2, 0.4, 0.0], np.float32)
+    raw_pose = np.array([[0.45, 0.1, 0.2, 0.0], [0.35, -0.15, 0.05, 0.0]], np.float32)
+    cues = cues.replace(pose=jnp.asarray(raw_pose))
+    with_pose = STATS.replace(pose=N.fit(np.stack([lo, hi])))
+    by_hand = cues.replace(pose=jnp.asarray((raw_pose - (lo + hi) / 2) / np.where(hi - lo < 1e-4, 1.0, (hi - lo) / 2)))
+    key = jax.random.PRNGKey(3)
+    a_norm = np.asarray(M.sample_actions(cfg2, True, p2, with_pose, obs, cues, key))
+    a_hand = np.asarray(M.sample_actions(cfg2, True, p2, STATS, obs, by_hand, key))
+    a_raw = np.asarray(M.sample_actions(cfg2, True, p2, STATS, obs, cues, key))
+    np.testing.assert_allclose(a_norm, a_hand, rtol=1e-6, atol=1e-6)
+    assert np.max(np.abs(a_norm - a_raw)) > 1e-4
+    batch = Batch(obs=obs, actions=jnp.asarray(a_raw), cues=cues)
+    l_norm = diffusion_loss(cfg2, True, p2, with_pose, batch, key)
+    l_hand = diffusion_loss(cfg2, True, p2, STATS, batch.replace(cues=by_hand), key)
+    np.testing.assert_allclose(float(l_norm), float(l_hand), rtol=1e-6)
+    assert M.normalize_cues(STATS, cues) is cues and M.normalize_cues(with_pose, None) is None

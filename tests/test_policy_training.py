@@ -161,14 +161,38 @@ def test_stage2_starts_equal_and_freezes_the_prior(stage1_run, episode):
     assert all(not m for m, l in zip(moved, labels) if l == "freeze")
     assert any(m for m, l in zip(moved, labels) if l == "train")
     np.testing.assert_array_equal(np.asarray(s2["stats"].action.max), np.asarray(s1["stats"].action.max))
-    pcfg2, stage, p_back, _, meta = PC.restore(run2)
+    assert s1["stats"].pose is None                   # stage 1 has no token, so no r_t normaliser
+    poses = np.asarray(episode["target_pose"], np.float32)
+    np.testing.assert_array_equal(np.asarray(s2["stats"].pose.min), poses.min(0))
+    np.testing.assert_array_equal(np.asarray(s2["stats"].pose.max), poses.max(0))
+    pcfg2, stage, p_back, stats_back, meta = PC.restore(run2)
     assert stage == 2 and pcfg2 == pcfg and meta["step"] == 10
+    np.testing.assert_array_equal(np.asarray(stats_back.pose.max), poses.max(0))
     r = TR.offline_action_mse(run2, [episode], samples=3)   # batch 3: the sampler compiled above
     assert r["stage"] == 2 and np.isfinite(r["action_mse"]) and len(r["action_mse_per_dim"]) == 7
     rel = TR.cue_reliance(run2, [episode], samples=3)   # after 10 steps the token reaches the output
     assert rel["samples"] == 3 and rel["loss_own_cues"] != rel["loss_other_cues"]
     with pytest.raises(ValueError, match="stage-2 metric"):
         TR.cue_reliance(run1, [episode], samples=3)
+
+
+def test_pose_statistics_round_trip_and_legacy_checkpoints(tmp_path, episode):
+    """A checkpoint with r_t statistics restores them; one without (stage 1, normalize_pose=False,
+    or written before the option existed: no "pose_stats" in its meta) restores ``pose=None``."""
+    cfg = TR.cpu_policy()
+    params = M.init_stage1(cfg, jax.random.PRNGKey(0))
+    fitted = DS.fit_stats([episode]).replace(pose=DS.fit_pose_stats([episode]))
+    PC.save(tmp_path / "with", 0, cfg, 1, params, fitted, {"step": 0})
+    back = PC.restore(tmp_path / "with")[3]
+    for a, b in zip(jax.tree_util.tree_leaves(back), jax.tree_util.tree_leaves(fitted)):
+        np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+    PC.save(tmp_path / "without", 0, cfg, 1, params, DS.fit_stats([episode]), {"step": 0})
+    assert PC.restore(tmp_path / "without")[3].pose is None
+    PC.save(tmp_path / "legacy", 0, cfg, 1, params, DS.fit_stats([episode]), {"step": 0, "pose_stats": None})
+    assert PC.restore(tmp_path / "legacy")[3].pose is None
+    no_cues = {k: v for k, v in episode.items() if k != "target_pose"}
+    with pytest.raises(ValueError, match="no target_pose"):
+        DS.fit_pose_stats([episode, no_cues])
 
 
 def test_train_cli_detects_policy_configs(capsys, monkeypatch):

@@ -3,7 +3,8 @@
 Uses :mod:`jaxemg.rl.checkpoint` (atomic orbax saves under ``RUN_DIR/checkpoints``). The state
 is ``{"params": ..., "stats": PolicyStats}`` (the min-max statistics travel with the weights,
 so inference needs nothing else); the JSON meta holds the resolved :class:`PolicyConfig`, the
-stage (1 or 2) and anything the caller adds. Training checkpoints
+stage (1 or 2), ``pose_stats`` (whether ``stats.pose`` is saved; checkpoints written before it
+existed have no r_t normaliser) and anything the caller adds. Training checkpoints
 (:mod:`jaxemg.policy.training`) add ``train_state`` (optimizer state, rng: ``{"train": ...}``
 in the state, ``meta["train_state"] = True``); :func:`restore` reads params and stats of either
 kind (inference needs nothing else), :func:`restore_train_state` the rest given its structure.
@@ -30,7 +31,7 @@ def save(run_dir: str | os.PathLike, step: int, cfg: PolicyConfig, stage: int, p
     (optimizer state, rng) stored beside params and stats."""
     if stage not in (1, 2):
         raise ValueError(f"stage: expected 1 or 2, got {stage!r}")
-    full = {"config": C.to_dict(cfg), "stage": int(stage), **(meta or {})}
+    full = {"config": C.to_dict(cfg), "stage": int(stage), "pose_stats": stats.pose is not None, **(meta or {})}
     state = {"params": params, "stats": stats}
     if train_state is not None:
         state["train"] = train_state
@@ -81,7 +82,8 @@ def restore(run_dir: str | os.PathLike, step: int | None = None):
     meta = ckpt.restore_meta(run_dir, step)
     cfg = C.from_dict(PolicyConfig, with_legacy_fields(meta["config"]))
     stage = int(meta["stage"])
-    like = {"params": M.param_shapes(cfg, stage == 2), "stats": M.identity_stats(cfg)}
+    # "pose_stats" absent (older checkpoints) or False: stats.pose is None (r_t used raw).
+    like = {"params": M.param_shapes(cfg, stage == 2), "stats": M.identity_stats(cfg, bool(meta.get("pose_stats")))}
     if meta.get("train_state"):
         state = _restore_subset(run_dir, like, step)
     else:

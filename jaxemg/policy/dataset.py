@@ -70,6 +70,15 @@ def load_demos(root: str | pathlib.Path, tasks: tuple[str, ...] | None = None,
     return out
 
 
+def fit_pose_stats(episodes: list[dict]) -> N.MinMaxStats:
+    """Min-max statistics (pose_dim,) of every recorded r_t (``target_pose``) of ``episodes``
+    (the stage-2 pose normaliser, PolicyStats.pose)."""
+    missing = [i for i, e in enumerate(episodes) if "target_pose" not in e]
+    if missing:
+        raise ValueError(f"episodes {missing[:5]}: no target_pose (demos recorded without cues)")
+    return N.fit(np.concatenate([np.asarray(e["target_pose"], np.float32) for e in episodes]))  # = cue pose
+
+
 def fit_stats(episodes: list[dict]) -> PolicyStats:
     """Min-max statistics of all actions and proprio vectors of ``episodes``."""
     return PolicyStats(action=N.fit(np.concatenate([e["actions"] for e in episodes])),

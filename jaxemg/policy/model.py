@@ -14,8 +14,8 @@ Parameter tree (the ``params`` collection): ``obs_encoder/...``, ``expert/{x_emb
 t_embed, cond_embed, blocks_<l>, final_layer}``, and in stage 2 ``semantic_encoder/...``,
 ``expert/sem_proj``, ``expert/adapters_<l>`` (l = index of the block it follows).
 
-Everything the caller holds is raw (proprio in rad, actions in rad / gripper units); the
-policy normalises with :class:`PolicyStats` (min-max, stored in the checkpoint).
+Everything the caller holds is raw (proprio in rad, actions in rad / gripper units, r_t in
+metres); the policy normalises with :class:`PolicyStats` (min-max, stored in the checkpoint).
 :func:`sample_actions` is the jitted chunk inference: observation encoding + injector +
 ``cfg.diffusion.sample_steps`` DDIM steps in one ``lax.scan`` -> (B, 15, 7) raw actions.
 """
@@ -24,6 +24,7 @@ from __future__ import annotations
 import dataclasses
 import fnmatch
 import functools
+from typing import Any
 
 import flax.core
 import flax.linen as nn
@@ -54,14 +55,24 @@ class Observation:
 
 @flax.struct.dataclass
 class PolicyStats:
-    """Min-max statistics of the actions (A,) and the proprioception (P,)."""
+    """Min-max statistics of the actions (A,), the proprioception (P,) and the semantic pose
+    cue r_t (pose_dim,).
+
+    ``pose`` is None where r_t goes into E_pose raw (metres): stage-1 runs (no token) and the
+    stage-2 runs saved before the pose normaliser existed. Stage 2 fits it on its own demos'
+    r_t (``PolicyTrainConfig.normalize_pose``), so E_pose sees [-1, 1] inputs like the
+    proprioception MLP does instead of a ~0.5 m offset with few-cm variations on top.
+    """
 
     action: N.MinMaxStats
     proprio: N.MinMaxStats
+    pose: Any = None
 
 
-def identity_stats(cfg: PolicyConfig) -> PolicyStats:
-    return PolicyStats(action=N.identity(cfg.expert.action_dim), proprio=N.identity(cfg.obs.proprio_dim))
+def identity_stats(cfg: PolicyConfig, pose: bool = False) -> PolicyStats:
+    """Identity statistics; ``pose=True`` adds identity r_t statistics (else ``pose`` is None)."""
+    return PolicyStats(action=N.identity(cfg.expert.action_dim), proprio=N.identity(cfg.obs.proprio_dim),
+                       pose=N.identity(cfg.injector.pose_dim) if pose else None)
 
 
 class Policy(nn.Module):
@@ -266,6 +277,13 @@ def normalize_observation(stats: PolicyStats, obs: Observation) -> Observation:
     return obs.replace(proprio=N.normalize(stats.proprio, obs.proprio))
 
 
+def normalize_cues(stats: PolicyStats, cues):
+    """``cues`` with r_t min-max normalised by ``stats.pose``; unchanged where either is None."""
+    if cues is None or stats.pose is None:
+        return cues
+    return cues.replace(pose=N.normalize(stats.pose, cues.pose))
+
+
 def canonical(cfg: PolicyConfig, semantic: bool) -> tuple[PolicyConfig, bool]:
     """(cfg, semantic) with the injector settings dropped where no block is injected: a stage-2
     policy injecting nothing *is* the stage-1 network, so both share one compiled program."""
@@ -291,7 +309,7 @@ def _sample(cfg: PolicyConfig, semantic: bool, params: dict, stats: PolicyStats,
     model = Policy(cfg, semantic)
     variables = {"params": params}
     obs = normalize_observation(stats, obs)
-    cond, sem = model.apply(variables, obs, cues, method=Policy.encode)
+    cond, sem = model.apply(variables, obs, normalize_cues(stats, cues), method=Policy.encode)
     b = obs.images.shape[0]
     # Hoisted out of the DDIM loop: the conditioning c depends only on (t, obs), so every
     # block's AdaLN vectors for all S sampling timesteps come from one (S B, d) matmul per block

@@ -18,7 +18,7 @@ import optax
 from jaxemg.policy import diffusion as D
 from jaxemg.policy import normalizer as N
 from jaxemg.policy.config import PolicyConfig
-from jaxemg.policy.model import Observation, Policy, PolicyStats, normalize_observation
+from jaxemg.policy.model import Observation, Policy, PolicyStats, normalize_cues, normalize_observation
 
 
 @flax.struct.dataclass
@@ -42,7 +42,7 @@ def diffusion_loss(cfg: PolicyConfig, semantic: bool, params: dict, stats: Polic
     noise = jax.random.normal(k_n, a.shape, jnp.float32)
     x_t = D.add_noise(D.make_schedule(cfg.diffusion).alphas_cumprod, a, noise, t)
     eps = Policy(cfg, semantic).apply({"params": params}, x_t, t, normalize_observation(stats, batch.obs),
-                                      batch.cues)
+                                      normalize_cues(stats, batch.cues))
     err = jnp.mean(jnp.square(eps - noise), axis=-1)            # (B, T)
     if batch.mask is None:
         return jnp.mean(err)

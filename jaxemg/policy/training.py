@@ -5,7 +5,8 @@
   the pretrained prior). Normaliser: min-max of the stage-1 demos' actions and proprio.
 * Stage 2 (``stage=2``, ``init_from=STAGE1_RUN_DIR``): :func:`jaxemg.policy.model.init_stage2`
   from the stage-1 checkpoint (Proj zero: the policy starts exactly as stage 1), the stage-1
-  normaliser kept, :func:`~jaxemg.policy.model.stage2_optimizer` training only the injector
+  normaliser kept (plus a min-max normaliser of r_t fitted on the stage-2 demos,
+  ``normalize_pose``), :func:`~jaxemg.policy.model.stage2_optimizer` training only the injector
   and the action head, on ``stage2_demos`` (paper: 10) demos per task with the cues of
   :mod:`jaxemg.policy.dataset`. The stage-1 checkpoint's expert / observation-encoder /
   diffusion config is used (the file's ``policy.injector`` applies); the resolved config is
@@ -50,7 +51,7 @@ from jaxemg.policy import demos as DM
 from jaxemg.policy import model as M
 from jaxemg.policy import tasks as TK
 from jaxemg.policy.config import EXPERT_PRESETS, InjectorConfig, ObsEncoderConfig, PolicyConfig
-from jaxemg.policy.dataset import DemoDataset, load_demos, fit_stats
+from jaxemg.policy.dataset import DemoDataset, fit_pose_stats, fit_stats, load_demos
 from jaxemg.policy.expert import ExpertConfig
 from jaxemg.policy.train import diffusion_loss, make_train_step
 from jaxemg.rl import runner
@@ -108,6 +109,10 @@ class PolicyTrainConfig:
     """Parameter init, batch order and diffusion noise seed."""
     log_every: int = 10
     """metrics.csv row and progress line every this many steps (and at the last)."""
+    normalize_pose: bool = True
+    """Stage 2: min-max normalise r_t with statistics of the stage-2 demos (stored in the
+    checkpoint as PolicyStats.pose); False feeds r_t to E_pose raw, in metres (as runs saved
+    before this option did)."""
     checkpoint_every: int = 1000
     """Checkpoint every this many steps (and at the last)."""
     max_to_keep: int = 3
@@ -259,6 +264,8 @@ def train(cfg: PolicyTrainConfig, run_dir: str | None = None, progress: bool = T
     if not semantic and not resume:
         params = M.init_stage1(pcfg, k_init)
         stats = fit_stats(episodes)
+    if semantic and not resume:
+        stats = stats.replace(pose=fit_pose_stats(episodes) if cfg.normalize_pose else None)
     base = base_optimizer(cfg)
     if semantic:
         labels = M.stage2_labels(params)
