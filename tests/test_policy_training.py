@@ -15,6 +15,7 @@ from jaxemg.policy import demos as DM
 from jaxemg.policy import expert as E
 from jaxemg.policy import model as M
 from jaxemg.policy import training as TR
+from jaxemg.rl import checkpoint as RC
 
 STEPS = 40
 
@@ -188,8 +189,14 @@ def test_pose_statistics_round_trip_and_legacy_checkpoints(tmp_path, episode):
         np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
     PC.save(tmp_path / "without", 0, cfg, 1, params, DS.fit_stats([episode]), {"step": 0})
     assert PC.restore(tmp_path / "without")[3].pose is None
-    PC.save(tmp_path / "legacy", 0, cfg, 1, params, DS.fit_stats([episode]), {"step": 0, "pose_stats": None})
+    # as PC.save wrote checkpoints before pose_stats existed: no such key in the meta
+    legacy_meta = {"config": C.to_dict(cfg), "stage": 1, "step": 0}
+    RC.save(tmp_path / "legacy", 0, {"params": params, "stats": DS.fit_stats([episode])}, legacy_meta)
     assert PC.restore(tmp_path / "legacy")[3].pose is None
+    # the key follows the statistics saved, whatever the caller's meta says
+    PC.save(tmp_path / "override", 0, cfg, 1, params, fitted, {"step": 0, "pose_stats": False})
+    np.testing.assert_array_equal(np.asarray(PC.restore(tmp_path / "override")[3].pose.max),
+                                  np.asarray(fitted.pose.max))
     no_cues = {k: v for k, v in episode.items() if k != "target_pose"}
     with pytest.raises(ValueError, match="no target_pose"):
         DS.fit_pose_stats([episode, no_cues])

@@ -31,7 +31,8 @@ def save(run_dir: str | os.PathLike, step: int, cfg: PolicyConfig, stage: int, p
     (optimizer state, rng) stored beside params and stats."""
     if stage not in (1, 2):
         raise ValueError(f"stage: expected 1 or 2, got {stage!r}")
-    full = {"config": C.to_dict(cfg), "stage": int(stage), "pose_stats": stats.pose is not None, **(meta or {})}
+    # pose_stats is derived from stats, after the caller's meta so that it cannot disagree with them
+    full = {"config": C.to_dict(cfg), "stage": int(stage), **(meta or {}), "pose_stats": stats.pose is not None}
     state = {"params": params, "stats": stats}
     if train_state is not None:
         state["train"] = train_state

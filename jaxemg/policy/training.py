@@ -91,6 +91,10 @@ class PolicyTrainConfig:
     """Demos per task of stage 1 ("many scripted demos")."""
     stage2_demos: int = 10
     """Demos per task of stage 2 (paper: 10)."""
+    normalize_pose: bool = True
+    """Stage 2: min-max normalise r_t with statistics of the stage-2 demos (stored in the
+    checkpoint as PolicyStats.pose); False feeds r_t to E_pose raw, in metres (as runs saved
+    before this option did)."""
     demo_seed: int = 0
     """First episode seed of generated demos."""
     steps: int = 10_000
@@ -109,10 +113,6 @@ class PolicyTrainConfig:
     """Parameter init, batch order and diffusion noise seed."""
     log_every: int = 10
     """metrics.csv row and progress line every this many steps (and at the last)."""
-    normalize_pose: bool = True
-    """Stage 2: min-max normalise r_t with statistics of the stage-2 demos (stored in the
-    checkpoint as PolicyStats.pose); False feeds r_t to E_pose raw, in metres (as runs saved
-    before this option did)."""
     checkpoint_every: int = 1000
     """Checkpoint every this many steps (and at the last)."""
     max_to_keep: int = 3
@@ -261,11 +261,11 @@ def train(cfg: PolicyTrainConfig, run_dir: str | None = None, progress: bool = T
     if episodes is None:
         episodes = get_demos(cfg, run_dir, progress)
     ds = DemoDataset.build(pcfg, episodes, semantic)
-    if not semantic and not resume:
+    if not resume and semantic:
+        stats = stats.replace(pose=fit_pose_stats(episodes) if cfg.normalize_pose else None)
+    elif not resume:
         params = M.init_stage1(pcfg, k_init)
         stats = fit_stats(episodes)
-    if semantic and not resume:
-        stats = stats.replace(pose=fit_pose_stats(episodes) if cfg.normalize_pose else None)
     base = base_optimizer(cfg)
     if semantic:
         labels = M.stage2_labels(params)
