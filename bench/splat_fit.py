@@ -26,6 +26,9 @@ iterations, 3000 Gaussians, CLIP 512 / DINO 384 oracle maps 64 px wide: held-out
 ("between"; per scene 22.0, 22.5, 25.7, 28.1, 24.9) / 25.78 dB ("closer"), held-out CLIP cosine
 0.971 / 0.977, DINO 0.955 / 0.962, training PSNR 31.8 dB, init held-out PSNR 23.2 dB; 75-210 s
 per scene (the CPU was shared), compile 5-9 s. The H100 640 x 480 run is not done yet.
+With the fixed mean background (FitConfig's default since 2026-12-18; AMD EPYC 2 cores, commit
+590c8e5): 25.78 dB on scenes 0-4, 24.40 dB on scenes 5-9 (``--seed0 5``), 25.09 dB over the 10
+(learned background: 24.64 / 23.53); ~60 s per scene, CLIP cosine 0.96-0.97.
 
   PYTHONPATH=. python bench/splat_fit.py --width 96 --height 72 --scenes 5      # CPU check
   PYTHONPATH=. python bench/splat_fit.py --width 640 --height 480 --json out.json   # H100

@@ -334,6 +334,21 @@ def test_densify_keeps_shapes_and_changes_valid_count(scene_views):
     assert np.all(np.isfinite(np.asarray(g.log_scales)[np.asarray(g.valid)]))
 
 
+def test_background_mean_stays_fixed_and_learn_moves(scene_views):
+    vf = scene_views[0]  # RGB only, no depth term: a small graph
+    base = dict(iterations=12, capacity=CAP, raster=RASTER, latent_dim=8, init=INIT, depth_weight=0.0)
+    assert F.FitConfig().background == "mean"   # the default (docs/results.md: +0.9-1.1 dB held out)
+    mean = F.mean_colour(vf.images)
+    np.testing.assert_allclose(mean, np.asarray(vf.images, np.float64).reshape(-1, 3).mean(0))
+    fixed = F.fit(vf, F.FitConfig(background="mean", **base))
+    np.testing.assert_allclose(fixed.background, mean, atol=1e-6)   # composited, never optimised
+    learned = F.fit(vf, F.FitConfig(background="learn", **base))
+    assert np.abs(learned.background - mean).max() > 1e-3            # moved from its initial value
+    assert np.all((learned.background >= 0) & (learned.background <= 1))
+    with pytest.raises(ValueError, match="background"):
+        F.FitConfig(background="black").validate()
+
+
 def test_oracle_photo_display_fools_clip_not_dino():
     views = _synthetic_views(H=28, W=42)
     masks = np.zeros((2, 28, 42), np.int32)

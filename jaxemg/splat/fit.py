@@ -82,8 +82,8 @@ class FitConfig:
 
     iterations: int = 150
     """Optimisation steps (one lax.scan). bench/splat_fit.py at 96 x 72 (CPU, 5 scenes, 3000
-    Gaussians): held-out PSNR 24.6 dB (views between the fitting views) / 25.8 dB (0.1 m closer),
-    CLIP cosine 0.97; few-view recipes use 1k-10k (InstantSplat 1000)."""
+    Gaussians, background "mean"): held-out PSNR 25.8 dB on scenes 0-4 and 24.4 dB on scenes
+    5-9 (views between the fitting views), CLIP cosine 0.96-0.97; few-view recipes use 1k-10k (InstantSplat 1000)."""
     capacity: int = 50_000
     """Rows N of the Gaussian buffer (static). 4 views of 640 x 480: 50k Gaussians (0.04 per
     pixel) give at most ~450 per 16 px tile at init; 100k give ~700."""
@@ -157,14 +157,18 @@ class FitConfig:
     """Rows with opacity below this become invalid at each densify step (Inria 0.005)."""
     densify_init_fraction: float = 0.5
     """Mode "densify": fraction of the capacity filled at init (the rest is room to grow)."""
-    background: Any = "learn"
-    """Colour behind the Gaussians (where alpha < 1): "learn" (an RGB parameter, lr_colors,
-    initialised at the training images' mean colour), "mean" (fixed at that mean) or an (r, g, b)
+    background: Any = "mean"
+    """Colour behind the Gaussians (where alpha < 1): "mean" (fixed at the training images' mean
+    colour), "learn" (an RGB parameter, lr_colors, initialised at that mean) or an (r, g, b)
     tuple. Composited as rgb + (1 - alpha) bg; raster.background is not used. Few views leave
     the periphery of a novel view unobserved (4-30 % of the pixels of views between 4 wrist
     views: floor, table edge and legs), and what is rendered there dominates the held-out
-    PSNR: black costs several dB; the mean colour of the outer frame of the training images
-    (mostly table) measured 2.7 dB worse than the mean of all pixels on scenes 0 and 1."""
+    PSNR: black costs several dB. A learned colour drifts to the colour of the holes of the
+    training views (the table's orange-brown; the grey floor of the novel views' periphery is
+    then wrong): the fixed mean measured +1.14 dB held-out PSNR on scenes 0-4 and +0.87 dB on
+    scenes 5-9 (bench/splat_fit.py at 96 x 72; every scene improved; docs/results.md). The mean
+    colour of the outer frame of the training images (mostly table) measured 2.7 dB worse than
+    the mean of all pixels on scenes 0 and 1."""
     overflow: str = "raise"
     """Final render overflow: "raise" (RasterOverflowError), "warn" or "ignore" (always recorded)."""
     seed: int = 0
