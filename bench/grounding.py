@@ -130,7 +130,7 @@ def pipeline_config(args) -> PipelineConfig:
     px = 4 * args.width * args.height
     cap = args.capacity or int(min(50_000, max(1_000, round(0.08 * px / 500) * 500)))
     fit = FitConfig(capacity=cap, raster=fit_raster(args.width, args.height), overflow="warn",
-                    iterations=args.iterations)
+                    iterations=args.iterations, background="learn")   # PipelineConfig.fit's (its docstring)
     return C.apply_overrides(PipelineConfig(fit=fit), args.set)
 
 
