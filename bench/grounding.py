@@ -47,7 +47,6 @@ from jaxemg.sim import objects as O  # noqa: E402
 from jaxemg.sim import render as R  # noqa: E402
 from jaxemg.sim import scenes as S  # noqa: E402
 from bench.splat_fit import fit_raster  # noqa: E402
-from jaxemg.splat.fit import FitConfig  # noqa: E402
 
 SETTINGS = ("single", "clutter", "photo", "heights")
 MODES = ("active", "single", "random")
@@ -129,8 +128,8 @@ def oracle_config(width: int, depicts: str | None, noise: float) -> OracleConfig
 def pipeline_config(args) -> PipelineConfig:
     px = 4 * args.width * args.height
     cap = args.capacity or int(min(50_000, max(1_000, round(0.08 * px / 500) * 500)))
-    fit = FitConfig(capacity=cap, raster=fit_raster(args.width, args.height), overflow="warn",
-                    iterations=args.iterations, background="learn")   # PipelineConfig.fit's (its docstring)
+    fit = dataclasses.replace(PipelineConfig().fit, capacity=cap, raster=fit_raster(args.width, args.height),
+                              overflow="warn", iterations=args.iterations)   # the pipeline's other fit settings
     return C.apply_overrides(PipelineConfig(fit=fit), args.set)
 
 

@@ -339,7 +339,7 @@ def test_background_mean_stays_fixed_and_learn_moves(scene_views):
     base = dict(iterations=12, capacity=CAP, raster=RASTER, latent_dim=8, init=INIT, depth_weight=0.0)
     assert F.FitConfig().background == "mean"   # the default (docs/results.md: +0.9-1.1 dB held out)
     mean = F.mean_colour(vf.images)
-    np.testing.assert_allclose(mean, np.asarray(vf.images, np.float64).reshape(-1, 3).mean(0))
+    np.testing.assert_allclose(mean, np.asarray(vf.images, np.float64).mean(axis=(0, 1, 2)))   # per channel
     fixed = F.fit(vf, F.FitConfig(background="mean", **base))
     np.testing.assert_allclose(fixed.background, mean, atol=1e-6)   # composited, never optimised
     learned = F.fit(vf, F.FitConfig(background="learn", **base))

@@ -261,11 +261,12 @@ def train(cfg: PolicyTrainConfig, run_dir: str | None = None, progress: bool = T
     if episodes is None:
         episodes = get_demos(cfg, run_dir, progress)
     ds = DemoDataset.build(pcfg, episodes, semantic)
-    if not resume and semantic:
-        stats = stats.replace(pose=fit_pose_stats(episodes) if cfg.normalize_pose else None)
-    elif not resume:
-        params = M.init_stage1(pcfg, k_init)
-        stats = fit_stats(episodes)
+    if not resume:   # statistics from this run's demos (stage 2 adds r_t's to the prior's)
+        if semantic:
+            stats = stats.replace(pose=fit_pose_stats(episodes) if cfg.normalize_pose else None)
+        else:
+            params = M.init_stage1(pcfg, k_init)
+            stats = fit_stats(episodes)
     base = base_optimizer(cfg)
     if semantic:
         labels = M.stage2_labels(params)

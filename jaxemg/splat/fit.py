@@ -83,7 +83,8 @@ class FitConfig:
     iterations: int = 150
     """Optimisation steps (one lax.scan). bench/splat_fit.py at 96 x 72 (CPU, 5 scenes, 3000
     Gaussians, background "mean"): held-out PSNR 25.8 dB on scenes 0-4 and 24.4 dB on scenes
-    5-9 (views between the fitting views), CLIP cosine 0.96-0.97; few-view recipes use 1k-10k (InstantSplat 1000)."""
+    5-9 (views between the fitting views), CLIP cosine 0.96-0.97; few-view recipes use 1k-10k
+    (InstantSplat 1000)."""
     capacity: int = 50_000
     """Rows N of the Gaussian buffer (static). 4 views of 640 x 480: 50k Gaussians (0.04 per
     pixel) give at most ~450 per 16 px tile at init; 100k give ~700."""
