@@ -124,8 +124,11 @@ def round_up(x: int, r: int) -> int:
 def choose_config(pr: dict, args) -> RasterConfig:
     M = args.max_tiles_per_gaussian or max(1, pr["max_tiles_per_gaussian"])
     K = args.max_per_tile or round_up(pr["max_per_tile"], args.k_round)
+    chunk = args.slot_chunk
+    if chunk:
+        K = round_up(K, chunk)  # slot_chunk must divide K
     return RasterConfig(max_tiles_per_gaussian=M, max_per_tile=K, tile_batch=args.tile_batch,
-                        remat=not args.no_remat)
+                        remat=not args.no_remat, slot_chunk=chunk)
 
 
 # ------------------------------------------------------------------------------------------------
@@ -258,6 +261,8 @@ def main(argv=None) -> int:
     p.add_argument("--k-round", type=int, default=32, help="probed K is rounded up to a multiple of this")
     p.add_argument("--tile-batch", type=int, default=RasterConfig.tile_batch)
     p.add_argument("--no-remat", action="store_true", help="RasterConfig(remat=False)")
+    p.add_argument("--slot-chunk", type=int, default=0,
+                   help="RasterConfig.slot_chunk (0: dense compositing; > 0: chunked, K rounded up to a multiple)")
     p.add_argument("--no-bwd", action="store_true", help="time the forward only")
     p.add_argument("--gsplat", action="store_true", help="also time gsplat (torch, CUDA) in this process")
     p.add_argument("--anchor", action="store_true", help="add the recorded H100 gsplat anchor as a column")
@@ -291,12 +296,12 @@ def main(argv=None) -> int:
                 pr = probe(g, cam, RasterConfig())
                 cfg = choose_config(pr, args)
                 print(f"N={n}: probe {pr} -> M={cfg.max_tiles_per_gaussian} K={cfg.max_per_tile} "
-                      f"tile_batch={cfg.tile_batch} remat={cfg.remat}", flush=True)
+                      f"tile_batch={cfg.tile_batch} remat={cfg.remat} slot_chunk={cfg.slot_chunk}", flush=True)
             pa = (g.params(), g.valid, cam)
             rec = {"n": n, "channels": C, "features": F, "probe": pr,
                    "config": {"max_tiles_per_gaussian": cfg.max_tiles_per_gaussian,
                               "max_per_tile": cfg.max_per_tile, "tile_batch": cfg.tile_batch,
-                              "remat": cfg.remat}}
+                              "remat": cfg.remat, "slot_chunk": cfg.slot_chunk}}
             c_f, fwd_ms, fwd_all, out = time_compiled(forward_fn(cfg), pa, args.repeats, args.warmup)
             rec.update(fwd_ms=fwd_ms, fwd_all_ms=fwd_all, compile_fwd_s=c_f, overflow=ovf_dict(out.overflow))
             del out
@@ -315,7 +320,8 @@ def main(argv=None) -> int:
                 sweep = {}
                 for tb in args.sweep_tile_batch:
                     c2 = RasterConfig(max_tiles_per_gaussian=cfg.max_tiles_per_gaussian,
-                                      max_per_tile=cfg.max_per_tile, tile_batch=tb, remat=cfg.remat)
+                                      max_per_tile=cfg.max_per_tile, tile_batch=tb, remat=cfg.remat,
+                                      slot_chunk=cfg.slot_chunk)
                     _, f_ms, _, _ = time_compiled(forward_fn(c2), pa, max(3, args.repeats // 2), args.warmup)
                     b_ms = float("nan")
                     if not args.no_bwd:
@@ -326,7 +332,8 @@ def main(argv=None) -> int:
             results.append(rec)
 
             row = [f"{n:,}", f"{C} + depth + alpha",
-                   f"M={cfg.max_tiles_per_gaussian} K={cfg.max_per_tile} tb={cfg.tile_batch}",
+                   f"M={cfg.max_tiles_per_gaussian} K={cfg.max_per_tile} tb={cfg.tile_batch}"
+                   + (f" chunk={cfg.slot_chunk}" if cfg.slot_chunk else ""),
                    f"{pr['intersections']:,} ({pr['max_per_tile']} max/tile)",
                    f"{fwd_ms:.2f}", f"{rec['fwdbwd_ms']:.2f}" if "fwdbwd_ms" in rec else "-",
                    f"{c_f:.1f} / {rec['compile_fwdbwd_s']:.1f}" if "compile_fwdbwd_s" in rec else f"{c_f:.1f}",

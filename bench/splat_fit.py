@@ -52,19 +52,14 @@ from bench._common import machine, machine_line, table  # noqa: E402
 from jaxemg import config as C  # noqa: E402
 from jaxemg import views as V  # noqa: E402
 from jaxemg.features.oracle import OracleConfig, OracleFeatures  # noqa: E402
-from jaxemg.splat.fit import FitConfig, mean_colour, evaluate_views, fit  # noqa: E402
+from jaxemg.splat.fit import FitConfig, mean_colour, evaluate_views, fit, raster_for_size  # noqa: E402
 from jaxemg.splat.init import init_from_views  # noqa: E402
 from jaxemg.splat.rasterize import RasterConfig  # noqa: E402
 
 
 def fit_raster(width: int, height: int) -> RasterConfig:
-    """The benches' rasterizer settings: FitConfig's (16 px tiles) for large images; for small
-    ones (<= 320 x 240, CPU checks) 8 px tiles, all tiles in one batch and no remat."""
-    if width * height <= 320 * 240:
-        tiles = -(-width // 8) * -(-height // 8)
-        return RasterConfig(tile_size=8, max_per_tile=448, max_tiles_per_gaussian=min(tiles, 256),
-                            tile_batch=tiles, remat=False)
-    return FitConfig().raster
+    """The benches' rasterizer settings (:func:`jaxemg.splat.fit.raster_for_size`)."""
+    return raster_for_size(width, height)
 
 
 def default_config(width: int, height: int, iterations: int | None, capacity: int | None) -> FitConfig:

@@ -52,7 +52,7 @@ from jaxemg.policy import task_views as TV
 from jaxemg.sim.render import arm_camera_pose, wrist_camera_K
 from jaxemg.splat.camera import make_camera
 from jaxemg.splat.decoder import decode_gaussians
-from jaxemg.splat.fit import FitConfig
+from jaxemg.splat.fit import FitConfig, raster_for_size
 from jaxemg.splat.rasterize import RasterConfig
 
 VIEW_MODES = ("active", "single")
@@ -106,13 +106,8 @@ class GaussianCueConfig:
 
 
 def raster_config(width: int, height: int) -> RasterConfig:
-    """Rasterizer capacities for (width, height) images: 8 px tiles, every tile in one batch for
-    small images (<= 320 x 240); FitConfig's default otherwise."""
-    if width * height > 320 * 240:
-        return FitConfig().raster
-    tiles = -(-width // 8) * -(-height // 8)
-    return RasterConfig(tile_size=8, max_per_tile=448, max_tiles_per_gaussian=min(tiles, 256),
-                        tile_batch=tiles, remat=False)
+    """Rasterizer capacities for (width, height) images (:func:`jaxemg.splat.fit.raster_for_size`)."""
+    return raster_for_size(width, height)
 
 
 _pca_jit = jax.jit(GC.semantic_pca)

@@ -266,6 +266,23 @@ class FitResult:
 # ----------------------------------------------------------------------------- helpers
 
 
+def raster_for_size(width: int, height: int) -> RasterConfig:
+    """Rasterizer settings for fitting or rendering (width, height) images.
+
+    Above 320 x 240: FitConfig's default (16 px tiles, dense compositing). Small images (CPU
+    checks, the policy's cue renders): 8 px tiles with K = 448 slots and M = min(tiles, 256)
+    (lists of 200-320 Gaussians per 8 px tile seen in 128 x 96 grounding fits), chunked
+    compositing (slot_chunk 64, batches of 32 tiles sorted by list length, each chunk recomputed
+    in the backward). On the 2-core CPU (AMD EPYC, 2026-12-18), a 4-view 128 x 96 grounding fit
+    took ~0.7 s per iteration instead of ~1.2 s with dense compositing of all tiles in one batch
+    (the previous setting), the same images up to float rounding (docs/benchmarks.md)."""
+    if width * height > 320 * 240:
+        return FitConfig().raster
+    tiles = -(-width // 8) * -(-height // 8)
+    return RasterConfig(tile_size=8, max_per_tile=448, max_tiles_per_gaussian=min(tiles, 256),
+                        tile_batch=min(32, tiles), slot_chunk=64, remat=True)
+
+
 def scene_extent(T_cw) -> float:
     """Inria's cameras_extent: 1.1 x the largest distance of a camera centre from their mean
     (m); a single camera (or coincident ones) gives 1.0."""
@@ -332,10 +349,15 @@ def _cameras(K, T_cw, width: int, height: int) -> Camera:
 
 def _render_views(g: Gaussians, K, T_cw, width: int, height: int, raster: RasterConfig,
                   deltas=None) -> RenderOutput:
-    """vmap of rasterize over cameras (and optional per-view mean offsets (V, N, 3))."""
+    """rasterize over cameras (and optional per-view mean offsets (V, N, 3)): vmap, or lax.map
+    with RasterConfig.slot_chunk (its chunk skips would become selects under vmap)."""
     def one(K1, T1, d1):
         gi = g if d1 is None else g.replace(means=g.means + d1)
         return rasterize(gi, _cameras(K1, T1, width, height), raster)
+    if raster.slot_chunk:
+        if deltas is None:
+            return jax.lax.map(lambda a: one(a[0], a[1], None), (K, T_cw))
+        return jax.lax.map(lambda a: one(*a), (K, T_cw, deltas))
     if deltas is None:
         return jax.vmap(lambda a, b: one(a, b, None))(K, T_cw)
     return jax.vmap(one)(K, T_cw, deltas)

@@ -76,9 +76,19 @@ class RasterConfig:
       near, far: depth culling planes, m (gsplat: 0.01, 1e10).
       eps2d: screen-space dilation added to Sigma_2, px^2 (gsplat: 0.3).
       background: RGB added as background * T_final (features and depth get no background).
-      remat: recompute each tile batch in the backward pass instead of storing the (K, P)
-        matrices of every tile (backward memory ~ one batch instead of all tiles, at the cost
-        of one extra forward evaluation per tile).
+      remat: recompute each tile batch (with slot_chunk: each chunk) in the backward pass
+        instead of storing the (K, P) matrices of every tile (backward memory ~ one batch
+        instead of all tiles, at the cost of one extra forward evaluation per tile). With
+        slot_chunk, remat=False stores every chunk's matrices, zeros for skipped ones, and the
+        backward pass gains little (measured on CPU: forward 3.5x faster, backward not).
+      slot_chunk: 0 (default): every tile composites all K slots at once (dense). > 0 (must
+        divide K): tiles are grouped into batches of similar list length (sorted by count) and
+        each batch composites its slots in chunks of this many, skipping a chunk (lax.cond)
+        when no tile of the batch lists that many Gaussians or every pixel of the batch has
+        already stopped (T <= 1e-4). The skips are exact (same image and gradients up to float
+        rounding); they pay off when most lists are much shorter than K. Under jax.vmap (e.g.
+        over cameras) a cond with a batched predicate runs both branches, so render several
+        views with lax.map to keep the savings (jaxemg.splat.fit does).
     """
     tile_size: int = 16
     max_tiles_per_gaussian: int = 16
@@ -89,12 +99,17 @@ class RasterConfig:
     eps2d: float = 0.3
     background: tuple = (0.0, 0.0, 0.0)
     remat: bool = True
+    slot_chunk: int = 0
 
     def __post_init__(self):
         for name in ("tile_size", "max_tiles_per_gaussian", "max_per_tile", "tile_batch"):
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, int) or v <= 0:
                 raise ValueError(f"{name}: expected a positive int, got {v!r}")
+        c = self.slot_chunk
+        if isinstance(c, bool) or not isinstance(c, int) or c < 0 or (c and self.max_per_tile % c):
+            raise ValueError(f"slot_chunk: expected 0 (dense) or a positive divisor of max_per_tile="
+                             f"{self.max_per_tile}, got {c!r}")
         if not (0 < self.near < self.far):
             raise ValueError(f"near/far: expected 0 < near < far, got near={self.near}, far={self.far}")
         if not self.eps2d > 0:
@@ -304,6 +319,73 @@ def _composite(dx: jax.Array, dy: jax.Array, con: jax.Array, opac: jax.Array, va
     return acc, T_final, jnp.any(stop == K)
 
 
+def _composite_chunk(dx, dy, con, opac, vals, ok, log_t_all, log_t_used, acc):
+    """One chunk of k slots of one tile, continuing a tile's running state (_composite's rules
+    with the transmittance carried in): (k, P) offsets, (k, 3) conics, (k,) opacities, (k, C)
+    values, (k,) slot used; (P,) log T after the previous slots (all kept slots: the stop rule
+    and T_excl), (P,) log T of the composited slots (the final T), (P, C) accumulated channels
+    -> the three updated."""
+    sigma = 0.5 * (con[:, :1] * dx * dx + con[:, 2:] * dy * dy) + con[:, 1:2] * dx * dy
+    alpha = jnp.minimum(ALPHA_MAX, opac[:, None] * jnp.exp(-sigma))
+    keep = ok[:, None] & (sigma >= 0) & (alpha >= ALPHA_MIN)
+    a = jnp.where(keep, alpha, 0.0)
+    log_t = jnp.log1p(-a)  # (k, P)
+    s_incl = log_t_all[None, :] + _cumsum0(log_t)  # log T after slot k
+    s_excl = jnp.concatenate([log_t_all[None, :], s_incl[:-1]], axis=0)
+    # T_incl is non-increasing: slot k is before the stop iff T_incl[k] > T_MIN (_composite's
+    # k < stop), whatever happened in earlier chunks.
+    use = keep & (jnp.exp(jax.lax.stop_gradient(s_incl)) > T_MIN)
+    w = jnp.where(use, a * jnp.exp(s_excl), 0.0)
+    acc = acc + jnp.einsum("kp,kc->pc", w, vals, precision=jax.lax.Precision.HIGHEST)
+    return s_incl[-1], log_t_used + jnp.sum(jnp.where(use, log_t, 0.0), axis=0), acc
+
+
+def _composite_tiles_chunked(tile_fn, tiles, gids, ok, counts, B: int, chunk: int, P: int, C: int,
+                             dtype, remat: bool):
+    """All tiles by _composite_chunk: (n,) tile ids, (n, K) gids and slots used, (n,) list lengths
+    -> (n, P, C) channels, (n, P) final T, (n,) bool "a pixel is still transparent after the K-th
+    slot". Tiles are sorted by list length (longest first) into batches of B; a batch runs chunk
+    j only if some tile lists more than j * chunk Gaussians and some pixel has not stopped.
+    ``tile_fn(t, gids, ok)`` gives one tile's (dx, dy, conics, opacities, values, ok) for the
+    chunk's slots."""
+    n, K = gids.shape
+    nb = -(-n // B)
+    pad = nb * B - n
+    order = jnp.argsort(-counts, stable=True).astype(jnp.int32)
+    if pad:
+        order = jnp.concatenate([order, jnp.zeros((pad,), jnp.int32)])
+    valid = jnp.arange(nb * B) < n  # padded rows: slots forced unused
+    t_b = tiles[order].reshape(nb, B)
+    g_b = gids[order].reshape(nb, B, K // chunk, chunk).transpose(0, 2, 1, 3)  # (nb, nc, B, k)
+    o_b = (ok[order] & valid[:, None]).reshape(nb, B, K // chunk, chunk).transpose(0, 2, 1, 3)
+    c_b = jnp.where(valid, counts[order], 0).reshape(nb, B)
+    log_tmin = jnp.log(jnp.asarray(T_MIN, dtype))
+
+    def one_batch(args):
+        t, g, o, cnt = args  # (B,), (nc, B, k), (nc, B, k), (B,)
+        longest = jnp.max(cnt)
+
+        def step(carry, xs):
+            j, gj, oj = xs
+
+            def run(c):
+                def tile(tt, gg, oo, lta, ltu, ac):
+                    return _composite_chunk(*tile_fn(tt, gg, oo), lta, ltu, ac)
+                return jax.vmap(tile)(t, gj, oj, *c)
+            if remat:  # recompute the chunk in the backward (a skipped chunk stores nothing)
+                run = jax.checkpoint(run)
+            live = jnp.any(jax.lax.stop_gradient(carry[0]) > log_tmin)
+            return jax.lax.cond((j * chunk < longest) & live, run, lambda c: c, carry), None
+
+        init = (jnp.zeros((B, P), dtype), jnp.zeros((B, P), dtype), jnp.zeros((B, P, C), dtype))
+        (lta, ltu, acc), _ = jax.lax.scan(step, init, (jnp.arange(K // chunk), g, o))
+        return acc, jnp.exp(ltu), jnp.any(jax.lax.stop_gradient(lta) > log_tmin, axis=1)
+
+    acc, T, live = jax.lax.map(one_batch, (t_b, g_b, o_b, c_b))
+    inv = jnp.zeros((n,), jnp.int32).at[order[:n]].set(jnp.arange(n, dtype=jnp.int32))
+    return (acc.reshape(nb * B, P, C)[inv], T.reshape(nb * B, P)[inv], live.reshape(nb * B)[inv])
+
+
 @functools.partial(jax.jit, static_argnames=("config",))
 def rasterize(g: Gaussians, cam: Camera, config: RasterConfig = RasterConfig()) -> RenderOutput:
     """Renders rgb, expected depth, alpha and features of one camera (fast tiled path).
@@ -336,18 +418,27 @@ def rasterize(g: Gaussians, cam: Camera, config: RasterConfig = RasterConfig()) 
     off_y = (pix // ts).astype(dtype) + 0.5
     means2d, conics, opac = proj.means2d, proj.conics, proj.opacities
 
-    def one_tile(args):
-        t, gids, ok = args  # (), (K,), (K,)
+    def tile_inputs(t, gids, ok):
+        """Tile t's slots: (), (k,), (k,) -> (k, P) dx, dy, (k, 3) conics, (k,) opacities,
+        (k, C) values, (k,) ok."""
         px = (t % tiles_x).astype(dtype) * ts + off_x  # (P,)
         py = (t // tiles_x).astype(dtype) * ts + off_y
-        mu = means2d[gids]  # (K, 2)
-        return _composite(mu[:, :1] - px[None, :], mu[:, 1:] - py[None, :], conics[gids],
-                          opac[gids], values[gids], ok)
+        mu = means2d[gids]  # (k, 2)
+        return (mu[:, :1] - px[None, :], mu[:, 1:] - py[None, :], conics[gids], opac[gids],
+                values[gids], ok)
 
-    fn = jax.checkpoint(one_tile) if config.remat else one_tile
+    def one_tile(args):
+        return _composite(*tile_inputs(*args))
+
     tiles = jnp.arange(n_tiles, dtype=jnp.int32)
-    acc, T, live = jax.lax.map(fn, (tiles, tile_gids, slot_ok),
-                               batch_size=min(config.tile_batch, n_tiles))
+    if config.slot_chunk:
+        acc, T, live = _composite_tiles_chunked(tile_inputs, tiles, tile_gids, slot_ok, counts,
+                                                min(config.tile_batch, n_tiles), config.slot_chunk, P,
+                                                values.shape[-1], dtype, config.remat)
+    else:
+        fn = jax.checkpoint(one_tile) if config.remat else one_tile
+        acc, T, live = jax.lax.map(fn, (tiles, tile_gids, slot_ok),
+                                   batch_size=min(config.tile_batch, n_tiles))
 
     truncated = counts > K
     overflow = Overflow(
