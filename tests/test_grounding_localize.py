@@ -422,3 +422,79 @@ def test_support_components_match_bfs_reference_and_drop_a_light_stray_part():
     assert keep[:500].all() and not keep[500:].any()       # both large parts kept, the stray and non-support not
     assert int(c.num_components) == 3
     np.testing.assert_allclose(float(c.dropped_mass), alpha[500:520].sum(), rtol=1e-5)
+
+
+def _open_box(rng, centre, hx, hy, h, spacing=0.01):
+    """Surface points of an open box (bottom + 4 walls), half sizes hx, hy, height h, m."""
+    def grid(a, b):
+        return np.meshgrid(np.arange(-a, a + 1e-9, spacing), np.arange(-b, b + 1e-9, spacing))
+    pts = []
+    x, y = grid(hx, hy)
+    pts.append(np.stack([x.ravel(), y.ravel(), np.zeros(x.size)], 1))
+    for sx in (-hx, hx):
+        yy, zz = np.meshgrid(np.arange(-hy, hy + 1e-9, spacing), np.arange(0, h + 1e-9, spacing))
+        pts.append(np.stack([np.full(yy.size, sx), yy.ravel(), zz.ravel()], 1))
+    for sy in (-hy, hy):
+        xx, zz = np.meshgrid(np.arange(-hx, hx + 1e-9, spacing), np.arange(0, h + 1e-9, spacing))
+        pts.append(np.stack([xx.ravel(), np.full(xx.size, sy), zz.ravel()], 1))
+    p = np.concatenate(pts) + 0.0005 * rng.standard_normal((sum(len(q) for q in pts), 3))
+    return p + centre
+
+
+def test_candidates_keep_an_object_larger_than_the_cluster_ball_whole():
+    """A 34 x 24 x 12 cm open box (a basket) is wider than cluster_radius (12 cm): the ball
+    alone cuts it into parts, and its near wall alone is flat and upright (rejected as a photo
+    display, or the found part is off-centre). Grown by connectivity (cluster_link 3 cm, no
+    outlier radius: the box's corners are 23 cm from its median) it is one candidate, found at
+    the box centre; a photo display 15 cm away stays a separate, rejected candidate."""
+    rng = np.random.default_rng(3)
+    q, neg = _query("basket"), jnp.asarray(E_NEG)
+    grow = GroundingConfig(cluster_link=0.03, outlier_radius=None)
+    centre = np.array([0.55, 0.0, TABLE_Z])
+    box = _open_box(rng, centre, 0.17, 0.12, 0.12)
+    box_centre = centre + [0, 0, 0.06]
+    parts = [(box, "basket", 0.9, 0.004), (_table(rng), "table", 0.9, 0.004)]
+    g, f, _ = _scene(parts, rng)
+    grown, _ = L.localize_candidates(g, f, q, neg, grow)
+    assert int(grown.status) == L.FOUND, L.describe(grown)
+    assert np.linalg.norm(np.asarray(grown.position) - box_centre) < 0.02   # [1.6 cm, of a 34 cm box]
+    ball, cands = L.localize_candidates(g, f, q, neg, GroundingConfig(outlier_radius=None))
+    assert (int(ball.status) != L.FOUND) or np.linalg.norm(np.asarray(ball.position) - box_centre) > 0.05
+    # with a banana display beside it (the display pictures a "basket" here: same phrase)
+    disp = _display_scene(rng)[0][0] - [0.6, 0.0, 0.0] + [centre[0] + 0.17 + 0.15, 0.0, 0.0]
+    g2, f2, _ = _scene([(box, "basket", 0.9, 0.004), (disp, "basket", 0.9, 0.004), (_table(rng), "table", 0.9, 0.004)], rng)
+    chosen, cands = L.localize_candidates(g2, f2, q, neg, grow)
+    assert int(chosen.status) == L.FOUND, L.describe(chosen)
+    assert np.linalg.norm(np.asarray(chosen.position) - box_centre) < 0.02
+    assert (np.asarray(cands.status) == L.REJECTED_PLANAR).sum() == 1
+
+
+def test_grow_connected_adds_only_linked_support():
+    rng = np.random.default_rng(4)
+    a = _ellipsoid(rng, 400, (0.5, 0.0, 0.8), (0.05, 0.05, 0.05))                      # ~1 cm spacing
+    chain = np.stack([np.linspace(0.51, 0.70, 20), np.zeros(20), np.full(20, 0.8)], 1)   # 1 cm steps
+    far = _ellipsoid(rng, 50, (0.5, 0.4, 0.8), (0.03, 0.03, 0.03))                     # not linked
+    g, _, _ = _scene([(a, "x", 0.9, 0.004), (chain, "x", 0.9, 0.004), (far, "x", 0.9, 0.004)], rng)
+    n = len(a) + len(chain) + len(far)
+    remaining = jnp.ones(n, bool)
+    members = jnp.arange(n) < 10
+    out = np.asarray(L._grow_connected(g, remaining, members, 0.02, 1024))
+    assert out[:len(a) + len(chain)].all() and not out[len(a) + len(chain):].any()
+    # a Gaussian outside ``remaining`` is never added
+    cut = len(a) + 10
+    out2 = np.asarray(L._grow_connected(g, remaining.at[cut].set(False), members, 0.02, 1024))
+    assert not out2[cut] and out2[:cut].all()
+
+
+def test_planar_weights_option():
+    """Opacity-weighted PCA (PlanarConfig.weights="alpha") still rejects a display; a bad
+    value is named."""
+    rng = np.random.default_rng(5)
+    g, f, _ = _scene(_display_scene(rng), rng)
+    cfg = GroundingConfig(planar=PlanarConfig(weights="alpha"))
+    res = L.localize(g, f, _query("banana"), jnp.asarray(E_NEG), cfg)
+    assert int(res.status) == L.REJECTED_PLANAR, L.describe(res)
+    ref = L.localize(g, f, _query("banana"), jnp.asarray(E_NEG))
+    assert float(res.planar.thickness) != float(ref.planar.thickness)   # the weights are used
+    with pytest.raises(ValueError, match="planar.weights"):
+        GroundingConfig(planar=PlanarConfig(weights="uniform")).validate()

@@ -19,6 +19,9 @@ LangSplat uses the same set). The paper says only "generic negative prompts"."""
 RELEVANCE_MODES = ("softmax", "pairwise_min")
 
 
+PLANAR_WEIGHTS = ("alpha", "alpha_trace")
+
+
 @dataclasses.dataclass(frozen=True)
 class PlanarConfig:
     """Planar-distractor (photo / tablet) rejection, :mod:`jaxemg.grounding.planar`."""
@@ -59,7 +62,17 @@ class PlanarConfig:
     4 mm thick and standing), and the display's frame often matches the phrase too (real CLIP
     scores the whole photographed tablet, so no non-target panel is left around the support)."""
 
+    weights: str = "alpha_trace"
+    """Weights of the support PCA that measures flatness and thickness: "alpha_trace" (the
+    localization weights alpha / trace(Sigma)) or "alpha" (opacity). With alpha / trace the many
+    small opaque Gaussians of a textured surface own the PCA: a basket's near wall (6-8 mm
+    thick, upright, seen from the robot side) measured std_3 5.8 mm, flatness 0.19 and was
+    rejected as a display; with "alpha" 10.5 mm / 0.32 (kept), while a photo display went
+    2.9 mm / 0.10 -> 5.5 mm / 0.16 (still rejected). On 16 saved fits "alpha" changed the
+    outcome of 2 basket scenes only, so the default stays."""
+
     def validate(self) -> None:
+        require(self.weights in PLANAR_WEIGHTS, f"planar.weights: expected one of {PLANAR_WEIGHTS}, got {self.weights!r}")
         for name in ("flat_ratio", "max_thickness", "context_margin", "context_depth", "band"):
             require(getattr(self, name) > 0, f"planar.{name} must be > 0")
         require(0 <= self.min_tilt <= 1.5708, "planar.min_tilt must be in [0, pi/2]")
@@ -141,6 +154,14 @@ class GroundingConfig:
     cluster_radius: float = 0.12
     """Cluster radius around a candidate's centre, m (covers a 20 cm banana from its middle;
     candidates closer than this merge)."""
+    cluster_link: float | None = None
+    """If set, each candidate then grows by the support Gaussians connected to it (chains of
+    centres closer than this, m; :func:`jaxemg.grounding.localize._grow_connected`), so an
+    object larger than the ball (a basket up to 34 x 24 cm) is not cut into parts. Off by
+    default: on 16 saved 128 x 96 fits (10 failed basket targets, 6 photo scenes) 0.03 m with
+    outlier_radius None localized 5 of the 10 baskets within 5 cm (0 with the defaults) but
+    the support of a basket seen from one side stays wall-heavy and its box centre 5-9 cm off
+    in the rest; not yet run on the 50-scene sets (docs/results.md)."""
 
     def validate(self) -> "GroundingConfig":
         require(self.tau > 0, "tau must be > 0")
@@ -164,6 +185,7 @@ class GroundingConfig:
                 f"completion: expected 'symmetric' or 'none', got {self.completion!r}")
         require(self.num_candidates >= 1, "num_candidates must be >= 1")
         require(self.cluster_radius > 0, "cluster_radius must be > 0")
+        require(self.cluster_link is None or self.cluster_link > 0, "cluster_link must be > 0 or None")
         self.planar.validate()
         return self
 

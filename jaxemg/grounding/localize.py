@@ -19,7 +19,8 @@ Steps of :func:`localize` (thresholds: :class:`GroundingConfig`; world frame, me
    given the fitted views' camera centres, ``cfg.completion="symmetric"`` then moves it away
    from the cameras by the depth the one-sided support misses (:func:`completion_shift`);
 5. "not found" if |K| < min_support_count or sum_K alpha < min_support_mass;
-6. planar check (:mod:`jaxemg.grounding.planar`) -> "rejected: planar";
+6. planar check (:mod:`jaxemg.grounding.planar`; its PCA weighs by ``cfg.planar.weights``,
+   opacity by default) -> "rejected: planar";
 7. confidence = mean_K(s_k) * (1 - exp(-sum_K(alpha_k) / mass_scale)) in [0, 1): how clearly
    the support matches the phrase times how much opaque evidence supports it; 0 unless found.
 
@@ -162,7 +163,8 @@ def localize_from_relevance(g: Gaussians, s: jax.Array, cfg: GroundingConfig = G
     if cameras is not None and cfg.completion == "symmetric":
         c = c + completion_shift(g.means, support, c, jnp.asarray(cameras, c.dtype))
 
-    planar = planar_check(g.means, alpha, g.valid, support, w_all, cfg.planar)
+    planar = planar_check(g.means, alpha, g.valid, support, alpha if cfg.planar.weights == "alpha" else w_all,
+                          cfg.planar)
     few, light = count < cfg.min_support_count, mass < cfg.min_support_mass
     reason = jnp.where(few, 1, jnp.where(light, 2, jnp.where(planar.reject, 3, 0))).astype(jnp.int32)
     status = jnp.where(reason == 0, FOUND, jnp.where(reason == 3, REJECTED_PLANAR, NOT_FOUND)).astype(jnp.int32)
@@ -209,6 +211,17 @@ def _cluster(g: Gaussians, remaining: jax.Array, radius: float, steps: int = 3) 
     return remaining & (jnp.linalg.norm(g.means - centre, axis=-1) <= radius)
 
 
+def _grow_connected(g: Gaussians, remaining: jax.Array, members: jax.Array, link: float,
+                    capacity: int) -> jax.Array:
+    """(N,) bool: ``members`` plus every Gaussian of ``remaining`` in a spatial component
+    (link ``link``, m; :func:`component_keep` labels over ``remaining``) that contains a member."""
+    comp = component_keep(g.means, g.opacity(), remaining, link, 0.0, capacity)
+    lab = comp.label
+    K = comp.mass.shape[0]
+    hit = jnp.zeros((K,), bool).at[jnp.where(members & (lab >= 0), lab, K)].set(True, mode="drop")
+    return members | (remaining & (lab >= 0) & hit[jnp.maximum(lab, 0)])
+
+
 @functools.partial(jax.jit, static_argnames=("cfg",))
 def localize_candidates(g: Gaussians, f_clip: jax.Array, e_pos: jax.Array, e_neg: jax.Array,
                         cfg: GroundingConfig = GroundingConfig(), cameras: jax.Array | None = None
@@ -216,7 +229,8 @@ def localize_candidates(g: Gaussians, f_clip: jax.Array, e_pos: jax.Array, e_neg
     """Localization that survives several matching objects (a real banana and a photo of one).
 
     The support {valid, s_k > delta} is split greedily into ``cfg.num_candidates`` spatial
-    clusters (:func:`_cluster`, radius ``cfg.cluster_radius``; each taken out of the rest);
+    clusters (:func:`_cluster`, radius ``cfg.cluster_radius``, grown by the support Gaussians
+    connected to it at ``cfg.cluster_link``: :func:`_grow_connected`; each taken out of the rest);
     every cluster is localized on its own (:func:`localize_from_relevance` with s masked to the
     cluster: robust step, not-found and planar checks, confidence). The chosen result is the
     most confident candidate with status found; if none is found, the first rejected one (the
@@ -230,6 +244,8 @@ def localize_candidates(g: Gaussians, f_clip: jax.Array, e_pos: jax.Array, e_neg
 
     def step(remaining, _):
         members = _cluster(g, remaining, cfg.cluster_radius)
+        if cfg.cluster_link is not None:
+            members = _grow_connected(g, remaining, members, cfg.cluster_link, cfg.component_capacity)
         res = localize_from_relevance(g, jnp.where(members, s, 0.0), cfg, cameras)
         return remaining & ~members, res
 
