@@ -273,9 +273,10 @@ def raster_for_size(width: int, height: int) -> RasterConfig:
     checks, the policy's cue renders): 8 px tiles with K = 448 slots and M = min(tiles, 256)
     (lists of 200-320 Gaussians per 8 px tile seen in 128 x 96 grounding fits), chunked
     compositing (slot_chunk 64, batches of 32 tiles sorted by list length, each chunk recomputed
-    in the backward). On the 2-core CPU (AMD EPYC, 2026-12-18), a 4-view 128 x 96 grounding fit
-    took ~0.7 s per iteration instead of ~1.2 s with dense compositing of all tiles in one batch
-    (the previous setting), the same images up to float rounding (docs/benchmarks.md)."""
+    in the backward). On the 2-core CPU (AMD EPYC, 2026-12-18), 4-view 128 x 96 fits ran 1.8x
+    faster per iteration (renders 2.0-3.0x) than with dense compositing of all tiles in one
+    batch (the previous setting), the same images up to float rounding (docs/benchmarks.md,
+    bench/splat_chunk.py)."""
     if width * height > 320 * 240:
         return FitConfig().raster
     tiles = -(-width // 8) * -(-height // 8)
