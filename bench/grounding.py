@@ -15,8 +15,9 @@ photo (target + 3 distractors + a photo display of the target), heights (the tab
 Per trial: position error |p - p_true| (p_true: the target's bounding-box centre), success
 (found, error < ``--success-radius`` and the nearest object centre to p is the target), false
 detection (found, but the nearest object is not the target, e.g. the photo accepted), photo
-rejected (photo setting: a candidate with status "rejected: planar" lies within 5 cm of the
-display, and the display was not chosen).
+rejected (photo setting: a candidate with status "rejected: planar" lies on the display, inside
+its bounds + ``PHOTO_MARGIN``, and the display was not chosen; ``photo_rejected_5cm``: the older
+rule, within 5 cm of the display's centre).
 
   MUJOCO_GL=egl PYTHONPATH=. python bench/grounding.py --scenes 3 --width 64 --height 48   # CPU check
   PYTHONPATH=. python bench/grounding.py --scenes 50 --width 640 --height 480 --json out.json   # GPU
@@ -55,6 +56,21 @@ BASE_HEIGHT = 0.30
 """Standing base height used for the fixed base, m (jaxemg.robot.poses' stand height is ~0.3)."""
 BASE_BACK = 0.45
 """Base x behind the target, m (the arm's wrist camera reaches ~0.47 m ahead of the base)."""
+
+
+PHOTO_MARGIN = 0.02
+"""A rejected candidate counts as the photo display if its position lies inside the display's
+bounds (object frame) grown by this, m. (Until 2026-12-18: within 5 cm of the bounds' centre,
+which missed rejected pictures near the top of a 15-20 cm display in 10 of 50 scenes.)"""
+
+
+def on_object(q, obj, margin: float) -> bool:
+    """Whether world point ``q`` (3,) lies inside ``obj``'s bounds (ObjectInfo: centre, yaw,
+    object-frame half sizes) grown by ``margin``, m."""
+    c, s = np.cos(obj.yaw), np.sin(obj.yaw)
+    d = np.asarray(q, np.float64) - np.asarray(obj.center, np.float64)
+    local = np.array([c * d[0] + s * d[1], -s * d[0] + c * d[1], d[2]])
+    return bool(np.all(np.abs(local) <= np.asarray(obj.half_size) + margin))
 
 
 def scene_config(setting: str, seed: int) -> S.SceneConfig:
@@ -111,8 +127,10 @@ def trial_metrics(scene: S.Scene, out, setting: str, radius: float) -> dict:
         photo = [o for o in scene.objects if o.class_name == "photo"][0]
         st = np.asarray(out.candidates.status)
         pos = np.asarray(out.candidates.position)
-        rej = [(s == REJECTED_PLANAR and np.linalg.norm(q - photo.center) < 0.05) for s, q in zip(st, pos)]
+        rej = [(s == REJECTED_PLANAR and on_object(q, photo, PHOTO_MARGIN)) for s, q in zip(st, pos)]
         rec["photo_rejected"] = bool(any(rej) and nearest.instance_id != photo.instance_id)
+        rec["photo_rejected_5cm"] = bool(any(s == REJECTED_PLANAR and np.linalg.norm(q - photo.center) < 0.05
+                                             for s, q in zip(st, pos)) and nearest.instance_id != photo.instance_id)
         rec["photo_chosen"] = bool(found and nearest.instance_id == photo.instance_id)
     return rec
 
@@ -177,6 +195,7 @@ def summarize(recs: list[dict]) -> list[dict]:
                "stages_s": {k: float(np.mean(v)) for k, v in stages.items()}}
         if s == "photo":
             row["photo_rejected"] = float(np.mean([r["photo_rejected"] for r in rr]))
+            row["photo_chosen"] = float(np.mean([r.get("photo_chosen", False) for r in rr]))
         rows.append(row)
     return rows
 
@@ -254,12 +273,12 @@ def main(argv=None) -> dict:
     print(f"{args.width}x{args.height}, fit {cfg.fit.iterations} iterations, {cfg.fit.capacity} Gaussians, "
           f"{args.scenes} scenes per setting")
     stage_names = ("features_first", "plan", "capture", "features", "fit", "localize", "stance", "total")
-    print(table(["setting", "views", "n", "median error cm", "success", "false det.", "photo rejected"]
+    print(table(["setting", "views", "n", "median error cm", "success", "false det.", "photo rejected (chosen)"]
                 + [f"{k} s" for k in stage_names],
                 [[r["setting"], r["mode"], r["n"],
                   "-" if r["median_error_cm"] is None else f"{r['median_error_cm']:.2f}",
                   f"{100 * r['success']:.0f} %", f"{100 * r['false_detection']:.0f} %",
-                  f"{100 * r['photo_rejected']:.0f} %" if "photo_rejected" in r else ""]
+                  f"{100 * r['photo_rejected']:.0f} % ({100 * r['photo_chosen']:.0f} %)" if "photo_rejected" in r else ""]
                  + [f"{r['stages_s'][k]:.2f}" if k in r["stages_s"] else "-" for k in stage_names] for r in rows]))
     if failed:
         print(f"{len(failed)} scenes skipped (setup failed): " + "; ".join(f"{f['setting']} {f['seed']}" for f in failed))

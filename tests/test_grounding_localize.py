@@ -498,3 +498,21 @@ def test_planar_weights_option():
     assert float(res.planar.thickness) != float(ref.planar.thickness)   # the weights are used
     with pytest.raises(ValueError, match="planar.weights"):
         GroundingConfig(planar=PlanarConfig(weights="uniform")).validate()
+
+
+def test_completion_leaves_a_rejected_display_on_its_plane():
+    """Symmetric completion moves a one-sided support away from the cameras; a support rejected
+    as a flat display has no hidden depth and keeps its box centre (the picture's plane)."""
+    rng = np.random.default_rng(5)
+    g, f, _ = _scene(_display_scene(rng), rng)
+    cams = jnp.asarray([[0.2, -0.15, 1.05], [0.2, 0.15, 1.05], [0.25, 0.0, 1.1]])   # in front (-x)
+    q, neg = _query("banana"), jnp.asarray(E_NEG)
+    res = L.localize(g, f, q, neg, GroundingConfig(), cams)
+    plain = L.localize(g, f, q, neg, GroundingConfig(completion="none"), cams)
+    assert int(res.status) == L.REJECTED_PLANAR
+    np.testing.assert_allclose(np.asarray(res.position), np.asarray(plain.position), atol=1e-6)
+    # the same support not rejected (planar check off) is completed: it moves away from the cameras
+    off = GroundingConfig(planar=PlanarConfig(enabled=False))
+    moved = L.localize(g, f, q, neg, off, cams)
+    assert int(moved.status) == L.FOUND
+    assert float(moved.position[0]) - float(plain.position[0]) > 0.01

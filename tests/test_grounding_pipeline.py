@@ -79,3 +79,14 @@ def test_ground_single_view_and_absent_object(setup):
     assert out.status == "not found" and out.plan is None, out.summary()
     with pytest.raises(ValueError, match="view_mode"):
         P.PipelineConfig(view_mode="best").validate()
+
+
+def test_bench_on_object_uses_the_object_frame():
+    """bench/grounding.py's photo rule: a point counts as on the display when inside its yawed
+    bounds plus the margin."""
+    import types
+    from bench import grounding as B
+    obj = types.SimpleNamespace(center=np.array([1.0, 0.0, 0.8]), yaw=np.pi / 2, half_size=np.array([0.02, 0.08, 0.08]))
+    # yaw 90 deg: the 8 cm half width lies along world x, the 2 cm thickness along world y
+    assert B.on_object([1.07, 0.0, 0.8], obj, 0.0) and not B.on_object([1.0, 0.05, 0.8], obj, 0.0)
+    assert B.on_object([1.0, 0.035, 0.8], obj, 0.02) and not B.on_object([1.0, 0.0, 0.9], obj, 0.01)

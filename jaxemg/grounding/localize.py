@@ -17,7 +17,8 @@ Steps of :func:`localize` (thresholds: :class:`GroundingConfig`; world frame, me
    box of the centres, m; it excludes the Gaussians' own spread); the position is that box's
    centre (``cfg.position="box"``, the default) or the centroid (``"mean"``; see the config);
    given the fitted views' camera centres, ``cfg.completion="symmetric"`` then moves it away
-   from the cameras by the depth the one-sided support misses (:func:`completion_shift`);
+   from the cameras by the depth the one-sided support misses (:func:`completion_shift`),
+   except for a support the planar check (6) rejects (a picture has no hidden depth);
 5. "not found" if |K| < min_support_count or sum_K alpha < min_support_mass;
 6. planar check (:mod:`jaxemg.grounding.planar`; its PCA weighs by ``cfg.planar.weights``,
    opacity by default) -> "rejected: planar";
@@ -160,11 +161,13 @@ def localize_from_relevance(g: Gaussians, s: jax.Array, cfg: GroundingConfig = G
     extent = jnp.where(any_support, hi - lo, 0.0)
     if cfg.position == "box":
         c = c + R @ jnp.where(any_support, 0.5 * (hi + lo), 0.0)
-    if cameras is not None and cfg.completion == "symmetric":
-        c = c + completion_shift(g.means, support, c, jnp.asarray(cameras, c.dtype))
-
     planar = planar_check(g.means, alpha, g.valid, support, alpha if cfg.planar.weights == "alpha" else w_all,
                           cfg.planar)
+    if cameras is not None and cfg.completion == "symmetric":
+        # A support rejected as a flat display has no hidden depth: it keeps its box centre
+        # (completing it moved rejected pictures 4-5 cm behind their display).
+        shift = completion_shift(g.means, support, c, jnp.asarray(cameras, c.dtype))
+        c = c + jnp.where(planar.reject, 0.0, shift)
     few, light = count < cfg.min_support_count, mass < cfg.min_support_mass
     reason = jnp.where(few, 1, jnp.where(light, 2, jnp.where(planar.reject, 3, 0))).astype(jnp.int32)
     status = jnp.where(reason == 0, FOUND, jnp.where(reason == 3, REJECTED_PLANAR, NOT_FOUND)).astype(jnp.int32)
