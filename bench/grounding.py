@@ -47,7 +47,7 @@ from jaxemg.robot import arm_kinematics as ak  # noqa: E402
 from jaxemg.sim import objects as O  # noqa: E402
 from jaxemg.sim import render as R  # noqa: E402
 from jaxemg.sim import scenes as S  # noqa: E402
-from bench.splat_fit import fit_raster  # noqa: E402
+from jaxemg.splat.fit import raster_for_size  # noqa: E402
 
 SETTINGS = ("single", "clutter", "photo", "heights")
 MODES = ("active", "single", "random")
@@ -127,11 +127,11 @@ def trial_metrics(scene: S.Scene, out, setting: str, radius: float) -> dict:
         photo = [o for o in scene.objects if o.class_name == "photo"][0]
         st = np.asarray(out.candidates.status)
         pos = np.asarray(out.candidates.position)
-        rej = [(s == REJECTED_PLANAR and on_object(q, photo, PHOTO_MARGIN)) for s, q in zip(st, pos)]
-        rec["photo_rejected"] = bool(any(rej) and nearest.instance_id != photo.instance_id)
-        rec["photo_rejected_5cm"] = bool(any(s == REJECTED_PLANAR and np.linalg.norm(q - photo.center) < 0.05
-                                             for s, q in zip(st, pos)) and nearest.instance_id != photo.instance_id)
-        rec["photo_chosen"] = bool(found and nearest.instance_id == photo.instance_id)
+        rejected = [q for s, q in zip(st, pos) if s == REJECTED_PLANAR]
+        chosen = nearest.instance_id == photo.instance_id
+        rec["photo_rejected"] = bool(any(on_object(q, photo, PHOTO_MARGIN) for q in rejected) and not chosen)
+        rec["photo_rejected_5cm"] = bool(any(np.linalg.norm(q - photo.center) < 0.05 for q in rejected) and not chosen)
+        rec["photo_chosen"] = bool(found and chosen)
     return rec
 
 
@@ -146,7 +146,7 @@ def oracle_config(width: int, depicts: str | None, noise: float) -> OracleConfig
 def pipeline_config(args) -> PipelineConfig:
     px = 4 * args.width * args.height
     cap = args.capacity or int(min(50_000, max(1_000, round(0.08 * px / 500) * 500)))
-    fit = dataclasses.replace(PipelineConfig().fit, capacity=cap, raster=fit_raster(args.width, args.height),
+    fit = dataclasses.replace(PipelineConfig().fit, capacity=cap, raster=raster_for_size(args.width, args.height),
                               overflow="warn", iterations=args.iterations)   # the pipeline's other fit settings
     return C.apply_overrides(PipelineConfig(fit=fit), args.set)
 

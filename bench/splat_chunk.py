@@ -52,13 +52,11 @@ def dense_config(width: int, height: int):
                                remat=False)
 
 
-def _median_ms(f, arg, repeats: int) -> list[float]:
-    out = []
-    for _ in range(repeats):
-        t0 = time.perf_counter()
-        jax.block_until_ready(f(arg))
-        out.append(1e3 * (time.perf_counter() - t0))
-    return out
+def _call_ms(f, arg) -> float:
+    """Wall time of one blocking call, ms."""
+    t0 = time.perf_counter()
+    jax.block_until_ready(f(arg))
+    return 1e3 * (time.perf_counter() - t0)
 
 
 def time_renders(views, fit_cfg, rasters: dict, repeats: int) -> dict:
@@ -80,8 +78,8 @@ def time_renders(views, fit_cfg, rasters: dict, repeats: int) -> dict:
     times = {n: {"fwd": [], "fwdbwd": []} for n in rasters}
     for _ in range(repeats):  # alternate the settings
         for n, (f, b) in fns.items():
-            times[n]["fwd"] += _median_ms(f, g.params(), 1)
-            times[n]["fwdbwd"] += _median_ms(b, g.params(), 1)
+            times[n]["fwd"].append(_call_ms(f, g.params()))
+            times[n]["fwdbwd"].append(_call_ms(b, g.params()))
     rec = {n: {"fwd_ms": float(np.median(t["fwd"])), "fwdbwd_ms": float(np.median(t["fwdbwd"])),
                "max_per_tile_seen": [int(x) for x in np.asarray(outs[n].overflow.max_per_tile_seen)],
                "tiles_over_capacity": int(np.sum(outs[n].overflow.tiles_over_capacity))}

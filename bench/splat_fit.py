@@ -54,20 +54,14 @@ from jaxemg import views as V  # noqa: E402
 from jaxemg.features.oracle import OracleConfig, OracleFeatures  # noqa: E402
 from jaxemg.splat.fit import FitConfig, mean_colour, evaluate_views, fit, raster_for_size  # noqa: E402
 from jaxemg.splat.init import init_from_views  # noqa: E402
-from jaxemg.splat.rasterize import RasterConfig  # noqa: E402
-
-
-def fit_raster(width: int, height: int) -> RasterConfig:
-    """The benches' rasterizer settings (:func:`jaxemg.splat.fit.raster_for_size`)."""
-    return raster_for_size(width, height)
 
 
 def default_config(width: int, height: int, iterations: int | None, capacity: int | None) -> FitConfig:
     """The bench's FitConfig: FitConfig defaults, with capacity 0.1 Gaussians per pixel of the 4
-    views (at most 50k, FitConfig's default), and :func:`fit_raster`'s rasterizer settings."""
+    views (at most 50k, FitConfig's default), and :func:`jaxemg.splat.fit.raster_for_size`'s rasterizer settings."""
     px = 4 * width * height
     cap = capacity or int(min(50_000, max(2_000, round(0.1 * px / 1000) * 1000)))
-    cfg = FitConfig(capacity=cap, raster=fit_raster(width, height), overflow="warn")
+    cfg = FitConfig(capacity=cap, raster=raster_for_size(width, height), overflow="warn")
     if iterations:
         cfg = dataclasses.replace(cfg, iterations=iterations)
     return cfg

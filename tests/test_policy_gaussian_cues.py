@@ -14,6 +14,7 @@ from jaxemg.policy import checkpoint as PC
 from jaxemg.policy import gaussian_cues as G
 from jaxemg.policy import model as M
 from jaxemg.policy import rollout as R
+from jaxemg.splat.fit import raster_for_size
 from jaxemg.policy import sim_cues as SC
 from jaxemg.policy import task_views as TV
 from jaxemg.policy import tasks as TK
@@ -154,7 +155,7 @@ def test_heatmap_overlaps_the_true_target_mask(trial):
     soft = GC.cue_values_jit(src.gaussians, src.f_clip, res.relevance, res.support, res.position, pca=src.pca)
     cam = make_camera(wrist_camera_K(W, H), arm_camera_pose(q0, scene.base_pos, scene.base_quat), W, H)
     hs = np.asarray(GC.render_cue_values_jit(src.gaussians, soft, res.position, 0.0, src._base_pos32,
-                                             src._base_quat32, cam, G.raster_config(W, H)).heatmap)
+                                             src._base_quat32, cam, raster_for_size(W, H)).heatmap)
     assert hs[gt].mean() > 0.7 and 0.05 < hs[~gt].mean() < 0.3, (hs[gt].mean(), hs[~gt].mean())
     # r_t: the grounded banana in the base footprint frame, within 3 cm of the truth, standing
     truth = SC.target_pose(scene, scene.object_center(d, 0))[0]

@@ -53,7 +53,6 @@ from jaxemg.sim.render import arm_camera_pose, wrist_camera_K
 from jaxemg.splat.camera import make_camera
 from jaxemg.splat.decoder import decode_gaussians
 from jaxemg.splat.fit import FitConfig, raster_for_size
-from jaxemg.splat.rasterize import RasterConfig
 
 VIEW_MODES = ("active", "single")
 HEATMAPS = ("support", "relevance")
@@ -105,11 +104,6 @@ class GaussianCueConfig:
         return self
 
 
-def raster_config(width: int, height: int) -> RasterConfig:
-    """Rasterizer capacities for (width, height) images (:func:`jaxemg.splat.fit.raster_for_size`)."""
-    return raster_for_size(width, height)
-
-
 _pca_jit = jax.jit(GC.semantic_pca)
 
 
@@ -152,7 +146,7 @@ class GaussianCueSource:
         fh, fw = (int(x) for x in cfg.fit_size)
         nv = 1 if view_mode == "single" else 1 + cfg.num_views
         cap = cfg.capacity or int(min(50_000, max(1_000, round(0.08 * nv * fh * fw / 500) * 500)))
-        fit = FitConfig(capacity=cap, raster=raster_config(fw, fh), overflow="warn", iterations=cfg.iterations)
+        fit = FitConfig(capacity=cap, raster=raster_for_size(fw, fh), overflow="warn", iterations=cfg.iterations)
         pcfg = P.PipelineConfig(view_mode=view_mode, fit=fit,
                                 views=dataclasses.replace(P.PipelineConfig().views, num_views=cfg.num_views))
         oracle = OracleFeatures(OracleConfig(patch=max(1, round(14 * fw / 640)), map_width=min(64, fw),
@@ -223,5 +217,5 @@ class GaussianCueSource:
         vals, p, mode, _ = self.target(current)
         cam = make_camera(wrist_camera_K(W, H), arm_camera_pose(q, self.base_pos, self.base_quat), W, H)
         c = GC.render_cue_values_jit(self.gaussians, vals, p, mode, self._base_pos32, self._base_quat32, cam,
-                                     raster_config(W, H))
+                                     raster_for_size(W, H))
         return {k: np.asarray(getattr(c, k), np.float32) for k in ("heatmap", "occupancy", "pca", "alpha", "pose")}

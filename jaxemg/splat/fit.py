@@ -356,12 +356,14 @@ def _render_views(g: Gaussians, K, T_cw, width: int, height: int, raster: Raster
         gi = g if d1 is None else g.replace(means=g.means + d1)
         return rasterize(gi, _cameras(K1, T1, width, height), raster)
     if raster.slot_chunk:
-        if deltas is None:
-            return jax.lax.map(lambda a: one(a[0], a[1], None), (K, T_cw))
-        return jax.lax.map(lambda a: one(*a), (K, T_cw, deltas))
+        def over_views(f, *xs):
+            return jax.lax.map(lambda a: f(*a), xs)
+    else:
+        def over_views(f, *xs):
+            return jax.vmap(f)(*xs)
     if deltas is None:
-        return jax.vmap(lambda a, b: one(a, b, None))(K, T_cw)
-    return jax.vmap(one)(K, T_cw, deltas)
+        return over_views(lambda a, b: one(a, b, None), K, T_cw)
+    return over_views(one, K, T_cw, deltas)
 
 
 def _decode_maps(decoder, out: RenderOutput, h: int, w: int, normalize: bool):

@@ -297,17 +297,24 @@ def _cumsum0(x: jax.Array) -> jax.Array:
     return jax.lax.associative_scan(jnp.add, x, axis=0)
 
 
+def _slot_alphas(dx, dy, con, opac, ok):
+    """(K, P) offsets, (K, 3) conics, (K,) opacities, (K,) slot used -> (K, P) alpha (0 where
+    skipped: empty slot, sigma < 0 or alpha < 1/255), (K, P) bool kept, (K, P) log(1 - alpha)
+    (<= 0; 0 where skipped)."""
+    sigma = 0.5 * (con[:, :1] * dx * dx + con[:, 2:] * dy * dy) + con[:, 1:2] * dx * dy
+    alpha = jnp.minimum(ALPHA_MAX, opac[:, None] * jnp.exp(-sigma))
+    keep = ok[:, None] & (sigma >= 0) & (alpha >= ALPHA_MIN)
+    a = jnp.where(keep, alpha, 0.0)
+    return a, keep, jnp.log1p(-a)
+
+
 def _composite(dx: jax.Array, dy: jax.Array, con: jax.Array, opac: jax.Array, vals: jax.Array,
                ok: jax.Array):
     """One tile: (K, P) offsets means2d - pixel, (K, 3) conics, (K,) opacities, (K, C) values,
     (K,) slot used -> (P, C) accumulated channels, (P,) final T, () bool "a pixel is still
     transparent after the K-th slot"."""
     K = dx.shape[0]
-    sigma = 0.5 * (con[:, :1] * dx * dx + con[:, 2:] * dy * dy) + con[:, 1:2] * dx * dy
-    alpha = jnp.minimum(ALPHA_MAX, opac[:, None] * jnp.exp(-sigma))
-    keep = ok[:, None] & (sigma >= 0) & (alpha >= ALPHA_MIN)
-    a = jnp.where(keep, alpha, 0.0)
-    log_t = jnp.log1p(-a)  # (K, P), <= 0; 0 where skipped
+    a, keep, log_t = _slot_alphas(dx, dy, con, opac, ok)
     T_incl = jnp.exp(_cumsum0(log_t))  # T after slot k (stop rule not yet applied)
     T_excl = jnp.concatenate([jnp.ones_like(T_incl[:1]), T_incl[:-1]], axis=0)
     kk = jnp.arange(K, dtype=jnp.int32)[:, None]
@@ -325,11 +332,7 @@ def _composite_chunk(dx, dy, con, opac, vals, ok, log_t_all, log_t_used, acc):
     values, (k,) slot used; (P,) log T after the previous slots (all kept slots: the stop rule
     and T_excl), (P,) log T of the composited slots (the final T), (P, C) accumulated channels
     -> the three updated."""
-    sigma = 0.5 * (con[:, :1] * dx * dx + con[:, 2:] * dy * dy) + con[:, 1:2] * dx * dy
-    alpha = jnp.minimum(ALPHA_MAX, opac[:, None] * jnp.exp(-sigma))
-    keep = ok[:, None] & (sigma >= 0) & (alpha >= ALPHA_MIN)
-    a = jnp.where(keep, alpha, 0.0)
-    log_t = jnp.log1p(-a)  # (k, P)
+    a, keep, log_t = _slot_alphas(dx, dy, con, opac, ok)
     s_incl = log_t_all[None, :] + _cumsum0(log_t)  # log T after slot k
     s_excl = jnp.concatenate([log_t_all[None, :], s_incl[:-1]], axis=0)
     # T_incl is non-increasing: slot k is before the stop iff T_incl[k] > T_MIN (_composite's
