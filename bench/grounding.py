@@ -47,8 +47,11 @@ from jaxemg.robot import arm_kinematics as ak  # noqa: E402
 from jaxemg.sim import objects as O  # noqa: E402
 from jaxemg.sim import render as R  # noqa: E402
 from jaxemg.sim import scenes as S  # noqa: E402
+from jaxemg.splat.decoder import decode_gaussians  # noqa: E402
 from jaxemg.splat.fit import raster_for_size  # noqa: E402
 
+GAUSSIAN_FIELDS = ("means", "log_scales", "quats", "opacity_logits", "colors", "features", "valid")
+STAGES = ("features_first", "plan", "capture", "features", "fit", "localize", "stance", "total")
 SETTINGS = ("single", "clutter", "photo", "heights")
 MODES = ("active", "single", "random")
 HEIGHTS = (0.30, 0.60, 0.75)
@@ -166,6 +169,8 @@ def run_trial(setting: str, seed: int, modes, args, cfg: PipelineConfig) -> list
                          c, feature_source=oracle, encode_text=lambda s: text_embedding(s), q_current=q0,
                          base_pos=base_pos, base_quat=base_quat, vocabulary=O.CLASS_NAMES[1:])
             rec = trial_metrics(scene, out, setting, args.success_radius)
+            if args.save_fits:
+                save_fit(os.path.join(args.save_fits, f"{setting}_{seed:03d}_{mode}.npz"), out, setting, seed, mode)
             rec.update(setting=setting, mode=mode, wall_s=time.perf_counter() - t0, notes=out.notes,
                        num_views=int(out.views.num_views))
             recs.append(rec)
@@ -176,6 +181,22 @@ def run_trial(setting: str, seed: int, modes, args, cfg: PipelineConfig) -> list
                   (f" photo rejected {int(rec['photo_rejected'])}" if setting == "photo" else "") +
                   f"  ({rec['wall_s']:.1f} s)", flush=True)
     return recs
+
+
+def save_fit(path: str, out, setting: str, seed: int, mode: str) -> None:
+    """Writes what :mod:`bench.grounding_offline` needs to localize again without refitting:
+    the fitted Gaussians (fields as named), their decoded CLIP vectors ``f_clip`` (N, Dc)
+    float16, the fitted views' camera centres ``cameras`` (V, 3) world m, and the trial's
+    setting / seed / mode / phrase (the scene is rebuilt from setting and seed)."""
+    g = out.fit.gaussians
+    f_clip, _ = decode_gaussians(out.fit.decoder, g)
+    cams = V.invert_rigid(np.asarray(out.views.T_cw, np.float64))[:, :3, 3]
+    os.makedirs(os.path.dirname(os.path.abspath(path)), exist_ok=True)
+    tmp = path + ".tmp.npz"
+    np.savez_compressed(tmp, **{f"g_{k}": np.asarray(getattr(g, k)) for k in GAUSSIAN_FIELDS},
+                        f_clip=np.asarray(f_clip, np.float16), cameras=cams.astype(np.float32),
+                        setting=setting, seed=seed, mode=mode, phrase=out.phrase)
+    os.replace(tmp, path)
 
 
 def summarize(recs: list[dict]) -> list[dict]:
@@ -198,6 +219,17 @@ def summarize(recs: list[dict]) -> list[dict]:
             row["photo_chosen"] = float(np.mean([r.get("photo_chosen", False) for r in rr]))
         rows.append(row)
     return rows
+
+
+def summary_table(rows: list[dict], stage_names=STAGES) -> str:
+    """The printed table of :func:`summarize`'s rows (stage columns: mean seconds)."""
+    return table(["setting", "views", "n", "median error cm", "success", "false det.", "photo rejected (chosen)"]
+                 + [f"{k} s" for k in stage_names],
+                 [[r["setting"], r["mode"], r["n"],
+                   "-" if r["median_error_cm"] is None else f"{r['median_error_cm']:.2f}",
+                   f"{100 * r['success']:.0f} %", f"{100 * r['false_detection']:.0f} %",
+                   f"{100 * r['photo_rejected']:.0f} % ({100 * r['photo_chosen']:.0f} %)" if "photo_rejected" in r else ""]
+                  + [f"{r['stages_s'][k]:.2f}" if k in r["stages_s"] else "-" for k in stage_names] for r in rows])
 
 
 def plot_errors(recs: list[dict], path: str, title: str = "") -> None:
@@ -229,6 +261,7 @@ def main(argv=None) -> dict:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--scenes", type=int, default=3, help="scenes per setting")
     ap.add_argument("--seed0", type=int, default=0)
+    ap.add_argument("--seeds", default=None, help="comma-separated scene seeds (instead of --seed0 / --scenes)")
     ap.add_argument("--settings", default=",".join(SETTINGS))
     ap.add_argument("--modes", default=",".join(MODES))
     ap.add_argument("--width", type=int, default=64)
@@ -241,6 +274,8 @@ def main(argv=None) -> dict:
     ap.add_argument("--json", default=None)
     ap.add_argument("--plot", default=None, help="write a box plot of the errors here (.png)")
     ap.add_argument("--jsonl", default=None, help="append each trial's records here as it finishes (partial runs keep them)")
+    ap.add_argument("--save-fits", default=None, metavar="DIR",
+                    help="save each trial's fit to DIR/<setting>_<seed>_<mode>.npz (bench/grounding_offline.py localizes them again)")
     args = ap.parse_args(argv)
     settings = [s for s in args.settings.split(",") if s]
     modes = [m for m in args.modes.split(",") if m]
@@ -250,36 +285,34 @@ def main(argv=None) -> dict:
     for m in modes:
         if m not in MODES:
             ap.error(f"--modes: unknown {m!r}; known: {', '.join(MODES)}")
+    try:
+        seeds = [int(x) for x in args.seeds.split(",") if x] if args.seeds else \
+            list(range(args.seed0, args.seed0 + args.scenes))
+    except ValueError:
+        ap.error(f"--seeds: expected comma-separated integers, got {args.seeds!r}")
     cfg = pipeline_config(args)
     cfg.validate()
     recs = []
     failed = []
     for s in settings:
-        for k in range(args.scenes):
+        for seed in seeds:
             try:
-                new = run_trial(s, args.seed0 + k, modes, args, cfg)
+                new = run_trial(s, seed, modes, args, cfg)
                 recs.extend(new)
                 if args.jsonl:
                     with open(args.jsonl, "a") as f:
                         for r in new:
                             f.write(json.dumps(r, default=str) + "\n")
             except RuntimeError as e:     # a scene that cannot be set up (placement, first-view IK)
-                print(f"{s:8s} seed {args.seed0 + k:3d} skipped: {e}", flush=True)
-                failed.append({"setting": s, "seed": args.seed0 + k, "error": str(e)})
+                print(f"{s:8s} seed {seed:3d} skipped: {e}", flush=True)
+                failed.append({"setting": s, "seed": seed, "error": str(e)})
     rows = summarize(recs)
     m = machine()
     print()
     print(machine_line(m))
     print(f"{args.width}x{args.height}, fit {cfg.fit.iterations} iterations, {cfg.fit.capacity} Gaussians, "
-          f"{args.scenes} scenes per setting")
-    stage_names = ("features_first", "plan", "capture", "features", "fit", "localize", "stance", "total")
-    print(table(["setting", "views", "n", "median error cm", "success", "false det.", "photo rejected (chosen)"]
-                + [f"{k} s" for k in stage_names],
-                [[r["setting"], r["mode"], r["n"],
-                  "-" if r["median_error_cm"] is None else f"{r['median_error_cm']:.2f}",
-                  f"{100 * r['success']:.0f} %", f"{100 * r['false_detection']:.0f} %",
-                  f"{100 * r['photo_rejected']:.0f} % ({100 * r['photo_chosen']:.0f} %)" if "photo_rejected" in r else ""]
-                 + [f"{r['stages_s'][k]:.2f}" if k in r["stages_s"] else "-" for k in stage_names] for r in rows]))
+          f"{len(seeds)} scenes per setting")
+    print(summary_table(rows))
     if failed:
         print(f"{len(failed)} scenes skipped (setup failed): " + "; ".join(f"{f['setting']} {f['seed']}" for f in failed))
     out = {"machine": m, "args": vars(args), "config": C.to_dict(cfg), "summary": rows, "trials": recs,
@@ -288,7 +321,7 @@ def main(argv=None) -> dict:
         with open(args.json, "w") as f:
             json.dump(out, f, indent=1, default=str)
     if args.plot and recs:
-        plot_errors(recs, args.plot, f"{args.width}x{args.height}, {args.scenes} scenes per setting, {m['device']}, "
+        plot_errors(recs, args.plot, f"{args.width}x{args.height}, {len(seeds)} scenes per setting, {m['device']}, "
                                      f"commit {m['commit']}")
     return out
 

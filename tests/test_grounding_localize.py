@@ -424,6 +424,32 @@ def test_support_components_match_bfs_reference_and_drop_a_light_stray_part():
     np.testing.assert_allclose(float(c.dropped_mass), alpha[500:520].sum(), rtol=1e-5)
 
 
+def test_component_nodes_cover_every_voxel_of_a_large_support():
+    """Two opaque blobs joined by a faint bridge (alpha 0.1, 1 cm steps), with fewer nodes than
+    the blobs hold: the most opaque Gaussians alone would all sit in the blobs and the bridge
+    would have no node (two components, the lighter blob dropped at min_fraction 0.9); with
+    one node per occupied voxel first the whole support is one component. The JAX path
+    equals the BFS reference, and a capacity below the number of voxels is reported."""
+    from jaxemg.grounding.components import component_keep, component_keep_reference, voxel_first
+    rng = np.random.default_rng(11)
+    a = _ellipsoid(rng, 300, (0.5, 0.0, 0.8), (0.02, 0.02, 0.02))
+    b = _ellipsoid(rng, 250, (0.8, 0.0, 0.8), (0.02, 0.02, 0.02))
+    bridge = np.stack([np.arange(0.52, 0.781, 0.01), np.zeros(27), np.full(27, 0.8)], 1)
+    means = np.concatenate([a, b, bridge]).astype(np.float32)
+    alpha = np.concatenate([rng.uniform(0.6, 1.0, 550), np.full(27, 0.1)]).astype(np.float32)
+    support = np.ones(len(means), bool)
+    first = np.asarray(voxel_first(jnp.asarray(means), jnp.asarray(alpha), jnp.asarray(support), 0.015))
+    assert first[550:].sum() >= 15                     # the bridge's voxels have their own node
+    for cap in (200, 577):
+        c = component_keep(jnp.asarray(means), jnp.asarray(alpha), jnp.asarray(support), 0.02, 0.9, capacity=cap)
+        ref = component_keep_reference(means, alpha, support, 0.02, 0.9, capacity=cap)
+        np.testing.assert_array_equal(np.asarray(c.keep), ref)
+        assert np.asarray(c.keep).all() and int(c.num_components) == 1
+        assert not bool(c.voxel_overflow)
+    small = component_keep(jnp.asarray(means), jnp.asarray(alpha), jnp.asarray(support), 0.02, 0.9, capacity=20)
+    assert bool(small.voxel_overflow) and bool(small.overflow)
+
+
 def _open_box(rng, centre, hx, hy, h, spacing=0.01):
     """Surface points of an open box (bottom + 4 walls), half sizes hx, hy, height h, m."""
     def grid(a, b):
@@ -458,7 +484,7 @@ def test_candidates_keep_an_object_larger_than_the_cluster_ball_whole():
     grown, _ = L.localize_candidates(g, f, q, neg, grow)
     assert int(grown.status) == L.FOUND, L.describe(grown)
     assert np.linalg.norm(np.asarray(grown.position) - box_centre) < 0.02   # [1.6 cm, of a 34 cm box]
-    ball, cands = L.localize_candidates(g, f, q, neg, GroundingConfig(outlier_radius=None))
+    ball, cands = L.localize_candidates(g, f, q, neg, GroundingConfig(outlier_radius=None, cluster_link=None))
     assert (int(ball.status) != L.FOUND) or np.linalg.norm(np.asarray(ball.position) - box_centre) > 0.05
     # with a banana display beside it (the display pictures a "basket" here: same phrase)
     disp = _display_scene(rng)[0][0] - [0.6, 0.0, 0.0] + [centre[0] + 0.17 + 0.15, 0.0, 0.0]
@@ -487,14 +513,15 @@ def test_grow_connected_adds_only_linked_support():
 
 
 def test_planar_weights_option():
-    """Opacity-weighted PCA (PlanarConfig.weights="alpha") still rejects a display; a bad
-    value is named."""
+    """The display is rejected with opacity-weighted PCA (the default "alpha") and with
+    alpha / trace weights; a bad value is named."""
     rng = np.random.default_rng(5)
     g, f, _ = _scene(_display_scene(rng), rng)
-    cfg = GroundingConfig(planar=PlanarConfig(weights="alpha"))
+    cfg = GroundingConfig(planar=PlanarConfig(weights="alpha_trace"))
     res = L.localize(g, f, _query("banana"), jnp.asarray(E_NEG), cfg)
     assert int(res.status) == L.REJECTED_PLANAR, L.describe(res)
-    ref = L.localize(g, f, _query("banana"), jnp.asarray(E_NEG))
+    ref = L.localize(g, f, _query("banana"), jnp.asarray(E_NEG))     # default "alpha"
+    assert int(ref.status) == L.REJECTED_PLANAR, L.describe(ref)
     assert float(res.planar.thickness) != float(ref.planar.thickness)   # the weights are used
     with pytest.raises(ValueError, match="planar.weights"):
         GroundingConfig(planar=PlanarConfig(weights="uniform")).validate()

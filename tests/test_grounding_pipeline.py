@@ -45,7 +45,7 @@ def _cfg(mode):
     return dataclasses.replace(B.pipeline_config(args), view_mode=mode)
 
 
-def test_ground_active_finds_the_target_and_plans_feasible_views(setup):
+def test_ground_active_finds_the_target_and_plans_feasible_views(setup, tmp_path):
     scene, bp, bq, q0, first, r, orc = setup
     captured = []
 
@@ -69,6 +69,15 @@ def test_ground_active_finds_the_target_and_plans_feasible_views(setup):
     assert int(out.stance.mode) == int(out.position_world[2] < 0.30)
     # footprint frame: x, y from the base (yaw 0 here), z = height above the floor
     np.testing.assert_allclose(out.position_base, out.position_world - bp * [1, 1, 0], atol=1e-5)
+    # bench/grounding.py --save-fits + bench/grounding_offline.py: the saved fit localizes again
+    # to the same result (CLIP vectors stored as float16)
+    from bench import grounding as B
+    from bench import grounding_offline as BO
+    path = str(tmp_path / "single_000_active.npz")
+    B.save_fit(path, out, "single", 0, "active")
+    rec = BO.relocalize(BO.load_fit(path), _cfg("active"))
+    assert rec["status"] == out.status and rec["success"]
+    np.testing.assert_allclose(rec["position"], out.position_world, atol=2e-3)
 
 
 def test_ground_single_view_and_absent_object(setup):

@@ -8,8 +8,12 @@ leaves two large parts, both kept).
 
 Algorithm (:func:`component_keep`):
 
-1. the support's ``capacity`` most opaque Gaussians are the graph's nodes (fixed K, the rest
-   join later); edges link nodes closer than ``link`` (m);
+1. the graph's nodes (fixed K = ``capacity``, the rest join later): first the most opaque
+   support Gaussian of every occupied voxel (cubes of side ``voxel``, default link / 2, from
+   the support's minimum corner), then the most opaque remaining ones; edges link nodes closer
+   than ``link`` (m). Covering the voxels first keeps chains through every region of a large
+   support: with the K most opaque alone, a 34 cm basket's 1,500 support Gaussians at
+   128 x 96 lost the nodes of its floor and fell apart into wall parts (a K of 1024);
 2. labels = the smallest node index reachable (min-label propagation with pointer jumping in a
    ``lax.while_loop``, at most ``max_iters`` rounds; converged when no label changes);
 3. every support Gaussian takes the label of its nearest node if that node is within ``link``
@@ -33,7 +37,8 @@ class Components:
     smallest member, -1 = none); mass: (K,) alpha mass per label; num_components: () int32
     components with mass > 0; dropped_mass: () alpha mass removed; converged: () bool (the
     propagation ended before max_iters); overflow: () bool (support larger than capacity: the
-    rest joined through their nearest node)."""
+    rest joined through their nearest node); voxel_overflow: () bool (more occupied voxels
+    than capacity: some regions have no node, and chains through them can break)."""
 
     keep: jax.Array
     label: jax.Array
@@ -42,24 +47,50 @@ class Components:
     dropped_mass: jax.Array
     converged: jax.Array
     overflow: jax.Array
+    voxel_overflow: jax.Array
+
+
+VOXEL_BITS = 10
+"""Voxel coordinates per axis are clipped to [0, 2^10): a support wider than 1024 voxels
+(15 m at 1.5 cm) shares its far voxels (fewer covered nodes there, nothing wrong)."""
+
+
+def voxel_first(means: jax.Array, alpha: jax.Array, support: jax.Array, voxel: float) -> jax.Array:
+    """(N,) bool: the most opaque support Gaussian of each occupied voxel (ties: lowest index).
+
+    Voxels are cubes of side ``voxel`` (m) from the support's coordinate-wise minimum."""
+    N = means.shape[0]
+    lo = jnp.min(jnp.where(support[:, None], means, jnp.inf), axis=0)
+    lo = jnp.where(jnp.isfinite(lo), lo, 0.0)
+    q = jnp.clip(jnp.floor((means - lo) / jnp.asarray(voxel, means.dtype)), 0, 2 ** VOXEL_BITS - 1).astype(jnp.int32)
+    key = (q[:, 0] << (2 * VOXEL_BITS)) | (q[:, 1] << VOXEL_BITS) | q[:, 2]
+    key = jnp.where(support, key, jnp.int32(2 ** (3 * VOXEL_BITS)))
+    idx = jnp.arange(N, dtype=jnp.int32)
+    order = jnp.lexsort((idx, -alpha, key))
+    ks = key[order]
+    first = jnp.concatenate([jnp.ones((1,), bool), ks[1:] != ks[:-1]]) & support[order]
+    return jnp.zeros((N,), bool).at[order].set(first)
 
 
 def component_keep(means: jax.Array, alpha: jax.Array, support: jax.Array, link: float,
                    min_fraction: float, capacity: int = 1024, max_iters: int = 64,
-                   chunk: int = 4096) -> Components:
+                   chunk: int = 4096, voxel: float | None = None) -> Components:
     """Connected components of the support (module docstring).
 
     Args:
       means: (N, 3) world, m; alpha: (N,) opacity in [0, 1]; support: (N,) bool;
       link: edge length, m; min_fraction: keep components with mass >= this x the largest;
       capacity: K graph nodes (static); max_iters: propagation rounds (static);
-      chunk: rows per block when assigning non-node Gaussians to nodes (memory N x K / blocks).
+      chunk: rows per block when assigning non-node Gaussians to nodes (memory N x K / blocks);
+      voxel: node-coverage voxel side, m (None = link / 2).
     Returns:
       :class:`Components`.
     """
     N = means.shape[0]
     K = min(int(capacity), N)
-    score = jnp.where(support, alpha + 1.0, 0.0)            # support first, most opaque first
+    first = voxel_first(means, alpha, support, link / 2 if voxel is None else voxel)
+    # one node per occupied voxel first, then the rest of the support, most opaque first
+    score = jnp.where(support, alpha + jnp.where(first, 2.0, 1.0), 0.0)
     _, idx = jax.lax.top_k(score, K)
     node_ok = support[idx]
     P = means[idx]
@@ -102,15 +133,32 @@ def component_keep(means: jax.Array, alpha: jax.Array, support: jax.Array, link:
     return Components(keep=keep, label=jnp.where(has, label, -1).astype(jnp.int32), mass=mass,
                       num_components=jnp.sum(mass > 0).astype(jnp.int32),
                       dropped_mass=jnp.sum(jnp.where(support & ~keep, alpha, 0.0)),
-                      converged=~changed, overflow=jnp.sum(support) > K)
+                      converged=~changed, overflow=jnp.sum(support) > K, voxel_overflow=jnp.sum(first) > K)
 
 
-def component_keep_reference(means, alpha, support, link, min_fraction, capacity=1024) -> np.ndarray:
-    """(N,) bool, :func:`component_keep` by breadth-first search in numpy (float64)."""
-    means, alpha, support = np.asarray(means, np.float64), np.asarray(alpha, np.float64), np.asarray(support, bool)
+def _voxel_first_reference(means32, alpha32, support, voxel) -> np.ndarray:
+    """:func:`voxel_first` with a Python dict (float32 voxel coordinates, as the JAX path)."""
+    lo = means32[support].min(0) if support.any() else np.zeros(3, np.float32)
+    q = np.clip(np.floor((means32 - lo) / np.float32(voxel)), 0, 2 ** VOXEL_BITS - 1).astype(np.int64)
+    best = {}
+    for k in np.flatnonzero(support):
+        v = tuple(q[k])
+        if v not in best or alpha32[k] > alpha32[best[v]]:
+            best[v] = k
+    out = np.zeros(len(means32), bool)
+    out[list(best.values())] = True
+    return out
+
+
+def component_keep_reference(means, alpha, support, link, min_fraction, capacity=1024, voxel=None) -> np.ndarray:
+    """(N,) bool, :func:`component_keep` by breadth-first search in numpy (float64 distances)."""
+    support = np.asarray(support, bool)
+    first = _voxel_first_reference(np.asarray(means, np.float32), np.asarray(alpha, np.float32), support,
+                                   link / 2 if voxel is None else voxel)
+    means, alpha = np.asarray(means, np.float64), np.asarray(alpha, np.float64)
     N = len(means)
     K = min(capacity, N)
-    score = np.where(support, alpha + 1.0, 0.0)
+    score = np.where(support, np.asarray(alpha, np.float32) + np.where(first, 2.0, 1.0).astype(np.float32), 0.0)
     idx = np.argsort(-score, kind="stable")[:K]
     idx = idx[support[idx]]
     P = means[idx]
@@ -136,4 +184,4 @@ def component_keep_reference(means, alpha, support, link, min_fraction, capacity
     return np.array([lb >= 0 and mass[lb] >= min_fraction * top for lb in label])
 
 
-__all__ = ("Components", "component_keep", "component_keep_reference")
+__all__ = ("Components", "VOXEL_BITS", "voxel_first", "component_keep", "component_keep_reference")

@@ -38,6 +38,21 @@ class PlanarConfig:
     """... and std_3 < max_thickness, m. Fitted photo displays measured std_3 = 3.1-4.7 mm (the
     frame/picture step and fitting noise), real targets 10-17 mm (synthetic unit tests: a
     banana-like surface 7 mm)."""
+    inlier_band: float = 0.01
+    """Half width of the slab around a plane whose support Gaussians are its inliers, m: the
+    plane is fitted once to the whole support, then to its inliers (a display's front face
+    without the board's edges), and the flatness is measured on that refit."""
+    min_inlier_fraction: float = 0.8
+    """... and flat only if the refitted plane's inliers carry at least this share of the
+    support's opacity mass (a basket's floor or one wall alone does not)."""
+    max_depth: float = 0.08
+    """... and flat only if the support lies within this of the refitted plane, m (its
+    ``depth_quantile`` of |distance|, opacity-weighted). Saved 128 x 96 fits (2026-12-20):
+    photo displays 0.1-5.3 cm (the 4 cm board's edges match the phrase too), baskets seen from
+    their side, whose near wall alone carries 95 % of the mass, 13-17 cm."""
+    depth_quantile: float = 0.99
+    """Quantile of the |distance| that measures ``max_depth`` (not the maximum: one stray
+    Gaussian must not make a display deep)."""
     min_tilt: float = 0.5236
     """... and the plane is display-like: its tilt from horizontal (angle between the plane
     normal and world z) >= min_tilt, rad (30 deg: upright tablets, propped frames). A flat
@@ -62,21 +77,23 @@ class PlanarConfig:
     4 mm thick and standing), and the display's frame often matches the phrase too (real CLIP
     scores the whole photographed tablet, so no non-target panel is left around the support)."""
 
-    weights: str = "alpha_trace"
-    """Weights of the support PCA that measures flatness and thickness: "alpha_trace" (the
-    localization weights alpha / trace(Sigma)) or "alpha" (opacity). With alpha / trace the many
-    small opaque Gaussians of a textured surface own the PCA: a basket's near wall (6-8 mm
-    thick, upright, seen from the robot side) measured std_3 5.8 mm, flatness 0.19 and was
-    rejected as a display; with "alpha" 10.5 mm / 0.32 (kept), while a photo display went
-    2.9 mm / 0.10 -> 5.5 mm / 0.16 (still rejected). On 16 saved fits "alpha" changed the
-    outcome of 2 basket scenes only, so the default stays."""
+    weights: str = "alpha"
+    """Weights of the support PCA that measures flatness and thickness: "alpha" (opacity) or
+    "alpha_trace" (the localization weights alpha / trace(Sigma)). With alpha / trace the many
+    small opaque Gaussians of one textured surface own the PCA: a whole basket (walls and floor,
+    one grown candidate) measured std_3 0.3-3.9 mm, flatness 0.01-0.15 and was rejected as a
+    display in 8 of 11 saved 128 x 96 fits; a basket's near wall alone 5.8 mm / 0.19 ("alpha":
+    10.5 mm / 0.32). A photo display goes 2.9 mm / 0.10 -> 5.5 mm / 0.16 with "alpha" (still
+    rejected). Default "alpha" since 2026-12-20 (docs/results.md)."""
 
     def validate(self) -> None:
         require(self.weights in PLANAR_WEIGHTS, f"planar.weights: expected one of {PLANAR_WEIGHTS}, got {self.weights!r}")
-        for name in ("flat_ratio", "max_thickness", "context_margin", "context_depth", "band"):
+        for name in ("flat_ratio", "max_thickness", "context_margin", "context_depth", "band", "inlier_band", "max_depth"):
             require(getattr(self, name) > 0, f"planar.{name} must be > 0")
         require(0 <= self.min_tilt <= 1.5708, "planar.min_tilt must be in [0, pi/2]")
         require(0 <= self.min_coplanar_fraction <= 1, "planar.min_coplanar_fraction must be in [0, 1]")
+        require(0 <= self.min_inlier_fraction <= 1, "planar.min_inlier_fraction must be in [0, 1]")
+        require(0 < self.depth_quantile <= 1, "planar.depth_quantile must be in (0, 1]")
         require(self.min_coplanar_mass >= 0, "planar.min_coplanar_mass must be >= 0")
 
 
@@ -118,9 +135,11 @@ class GroundingConfig:
     component_min_fraction: float = 0.2
     """Keep components with at least this fraction of the heaviest one's alpha mass (an object
     cut in two by an occluder keeps both parts)."""
-    component_capacity: int = 1024
-    """Graph nodes (the support's most opaque Gaussians; the rest join their nearest node).
-    Memory and time grow with its square."""
+    component_capacity: int = 2048
+    """Graph nodes (one per occupied 1.5 cm voxel of the support first, then its most opaque
+    Gaussians; the rest join their nearest node; :mod:`jaxemg.grounding.components`). Memory
+    and time grow with its square. 2048: a 34 x 24 cm basket at 128 x 96 has ~1,500-2,200
+    support Gaussians; with 1024 nodes 2 of 22 saved basket fits still fell apart."""
     trace_eps: float = 1e-8
     """Added to trace(Sigma_k), m^2 (0.06 mm std), so degenerate Gaussians get finite weights."""
     skew_eps: float = 0.1
@@ -147,21 +166,24 @@ class GroundingConfig:
     position away from the cameras by the missing half (:func:`jaxemg.grounding.localize.completion_shift`);
     "none" = the box centre of the visible support. Measured at 128 x 96 in clutter: a plush toy
     (10 cm deep) seen only from the front was 3-6 cm short of its centre without it."""
-    num_candidates: int = 3
+    num_candidates: int = 5
     """:func:`localize_candidates`: the support is split into at most this many spatial
     clusters (a real object and a photo of it both match the phrase); each is localized and
-    checked on its own, and the most confident one that is not rejected wins."""
+    checked on its own, and the most confident one that is not rejected wins. 5 (3 until
+    2026-12-20): small stray clusters near the target took all 3 slots before the display's
+    in 1 of 11 saved photo fits with basket targets (rejected 82 % -> 91 % with 5)."""
     cluster_radius: float = 0.12
     """Cluster radius around a candidate's centre, m (covers a 20 cm banana from its middle;
     candidates closer than this merge)."""
-    cluster_link: float | None = None
+    cluster_link: float | None = 0.03
     """If set, each candidate then grows by the support Gaussians connected to it (chains of
     centres closer than this, m; :func:`jaxemg.grounding.localize._grow_connected`), so an
-    object larger than the ball (a basket up to 34 x 24 cm) is not cut into parts. Off by
-    default: on 16 saved 128 x 96 fits (10 failed basket targets, 6 photo scenes) 0.03 m with
-    outlier_radius None localized 5 of the 10 baskets within 5 cm (0 with the defaults) but
-    the support of a basket seen from one side stays wall-heavy and its box centre 5-9 cm off
-    in the rest; not yet run on the 50-scene sets (docs/results.md)."""
+    object larger than the ball (a basket up to 34 x 24 cm) is not cut into parts; a grown
+    candidate skips the robust step (``outlier_radius`` would cut its corners; the view plan
+    still uses it). None = 12 cm balls only. Default 3 cm since 2026-12-20: on 22 saved
+    128 x 96 basket-target fits (single and clutter, 11 seeds each) success went from 1 of 22
+    to 21 of 22 (with ``component_capacity`` 2048 and ``planar.weights`` "alpha";
+    docs/results.md)."""
 
     def validate(self) -> "GroundingConfig":
         require(self.tau > 0, "tau must be > 0")

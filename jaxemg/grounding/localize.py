@@ -30,6 +30,7 @@ position 0 and identity rotation; a rejected one keeps the distractor's position
 """
 from __future__ import annotations
 
+import dataclasses
 import functools
 
 import jax
@@ -40,7 +41,7 @@ from flax import struct
 from jaxemg.grounding.components import component_keep
 from jaxemg.grounding.config import GroundingConfig
 from jaxemg.grounding.planar import PLANAR_REASONS, PlanarCheck, planar_check
-from jaxemg.grounding.pose import icp, pca_frame
+from jaxemg.grounding.pose import icp, pca_frame, weighted_quantile  # noqa: F401 (re-exported)
 from jaxemg.grounding.relevance import relevance
 from jaxemg.splat.gaussians import Gaussians
 
@@ -87,15 +88,6 @@ def gaussian_weights(g: Gaussians, trace_eps: float = 1e-8) -> jax.Array:
     squared scales, independent of the rotation); 0 for invalid rows."""
     tr = jnp.sum(jnp.exp(2.0 * g.log_scales), axis=-1) + trace_eps
     return jnp.where(g.valid, g.opacity() / tr, 0.0)
-
-
-def weighted_quantile(x: jax.Array, w: jax.Array, q) -> jax.Array:
-    """() lower weighted q-quantile (q in [0, 1]) of x (N,) with weights w (N,) >= 0: the
-    smallest x whose cumulative weight reaches q times the total; any x if all weights are 0."""
-    order = jnp.argsort(x)
-    cw = jnp.cumsum(w[order])
-    i = jnp.searchsorted(cw, q * cw[-1], side="left")
-    return x[order][jnp.clip(i, 0, x.shape[0] - 1)]
 
 
 def weighted_median(x: jax.Array, w: jax.Array) -> jax.Array:
@@ -235,7 +227,8 @@ def localize_candidates(g: Gaussians, f_clip: jax.Array, e_pos: jax.Array, e_neg
     clusters (:func:`_cluster`, radius ``cfg.cluster_radius``, grown by the support Gaussians
     connected to it at ``cfg.cluster_link``: :func:`_grow_connected`; each taken out of the rest);
     every cluster is localized on its own (:func:`localize_from_relevance` with s masked to the
-    cluster: robust step, not-found and planar checks, confidence). The chosen result is the
+    cluster: robust step (skipped for grown clusters, which are connected already), component
+    filter, not-found and planar checks, confidence). The chosen result is the
     most confident candidate with status found; if none is found, the first rejected one (the
     display that fooled the phrase) or else the first candidate (not found).
 
@@ -244,12 +237,15 @@ def localize_candidates(g: Gaussians, f_clip: jax.Array, e_pos: jax.Array, e_neg
       order). Arguments as :func:`localize`.
     """
     s = relevance(f_clip, e_pos, e_neg, g.valid, cfg.tau, cfg.relevance_mode)
+    # A grown candidate is one connected object already; the robust step's ball around its
+    # median would cut the corners off a large one (a 34 cm basket's are 21 cm from its centre).
+    cand_cfg = cfg if cfg.cluster_link is None else dataclasses.replace(cfg, outlier_radius=None)
 
     def step(remaining, _):
         members = _cluster(g, remaining, cfg.cluster_radius)
         if cfg.cluster_link is not None:
             members = _grow_connected(g, remaining, members, cfg.cluster_link, cfg.component_capacity)
-        res = localize_from_relevance(g, jnp.where(members, s, 0.0), cfg, cameras)
+        res = localize_from_relevance(g, jnp.where(members, s, 0.0), cand_cfg, cameras)
         return remaining & ~members, res
 
     base = g.valid & (s > cfg.delta)

@@ -39,6 +39,15 @@ def weighted_moments(points: jax.Array, w: jax.Array) -> tuple[jax.Array, jax.Ar
     return c, 0.5 * (C + C.T)
 
 
+def weighted_quantile(x: jax.Array, w: jax.Array, q) -> jax.Array:
+    """() lower weighted q-quantile (q in [0, 1]) of x (N,) with weights w (N,) >= 0: the
+    smallest x whose cumulative weight reaches q times the total; any x if all weights are 0."""
+    order = jnp.argsort(x)
+    cw = jnp.cumsum(w[order])
+    i = jnp.searchsorted(cw, q * cw[-1], side="left")
+    return x[order][jnp.clip(i, 0, x.shape[0] - 1)]
+
+
 def pca_frame(points: jax.Array, w: jax.Array, skew_eps: float = 0.1
               ) -> tuple[jax.Array, jax.Array, jax.Array]:
     """Weighted PCA with the module's sign convention.
