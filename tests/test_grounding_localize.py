@@ -543,3 +543,28 @@ def test_completion_leaves_a_rejected_display_on_its_plane():
     moved = L.localize(g, f, q, neg, off, cams)
     assert int(moved.status) == L.FOUND
     assert float(moved.position[0]) - float(plain.position[0]) > 0.01
+
+
+def test_planar_refit_option_and_depth_guard():
+    """PlanarConfig.refit: a display whose board edges (4 cm deep) also match the phrase is
+    rejected on its refitted front face; an upright wall whose rim reaches 15 cm behind it (a
+    basket seen from its side) is not, because of max_depth (it is without the depth guard)."""
+    from jaxemg.grounding.planar import planar_check
+    rng = np.random.default_rng(12)
+    yy, zz = np.meshgrid(np.linspace(-0.09, 0.09, 19), np.linspace(-0.07, 0.07, 15))
+    face = np.stack([0.0005 * rng.standard_normal(yy.size), yy.ravel(), zz.ravel()], 1)
+    ex, ey = np.meshgrid(np.linspace(0.005, 0.04, 8), np.linspace(-0.09, 0.09, 8))
+    edges = np.stack([ex.ravel(), ey.ravel(), np.full(ex.size, 0.07)], 1)            # the top edge
+    wall_rim = np.stack([np.linspace(0.01, 0.15, 16), np.zeros(16), np.full(16, 0.07)], 1)
+    refit = PlanarConfig(refit=True)
+
+    def check(parts, cfg):
+        m = jnp.asarray(np.concatenate(parts) + [0.6, 0.0, 0.85], jnp.float32)
+        a = jnp.full((m.shape[0],), 0.9)
+        return planar_check(m, a, jnp.ones(m.shape[0], bool), jnp.ones(m.shape[0], bool), a, cfg)
+
+    disp = check([face, edges], refit)
+    assert bool(disp.reject) and float(disp.inlier_fraction) > 0.8 and float(disp.depth) < 0.05, disp
+    wall = check([face, wall_rim], refit)
+    assert not bool(wall.reject) and float(wall.depth) > 0.08, wall
+    assert bool(check([face, wall_rim], PlanarConfig(refit=True, max_depth=1.0)).reject)

@@ -38,6 +38,13 @@ class PlanarConfig:
     """... and std_3 < max_thickness, m. Fitted photo displays measured std_3 = 3.1-4.7 mm (the
     frame/picture step and fitting noise), real targets 10-17 mm (synthetic unit tests: a
     banana-like surface 7 mm)."""
+    refit: bool = False
+    """Fit the plane again to the support within ``inlier_band`` of the first fit (the dominant
+    face) and require ``min_inlier_fraction`` of the mass on it. Off by default: within a 1 cm
+    slab the refit's std_3 is at most ~6 mm whatever the object, and on saved 128 x 96 fits
+    upright bottles and plush toys carried 78-86 % of their mass on their front face (a plush
+    toy was rejected as a display), while it helped one photo display whose board edges made
+    it 10 mm thick in the plain PCA."""
     inlier_band: float = 0.01
     """Half width of the slab around a plane whose support Gaussians are its inliers, m: the
     plane is fitted once to the whole support, then to its inliers (a display's front face

@@ -82,10 +82,11 @@ def planar_check(means: jax.Array, opacity: jax.Array, valid: jax.Array, support
         z = jnp.zeros((), dt)
         return PlanarCheck(jnp.zeros((), bool), jnp.asarray(4, jnp.int32), z, z, z, z, z, z, z)
     w = jnp.where(support, weights, 0.0)
-    c0, R0, _ = pca_frame(means, w)
-    inl0 = support & (jnp.abs((means - c0) @ R0[:, 2]) <= cfg.inlier_band)
-    w1 = jnp.where(inl0, weights, 0.0)
-    c, R, std = pca_frame(means, jnp.where(jnp.sum(w1) > 0, w1, w))      # the dominant face
+    c, R, std = pca_frame(means, w)
+    if cfg.refit:
+        inl0 = support & (jnp.abs((means - c) @ R[:, 2]) <= cfg.inlier_band)
+        w1 = jnp.where(inl0, weights, 0.0)
+        c, R, std = pca_frame(means, jnp.where(jnp.sum(w1) > 0, w1, w))      # the dominant face
     n = R[:, 2]
     inl = support & (jnp.abs((means - c) @ n) <= cfg.inlier_band)
     m_sup = jnp.sum(jnp.where(support, opacity, 0.0))
@@ -93,8 +94,9 @@ def planar_check(means: jax.Array, opacity: jax.Array, valid: jax.Array, support
     depth = weighted_quantile(jnp.abs((means - c) @ n), jnp.where(support, opacity, 0.0), cfg.depth_quantile)
     thickness = std[2]
     flatness = std[2] / jnp.maximum(std[1], 1e-12)
-    flat = (flatness < cfg.flat_ratio) & (thickness < cfg.max_thickness) & (inlier_fraction >= cfg.min_inlier_fraction) \
-        & (depth < cfg.max_depth)
+    flat = (flatness < cfg.flat_ratio) & (thickness < cfg.max_thickness) & (depth < cfg.max_depth)
+    if cfg.refit:
+        flat = flat & (inlier_fraction >= cfg.min_inlier_fraction)
     tilt = jnp.arccos(jnp.clip(jnp.abs(n[2]), 0.0, 1.0))
     tilted = tilt >= cfg.min_tilt
 
