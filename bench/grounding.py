@@ -49,8 +49,9 @@ from jaxemg.sim import render as R  # noqa: E402
 from jaxemg.sim import scenes as S  # noqa: E402
 from jaxemg.splat.decoder import decode_gaussians  # noqa: E402
 from jaxemg.splat.fit import raster_for_size  # noqa: E402
+from jaxemg.splat.gaussians import Gaussians  # noqa: E402
 
-GAUSSIAN_FIELDS = ("means", "log_scales", "quats", "opacity_logits", "colors", "features", "valid")
+GAUSSIAN_FIELDS = tuple(f.name for f in dataclasses.fields(Gaussians))
 STAGES = ("features_first", "plan", "capture", "features", "fit", "localize", "stance", "total")
 SETTINGS = ("single", "clutter", "photo", "heights")
 MODES = ("active", "single", "random")
@@ -169,10 +170,10 @@ def run_trial(setting: str, seed: int, modes, args, cfg: PipelineConfig) -> list
                          c, feature_source=oracle, encode_text=lambda s: text_embedding(s), q_current=q0,
                          base_pos=base_pos, base_quat=base_quat, vocabulary=O.CLASS_NAMES[1:])
             rec = trial_metrics(scene, out, setting, args.success_radius)
-            if args.save_fits:
-                save_fit(os.path.join(args.save_fits, f"{setting}_{seed:03d}_{mode}.npz"), out, setting, seed, mode)
             rec.update(setting=setting, mode=mode, wall_s=time.perf_counter() - t0, notes=out.notes,
                        num_views=int(out.views.num_views))
+            if args.save_fits:
+                save_fit(os.path.join(args.save_fits, f"{setting}_{seed:03d}_{mode}.npz"), out, setting, seed, mode)
             recs.append(rec)
             e = rec["error_m"]
             print(f"{setting:8s} seed {seed:3d} {mode:7s} {rec['status']:17s} err "

@@ -4,19 +4,16 @@ deception": a photo-realistic banana on a tablet must not be grasped).
 The support is rejected iff 1 and 2 hold, and 3 if ``require_panel`` (thresholds:
 :class:`PlanarConfig`):
 
-1. flat: a weighted PCA of the support means gives a first plane; the support Gaussians within
-   ``inlier_band`` of it are fitted again (the plane of the dominant face, std1 >= std2 >= std3
-   of that fit); flat iff std3 / std2 < flat_ratio, std3 < max_thickness, and the inliers of
-   the refitted plane (within ``inlier_band``) carry at least ``min_inlier_fraction`` of the
-   support's opacity mass, and the support lies within ``max_depth`` of that plane (the
-   opacity-weighted ``depth_quantile`` of |distance|). A real object on a table has height, so std3 is a sizeable fraction
-   of std2 even when seen only from above; the refit keeps a display flat when its support
-   also holds a few Gaussians of the board's 4 cm thick edges (one PCA over all measured std3
-   5-10 mm there), the mass fraction keeps an open basket (floor and walls: no plane holds
-   most of it) from counting as flat through one of its faces, and the depth keeps a basket
-   seen only from its side (the near wall holds 95 % of the mass, its rim and side walls
-   reach 13-17 cm behind it; a 4 cm display board's edges reach 5 cm) from passing as a
-   display.
+1. flat: a weighted PCA of the support means (std1 >= std2 >= std3) has std3 / std2 <
+   flat_ratio and std3 < max_thickness, and the support lies within ``max_depth`` of its plane
+   (the opacity-weighted ``depth_quantile`` of |distance|). A real object on a table has
+   height, so std3 is a sizeable fraction of std2 even when seen only from above; the depth
+   keeps a box seen only from its side (its near wall holds 95 % of the mass, its rim and side
+   walls reach 13-17 cm behind it; a 4 cm display board's edges reach 5 cm) from passing as a
+   display. With ``refit`` (opt-in) the plane and stds come from a second PCA of the support
+   within ``inlier_band`` of the first plane (the dominant face: a display stays flat when its
+   board's edges match the phrase too), and flat also needs those inliers to carry
+   ``min_inlier_fraction`` of the support's opacity mass (no face of an open basket does).
 2. display-like orientation: the plane (normal n = e3) is tilted from horizontal by at least
    min_tilt, i.e. |n_z| <= cos(min_tilt) (upright or propped screens and frames).
 3. coplanar panel: among the *non-support* valid Gaussians near the support -- in-plane
@@ -51,7 +48,7 @@ class PlanarCheck:
     """Outcome and diagnostics of :func:`planar_check` (all 0-d arrays).
 
     reject: bool, the support is a planar display distractor; reason: int32 index into
-    PLANAR_REASONS; thickness: std3 of the refitted plane's inliers, m; flatness: std3 / std2;
+    PLANAR_REASONS; thickness: std3 (of the refitted face with ``refit``), m; flatness: std3 / std2;
     tilt: plane tilt from horizontal, rad; coplanar_fraction: coplanar share of the context
     opacity mass; coplanar_mass: sum of alpha of the coplanar context Gaussians;
     inlier_fraction: share of the support's opacity mass within inlier_band of the plane;
@@ -88,10 +85,11 @@ def planar_check(means: jax.Array, opacity: jax.Array, valid: jax.Array, support
         w1 = jnp.where(inl0, weights, 0.0)
         c, R, std = pca_frame(means, jnp.where(jnp.sum(w1) > 0, w1, w))      # the dominant face
     n = R[:, 2]
-    inl = support & (jnp.abs((means - c) @ n) <= cfg.inlier_band)
-    m_sup = jnp.sum(jnp.where(support, opacity, 0.0))
-    inlier_fraction = jnp.sum(jnp.where(inl, opacity, 0.0)) / jnp.maximum(m_sup, 1e-12)
-    depth = weighted_quantile(jnp.abs((means - c) @ n), jnp.where(support, opacity, 0.0), cfg.depth_quantile)
+    d = means - c
+    dn = d @ n
+    a_sup = jnp.where(support, opacity, 0.0)
+    inlier_fraction = jnp.sum(jnp.where(jnp.abs(dn) <= cfg.inlier_band, a_sup, 0.0)) / jnp.maximum(jnp.sum(a_sup), 1e-12)
+    depth = weighted_quantile(jnp.abs(dn), a_sup, cfg.depth_quantile)
     thickness = std[2]
     flatness = std[2] / jnp.maximum(std[1], 1e-12)
     flat = (flatness < cfg.flat_ratio) & (thickness < cfg.max_thickness) & (depth < cfg.max_depth)
@@ -100,8 +98,6 @@ def planar_check(means: jax.Array, opacity: jax.Array, valid: jax.Array, support
     tilt = jnp.arccos(jnp.clip(jnp.abs(n[2]), 0.0, 1.0))
     tilted = tilt >= cfg.min_tilt
 
-    d = means - c
-    dn = d @ n
     r_plane = jnp.linalg.norm(d - dn[:, None] * n, axis=-1)
     r_support = jnp.max(jnp.where(support, r_plane, 0.0))
     context = valid & ~support & (r_plane <= r_support + cfg.context_margin) \
