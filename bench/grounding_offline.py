@@ -5,7 +5,7 @@ takes well under a second. This script loads every ``DIR/*.npz`` (Gaussians, dec
 vectors, camera centres, setting, seed, mode), rebuilds the scene from setting and seed, runs
 :func:`jaxemg.grounding.localize.localize_candidates` with the ``--set`` overrides of the
 pipeline's ``grounding`` config and scores it as ``bench/grounding.py`` does (same metrics,
-same table). The views stay those of the saved run: only overrides that do not change the
+same table, with the localization's wall time). The views stay those of the saved run: only overrides that do not change the
 view plan are exact (the plan reads tau, delta, relevance_mode, outlier_radius and
 cluster_radius; the script says so when one of those is overridden).
 
@@ -18,14 +18,17 @@ import glob
 import json
 import os
 import sys
+import time
 import types
 
 os.environ.setdefault("MUJOCO_GL", "egl")
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
+import jax  # noqa: E402
 import jax.numpy as jnp  # noqa: E402
 import numpy as np  # noqa: E402
 
+from bench._common import machine, machine_line  # noqa: E402
 from bench.grounding import GAUSSIAN_FIELDS, scene_config, summarize, summary_table, trial_metrics  # noqa: E402
 from jaxemg import config as C  # noqa: E402
 from jaxemg.features.oracle import text_embedding  # noqa: E402
@@ -50,15 +53,19 @@ def load_fit(path: str) -> dict:
 
 
 def relocalize(d: dict, cfg: PipelineConfig, radius: float = 0.05) -> dict:
-    """One saved fit localized with ``cfg.grounding`` and scored like a bench trial."""
+    """One saved fit localized with ``cfg.grounding`` and scored like a bench trial (its
+    ``timings["localize"]``: wall seconds of the jitted localization, compiles included when
+    the shape or config is new)."""
     gc = cfg.grounding
     e_pos = jnp.asarray(text_embedding(d["phrase"]), jnp.float32)
     e_neg = jnp.stack([jnp.asarray(text_embedding(n), jnp.float32) for n in gc.negatives])
-    chosen, cands = localize_candidates(d["gaussians"], jnp.asarray(d["f_clip"], jnp.float32), e_pos, e_neg, gc,
-                                        jnp.asarray(d["cameras"]))
+    f_clip, cams = jnp.asarray(d["f_clip"], jnp.float32), jnp.asarray(d["cameras"])
+    t0 = time.perf_counter()
+    chosen, cands = jax.block_until_ready(localize_candidates(d["gaussians"], f_clip, e_pos, e_neg, gc, cams))
+    dt = time.perf_counter() - t0
     status = STATUS_NAMES[int(chosen.status)]
     out = types.SimpleNamespace(position_world=np.asarray(chosen.position), found=status == STATUS_NAMES[0],
-                                status=status, timings={}, result=chosen, candidates=cands)
+                                status=status, timings={"localize": dt}, result=chosen, candidates=cands)
     scene = S.make_tabletop_scene(d["seed"], scene_config(d["setting"], d["seed"]))
     rec = trial_metrics(scene, out, d["setting"], radius)
     rec.update(setting=d["setting"], mode=d["mode"])
@@ -80,6 +87,7 @@ def main(argv=None) -> list[dict]:
     approx = [k for k in args.set if k.split("=", 1)[0] in {f"grounding.{p}" for p in PLAN_KEYS}]
     if approx:
         print(f"note: {', '.join(approx)} also change the view plan; the saved views are kept (approximate)")
+    relocalize(load_fit(paths[0]), cfg, args.success_radius)     # compile, so that the timings are steady
     recs = []
     for p in paths:
         rec = relocalize(load_fit(p), cfg, args.success_radius)
@@ -88,7 +96,8 @@ def main(argv=None) -> list[dict]:
             e = rec["error_m"]
             print(f"{rec['setting']:8s} seed {rec['seed']:3d} {rec['mode']:7s} {rec['target']:10s} {rec['status']:17s} "
                   f"err {'-' if e is None else f'{100 * e:.1f} cm':>8s} success {int(rec['success'])}", flush=True)
-    print(summary_table(summarize(recs), stage_names=()))
+    print(summary_table(summarize(recs), stage_names=("localize",)))
+    print(f"{machine_line(machine())}; localize s: mean over the fits after one compile call")
     if args.jsonl:
         with open(args.jsonl, "w") as f:
             for r in recs:
