@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import csv
 import datetime
+import functools
 import math
 import os
 import sys
@@ -151,6 +152,20 @@ def save_checkpoint(run_dir: str, step: int, state, meta: dict, max_to_keep: int
         ckpt.save(run_dir, step, state, meta, max_to_keep=max_to_keep)
 
 
+@functools.lru_cache(maxsize=4)
+def compiled_steps(env, ppo_cfg, mesh) -> tuple[Any, Callable, Callable]:
+    """(trainer, jitted init, jitted or sharded update) for one (env, PPO config, mesh).
+
+    Memoized (the last 4 setups, keyed on the env object's identity, the frozen config and the
+    mesh), so calling :func:`train` again in one process (resume after a stop, a notebook, the
+    tests) reuses the compiled update instead of tracing and compiling it again. The functions
+    are pure; the cache changes no result.
+    """
+    trainer = make_train(env, ppo_cfg)
+    update = jax.jit(trainer.update) if mesh.size == 1 else sharding.make_update(trainer, mesh)
+    return trainer, jax.jit(trainer.init), update
+
+
 def train(cfg, env, run_dir: str | None = None, resume: bool = False, stop_after: int | None = None,
           meta: dict | None = None, log: Callable[[str], None] = print, devices: str | int | None = "all"
           ) -> tuple[Any, str]:
@@ -177,18 +192,14 @@ def train(cfg, env, run_dir: str | None = None, resume: bool = False, stop_after
     if primary:
         os.makedirs(run_dir, exist_ok=True)
         C.save_json(cfg, os.path.join(run_dir, "config.json"), extra={"launch": launch})
-    trainer = make_train(env, cfg.ppo)
-    init = jax.jit(trainer.init)
+    _, init, update = compiled_steps(env, cfg.ppo, mesh)
     state = init(jax.random.PRNGKey(cfg.run.seed))  # on this process's first device
     if resume:
         state, saved = ckpt.restore(run_dir, state)
         if primary:
             truncate_metrics(run_dir, int(state.iteration))
         log(f"resumed {run_dir} at iteration {int(state.iteration)} ({int(state.env_steps):,} env steps)")
-    if mesh.size == 1:
-        update = jax.jit(trainer.update)
-    else:
-        update = sharding.make_update(trainer, mesh)
+    if mesh.size > 1:
         state = sharding.put_state(state, mesh)
         log(f"data-parallel over {mesh.size} devices ({launch['processes']} process(es)): "
             f"{cfg.ppo.num_envs // mesh.size} envs per device")
