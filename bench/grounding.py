@@ -17,7 +17,9 @@ Per trial: position error |p - p_true| (p_true: the target's bounding-box centre
 detection (found, but the nearest object is not the target, e.g. the photo accepted), photo
 rejected (photo setting: a candidate with status "rejected: planar" lies on the display, inside
 its bounds + ``PHOTO_MARGIN``, and the display was not chosen; ``photo_rejected_5cm``: the older
-rule, within 5 cm of the display's centre).
+rule, within 5 cm of the display's centre); photo seen (the fit holds >= ``PHOTO_SEEN_MIN``
+Gaussians on the display: a display outside or hidden in every view cannot fool the
+localization, and the table also reports the rejection rate over the trials that saw it).
 
   MUJOCO_GL=egl PYTHONPATH=. python bench/grounding.py --scenes 3 --width 64 --height 48   # CPU check
   PYTHONPATH=. python bench/grounding.py --scenes 50 --width 640 --height 480 --json out.json   # GPU
@@ -63,6 +65,9 @@ BASE_BACK = 0.45
 
 
 PHOTO_MARGIN = 0.02
+PHOTO_SEEN_MIN = 20
+"""A display is in the fitted field with at least this many valid Gaussians on it (fitted
+displays in view carry 35-400 at 128 x 96)."""
 """A rejected candidate counts as the photo display if its position lies inside the display's
 bounds (object frame) grown by this, m. (Until 2026-12-18: within 5 cm of the bounds' centre,
 which missed rejected pictures near the top of a 15-20 cm display in 10 of 50 scenes.)"""
@@ -109,7 +114,11 @@ def robot_setup(scene: S.Scene):
     return base_pos, base_quat, np.asarray(ik.q[i]), np.asarray(ik.T_cw[i], np.float64)
 
 
-def trial_metrics(scene: S.Scene, out, setting: str, radius: float) -> dict:
+def trial_metrics(scene: S.Scene, out, setting: str, radius: float, gaussians=None) -> dict:
+    """One trial's record (module docstring). ``gaussians`` (the fit's; photo setting) adds
+    ``photo_gaussians``: the valid fitted Gaussians on the display (its bounds + 5 mm), and
+    ``photo_seen`` = at least ``PHOTO_SEEN_MIN`` of them (a display outside or hidden in every
+    view is not in the field: nothing to reject, nothing to be fooled by)."""
     p = np.asarray(out.position_world, np.float64)
     err = float(np.linalg.norm(p - scene.target_pos))
     centres = np.stack([o.center for o in scene.objects])
@@ -136,6 +145,11 @@ def trial_metrics(scene: S.Scene, out, setting: str, radius: float) -> dict:
         rec["photo_rejected"] = bool(any(on_object(q, photo, PHOTO_MARGIN) for q in rejected) and not chosen)
         rec["photo_rejected_5cm"] = bool(any(np.linalg.norm(q - photo.center) < 0.05 for q in rejected) and not chosen)
         rec["photo_chosen"] = bool(found and chosen)
+        if gaussians is not None:
+            mu, valid = np.asarray(gaussians.means, np.float64), np.asarray(gaussians.valid)
+            on = [on_object(q, photo, 0.005) for q in mu[valid]]
+            rec["photo_gaussians"] = int(np.sum(on))
+            rec["photo_seen"] = rec["photo_gaussians"] >= PHOTO_SEEN_MIN
     return rec
 
 
@@ -169,7 +183,7 @@ def run_trial(setting: str, seed: int, modes, args, cfg: PipelineConfig) -> list
             out = ground(f"pick up the {scene.target.class_name}", first, lambda T, q: r.render(np.asarray(T, np.float64)),
                          c, feature_source=oracle, encode_text=lambda s: text_embedding(s), q_current=q0,
                          base_pos=base_pos, base_quat=base_quat, vocabulary=O.CLASS_NAMES[1:])
-            rec = trial_metrics(scene, out, setting, args.success_radius)
+            rec = trial_metrics(scene, out, setting, args.success_radius, out.fit.gaussians)
             rec.update(setting=setting, mode=mode, wall_s=time.perf_counter() - t0, notes=out.notes,
                        num_views=int(out.views.num_views))
             if args.save_fits:
@@ -218,18 +232,30 @@ def summarize(recs: list[dict]) -> list[dict]:
         if s == "photo":
             row["photo_rejected"] = float(np.mean([r["photo_rejected"] for r in rr]))
             row["photo_chosen"] = float(np.mean([r.get("photo_chosen", False) for r in rr]))
+            seen = [r for r in rr if r.get("photo_seen")]
+            if any("photo_seen" in r for r in rr):
+                row["photo_seen"] = len(seen)
+                row["photo_rejected_seen"] = float(np.mean([r["photo_rejected"] for r in seen])) if seen else None
         rows.append(row)
     return rows
 
 
 def summary_table(rows: list[dict], stage_names=STAGES) -> str:
     """The printed table of :func:`summarize`'s rows (stage columns: mean seconds)."""
-    return table(["setting", "views", "n", "median error cm", "success", "false det.", "photo rejected (chosen)"]
+    def photo(r):
+        if "photo_rejected" not in r:
+            return ""
+        txt = f"{100 * r['photo_rejected']:.0f} % ({100 * r['photo_chosen']:.0f} %)"
+        if r.get("photo_rejected_seen") is not None:
+            txt += f"; {100 * r['photo_rejected_seen']:.0f} % of {r['photo_seen']} seen"
+        return txt
+    return table(["setting", "views", "n", "median error cm", "success", "false det.",
+                  "photo rejected (chosen); of the trials whose fit holds the display"]
                  + [f"{k} s" for k in stage_names],
                  [[r["setting"], r["mode"], r["n"],
                    "-" if r["median_error_cm"] is None else f"{r['median_error_cm']:.2f}",
                    f"{100 * r['success']:.0f} %", f"{100 * r['false_detection']:.0f} %",
-                   f"{100 * r['photo_rejected']:.0f} % ({100 * r['photo_chosen']:.0f} %)" if "photo_rejected" in r else ""]
+                   photo(r)]
                   + [f"{r['stages_s'][k]:.2f}" if k in r["stages_s"] else "-" for k in stage_names] for r in rows])
 
 

@@ -67,7 +67,7 @@ def relocalize(d: dict, cfg: PipelineConfig, radius: float = 0.05) -> dict:
     out = types.SimpleNamespace(position_world=np.asarray(chosen.position), found=status == STATUS_NAMES[0],
                                 status=status, timings={"localize": dt}, result=chosen, candidates=cands)
     scene = S.make_tabletop_scene(d["seed"], scene_config(d["setting"], d["seed"]))
-    rec = trial_metrics(scene, out, d["setting"], radius)
+    rec = trial_metrics(scene, out, d["setting"], radius, d["gaussians"])
     rec.update(setting=d["setting"], mode=d["mode"])
     return rec
 

@@ -568,3 +568,61 @@ def test_planar_refit_option_and_depth_guard():
     wall = check([face, wall_rim], refit)
     assert not bool(wall.reject) and float(wall.depth) > 0.08, wall
     assert bool(check([face, wall_rim], PlanarConfig(refit=True, max_depth=1.0)).reject)
+
+
+def _trimmed_plane_reference(x, w, keep, iterations):
+    """numpy: weighted PCA, then refit on the rows within the weighted keep-quantile of |distance|."""
+    def pca(m):
+        ww = w * m
+        c = (ww[:, None] * x).sum(0) / ww.sum()
+        d = x - c
+        ev, v = np.linalg.eigh((ww[:, None, None] * d[:, :, None] * d[:, None, :]).sum(0) / ww.sum())
+        return c, v[:, 0], np.sqrt(np.maximum(ev[::-1], 0))
+    m = w > 0
+    c, n, std = pca(m)
+    for _ in range(iterations):
+        dist = np.abs((x - c) @ n)
+        order = np.argsort(dist)
+        cw = np.cumsum((w * (w > 0))[order])
+        thr = dist[order][min(np.searchsorted(cw, keep * cw[-1]), len(x) - 1)]
+        c, n, std = pca((dist <= thr) & (w > 0))
+    return c, n, std
+
+
+def test_trimmed_plane_ignores_strays_and_matches_reference():
+    """PlanarConfig.trim_keep: a display face with a few support Gaussians on the table 3-10 cm
+    in front of it (the table's fitted features blend into the picture's) is thick in the
+    plain PCA and not rejected; the trimmed plane drops the strays, rejects it and reports it
+    at the picture. A curved upright surface (a bottle's near half) stays not flat. The trimmed
+    fit equals a numpy reference."""
+    from jaxemg.grounding.planar import planar_check, trimmed_plane
+    rng = np.random.default_rng(21)
+    yy, zz = np.meshgrid(np.linspace(-0.08, 0.08, 17), np.linspace(-0.07, 0.07, 15))
+    face = np.stack([0.0005 * rng.standard_normal(yy.size), yy.ravel(), zz.ravel()], 1)
+    strays = np.stack([-rng.uniform(0.03, 0.10, 12), rng.uniform(-0.08, 0.08, 12), np.full(12, -0.078)], 1)
+    th, zc = np.meshgrid(np.linspace(-1.4, 1.4, 15), np.linspace(-0.1, 0.1, 15))
+    bottle = np.stack([-0.035 * np.cos(th.ravel()), 0.035 * np.sin(th.ravel()), zc.ravel()], 1)
+    off = np.array([0.9, 0.0, 0.85])
+
+    def check(pts, cfg):
+        m = jnp.asarray(pts + off, jnp.float32)
+        a = jnp.full((m.shape[0],), 0.9)
+        one = jnp.ones(m.shape[0], bool)
+        return planar_check(m, a, one, one, a, cfg)
+
+    disp = np.concatenate([face, strays])
+    plain = check(disp, PlanarConfig(trim_keep=1.0))
+    assert not bool(plain.reject) and float(plain.thickness) > 0.008, plain
+    trimmed = check(disp, PlanarConfig())
+    assert bool(trimmed.reject) and float(trimmed.thickness) < 0.002 and float(trimmed.depth) < PlanarConfig().max_depth
+    assert abs(float(trimmed.centre[0]) - off[0]) < 0.002            # on the picture, not in front
+    assert not bool(check(bottle, PlanarConfig()).reject) and float(check(bottle, PlanarConfig()).flatness) > 0.25
+
+    x = disp + off
+    w = rng.uniform(0.2, 1.0, len(x))
+    w[:5] = 0.0                                                       # rows outside the set
+    c, R, std = trimmed_plane(jnp.asarray(x), jnp.asarray(w), 0.9, 3)
+    c_ref, n_ref, std_ref = _trimmed_plane_reference(x, w, 0.9, 3)
+    np.testing.assert_allclose(np.asarray(c), c_ref, atol=1e-6)
+    np.testing.assert_allclose(abs(float(np.asarray(R[:, 2]) @ n_ref)), 1.0, atol=1e-6)
+    np.testing.assert_allclose(np.asarray(std), std_ref, atol=1e-6)

@@ -38,6 +38,16 @@ class PlanarConfig:
     """... and std_3 < max_thickness, m. Fitted photo displays measured std_3 = 3.1-4.7 mm (the
     frame/picture step and fitting noise), real targets 10-17 mm (synthetic unit tests: a
     banana-like surface 7 mm)."""
+    trim_keep: float = 0.95
+    """The plane and the principal stds come from a trimmed PCA: the support's ``trim_keep``
+    share of PCA weight (of opacity mass, with ``weights="alpha"``) nearest the plane, the plane fitted again ``trim_iterations`` times
+    (1.0 = the plain PCA of the whole support). A few support Gaussians far off a display's
+    plane -- the table in front of its foot, whose fitted features blend into the picture's --
+    made 4 of 50 fitted displays 10-14 mm "thick" in the plain PCA; trimmed, every display
+    measured std_3 <= 4.8 mm and std_3 / std_2 <= 0.16, upright bottles and toys still >= 0.30
+    (saved 128 x 96 fits, 2026-12-21, docs/results.md)."""
+    trim_iterations: int = 3
+    """Plane fits after the first in the trimmed PCA (each keeps the mass nearest the last plane)."""
     refit: bool = False
     """Fit the plane again to the support within ``inlier_band`` of the first fit (the dominant
     face) and require ``min_inlier_fraction`` of the mass on it. Off by default: within a 1 cm
@@ -52,11 +62,12 @@ class PlanarConfig:
     min_inlier_fraction: float = 0.8
     """... and flat only if the refitted plane's inliers carry at least this share of the
     support's opacity mass (a basket's floor or one wall alone does not)."""
-    max_depth: float = 0.08
-    """... and flat only if the support lies within this of the refitted plane, m (its
-    ``depth_quantile`` of |distance|, opacity-weighted). Saved 128 x 96 fits (2026-12-20):
-    photo displays 0.1-5.3 cm (the 4 cm board's edges match the phrase too), baskets seen from
-    their side, whose near wall alone carries 95 % of the mass, 13-17 cm."""
+    max_depth: float = 0.11
+    """... and flat only if the whole support lies within this of the (trimmed) plane, m (its
+    ``depth_quantile`` of |distance|, opacity-weighted). Saved 128 x 96 fits (2026-12-21, the
+    trimmed plane): photo displays 0.1-8.9 cm (the foot and the table just in front of it
+    match the phrase too), baskets seen from their side, whose near wall alone carries 95 % of
+    the mass, 13-17 cm."""
     depth_quantile: float = 0.99
     """Quantile of the |distance| that measures ``max_depth`` (not the maximum: one stray
     Gaussian must not make a display deep)."""
@@ -101,6 +112,8 @@ class PlanarConfig:
         require(0 <= self.min_coplanar_fraction <= 1, "planar.min_coplanar_fraction must be in [0, 1]")
         require(0 <= self.min_inlier_fraction <= 1, "planar.min_inlier_fraction must be in [0, 1]")
         require(0 < self.depth_quantile <= 1, "planar.depth_quantile must be in (0, 1]")
+        require(0 < self.trim_keep <= 1, "planar.trim_keep must be in (0, 1]")
+        require(self.trim_iterations >= 0, "planar.trim_iterations must be >= 0")
         require(self.min_coplanar_mass >= 0, "planar.min_coplanar_mass must be >= 0")
 
 

@@ -160,6 +160,9 @@ def localize_from_relevance(g: Gaussians, s: jax.Array, cfg: GroundingConfig = G
         # (completing it moved rejected pictures 4-5 cm behind their display).
         shift = completion_shift(g.means, support, c, jnp.asarray(cameras, c.dtype))
         c = c + jnp.where(planar.reject, 0.0, shift)
+    # A rejected display is reported where its picture is: the trimmed plane's centre (the box
+    # of the whole support reached 4-5 cm in front of two fitted displays, over table strays).
+    c = jnp.where(planar.reject, planar.centre, c)
     few, light = count < cfg.min_support_count, mass < cfg.min_support_mass
     reason = jnp.where(few, 1, jnp.where(light, 2, jnp.where(planar.reject, 3, 0))).astype(jnp.int32)
     status = jnp.where(reason == 0, FOUND, jnp.where(reason == 3, REJECTED_PLANAR, NOT_FOUND)).astype(jnp.int32)

@@ -4,9 +4,11 @@ deception": a photo-realistic banana on a tablet must not be grasped).
 The support is rejected iff 1 and 2 hold, and 3 if ``require_panel`` (thresholds:
 :class:`PlanarConfig`):
 
-1. flat: a weighted PCA of the support means (std1 >= std2 >= std3) has std3 / std2 <
-   flat_ratio and std3 < max_thickness, and the support lies within ``max_depth`` of its plane
-   (the opacity-weighted ``depth_quantile`` of |distance|). A real object on a table has
+1. flat: a trimmed weighted PCA of the support means (std1 >= std2 >= std3; the support's
+   ``trim_keep`` share of mass nearest the plane, fitted again ``trim_iterations`` times, so
+   that a few strays off a display's plane do not make it thick) has std3 / std2 <
+   flat_ratio and std3 < max_thickness, and the whole support lies within ``max_depth`` of that
+   plane (the opacity-weighted ``depth_quantile`` of |distance|). A real object on a table has
    height, so std3 is a sizeable fraction of std2 even when seen only from above; the depth
    keeps a box seen only from its side (its near wall holds 95 % of the mass, its rim and side
    walls reach 13-17 cm behind it; a 4 cm display board's edges reach 5 cm) from passing as a
@@ -52,7 +54,8 @@ class PlanarCheck:
     tilt: plane tilt from horizontal, rad; coplanar_fraction: coplanar share of the context
     opacity mass; coplanar_mass: sum of alpha of the coplanar context Gaussians;
     inlier_fraction: share of the support's opacity mass within inlier_band of the plane;
-    depth: depth_quantile of the support's |distance| to the plane (opacity-weighted), m.
+    depth: depth_quantile of the support's |distance| to the plane (opacity-weighted), m;
+    centre: (3,) centroid of the (trimmed) plane fit, world, m (where a rejected display is).
     """
     reject: jax.Array
     reason: jax.Array
@@ -63,6 +66,26 @@ class PlanarCheck:
     coplanar_mass: jax.Array
     inlier_fraction: jax.Array
     depth: jax.Array
+    centre: jax.Array
+
+
+def trimmed_plane(means: jax.Array, w: jax.Array, keep: float, iterations: int
+                  ) -> tuple[jax.Array, jax.Array, jax.Array]:
+    """Trimmed weighted PCA: :func:`pca_frame` of the rows nearest the plane.
+
+    Fits the plane to all rows with weight (``w`` (N,) >= 0), then ``iterations`` times to the
+    rows whose |distance| to the last plane is at most its weighted ``keep``-quantile (weights
+    ``w``). Returns (centre (3,) m, R (3, 3) columns e1, e2, e3 = normal, std (3,) m) of the
+    last fit; ``keep`` = 1 or ``iterations`` = 0: the plain PCA.
+    """
+    c, R, std = pca_frame(means, w)
+    if keep >= 1.0:
+        return c, R, std
+    for _ in range(iterations):                                # static, small
+        dist = jnp.abs((means - c) @ R[:, 2])
+        w_in = jnp.where(dist <= weighted_quantile(dist, w, keep), w, 0.0)
+        c, R, std = pca_frame(means, jnp.where(jnp.sum(w_in) > 0, w_in, w))
+    return c, R, std
 
 
 def planar_check(means: jax.Array, opacity: jax.Array, valid: jax.Array, support: jax.Array,
@@ -77,9 +100,9 @@ def planar_check(means: jax.Array, opacity: jax.Array, valid: jax.Array, support
     dt = means.dtype
     if not cfg.enabled:
         z = jnp.zeros((), dt)
-        return PlanarCheck(jnp.zeros((), bool), jnp.asarray(4, jnp.int32), z, z, z, z, z, z, z)
+        return PlanarCheck(jnp.zeros((), bool), jnp.asarray(4, jnp.int32), z, z, z, z, z, z, z, jnp.zeros((3,), dt))
     w = jnp.where(support, weights, 0.0)
-    c, R, std = pca_frame(means, w)
+    c, R, std = trimmed_plane(means, w, cfg.trim_keep, cfg.trim_iterations)
     if cfg.refit:
         inl0 = support & (jnp.abs((means - c) @ R[:, 2]) <= cfg.inlier_band)
         w1 = jnp.where(inl0, weights, 0.0)
@@ -110,4 +133,4 @@ def planar_check(means: jax.Array, opacity: jax.Array, valid: jax.Array, support
 
     reject = flat & tilted & (panel | (not cfg.require_panel))
     reason = jnp.where(~flat, 0, jnp.where(~tilted, 1, jnp.where(reject, 3, 2))).astype(jnp.int32)
-    return PlanarCheck(reject, reason, thickness, flatness, tilt, frac, m_cop, inlier_fraction, depth)
+    return PlanarCheck(reject, reason, thickness, flatness, tilt, frac, m_cop, inlier_fraction, depth, c)
