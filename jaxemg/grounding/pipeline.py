@@ -197,6 +197,9 @@ def ground(instruction: str, first_view, capture_fn: Callable, config: PipelineC
             T_sel, q_sel = np.asarray(plan.T_cw)[ok], np.asarray(plan.q)[ok]
         else:
             T_sel, q_sel = _random_plan(plan, cfg.views.num_views, cfg.seed)
+        if 0 < len(T_sel) < cfg.views.num_views:
+            notes.append(f"only {len(T_sel)} of {cfg.views.num_views} planned views available "
+                         f"({plan.num_feasible} of {plan.num_candidates} candidate poses IK-feasible)")
         if len(T_sel) == 0:
             notes.append("no IK-feasible candidate view: grounded from the first view only")
             views = first_view
