@@ -180,7 +180,12 @@ def test_robust_step_drops_stray_gaussians():
     assert int(res.status) == L.FOUND
     np.testing.assert_array_equal(np.asarray(res.support), blob)
     assert np.linalg.norm(np.asarray(res.position) - _weighted_centroid(g, blob)) < 1e-3
-    naive = L.localize(g, f, _query("banana"), jnp.asarray(E_NEG), GroundingConfig(outlier_radius=None, component_link=None, position="mean"))
+    # Without the robust step (and without the planar check, which strays 70 cm off make a
+    # flat-looking support for: they inflate std_2) the strays pull the centroid off.
+    naive_cfg = GroundingConfig(outlier_radius=None, component_link=None, position="mean",
+                                planar=PlanarConfig(enabled=False))
+    naive = L.localize(g, f, _query("banana"), jnp.asarray(E_NEG), naive_cfg)
+    assert int(naive.status) == L.FOUND
     assert np.linalg.norm(np.asarray(naive.position) - _weighted_centroid(g, blob)) > 0.05
 
 
