@@ -65,12 +65,12 @@ BASE_BACK = 0.45
 
 
 PHOTO_MARGIN = 0.02
-PHOTO_SEEN_MIN = 20
-"""A display is in the fitted field with at least this many valid Gaussians on it (fitted
-displays in view carry 35-400 at 128 x 96)."""
 """A rejected candidate counts as the photo display if its position lies inside the display's
 bounds (object frame) grown by this, m. (Until 2026-12-18: within 5 cm of the bounds' centre,
 which missed rejected pictures near the top of a 15-20 cm display in 10 of 50 scenes.)"""
+PHOTO_SEEN_MIN = 20
+"""A display is in the fitted field with at least this many valid Gaussians on it (fitted
+displays in view carry 35-400 at 128 x 96)."""
 
 
 def on_object(q, obj, margin: float) -> bool:

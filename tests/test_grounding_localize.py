@@ -588,7 +588,7 @@ def _trimmed_plane_reference(x, w, keep, iterations):
     for _ in range(iterations):
         dist = np.abs((x - c) @ n)
         order = np.argsort(dist)
-        cw = np.cumsum((w * (w > 0))[order])
+        cw = np.cumsum(w[order])
         thr = dist[order][min(np.searchsorted(cw, keep * cw[-1]), len(x) - 1)]
         c, n, std = pca((dist <= thr) & (w > 0))
     return c, n, std
@@ -621,7 +621,8 @@ def test_trimmed_plane_ignores_strays_and_matches_reference():
     trimmed = check(disp, PlanarConfig())
     assert bool(trimmed.reject) and float(trimmed.thickness) < 0.002 and float(trimmed.depth) < PlanarConfig().max_depth
     assert abs(float(trimmed.centre[0]) - off[0]) < 0.002            # on the picture, not in front
-    assert not bool(check(bottle, PlanarConfig()).reject) and float(check(bottle, PlanarConfig()).flatness) > 0.25
+    upright = check(bottle, PlanarConfig())
+    assert not bool(upright.reject) and float(upright.flatness) > 0.25
 
     x = disp + off
     w = rng.uniform(0.2, 1.0, len(x))

@@ -156,12 +156,11 @@ def localize_from_relevance(g: Gaussians, s: jax.Array, cfg: GroundingConfig = G
     planar = planar_check(g.means, alpha, g.valid, support, alpha if cfg.planar.weights == "alpha" else w_all,
                           cfg.planar)
     if cameras is not None and cfg.completion == "symmetric":
-        # A support rejected as a flat display has no hidden depth: it keeps its box centre
-        # (completing it moved rejected pictures 4-5 cm behind their display).
-        shift = completion_shift(g.means, support, c, jnp.asarray(cameras, c.dtype))
-        c = c + jnp.where(planar.reject, 0.0, shift)
-    # A rejected display is reported where its picture is: the trimmed plane's centre (the box
-    # of the whole support reached 4-5 cm in front of two fitted displays, over table strays).
+        c = c + completion_shift(g.means, support, c, jnp.asarray(cameras, c.dtype))
+    # A support rejected as a flat display has no hidden depth and is reported where its picture
+    # is: the trimmed plane's centre, never completed (completing moved rejected pictures 4-5 cm
+    # behind their display; the box of the whole support reached 4-5 cm in front of two fitted
+    # displays, over table strays).
     c = jnp.where(planar.reject, planar.centre, c)
     few, light = count < cfg.min_support_count, mass < cfg.min_support_mass
     reason = jnp.where(few, 1, jnp.where(light, 2, jnp.where(planar.reject, 3, 0))).astype(jnp.int32)
