@@ -9,7 +9,8 @@ first view only) and "random" (4 random IK-feasible candidates). Captures render
 camera poses (``ViewRenderer``).
 
 Settings: single (target + 3 distractors), clutter (target + 6 distractors, mutual occlusion),
-photo (target + 3 distractors + a photo display of the target), heights (the table top at
+photo (target + 3 distractors + a photo display of the target standing next to it,
+``PHOTO_NEAR_TARGET``, so that the first view sees both), heights (the table top at
 0.30 / 0.60 / 0.75 m by seed, the paper's height-shift settings).
 
 Per trial: position error |p - p_true| (p_true: the target's bounding-box centre), success
@@ -55,6 +56,11 @@ from jaxemg.splat.gaussians import Gaussians  # noqa: E402
 
 GAUSSIAN_FIELDS = tuple(f.name for f in dataclasses.fields(Gaussians))
 STAGES = ("features_first", "plan", "capture", "features", "fit", "localize", "stance", "total")
+PHOTO_NEAR_TARGET = 0.10
+"""Photo setting: the gap between the display's and the target's footprints is at most this, m
+(``SceneConfig.photo_near_target``). Until commit 3e29f0b the display stood anywhere along the
+table's back edge, up to 0.6 m behind the target; in 3 of 50 such scenes no view saw it (the
+trial then tests nothing), here every first view of seeds 0-49 holds >= 120 of its pixels at 128x96."""
 SETTINGS = ("single", "clutter", "photo", "heights")
 MODES = ("active", "single", "random")
 HEIGHTS = (0.30, 0.60, 0.75)
@@ -88,7 +94,7 @@ def scene_config(setting: str, seed: int) -> S.SceneConfig:
     if setting == "clutter":
         return S.SceneConfig(num_distractors=6, min_gap=0.01)
     if setting == "photo":
-        return S.SceneConfig(num_distractors=3, photo_display=True)
+        return S.SceneConfig(num_distractors=3, photo_display=True, photo_near_target=PHOTO_NEAR_TARGET)
     if setting == "heights":
         return S.SceneConfig(num_distractors=3, support_height=HEIGHTS[seed % 3])
     raise ValueError(f"setting: expected one of {SETTINGS}, got {setting!r}")

@@ -1,5 +1,7 @@
 """PostureEnv through brax's training wrappers (episode counting, auto-reset, vmap), as
-brax's PPO uses it. (A short brax ppo.train run on this adapter is recorded in
+brax's PPO uses it. The env runs on the C MuJoCo backend: the wrappers' logic does not depend on
+the engine, and MJX's CPU compile took 150 s of CI here (MJX physics is tested against C MuJoCo
+in test_mjx_vs_c.py and test_physics_c.py). (A short brax ppo.train run on this adapter is recorded in
 docs/benchmarks.md; it is too slow to compile for CI.)"""
 import jax
 import jax.numpy as jnp
@@ -16,10 +18,10 @@ from jaxemg.posture.observations import ACTOR_SIZE, PRIVILEGED_SIZE
 def test_brax_wrappers_count_episodes_and_reset():
     install_device_put_replicated_shim()
     assert hasattr(jax, "device_put_replicated")
-    env = PostureEnv(C.apply_overrides(PostureEnvConfig(), ["episode_length=1000"]))
+    env = PostureEnv(C.apply_overrides(PostureEnvConfig(), ["episode_length=1000", "physics.backend=mujoco"]))
     benv = BraxPostureEnv(env)
     assert benv.observation_size == {"state": (ACTOR_SIZE,), "privileged_state": (PRIVILEGED_SIZE,)} == {"state": (58,), "privileged_state": (88,)}
-    assert benv.action_size == 13 and benv.backend == "mjx"
+    assert benv.action_size == 13 and benv.backend == "mujoco"
     wrapped = brax_training.wrap(benv, episode_length=4)
     reset = jax.jit(wrapped.reset)
     step = jax.jit(wrapped.step)

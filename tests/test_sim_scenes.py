@@ -113,6 +113,29 @@ def test_photo_display_pictures_the_target():
     assert photo.base[0] > sc.config.support_center[0] and abs(photo.yaw) <= 0.3
 
 
+def test_photo_near_target_stands_next_to_the_target():
+    """photo_near_target: the display's footprint circle within the gap of the target's, its centre
+    no nearer the robot side than the target's minus 5 cm; instance 1 still; the default placement
+    (back edge) is unchanged."""
+    gaps = []
+    for seed in range(12):
+        sc = S.make_tabletop_scene(seed, S.SceneConfig(photo_display=True, num_distractors=3, photo_near_target=0.1))
+        photo, t = sc.instance(1), sc.target
+        assert photo.class_name == "photo" and photo.depicts == t.class_name and t.instance_id == 2
+        gap = np.linalg.norm(photo.base[:2] - t.base[:2]) - photo.radius - t.radius
+        assert sc.config.min_gap - 1e-9 <= gap <= 0.1 + 1e-9 and photo.base[0] >= t.base[0] - 0.05 - 1e-9
+        gaps.append(gap)
+        for o in sc.objects:  # no overlaps with anything placed after
+            if o.instance_id != photo.instance_id:
+                assert np.linalg.norm(photo.base[:2] - o.base[:2]) >= photo.radius + o.radius + sc.config.min_gap - 1e-9
+    assert np.ptp(gaps) > 0.03  # drawn, not pinned to one distance
+    back = S.make_tabletop_scene(6, S.SceneConfig(photo_display=True, num_distractors=3))  # default: the back strip
+    p = back.instance(1)
+    assert p.base[0] >= back.config.support_center[0] + back.config.support_half[0] - back.config.edge_margin - 2 * p.radius - 0.05 - 1e-9
+    with pytest.raises(ValueError, match="^photo_near_target"):
+        S.make_tabletop_scene(0, S.SceneConfig(photo_display=True, photo_near_target=0.005))
+
+
 def test_config_errors_name_the_field():
     for kw, field in (({"support": "shelf"}, "support"), ({"target_class": "spoon"}, "target_class"),
                       ({"num_distractors": -1}, "num_distractors"), ({"znear": 0.0}, "znear")):

@@ -4,8 +4,8 @@
 
 * the support: a table (top + four legs), a solid platform (the paper's height-shift tests use
   tops at 0.30 / 0.60 / 0.75 m) or the bare floor, centred at ``support_center``;
-* optionally a photo display (a small upright picture frame near the back edge, +x, facing the
-  robot side at -x, whose picture is a blob in the target's main colour with a stripe of its
+* optionally a photo display (a small upright picture frame near the back edge, +x, or next to
+  the target (``photo_near_target``), facing the robot side at -x, whose picture is a blob in the target's main colour with a stripe of its
   secondary colour: a planar look-alike for the grounding's planar-distractor check);
 * the target object (class ``target_class`` or one drawn from ``target_classes``) and up to
   ``num_distractors`` distractors (classes drawn from ``distractor_classes``, by default never
@@ -63,6 +63,12 @@ class SceneConfig:
     """Allow distractors of the target's class (False removes it from ``distractor_classes``)."""
     photo_display: bool = False
     """Add a photo display picturing the target's colours (a planar distractor)."""
+    photo_near_target: float = 0.0
+    """Where the photo display stands. 0: anywhere along the support's back edge (+x). > 0: next
+    to the target, the gap between their footprint circles at most this (m; at least ``min_gap``),
+    its centre no nearer the robot side (-x) than the target's centre minus 5 cm, so that a view
+    of the target from the robot side sees the display too (the paper's photo of a banana on a
+    tablet stands by the real one). The target is then placed before the display."""
     min_gap: float = 0.02
     """Smallest clearance between the footprint circles of two objects."""
     edge_margin: float = 0.02
@@ -101,6 +107,8 @@ class SceneConfig:
             raise ValueError("min_gap / edge_margin: must be >= 0")
         if self.max_tries < 1:
             raise ValueError("max_tries: must be >= 1")
+        if self.photo_near_target < 0 or (0 < self.photo_near_target < self.min_gap):
+            raise ValueError(f"photo_near_target: expected 0 or >= min_gap ({self.min_gap} m), got {self.photo_near_target}")
         if min(self.offscreen_size) < 1:
             raise ValueError(f"offscreen_size: must be positive, got {self.offscreen_size}")
         if not 0 < self.znear < self.zfar:
@@ -275,13 +283,16 @@ def _add_support(spec: mujoco.MjSpec, cfg: SceneConfig, rng: np.random.Generator
     return float(h), names
 
 
-def _place(rng, r, others, lo, hi, cfg) -> np.ndarray | None:
-    """A uniform (x, y) in [lo + r, hi - r] whose circle keeps ``min_gap`` to ``others``."""
+def _place(rng, r, others, lo, hi, cfg, within=None) -> np.ndarray | None:
+    """A uniform (x, y) in [lo + r, hi - r] whose circle keeps ``min_gap`` to ``others`` (and,
+    with ``within=(centre, d)``, whose centre lies within d of centre)."""
     a, b = lo + r, hi - r
     if np.any(a > b):
         return None
     for _ in range(cfg.max_tries):
         p = rng.uniform(a, b)
+        if within is not None and np.linalg.norm(p - within[0]) > within[1]:
+            continue
         if all(np.linalg.norm(p - q) >= r + rq + cfg.min_gap for q, rq in others):
             return p
     return None
@@ -327,23 +338,46 @@ def make_tabletop_scene(seed: int, config: SceneConfig | None = None) -> Scene:
     # (model, yaw, xy, is_target, depicts) in instance order
     placed: list[tuple[O.ObjectModel, float, np.ndarray, bool, str | None]] = []
     circles: list[tuple[np.ndarray, float]] = []
-    if cfg.photo_display:
+    def place_target():
+        r = target.footprint_radius
+        xy = _place(rng, r, circles, lo, hi, cfg)
+        if xy is None:
+            raise RuntimeError(f"scene {seed}: the target {target_class} (radius {r:.3f} m) does not fit "
+                               f"the support (half-extents {cfg.support_half}, margin {cfg.edge_margin})")
+        placed.append((target, float(rng.uniform(0, 2 * math.pi)), xy, True, None))
+        circles.append((xy, r))
+
+    near = cfg.photo_display and cfg.photo_near_target > 0
+    if not cfg.photo_display:
+        place_target()
+    else:
         photo = photo_display(rng, target)
         r = photo.footprint_radius
-        back_lo = np.array([hi[0] - 2 * r - 0.05, lo[1]])  # a strip along the back edge (+x)
-        xy = _place(rng, r, circles, np.maximum(back_lo, lo), hi, cfg)
+        xy = None
+        if near:
+            # the target first; where its neighbourhood holds no display, the target moves (20 tries)
+            for _ in range(20):
+                place_target()
+                t_xy, t_r = circles[0]
+                reach = t_r + r + cfg.photo_near_target  # largest centre distance
+                # centres in [t - reach, t + reach] with x >= t_x - 0.05; _place keeps r inside its bounds
+                box_lo = t_xy - r + np.array([-0.05, -reach])
+                xy = _place(rng, r, circles, np.maximum(lo, box_lo), np.minimum(hi, t_xy + reach + r), cfg,
+                            within=(t_xy, reach))
+                if xy is not None:
+                    break
+                placed.pop(), circles.pop()
+        else:
+            back_lo = np.array([hi[0] - 2 * r - 0.05, lo[1]])  # a strip along the back edge (+x)
+            xy = _place(rng, r, circles, np.maximum(back_lo, lo), hi, cfg)
         if xy is None:
-            raise RuntimeError(f"scene {seed}: the photo display (radius {r:.3f} m) does not fit the support")
+            where = f"within {cfg.photo_near_target} m of the target" if near else "along the back edge"
+            raise RuntimeError(f"scene {seed}: the photo display (radius {r:.3f} m) does not fit the support {where}")
         yaw = float(rng.uniform(-0.3, 0.3))  # the picture (object -x) faces the robot side (-x)
-        placed.append((photo, yaw, xy, False, target_class))
+        placed.insert(0, (photo, yaw, xy, False, target_class))  # instance 1, before the target
         circles.append((xy, r))
-    r = target.footprint_radius
-    xy = _place(rng, r, circles, lo, hi, cfg)
-    if xy is None:
-        raise RuntimeError(f"scene {seed}: the target {target_class} (radius {r:.3f} m) does not fit "
-                           f"the support (half-extents {cfg.support_half}, margin {cfg.edge_margin})")
-    placed.append((target, float(rng.uniform(0, 2 * math.pi)), xy, True, None))
-    circles.append((xy, r))
+        if not near:
+            place_target()
     dropped = 0
     for _ in range(cfg.num_distractors):
         obj = O.make_object(pool[int(rng.integers(len(pool)))], rng)
