@@ -6,6 +6,13 @@ import os
 # GPUs XLA's scatter/segment sums (MJX contacts) use atomics unless this flag is set.
 os.environ.setdefault("XLA_FLAGS", "--xla_gpu_deterministic_ops=true")
 os.environ.setdefault("JAX_PLATFORMS", "cpu")
+# XLA:CPU compile time dominates the suite on 2-core CI machines: LLVM at -O0 compiles the PPO
+# loops about 2x faster (test_train.py 94 s -> 51 s here) and runs the tests' tiny workloads no
+# slower (test_splat_fit.py, test_grounding_pipeline.py unchanged). Behaviour is what is tested;
+# speed lives in bench/. Subprocesses inherit it.
+O0 = "--xla_backend_optimization_level=0"
+if "xla_backend_optimization_level" not in os.environ["XLA_FLAGS"]:
+    os.environ["XLA_FLAGS"] += " " + O0
 
 import pathlib
 
