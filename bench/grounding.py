@@ -79,13 +79,15 @@ PHOTO_SEEN_MIN = 20
 displays in view carry 35-400 at 128 x 96)."""
 
 
-def on_object(q, obj, margin: float) -> bool:
-    """Whether world point ``q`` (3,) lies inside ``obj``'s bounds (ObjectInfo: centre, yaw,
-    object-frame half sizes) grown by ``margin``, m."""
+def on_object(q, obj, margin: float):
+    """Whether world points ``q`` (..., 3) lie inside ``obj``'s bounds (ObjectInfo: centre, yaw,
+    object-frame half sizes) grown by ``margin``, m: a bool for one point (3,), else a (...,)
+    bool array."""
     c, s = np.cos(obj.yaw), np.sin(obj.yaw)
     d = np.asarray(q, np.float64) - np.asarray(obj.center, np.float64)
-    local = np.array([c * d[0] + s * d[1], -s * d[0] + c * d[1], d[2]])
-    return bool(np.all(np.abs(local) <= np.asarray(obj.half_size) + margin))
+    local = np.stack([c * d[..., 0] + s * d[..., 1], -s * d[..., 0] + c * d[..., 1], d[..., 2]], axis=-1)
+    inside = np.all(np.abs(local) <= np.asarray(obj.half_size) + margin, axis=-1)
+    return bool(inside) if inside.ndim == 0 else inside
 
 
 def scene_config(setting: str, seed: int) -> S.SceneConfig:
@@ -153,7 +155,7 @@ def trial_metrics(scene: S.Scene, out, setting: str, radius: float, gaussians=No
         rec["photo_chosen"] = bool(found and chosen)
         if gaussians is not None:
             mu, valid = np.asarray(gaussians.means, np.float64), np.asarray(gaussians.valid)
-            on = [on_object(q, photo, 0.005) for q in mu[valid]]
+            on = on_object(mu[valid], photo, 0.005)
             rec["photo_gaussians"] = int(np.sum(on))
             rec["photo_seen"] = rec["photo_gaussians"] >= PHOTO_SEEN_MIN
     return rec

@@ -99,3 +99,8 @@ def test_bench_on_object_uses_the_object_frame():
     # yaw 90 deg: the 8 cm half width lies along world x, the 2 cm thickness along world y
     assert B.on_object([1.07, 0.0, 0.8], obj, 0.0) and not B.on_object([1.0, 0.05, 0.8], obj, 0.0)
     assert B.on_object([1.0, 0.035, 0.8], obj, 0.02) and not B.on_object([1.0, 0.0, 0.9], obj, 0.01)
+    # batched: the same answer per point as one call each
+    pts = np.random.default_rng(0).uniform([0.9, -0.1, 0.7], [1.1, 0.1, 0.9], (200, 3)).reshape(10, 20, 3)
+    one = np.array([[B.on_object(q, obj, 0.01) for q in row] for row in pts])
+    np.testing.assert_array_equal(B.on_object(pts, obj, 0.01), one)
+    assert 0 < one.sum() < one.size
