@@ -34,8 +34,7 @@ TINY_POSTURE = ["env.physics.backend=mujoco", "env.episode_length=20", "ppo.num_
 
 def _env(devices: int | None) -> dict:
     env = dict(os.environ, PYTHONPATH=os.pathsep.join([ROOT, TESTS]), JAX_PLATFORMS="cpu")
-    flags = os.environ.get("XLA_FLAGS", "")  # conftest's (-O0 compiles)
-    env["XLA_FLAGS"] = flags if devices is None else f"{flags} --xla_force_host_platform_device_count={devices}"
+    env["XLA_FLAGS"] = "" if devices is None else f"--xla_force_host_platform_device_count={devices}"
     return env
 
 
