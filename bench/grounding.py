@@ -210,7 +210,8 @@ def save_fit(path: str, out, setting: str, seed: int, mode: str) -> None:
     """Writes what :mod:`bench.grounding_offline` needs to localize again without refitting:
     the fitted Gaussians (fields as named), their decoded CLIP vectors ``f_clip`` (N, Dc)
     float16, the fitted views' camera centres ``cameras`` (V, 3) world m, and the trial's
-    setting / seed / mode / phrase (the scene is rebuilt from setting and seed)."""
+    setting / seed / mode / phrase (the scene is rebuilt from setting and seed; ``scene``: the
+    repr of its SceneConfig, which the relocalization checks)."""
     g = out.fit.gaussians
     f_clip, _ = decode_gaussians(out.fit.decoder, g)
     cams = V.invert_rigid(np.asarray(out.views.T_cw, np.float64))[:, :3, 3]
@@ -218,7 +219,8 @@ def save_fit(path: str, out, setting: str, seed: int, mode: str) -> None:
     tmp = path + ".tmp.npz"
     np.savez_compressed(tmp, **{f"g_{k}": np.asarray(getattr(g, k)) for k in GAUSSIAN_FIELDS},
                         f_clip=np.asarray(f_clip, np.float16), cameras=cams.astype(np.float32),
-                        setting=setting, seed=seed, mode=mode, phrase=out.phrase)
+                        setting=setting, seed=seed, mode=mode, phrase=out.phrase,
+                        scene=repr(scene_config(setting, seed)))
     os.replace(tmp, path)
 
 

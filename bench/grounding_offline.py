@@ -45,7 +45,7 @@ def load_fit(path: str) -> dict:
     """The arrays and trial keys of one saved fit (``bench.grounding.save_fit``)."""
     with np.load(path) as z:
         d = {k: z[k] for k in z.files}
-    for k in ("setting", "mode", "phrase"):
+    for k in ("setting", "mode", "phrase") + (("scene",) if "scene" in d else ()):
         d[k] = str(d[k])
     d["seed"] = int(d["seed"])
     d["gaussians"] = Gaussians(**{k: jnp.asarray(d.pop(f"g_{k}")) for k in GAUSSIAN_FIELDS})
@@ -66,7 +66,13 @@ def relocalize(d: dict, cfg: PipelineConfig, radius: float = 0.05) -> dict:
     status = STATUS_NAMES[int(chosen.status)]
     out = types.SimpleNamespace(position_world=np.asarray(chosen.position), found=status == STATUS_NAMES[0],
                                 status=status, timings={"localize": dt}, result=chosen, candidates=cands)
-    scene = S.make_tabletop_scene(d["seed"], scene_config(d["setting"], d["seed"]))
+    sc = scene_config(d["setting"], d["seed"])
+    if d.get("scene", repr(sc)) != repr(sc) or ("scene" not in d and d["setting"] == "photo"):
+        # fits saved before 128de68 carry no config; only the photo setting's changed since
+        raise ValueError(f"{d['setting']} seed {d['seed']}: the fit was saved for another scene "
+                         f"({d.get('scene', 'photo display on the back edge, before 128de68')}) than "
+                         f"scene_config now builds ({sc!r}); its ground truth would not match")
+    scene = S.make_tabletop_scene(d["seed"], sc)
     rec = trial_metrics(scene, out, d["setting"], radius, d["gaussians"])
     rec.update(setting=d["setting"], mode=d["mode"])
     return rec

@@ -78,6 +78,11 @@ def test_ground_active_finds_the_target_and_plans_feasible_views(setup, tmp_path
     rec = BO.relocalize(BO.load_fit(path), _cfg("active"))
     assert rec["status"] == out.status and rec["success"]
     np.testing.assert_allclose(rec["position"], out.position_world, atol=2e-3)
+    # a fit saved for another scene config than scene_config now builds is refused, naming both
+    d = BO.load_fit(path)
+    d["scene"] = d["scene"].replace("num_distractors=3", "num_distractors=5")
+    with pytest.raises(ValueError, match="saved for another scene"):
+        BO.relocalize(d, _cfg("active"))
 
 
 def test_ground_single_view_and_absent_object(setup):
