@@ -45,8 +45,9 @@ def load_fit(path: str) -> dict:
     """The arrays and trial keys of one saved fit (``bench.grounding.save_fit``)."""
     with np.load(path) as z:
         d = {k: z[k] for k in z.files}
-    for k in ("setting", "mode", "phrase") + (("scene",) if "scene" in d else ()):
-        d[k] = str(d[k])
+    for k in ("setting", "mode", "phrase", "scene"):  # "scene": fits saved since 128de68
+        if k in d:
+            d[k] = str(d[k])
     d["seed"] = int(d["seed"])
     d["gaussians"] = Gaussians(**{k: jnp.asarray(d.pop(f"g_{k}")) for k in GAUSSIAN_FIELDS})
     return d
@@ -56,6 +57,12 @@ def relocalize(d: dict, cfg: PipelineConfig, radius: float = 0.05) -> dict:
     """One saved fit localized with ``cfg.grounding`` and scored like a bench trial (its
     ``timings["localize"]``: wall seconds of the jitted localization, compiles included when
     the shape or config is new)."""
+    sc = scene_config(d["setting"], d["seed"])
+    # fits saved before 128de68 carry no "scene"; of the settings, only the photo one changed since
+    saved = d.get("scene", "photo display on the back edge, before 128de68" if d["setting"] == "photo" else repr(sc))
+    if saved != repr(sc):
+        raise ValueError(f"{d['setting']} seed {d['seed']}: the fit was saved for another scene ({saved}) than "
+                         f"scene_config now builds ({sc!r}); its ground truth would not match")
     gc = cfg.grounding
     e_pos = jnp.asarray(text_embedding(d["phrase"]), jnp.float32)
     e_neg = jnp.stack([jnp.asarray(text_embedding(n), jnp.float32) for n in gc.negatives])
@@ -66,12 +73,6 @@ def relocalize(d: dict, cfg: PipelineConfig, radius: float = 0.05) -> dict:
     status = STATUS_NAMES[int(chosen.status)]
     out = types.SimpleNamespace(position_world=np.asarray(chosen.position), found=status == STATUS_NAMES[0],
                                 status=status, timings={"localize": dt}, result=chosen, candidates=cands)
-    sc = scene_config(d["setting"], d["seed"])
-    if d.get("scene", repr(sc)) != repr(sc) or ("scene" not in d and d["setting"] == "photo"):
-        # fits saved before 128de68 carry no config; only the photo setting's changed since
-        raise ValueError(f"{d['setting']} seed {d['seed']}: the fit was saved for another scene "
-                         f"({d.get('scene', 'photo display on the back edge, before 128de68')}) than "
-                         f"scene_config now builds ({sc!r}); its ground truth would not match")
     scene = S.make_tabletop_scene(d["seed"], sc)
     rec = trial_metrics(scene, out, d["setting"], radius, d["gaussians"])
     rec.update(setting=d["setting"], mode=d["mode"])

@@ -5,8 +5,9 @@
 * the support: a table (top + four legs), a solid platform (the paper's height-shift tests use
   tops at 0.30 / 0.60 / 0.75 m) or the bare floor, centred at ``support_center``;
 * optionally a photo display (a small upright picture frame near the back edge, +x, or next to
-  the target (``photo_near_target``), facing the robot side at -x, whose picture is a blob in the target's main colour with a stripe of its
-  secondary colour: a planar look-alike for the grounding's planar-distractor check);
+  the target (``photo_near_target``), facing the robot side at -x, whose picture is a blob in
+  the target's main colour with a stripe of its secondary colour: a planar look-alike for the
+  grounding's planar-distractor check);
 * the target object (class ``target_class`` or one drawn from ``target_classes``) and up to
   ``num_distractors`` distractors (classes drawn from ``distractor_classes``, by default never
   the target's class), each at a random position and yaw on the support.
@@ -338,6 +339,7 @@ def make_tabletop_scene(seed: int, config: SceneConfig | None = None) -> Scene:
     # (model, yaw, xy, is_target, depicts) in instance order
     placed: list[tuple[O.ObjectModel, float, np.ndarray, bool, str | None]] = []
     circles: list[tuple[np.ndarray, float]] = []
+
     def place_target():
         r = target.footprint_radius
         xy = _place(rng, r, circles, lo, hi, cfg)
@@ -348,9 +350,7 @@ def make_tabletop_scene(seed: int, config: SceneConfig | None = None) -> Scene:
         circles.append((xy, r))
 
     near = cfg.photo_display and cfg.photo_near_target > 0
-    if not cfg.photo_display:
-        place_target()
-    else:
+    if cfg.photo_display:
         photo = photo_display(rng, target)
         r = photo.footprint_radius
         xy = None
@@ -366,7 +366,8 @@ def make_tabletop_scene(seed: int, config: SceneConfig | None = None) -> Scene:
                             within=(t_xy, reach))
                 if xy is not None:
                     break
-                placed.pop(), circles.pop()
+                placed.pop()
+                circles.pop()
         else:
             back_lo = np.array([hi[0] - 2 * r - 0.05, lo[1]])  # a strip along the back edge (+x)
             xy = _place(rng, r, circles, np.maximum(back_lo, lo), hi, cfg)
@@ -376,8 +377,8 @@ def make_tabletop_scene(seed: int, config: SceneConfig | None = None) -> Scene:
         yaw = float(rng.uniform(-0.3, 0.3))  # the picture (object -x) faces the robot side (-x)
         placed.insert(0, (photo, yaw, xy, False, target_class))  # instance 1, before the target
         circles.append((xy, r))
-        if not near:
-            place_target()
+    if not near:  # the target after the back-edge display (if any), as before photo_near_target
+        place_target()
     dropped = 0
     for _ in range(cfg.num_distractors):
         obj = O.make_object(pool[int(rng.integers(len(pool)))], rng)
