@@ -473,7 +473,7 @@ def _open_box(rng, centre, hx, hy, h, spacing=0.01):
 
 
 def test_candidates_keep_an_object_larger_than_the_cluster_ball_whole():
-    """A 34 x 24 x 12 cm open box (a basket) is wider than cluster_radius (12 cm): the ball
+    """A 34 x 24 x 12 cm open box (a basket) is wider than the cluster ball (8 cm radius): the ball
     alone cuts it into parts, and its near wall alone is flat and upright (rejected as a photo
     display, or the found part is off-centre). Grown by connectivity (cluster_link 3 cm, no
     outlier radius: the box's corners are 23 cm from its median) it is one candidate, found at

@@ -192,15 +192,20 @@ class GroundingConfig:
     checked on its own, and the most confident one that is not rejected wins. 5 (3 until
     2026-12-20): small stray clusters near the target took all 3 slots before the display's
     in 1 of 11 saved photo fits with basket targets (rejected 82 % -> 91 % with 5)."""
-    cluster_radius: float = 0.12
-    """Cluster radius around a candidate's centre, m (covers a 20 cm banana from its middle;
-    candidates closer than this merge)."""
+    cluster_radius: float = 0.08
+    """Cluster radius around a candidate's centre, m (candidates closer than this merge; an
+    object larger than the ball is kept whole by ``cluster_link``). 0.08 since 2026-12-21
+    (0.12 before): with 0.12 a photo display standing <= 10 cm beside the target merged with
+    it into one thick candidate the planar check could not reject (3-4 of 50 trials); on the
+    saved 128 x 96 fits, 0.08 made the display its own, rejected candidate in 50 of 50
+    (success 84 -> 92 %) and left single, clutter and heights unchanged or better
+    (docs/results.md, "A smaller cluster radius")."""
     cluster_link: float | None = 0.03
     """If set, each candidate then grows by the support Gaussians connected to it (chains of
     centres closer than this, m; :func:`jaxemg.grounding.localize._grow_connected`), so an
     object larger than the ball (a basket up to 34 x 24 cm) is not cut into parts; a grown
     candidate skips the robust step (``outlier_radius`` would cut its corners; the view plan
-    still uses it). None = 12 cm balls only. Default 3 cm since 2026-12-20: on 22 saved
+    still uses it). None = ``cluster_radius`` balls only. Default 3 cm since 2026-12-20: on 22 saved
     128 x 96 basket-target fits (single and clutter, 11 seeds each) success went from 1 of 22
     to 21 of 22 (with ``component_capacity`` 2048 and ``planar.weights`` "alpha";
     docs/results.md)."""
