@@ -509,11 +509,11 @@ def test_grow_connected_adds_only_linked_support():
     n = len(a) + len(chain) + len(far)
     remaining = jnp.ones(n, bool)
     members = jnp.arange(n) < 10
-    out = np.asarray(L._grow_connected(g, remaining, members, 0.02, 1024))
+    out = np.asarray(L._grow_connected(g, remaining, members, 0.02, 1024)[0])
     assert out[:len(a) + len(chain)].all() and not out[len(a) + len(chain):].any()
     # a Gaussian outside ``remaining`` is never added
     cut = len(a) + 10
-    out2 = np.asarray(L._grow_connected(g, remaining.at[cut].set(False), members, 0.02, 1024))
+    out2 = np.asarray(L._grow_connected(g, remaining.at[cut].set(False), members, 0.02, 1024)[0])
     assert not out2[cut] and out2[:cut].all()
 
 
@@ -632,3 +632,30 @@ def test_trimmed_plane_ignores_strays_and_matches_reference():
     np.testing.assert_allclose(np.asarray(c), c_ref, atol=1e-6)
     np.testing.assert_allclose(abs(float(np.asarray(R[:, 2]) @ n_ref)), 1.0, atol=1e-6)
     np.testing.assert_allclose(np.asarray(std), std_ref, atol=1e-6)
+
+
+def test_rejected_candidate_is_split_into_its_connected_parts():
+    """A real object 3.5 cm beside an upright picture of it, in the picture's plane (a bottle
+    beside its photo display): one 8 cm ball takes both, and together they are flat (the
+    picture's mass dominates the PCA) and upright, so the candidate is rejected with the object
+    in it. Split into its connected parts (link 3 cm), the picture is rejected alone and the
+    object, back in the rest, is found at its centre."""
+    rng = np.random.default_rng(11)
+    q, neg = _query("banana"), jnp.asarray(E_NEG)
+    yy, zz = np.meshgrid(np.linspace(-0.045, 0.045, 16), np.linspace(-0.05, 0.05, 12))
+    pic = np.stack([0.6 + 0.0005 * rng.standard_normal(yy.size), yy.ravel(), TABLE_Z + 0.09 + zz.ravel()], 1)
+    u = rng.standard_normal((80, 3))
+    centre = np.array([0.6, 0.105, TABLE_Z + 0.09])
+    obj = u / np.linalg.norm(u, axis=1, keepdims=True) * [0.015, 0.025, 0.04] + centre   # 3.5 cm gap
+    g, f, _ = _scene([(pic, "banana", 0.9, 0.004), (obj, "banana", 0.9, 0.004), (_table(rng), "table", 0.9, 0.01)], rng)
+    alone = L.localize(g, f, q, neg, GroundingConfig(outlier_radius=None))   # everything in one support
+    assert int(alone.status) == L.REJECTED_PLANAR, L.describe(alone)
+    chosen, cands = L.localize_candidates(g, f, q, neg, GroundingConfig(split_rejected=False))
+    assert int(chosen.status) != L.FOUND or np.linalg.norm(np.asarray(chosen.position) - centre) > 0.03
+    assert np.asarray(cands.support)[np.asarray(cands.status) == L.REJECTED_PLANAR].any(0)[len(pic):len(pic) + len(obj)].all()
+    chosen, cands = L.localize_candidates(g, f, q, neg)
+    assert int(chosen.status) == L.FOUND, L.describe(chosen)
+    assert np.linalg.norm(np.asarray(chosen.position) - centre) < 0.01
+    st, sup = np.asarray(cands.status), np.asarray(cands.support)
+    rej = np.flatnonzero(st == L.REJECTED_PLANAR)
+    assert len(rej) == 1 and sup[rej[0]][:len(pic)].sum() >= 0.95 * len(pic) and not sup[rej[0]][len(pic):].any()

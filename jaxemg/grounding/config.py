@@ -210,6 +210,16 @@ class GroundingConfig:
     to 21 of 22 (with ``component_capacity`` 2048 and ``planar.weights`` "alpha";
     docs/results.md)."""
 
+    split_rejected: bool = True
+    """:func:`localize_candidates` (with ``cluster_link``): a candidate rejected as planar that
+    holds two or more connected parts (each >= ``split_mass``) is cut to its heaviest part and
+    checked again; the other parts return to the rest. Since 2026-12-21: a bottle standing
+    3.7 cm beside its photo display, both in the display's plane, made one candidate with the
+    display, flat to 4.5 mm, and the bottle was rejected with it (a saved 128 x 96 fit)."""
+    split_mass: float = 10.0
+    """Opacity mass sum(alpha) the second heaviest part needs for a split (a few stray
+    Gaussians beside a display stay in its candidate)."""
+
     def validate(self) -> "GroundingConfig":
         require(self.tau > 0, "tau must be > 0")
         require(len(self.negatives) >= 1, "negatives must not be empty")
@@ -233,6 +243,7 @@ class GroundingConfig:
         require(self.num_candidates >= 1, "num_candidates must be >= 1")
         require(self.cluster_radius > 0, "cluster_radius must be > 0")
         require(self.cluster_link is None or self.cluster_link > 0, "cluster_link must be > 0 or None")
+        require(self.split_mass >= 0, "split_mass must be >= 0")
         self.planar.validate()
         return self
 

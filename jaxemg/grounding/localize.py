@@ -209,14 +209,34 @@ def _cluster(g: Gaussians, remaining: jax.Array, radius: float, steps: int = 3) 
 
 
 def _grow_connected(g: Gaussians, remaining: jax.Array, members: jax.Array, link: float,
-                    capacity: int) -> jax.Array:
-    """(N,) bool: ``members`` plus every Gaussian of ``remaining`` in a spatial component
-    (link ``link``, m; :func:`component_keep` labels over ``remaining``) that contains a member."""
+                    capacity: int) -> tuple[jax.Array, jax.Array, int]:
+    """``members`` plus every Gaussian of ``remaining`` in a spatial component (link ``link``, m;
+    :func:`component_keep` labels over ``remaining``) that contains a member.
+
+    Returns:
+      (grown (N,) bool, label (N,) int32 component of each Gaussian of ``remaining``, -1 for the
+      rest, K the number of label slots)."""
     comp = component_keep(g.means, g.opacity(), remaining, link, 0.0, capacity)
     lab = comp.label
     K = comp.mass.shape[0]
     hit = jnp.zeros((K,), bool).at[jnp.where(members & (lab >= 0), lab, K)].set(True, mode="drop")
-    return members | (remaining & (lab >= 0) & hit[jnp.maximum(lab, 0)])
+    return members | (remaining & (lab >= 0) & hit[jnp.maximum(lab, 0)]), lab, K
+
+
+def _split_parts(g: Gaussians, members: jax.Array, lab: jax.Array, K: int, min_mass: float
+                 ) -> tuple[jax.Array, jax.Array]:
+    """The heaviest connected part of a candidate and whether there is another worth a split.
+
+    Args:
+      members: (N,) bool candidate; lab: (N,) component labels (:func:`_grow_connected`), K slots;
+      min_mass: a split needs a second part of at least this opacity mass.
+    Returns:
+      (heaviest (N,) bool: the members of the part of largest opacity mass, split () bool: the
+      second heaviest part's mass >= min_mass)."""
+    inm = members & (lab >= 0)
+    mass = jax.ops.segment_sum(jnp.where(inm, g.opacity(), 0.0), jnp.where(inm, lab, 0), num_segments=K)
+    top2, idx = jax.lax.top_k(mass, 2)
+    return inm & (lab == idx[0]), top2[1] >= min_mass
 
 
 @functools.partial(jax.jit, static_argnames=("cfg",))
@@ -237,6 +257,12 @@ def localize_candidates(g: Gaussians, f_clip: jax.Array, e_pos: jax.Array, e_neg
     Returns:
       (chosen GroundingResult, candidates GroundingResult with a leading (C,) axis, in cluster
       order). Arguments as :func:`localize`.
+
+    A candidate rejected as planar that holds two or more connected parts (``cluster_link``)
+    of opacity mass >= ``cfg.split_mass`` is cut to its heaviest part and localized again
+    (``cfg.split_rejected``); the other parts go back to the rest for the next candidates. A
+    display and the real object beside it in one ball (a bottle 4 cm from its photo, both in the
+    display's plane) otherwise make one flat candidate that is rejected with the object in it.
     """
     s = relevance(f_clip, e_pos, e_neg, g.valid, cfg.tau, cfg.relevance_mode)
     # A grown candidate is one connected object already; the robust step's ball around its
@@ -245,9 +271,18 @@ def localize_candidates(g: Gaussians, f_clip: jax.Array, e_pos: jax.Array, e_neg
 
     def step(remaining, _):
         members = _cluster(g, remaining, cfg.cluster_radius)
-        if cfg.cluster_link is not None:
-            members = _grow_connected(g, remaining, members, cfg.cluster_link, cfg.component_capacity)
+        if cfg.cluster_link is None:
+            return remaining & ~members, localize_from_relevance(g, jnp.where(members, s, 0.0), cand_cfg, cameras)
+        members, lab, K = _grow_connected(g, remaining, members, cfg.cluster_link, cfg.component_capacity)
         res = localize_from_relevance(g, jnp.where(members, s, 0.0), cand_cfg, cameras)
+        if cfg.split_rejected:
+            part, several = _split_parts(g, members, lab, K, cfg.split_mass)
+
+            def split(_):
+                return part, localize_from_relevance(g, jnp.where(part, s, 0.0), cand_cfg, cameras)
+
+            members, res = jax.lax.cond((res.status == REJECTED_PLANAR) & several, split,
+                                        lambda _: (members, res), None)
         return remaining & ~members, res
 
     base = g.valid & (s > cfg.delta)
