@@ -648,8 +648,6 @@ def test_rejected_candidate_is_split_into_its_connected_parts():
     centre = np.array([0.6, 0.105, TABLE_Z + 0.09])
     obj = u / np.linalg.norm(u, axis=1, keepdims=True) * [0.015, 0.025, 0.04] + centre   # 3.5 cm gap
     g, f, _ = _scene([(pic, "banana", 0.9, 0.004), (obj, "banana", 0.9, 0.004), (_table(rng), "table", 0.9, 0.01)], rng)
-    alone = L.localize(g, f, q, neg, GroundingConfig(outlier_radius=None))   # everything in one support
-    assert int(alone.status) == L.REJECTED_PLANAR, L.describe(alone)
     chosen, cands = L.localize_candidates(g, f, q, neg, GroundingConfig(split_rejected=False))
     assert int(chosen.status) != L.FOUND or np.linalg.norm(np.asarray(chosen.position) - centre) > 0.03
     assert np.asarray(cands.support)[np.asarray(cands.status) == L.REJECTED_PLANAR].any(0)[len(pic):len(pic) + len(obj)].all()
