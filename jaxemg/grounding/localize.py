@@ -209,34 +209,35 @@ def _cluster(g: Gaussians, remaining: jax.Array, radius: float, steps: int = 3) 
 
 
 def _grow_connected(g: Gaussians, remaining: jax.Array, members: jax.Array, link: float,
-                    capacity: int) -> tuple[jax.Array, jax.Array, int]:
+                    capacity: int) -> tuple[jax.Array, jax.Array, jax.Array]:
     """``members`` plus every Gaussian of ``remaining`` in a spatial component (link ``link``, m;
     :func:`component_keep` labels over ``remaining``) that contains a member.
 
     Returns:
       (grown (N,) bool, label (N,) int32 component of each Gaussian of ``remaining``, -1 for the
-      rest, K the number of label slots)."""
+      rest, part_mass (K,) opacity mass of each component in ``grown``: the whole component's
+      mass when it holds a member, else 0)."""
     comp = component_keep(g.means, g.opacity(), remaining, link, 0.0, capacity)
     lab = comp.label
     K = comp.mass.shape[0]
     hit = jnp.zeros((K,), bool).at[jnp.where(members & (lab >= 0), lab, K)].set(True, mode="drop")
-    return members | (remaining & (lab >= 0) & hit[jnp.maximum(lab, 0)]), lab, K
+    grown = members | (remaining & (lab >= 0) & hit[jnp.maximum(lab, 0)])
+    return grown, lab, jnp.where(hit, comp.mass, 0.0)
 
 
-def _split_parts(g: Gaussians, members: jax.Array, lab: jax.Array, K: int, min_mass: float
+def _split_parts(members: jax.Array, lab: jax.Array, part_mass: jax.Array, min_mass: float
                  ) -> tuple[jax.Array, jax.Array]:
-    """The heaviest connected part of a candidate and whether there is another worth a split.
+    """The heaviest connected part of a grown candidate and whether another is worth a split.
 
     Args:
-      members: (N,) bool candidate; lab: (N,) component labels (:func:`_grow_connected`), K slots;
-      min_mass: a split needs a second part of at least this opacity mass.
+      members: (N,) bool grown candidate; lab, part_mass: as returned with it by
+        :func:`_grow_connected`; min_mass: a split needs a second part of at least this opacity
+        mass.
     Returns:
-      (heaviest (N,) bool: the members of the part of largest opacity mass, split () bool: the
+      (heaviest (N,) bool: the Gaussians of the part of largest opacity mass, split () bool: the
       second heaviest part's mass >= min_mass)."""
-    inm = members & (lab >= 0)
-    mass = jax.ops.segment_sum(jnp.where(inm, g.opacity(), 0.0), jnp.where(inm, lab, 0), num_segments=K)
-    top2, idx = jax.lax.top_k(mass, 2)
-    return inm & (lab == idx[0]), top2[1] >= min_mass
+    top2, idx = jax.lax.top_k(part_mass, 2)
+    return members & (lab == idx[0]), top2[1] >= min_mass
 
 
 @functools.partial(jax.jit, static_argnames=("cfg",))
@@ -273,10 +274,10 @@ def localize_candidates(g: Gaussians, f_clip: jax.Array, e_pos: jax.Array, e_neg
         members = _cluster(g, remaining, cfg.cluster_radius)
         if cfg.cluster_link is None:
             return remaining & ~members, localize_from_relevance(g, jnp.where(members, s, 0.0), cand_cfg, cameras)
-        members, lab, K = _grow_connected(g, remaining, members, cfg.cluster_link, cfg.component_capacity)
+        members, lab, part_mass = _grow_connected(g, remaining, members, cfg.cluster_link, cfg.component_capacity)
         res = localize_from_relevance(g, jnp.where(members, s, 0.0), cand_cfg, cameras)
         if cfg.split_rejected:
-            part, several = _split_parts(g, members, lab, K, cfg.split_mass)
+            part, several = _split_parts(members, lab, part_mass, cfg.split_mass)
 
             def split(_):
                 return part, localize_from_relevance(g, jnp.where(part, s, 0.0), cand_cfg, cameras)
