@@ -37,7 +37,10 @@ def test_resume_equals_uninterrupted(tiny, tmp_path):
     part_dir = str(tmp_path / "part")
     runner.train(cfg, env, run_dir=part_dir, stop_after=3, log=lambda *_: None)
     assert ckpt.steps(part_dir) == [2, 3]
+    update = runner.compiled_steps(env, cfg.ppo, runner.sharding.make_mesh(runner.sharding.select_devices("all")))[2]
+    compiled = update._cache_size()
     resumed, _ = runner.train(cfg, env, run_dir=part_dir, resume=True, log=lambda *_: None)
+    assert update._cache_size() == compiled  # the restored state reuses the compiled update
     assert int(resumed.iteration) == int(full.iteration) == 4
     for a, b in zip(jax.tree.leaves(full), jax.tree.leaves(resumed)):
         np.testing.assert_array_equal(np.asarray(a), np.asarray(b))

@@ -203,6 +203,10 @@ def train(cfg, env, run_dir: str | None = None, resume: bool = False, stop_after
         state = sharding.put_state(state, mesh)
         log(f"data-parallel over {mesh.size} devices ({launch['processes']} process(es)): "
             f"{cfg.ppo.num_envs // mesh.size} envs per device")
+    else:
+        # A fresh state is uncommitted, a restored one committed to its device, and jit compiles
+        # once per committedness: commit both, so that a resume reuses the compiled update.
+        state = jax.device_put(state, mesh.devices.flat[0])
     total = cfg.ppo.num_iterations
     start = int(state.iteration)
     end = total if stop_after is None else min(total, start + stop_after)
