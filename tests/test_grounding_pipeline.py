@@ -109,3 +109,29 @@ def test_bench_on_object_uses_the_object_frame():
     one = np.array([[B.on_object(q, obj, 0.01) for q in row] for row in pts])
     np.testing.assert_array_equal(B.on_object(pts, obj, 0.01), one)
     assert 0 < one.sum() < one.size
+
+
+def test_bench_view_coverage_grids_and_surface_voxels():
+    """bench/view_coverage.py: --grid specs become validated ViewPlanConfigs (bad fields named);
+    the surface is the set of voxels of the instance's pixels over all views, each counted once."""
+    import types
+    from bench import view_coverage as VC
+    name, cfg = VC.parse_grid('high={"elevations_deg": [15, 30], "distances": [0.2]}')
+    assert name == "high" and cfg.elevations_deg == (15, 30) and cfg.distances == (0.2,)
+    assert VC.parse_grid("default=")[1] == VC.ViewPlanConfig()
+    with pytest.raises(ValueError, match=r"unknown ViewPlanConfig field\(s\) \['elevations'\]"):
+        VC.parse_grid('g={"elevations": [15]}')
+    with pytest.raises(ValueError, match="NAME=JSON"):
+        VC.parse_grid('{"distances": [0.2]}')
+    with pytest.raises(ValueError, match="not JSON"):
+        VC.parse_grid("g={distances: 0.2}")
+    pts = np.zeros((2, 2, 3, 3), np.float32)
+    pts[0, 0, :, 0] = [0.001, 0.002, 0.012]        # view 0: two points in voxel x=0, one in x=2 (5 mm)
+    pts[1, 1, :, 0] = [0.003, 0.021, 0.5]          # view 1: voxel 0 again, x=4, and a background pixel
+    masks = np.full((2, 2, 3), -1, np.int32)
+    masks[0, 0] = 3
+    masks[1, 1, :2] = 3
+    masks[1, 1, 2] = 1
+    views = types.SimpleNamespace(num_views=2, points=pts, masks=masks)
+    assert VC.surface_voxels(views, 3, 0.005) == {(0, 0, 0), (2, 0, 0), (4, 0, 0)}
+    assert VC.surface_voxels(views, 1, 0.005) == {(100, 0, 0)}
