@@ -102,15 +102,15 @@ def scene_config(setting: str, seed: int) -> S.SceneConfig:
     raise ValueError(f"setting: expected one of {SETTINGS}, got {setting!r}")
 
 
-def robot_setup(scene: S.Scene):
+def robot_setup(scene: S.Scene, base_back: float = BASE_BACK):
     """(base_pos, base_quat, q_first, T_first) of the fixed base and the first wrist view.
 
-    The base stands ``BASE_BACK`` behind the target along world x (facing +x, at the standing
+    The base stands ``base_back`` (m, default ``BASE_BACK``) behind the target along world x (facing +x, at the standing
     height; the robot has walked up to the table, its legs under the table top), and the first
     view looks at the target from the robot side: the first IK-feasible look-at pose of a
     grid (0.20-0.45 m back, 0.05-0.40 m up, the higher views first)."""
     p = np.asarray(scene.target_pos, np.float64)
-    base_pos = np.array([p[0] - BASE_BACK, p[1], BASE_HEIGHT])
+    base_pos = np.array([p[0] - base_back, p[1], BASE_HEIGHT])
     base_quat = np.array([1.0, 0.0, 0.0, 0.0])
     grid = [(b, u) for u in (0.40, 0.35, 0.30, 0.25, 0.20, 0.15, 0.10, 0.05) for b in (0.30, 0.25, 0.35, 0.20, 0.40, 0.45)]
     tries = np.stack([V.look_at(p + [-b, 0.0, u], p) for b, u in grid])
@@ -179,7 +179,7 @@ def pipeline_config(args) -> PipelineConfig:
 
 def run_trial(setting: str, seed: int, modes, args, cfg: PipelineConfig) -> list[dict]:
     scene = S.make_tabletop_scene(seed, scene_config(setting, seed))
-    base_pos, base_quat, q0, T1 = robot_setup(scene)
+    base_pos, base_quat, q0, T1 = robot_setup(scene, args.base_back)
     depicts = scene.target.class_name if setting == "photo" else None
     oracle = OracleFeatures(oracle_config(args.width, depicts, args.noise))
     recs = []
@@ -307,6 +307,8 @@ def main(argv=None) -> dict:
     ap.add_argument("--capacity", type=int, default=None, help="Gaussians (default ~0.08 per pixel of 4 views)")
     ap.add_argument("--noise", type=float, default=0.0, help="oracle feature noise")
     ap.add_argument("--success-radius", type=float, default=0.05)
+    ap.add_argument("--base-back", type=float, default=BASE_BACK,
+                    help="base stand-off behind the target along world x, m (robot_setup)")
     ap.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="PipelineConfig override")
     ap.add_argument("--json", default=None)
     ap.add_argument("--plot", default=None, help="write a box plot of the errors here (.png)")
@@ -327,6 +329,8 @@ def main(argv=None) -> dict:
             list(range(args.seed0, args.seed0 + args.scenes))
     except ValueError:
         ap.error(f"--seeds: expected comma-separated integers, got {args.seeds!r}")
+    if not 0.1 <= args.base_back <= 0.8:
+        ap.error(f"--base-back: expected 0.1-0.8 m, got {args.base_back}")
     cfg = pipeline_config(args)
     cfg.validate()
     recs = []

@@ -35,7 +35,7 @@ import jax.numpy as jnp  # noqa: E402
 import numpy as np  # noqa: E402
 
 from bench._common import machine, machine_line, table  # noqa: E402
-from bench.grounding import oracle_config, robot_setup, scene_config  # noqa: E402
+from bench.grounding import BASE_BACK, oracle_config, robot_setup, scene_config  # noqa: E402
 from jaxemg import config as C  # noqa: E402
 from jaxemg.features.oracle import OracleFeatures, text_embedding  # noqa: E402
 from jaxemg.grounding import active_views as AV  # noqa: E402
@@ -77,10 +77,10 @@ def parse_grid(spec: str) -> tuple[str, ViewPlanConfig]:
 
 
 def scene_coverage(seed: int, grids: dict, width: int, height: int, voxel: float,
-                   grounding: GroundingConfig = GroundingConfig()) -> dict:
+                   grounding: GroundingConfig = GroundingConfig(), base_back: float = BASE_BACK) -> dict:
     """{"reachable": voxels, "first": coverage, grid: {"feasible": n, "active": c, "random": c}}."""
     sc = S.make_tabletop_scene(seed, scene_config("clutter", seed))
-    base_pos, base_quat, q0, T1 = robot_setup(sc)
+    base_pos, base_quat, q0, T1 = robot_setup(sc, base_back)
     oracle = OracleFeatures(oracle_config(width, None, 0.0))
     e_pos = jnp.asarray(text_embedding(sc.target.class_name), jnp.float32)
     e_neg = jnp.stack([jnp.asarray(text_embedding(n), jnp.float32) for n in grounding.negatives])
@@ -119,6 +119,8 @@ def main(argv=None) -> dict:
     ap.add_argument("--width", type=int, default=128)
     ap.add_argument("--height", type=int, default=96)
     ap.add_argument("--voxel", type=float, default=0.005, help="surface voxel edge, m")
+    ap.add_argument("--base-back", type=float, default=BASE_BACK,
+                    help="base stand-off behind the target along world x, m (bench.grounding.robot_setup)")
     ap.add_argument("--json", default=None)
     args = ap.parse_args(argv)
     if args.scenes < 1:
@@ -129,7 +131,7 @@ def main(argv=None) -> dict:
         ap.error(str(e))
     recs = []
     for seed in range(args.scenes):
-        rec = scene_coverage(seed, grids, args.width, args.height, args.voxel)
+        rec = scene_coverage(seed, grids, args.width, args.height, args.voxel, base_back=args.base_back)
         recs.append(rec)
         print(f"seed {seed:3d} {rec['target']:10s} reachable {rec['reachable']:5d} first {rec['first']:.2f} | " +
               " | ".join(f"{g}: feasible {rec[g]['feasible']:3d} active {rec[g]['active']:.2f} "
@@ -144,7 +146,7 @@ def main(argv=None) -> dict:
     m = machine()
     print()
     print(machine_line(m))
-    print(f"{args.width}x{args.height}, {args.scenes} clutter scenes, voxel {100 * args.voxel:.1f} cm; coverage = "
+    print(f"{args.width}x{args.height}, {args.scenes} clutter scenes, base {args.base_back:.2f} m back, voxel {100 * args.voxel:.1f} cm; coverage = "
           "fraction of the reachable target surface seen by the first view + the chosen views")
     print(table(["grid", "candidates", "median feasible", "active coverage", "random coverage",
                  "active > random", "active < random"], rows))
