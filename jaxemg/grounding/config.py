@@ -290,7 +290,13 @@ class ViewPlanConfig:
     direction from the centroid towards the robot base (0 = the robot side; the 0.51 m arm cannot
     reach behind the object from a stance 0.35 m behind it)."""
     elevations_deg: tuple[float, ...] = (25.0, 45.0, 65.0)
-    """Candidate elevations above the horizontal plane through the centroid, degrees."""
+    """Candidate elevations above the horizontal plane through the centroid, degrees.
+    Measured in bench/view_coverage.py's clutter scenes (docs/results.md, 2026-12-21): with the
+    base 0.35-0.45 m behind a target on the table, only poses of the 25 deg ring are IK-feasible
+    (median 3-4 of this grid's 42 per scene), so the plan has little to choose from. Feasible
+    poses lie at 5-30 deg and within +-40 deg of azimuth; a grid there (el15: 9 azimuths x 15-30
+    deg x 0.15-0.35 m) lets active views beat random ones on mean error, but its low views see
+    only a basket's near wall (rejected as a display): not the default."""
     distances: tuple[float, ...] = (0.25, 0.35)
     """Candidate camera distances from the centroid, m (wrist-camera range, like
     :func:`jaxemg.sim.render.wrist_camera_poses`' 0.3-0.6 m, shortened to what the arm reaches)."""
