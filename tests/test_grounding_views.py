@@ -341,3 +341,51 @@ def test_plan_falls_back_to_the_nearest_reachable_cluster():
     for i in np.flatnonzero(plan.ok):  # each planned camera looks at the near cluster
         c = np.asarray(V.project(pts[near].mean(0)[None], K, plan.T_cw[i])[0])[0]
         assert 0 <= c[0] < W and 0 <= c[1] < H
+
+
+def test_min_height_above_top_drops_low_candidates_and_falls_back_when_none_is_high():
+    """ViewPlanConfig.min_height_above_top: feasible candidates whose achieved camera centre is
+    below the coarse support's top + margin are dropped from ``candidates.feasible`` (which the
+    plan and the "random" mode draw from); a margin no candidate meets keeps them all."""
+    import dataclasses
+    base_pos = np.array([0.0, 0.0, 0.335])
+    tp = base_pos + np.array([0.35, 0.0, 0.1])
+    T0 = V.look_at(tp + np.array([-0.22, 0.0, 0.22]), tp)[None]
+    q0 = np.asarray(A.camera_ik(T0, np.asarray(ARM.ready), base_pos, BASE_QUAT, CFG).q[0])
+    T = np.asarray(A.fk_camera_T_cw(q0, base_pos, BASE_QUAT), np.float32)
+    H, W, D = 12, 16, 16
+    K = V.intrinsics_from_fov(40.0, W, H)
+    depth = np.full((H, W), float((T @ np.append(tp, 1.0))[2]), np.float32)
+    on = np.zeros((H, W), bool)
+    on[4:8, 6:10] = True
+    pts = V.unproject(depth, K, T)
+    view = V.Views(images=np.zeros((1, H, W, 3), np.float32), K=K[None], T_cw=T[None], depth=depth[None],
+                   points=pts[None], conf=np.full((1, H, W), 100.0, np.float32)).validate()
+    rng = np.random.default_rng(2)
+    e_pos = rng.normal(size=D).astype(np.float32)
+    e_neg = rng.normal(size=(3, D)).astype(np.float32)
+    clip = np.tile(e_neg[0], (H, W, 1))
+    clip[on] = e_pos
+    cfg = dataclasses.replace(CFG, azimuths_deg=(-30.0, 0.0, 30.0), elevations_deg=(5.0, 15.0, 25.0, 35.0),
+                              distances=(0.2, 0.3))
+    plain = A.plan_views(view, clip[None], e_pos, e_neg, q0, base_pos, BASE_QUAT, cfg)
+    feas = np.asarray(plain.candidates.feasible)
+    top = pts[on][:, 2].max()
+    z = np.asarray(V.invert_rigid(plain.candidates.T_cw))[:, 2, 3]
+    margin = float(np.median(z[feas]) - top)        # drops about half of the feasible ones
+    high = feas & (z >= top + margin)
+    assert 0 < high.sum() < feas.sum()
+    plan = A.plan_views(view, clip[None], e_pos, e_neg, q0, base_pos, BASE_QUAT,
+                        dataclasses.replace(cfg, min_height_above_top=margin))
+    np.testing.assert_array_equal(np.asarray(plan.candidates.feasible), high)
+    assert plan.ok.any() and high[plan.index[plan.ok]].all()
+    for i in np.flatnonzero(plan.ok):
+        assert V.invert_rigid(plan.T_cw[i])[2, 3] >= top + margin - 1e-6
+    # a margin no candidate reaches: the filter steps aside
+    none = A.plan_views(view, clip[None], e_pos, e_neg, q0, base_pos, BASE_QUAT,
+                        dataclasses.replace(cfg, min_height_above_top=5.0))
+    np.testing.assert_array_equal(np.asarray(none.candidates.feasible), feas)
+    np.testing.assert_array_equal(none.index, plain.index)
+    from jaxemg.config import ConfigError
+    with pytest.raises(ConfigError, match="min_height_above_top"):
+        dataclasses.replace(cfg, min_height_above_top=float("nan")).validate()

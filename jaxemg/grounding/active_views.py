@@ -20,7 +20,9 @@ From the first wrist view, :func:`plan_views` picks K (= 4) IK-feasible wrist-ca
    :func:`solve_ik` (full pose) from several seeds (the current q, ``ik_seeds``' fixed ones,
    random ones); the errors are then measured on the camera frame of the FK of each solution
    and the feasible solution (limits, < 1 cm, < 5 deg) closest to the current q in joint space
-   is kept. The *achieved* pose (FK of the solution) is what gets scored and returned.
+   is kept. The *achieved* pose (FK of the solution) is what gets scored and returned. With
+   ``min_height_above_top`` set, feasible candidates whose camera centre is below the coarse
+   support's top + that margin are dropped (kept all if none is that high).
 3. :func:`support_visibility`: a support point is seen by a camera if it projects inside the
    image, at z-depth > ``near``, and is not behind the occluder cloud: occluder points are
    projected into a coarse z-buffer (``zbuffer_width`` cells wide, min depth per cell) and the
@@ -485,8 +487,14 @@ def plan_views(first_view: V.Views, clip_map, e_pos, e_neg, q_current, base_pos=
                 sup = full.replace(valid=jnp.asarray(members), centroid=jnp.asarray(c, F32))
                 break
     K = jnp.asarray(first_view.K[0], F32)
-    vis = candidate_visibility(sup, ik.T_cw, K, first_view.width, first_view.height, cfg)
     T_wc = V.invert_rigid(ik.T_cw)
+    if cfg.min_height_above_top is not None and not bool(sup.empty):
+        # views from at or below the support's top see a container's near wall only (config)
+        top = float(np.max(np.asarray(sup.points)[np.asarray(sup.valid), 2]))
+        high = np.asarray(ik.feasible) & (np.asarray(T_wc[:, 2, 3]) >= top + cfg.min_height_above_top)
+        if high.any():
+            ik = ik.replace(feasible=jnp.asarray(high))
+    vis = candidate_visibility(sup, ik.T_cw, K, first_view.width, first_view.height, cfg)
     sel = greedy_select(vis, sup.valid, T_wc[:, :3, 3], ik.q, ik.feasible, jnp.asarray(q_current, F32),
                         jnp.asarray(c1, F32), jnp.asarray(centroid, F32), cfg)
     idx = np.asarray(sel.index)

@@ -9,6 +9,7 @@ it comes from.
 from __future__ import annotations
 
 import dataclasses
+import math
 
 from jaxemg.config import require
 
@@ -300,6 +301,15 @@ class ViewPlanConfig:
     distances: tuple[float, ...] = (0.25, 0.35)
     """Candidate camera distances from the centroid, m (wrist-camera range, like
     :func:`jaxemg.sim.render.wrist_camera_poses`' 0.3-0.6 m, shortened to what the arm reaches)."""
+    min_height_above_top: float | None = None
+    """If set (m): an IK-feasible candidate whose achieved camera centre lies lower than the
+    coarse support's top (its highest point, world z) plus this counts as infeasible, unless
+    no feasible candidate is that high (then all feasible ones stay). The filtered set is
+    ``ViewPlan.candidates.feasible``, so the "random" view mode draws from it too. Why: views at
+    or below a container's rim see only its near wall, which the planar check rejects as a
+    display (docs/results.md, el15 / el25 grids: basket trials with two or more views within
+    0.5 cm of the rim succeeded 3 of 9 times, with none 8 of 9). None: no filter (default,
+    until measured on every setting)."""
     support_capacity: int = 256
     """Fixed number of coarse-support points N_s (evenly subsampled in raster order if more)."""
     occluder_capacity: int = 2048
@@ -332,6 +342,8 @@ class ViewPlanConfig:
                 "azimuths_deg, elevations_deg and distances must not be empty")
         require(all(-90 < e < 90 for e in self.elevations_deg), "elevations_deg must be in (-90, 90)")
         require(all(d > 0 for d in self.distances), "distances must be > 0")
+        require(self.min_height_above_top is None or math.isfinite(self.min_height_above_top),
+                f"min_height_above_top: expected None or a finite number of metres, got {self.min_height_above_top!r}")
         require(self.support_capacity >= 1 and self.occluder_capacity >= 1, "capacities must be >= 1")
         require(self.zbuffer_width >= 1, "zbuffer_width must be >= 1")
         require(self.depth_tol >= 0 and self.depth_rel_tol >= 0 and self.near > 0,
