@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import datetime
+import json
 import os
 import platform
 import subprocess
@@ -65,3 +66,11 @@ def table(headers: list[str], rows: list[list]) -> str:
     for r in rows:
         lines.append("| " + " | ".join(str(x) for x in r) + " |")
     return "\n".join(lines)
+
+
+def write_json(path: str | None, obj) -> None:
+    """Write ``obj`` as indented JSON to ``path`` (nothing when ``path`` is None or empty; values
+    JSON cannot hold, e.g. numpy scalars or paths, as their ``str``)."""
+    if path:
+        with open(path, "w") as f:
+            json.dump(obj, f, indent=1, default=str)

@@ -39,7 +39,7 @@ sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
 import numpy as np  # noqa: E402
 
-from bench._common import machine, machine_line, table  # noqa: E402
+from bench._common import machine, machine_line, table, write_json  # noqa: E402
 from jaxemg import config as C  # noqa: E402
 from jaxemg import views as V  # noqa: E402
 from jaxemg.features.oracle import OracleConfig, OracleFeatures, text_embedding  # noqa: E402
@@ -358,9 +358,7 @@ def main(argv=None) -> dict:
         print(f"{len(failed)} scenes skipped (setup failed): " + "; ".join(f"{f['setting']} {f['seed']}" for f in failed))
     out = {"machine": m, "args": vars(args), "config": C.to_dict(cfg), "summary": rows, "trials": recs,
            "skipped": failed}
-    if args.json:
-        with open(args.json, "w") as f:
-            json.dump(out, f, indent=1, default=str)
+    write_json(args.json, out)
     if args.plot and recs:
         plot_errors(recs, args.plot, f"{args.width}x{args.height}, {len(seeds)} scenes per setting, {m['device']}, "
                                      f"commit {m['commit']}")

@@ -48,7 +48,7 @@ sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
 import numpy as np  # noqa: E402
 
-from bench._common import machine, machine_line, table  # noqa: E402
+from bench._common import machine, machine_line, table, write_json  # noqa: E402
 from jaxemg import config as C  # noqa: E402
 from jaxemg import views as V  # noqa: E402
 from jaxemg.features.oracle import OracleConfig, OracleFeatures  # noqa: E402
@@ -215,9 +215,7 @@ def main(argv=None) -> dict:
     print("acceptance:", accept)
     out = {"machine": m, "args": vars(args), "config": C.to_dict(cfg), "scenes": recs, "mean": mean,
            "acceptance": accept}
-    if args.json:
-        with open(args.json, "w") as f:
-            json.dump(out, f, indent=1, default=str)
+    write_json(args.json, out)
     return out
 
 

@@ -34,7 +34,7 @@ sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 import jax.numpy as jnp  # noqa: E402
 import numpy as np  # noqa: E402
 
-from bench._common import machine, machine_line, table  # noqa: E402
+from bench._common import machine, machine_line, table, write_json  # noqa: E402
 from bench.grounding import BASE_BACK, oracle_config, robot_setup, scene_config  # noqa: E402
 from jaxemg import config as C  # noqa: E402
 from jaxemg.features.oracle import OracleFeatures, text_embedding  # noqa: E402
@@ -151,9 +151,7 @@ def main(argv=None) -> dict:
     print(table(["grid", "candidates", "median feasible", "active coverage", "random coverage",
                  "active > random", "active < random"], rows))
     out = {"machine": m, "args": vars(args), "grids": {g: C.to_dict(c) for g, c in grids.items()}, "scenes": recs}
-    if args.json:
-        with open(args.json, "w") as f:
-            json.dump(out, f, indent=1, default=str)
+    write_json(args.json, out)
     return out
 
 

@@ -301,36 +301,50 @@ def test_view_plan_config_validates(bad):
         ViewPlanConfig(**bad).validate()
 
 
-def test_plan_falls_back_to_the_nearest_reachable_cluster():
-    """The robust step keeps the larger, unreachable part of the support (a photo of the target
-    2 m away): no ring around its centroid is IK-feasible, so the planner re-centres on the
-    support's clusters, nearest to the camera first, and plans around the reachable one."""
+def _synthetic_first_view(depth_fn, target_mask, fov_deg: float, seed: int, H: int = 12, W: int = 16, D: int = 16):
+    """A one-view scene without rendering: the base at the origin (0.335 m up), the target point
+    0.35 m ahead and 0.1 m up, the first camera at its IK look-at pose. ``depth_fn(near_d)`` ->
+    (H, W) depth map given the target point's depth; ``target_mask`` (H, W) bool pixels whose
+    CLIP vector is the phrase's (the rest a negative's). Returns (view, clip (1, H, W, D),
+    e_pos, e_neg, q0, base_pos, pts (H, W, 3), K)."""
     base_pos = np.array([0.0, 0.0, 0.335])
     tp = base_pos + np.array([0.35, 0.0, 0.1])
     T0 = V.look_at(tp + np.array([-0.22, 0.0, 0.22]), tp)[None]
     q0 = np.asarray(A.camera_ik(T0, np.asarray(ARM.ready), base_pos, BASE_QUAT, CFG).q[0])
     T = np.asarray(A.fk_camera_T_cw(q0, base_pos, BASE_QUAT), np.float32)
-    H, W, D = 12, 16, 16
-    K = V.intrinsics_from_fov(20.0, W, H)                 # narrow: the far patch spans ~13 cm
-    near_d = float((T @ np.append(tp, 1.0))[2])            # depth of the target point, ~0.31 m
-    depth = np.full((H, W), near_d + 0.05, np.float32)     # a table-like background behind it
+    K = V.intrinsics_from_fov(fov_deg, W, H)
+    depth = np.asarray(depth_fn(float((T @ np.append(tp, 1.0))[2])), np.float32)
+    pts = V.unproject(depth, K, T)
+    view = V.Views(images=np.zeros((1, H, W, 3), np.float32), K=K[None], T_cw=T[None], depth=depth[None],
+                   points=pts[None], conf=np.full((1, H, W), 100.0, np.float32)).validate()
+    rng = np.random.default_rng(seed)
+    e_pos = rng.normal(size=D).astype(np.float32)
+    e_neg = rng.normal(size=(3, D)).astype(np.float32)
+    clip = np.tile(e_neg[0], (H, W, 1))
+    clip[target_mask] = e_pos
+    return view, clip[None], e_pos, e_neg, q0, base_pos, pts, K
+
+
+def test_plan_falls_back_to_the_nearest_reachable_cluster():
+    """The robust step keeps the larger, unreachable part of the support (a photo of the target
+    2 m away): no ring around its centroid is IK-feasible, so the planner re-centres on the
+    support's clusters, nearest to the camera first, and plans around the reachable one."""
+    H, W = 12, 16
     near = np.zeros((H, W), bool)
     near[5:7, 7:9] = True                                  # 4 px of the real target
     far = np.zeros((H, W), bool)
     far[0:3, 0:4] = True                                   # 12 px of the "photo", 2 m away
-    depth[near] = near_d
-    depth[far] = 2.0
-    pts = V.unproject(depth, K, T)
-    view = V.Views(images=np.zeros((1, H, W, 3), np.float32), K=K[None], T_cw=T[None], depth=depth[None],
-                   points=pts[None], conf=np.full((1, H, W), 100.0, np.float32)).validate()
-    rng = np.random.default_rng(1)
-    e_pos = rng.normal(size=D).astype(np.float32)
-    e_neg = rng.normal(size=(3, D)).astype(np.float32)
-    clip = np.tile(e_neg[0], (H, W, 1))
-    clip[near | far] = e_pos
-    plan = A.plan_views(view, clip[None], e_pos, e_neg, q0, base_pos, BASE_QUAT, CFG)
+
+    def depth_fn(near_d):                                  # near_d: depth of the target point, ~0.31 m
+        depth = np.full((H, W), near_d + 0.05)             # a table-like background behind it
+        depth[near] = near_d
+        depth[far] = 2.0
+        return depth
+    # narrow field of view: the far patch spans ~13 cm
+    view, clip, e_pos, e_neg, q0, base_pos, pts, K = _synthetic_first_view(depth_fn, near | far, 20.0, seed=1)
+    plan = A.plan_views(view, clip, e_pos, e_neg, q0, base_pos, BASE_QUAT, CFG)
     # without the fallback: the centroid of the robust support is the far patch, nothing reachable
-    sup = A.coarse_support(view, clip[None], e_pos, e_neg, CFG)
+    sup = A.coarse_support(view, clip, e_pos, e_neg, CFG)
     assert int(sup.count) == 12 and int(sup.outliers) == 4
     far_ik = A.camera_ik(A.candidate_poses(np.asarray(sup.centroid), base_pos, CFG)[0], q0, base_pos, BASE_QUAT, CFG)
     assert not np.asarray(far_ik.feasible).any()
@@ -348,41 +362,27 @@ def test_min_height_above_top_drops_low_candidates_and_falls_back_when_none_is_h
     below the coarse support's top + margin are dropped from ``candidates.feasible`` (which the
     plan and the "random" mode draw from); a margin no candidate meets keeps them all."""
     import dataclasses
-    base_pos = np.array([0.0, 0.0, 0.335])
-    tp = base_pos + np.array([0.35, 0.0, 0.1])
-    T0 = V.look_at(tp + np.array([-0.22, 0.0, 0.22]), tp)[None]
-    q0 = np.asarray(A.camera_ik(T0, np.asarray(ARM.ready), base_pos, BASE_QUAT, CFG).q[0])
-    T = np.asarray(A.fk_camera_T_cw(q0, base_pos, BASE_QUAT), np.float32)
-    H, W, D = 12, 16, 16
-    K = V.intrinsics_from_fov(40.0, W, H)
-    depth = np.full((H, W), float((T @ np.append(tp, 1.0))[2]), np.float32)
-    on = np.zeros((H, W), bool)
+    on = np.zeros((12, 16), bool)
     on[4:8, 6:10] = True
-    pts = V.unproject(depth, K, T)
-    view = V.Views(images=np.zeros((1, H, W, 3), np.float32), K=K[None], T_cw=T[None], depth=depth[None],
-                   points=pts[None], conf=np.full((1, H, W), 100.0, np.float32)).validate()
-    rng = np.random.default_rng(2)
-    e_pos = rng.normal(size=D).astype(np.float32)
-    e_neg = rng.normal(size=(3, D)).astype(np.float32)
-    clip = np.tile(e_neg[0], (H, W, 1))
-    clip[on] = e_pos
+    view, clip, e_pos, e_neg, q0, base_pos, pts, _ = _synthetic_first_view(
+        lambda near_d: np.full((12, 16), near_d), on, 40.0, seed=2)
     cfg = dataclasses.replace(CFG, azimuths_deg=(-30.0, 0.0, 30.0), elevations_deg=(5.0, 15.0, 25.0, 35.0),
                               distances=(0.2, 0.3))
-    plain = A.plan_views(view, clip[None], e_pos, e_neg, q0, base_pos, BASE_QUAT, cfg)
+    plain = A.plan_views(view, clip, e_pos, e_neg, q0, base_pos, BASE_QUAT, cfg)
     feas = np.asarray(plain.candidates.feasible)
     top = pts[on][:, 2].max()
     z = np.asarray(V.invert_rigid(plain.candidates.T_cw))[:, 2, 3]
     margin = float(np.median(z[feas]) - top)        # drops about half of the feasible ones
     high = feas & (z >= top + margin)
     assert 0 < high.sum() < feas.sum()
-    plan = A.plan_views(view, clip[None], e_pos, e_neg, q0, base_pos, BASE_QUAT,
+    plan = A.plan_views(view, clip, e_pos, e_neg, q0, base_pos, BASE_QUAT,
                         dataclasses.replace(cfg, min_height_above_top=margin))
     np.testing.assert_array_equal(np.asarray(plan.candidates.feasible), high)
     assert plan.ok.any() and high[plan.index[plan.ok]].all()
     for i in np.flatnonzero(plan.ok):
         assert V.invert_rigid(plan.T_cw[i])[2, 3] >= top + margin - 1e-6
     # a margin no candidate reaches: the filter steps aside
-    none = A.plan_views(view, clip[None], e_pos, e_neg, q0, base_pos, BASE_QUAT,
+    none = A.plan_views(view, clip, e_pos, e_neg, q0, base_pos, BASE_QUAT,
                         dataclasses.replace(cfg, min_height_above_top=5.0))
     np.testing.assert_array_equal(np.asarray(none.candidates.feasible), feas)
     np.testing.assert_array_equal(none.index, plain.index)
