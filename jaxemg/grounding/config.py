@@ -308,8 +308,9 @@ class ViewPlanConfig:
     ``ViewPlan.candidates.feasible``, so the "random" view mode draws from it too. Why: views at
     or below a container's rim see only its near wall, which the planar check rejects as a
     display (docs/results.md, el15 / el25 grids: basket trials with two or more views within
-    0.5 cm of the rim succeeded 3 of 9 times, with none 8 of 9). None: no filter (default,
-    until measured on every setting)."""
+    0.5 cm of the rim succeeded 3 of 9 times, with none 8 of 9). Measured with 0.02 on el15
+    (50 clutter seeds): 3 of 4 basket failures fixed, but other baskets and two bananas got
+    worse, and active views lost their lead over random ones. None: no filter (default)."""
     support_capacity: int = 256
     """Fixed number of coarse-support points N_s (evenly subsampled in raster order if more)."""
     occluder_capacity: int = 2048
