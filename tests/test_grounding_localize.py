@@ -657,3 +657,83 @@ def test_rejected_candidate_is_split_into_its_connected_parts():
     st, sup = np.asarray(cands.status), np.asarray(cands.support)
     rej = np.flatnonzero(st == L.REJECTED_PLANAR)
     assert len(rej) == 1 and sup[rej[0]][:len(pic)].sum() >= 0.95 * len(pic) and not sup[rej[0]][len(pic):].any()
+
+
+def _basket_walls(rng):
+    """An open basket seen from a low camera at -x: its near wall (upright grid, 24 x 13 cm, at
+    x = 0.60) and, 22 cm behind it, the top 2 cm band of its far wall (seen over the rim)."""
+    yy, zz = np.meshgrid(np.linspace(-0.12, 0.12, 25), np.linspace(0.005, 0.13, 14))
+    near = np.stack([0.60 + 0.0005 * rng.standard_normal(yy.size), yy.ravel(), TABLE_Z + zz.ravel()], 1)
+    yb, xb = np.meshgrid(np.linspace(-0.11, 0.11, 23), np.linspace(0.80, 0.83, 3))
+    far = np.stack([xb.ravel(), yb.ravel(), TABLE_Z + 0.12 + 0.01 * rng.uniform(size=yb.size)], 1)
+    return near, far
+
+
+def test_merge_behind_joins_a_container_near_wall_with_its_far_wall():
+    """The near wall alone is flat and upright (rejected as a display); the far wall's top band is
+    another candidate. merge_behind localizes the two together (found, between the walls, planar
+    reason 5) and marks the far candidate absorbed; without it the result is off the basket."""
+    rng = np.random.default_rng(21)
+    q, neg = _query("basket"), jnp.asarray(E_NEG)
+    near, far = _basket_walls(rng)
+    g, f, _ = _scene([(near, "basket", 0.9, 0.004), (far, "basket", 0.9, 0.004), (_table(rng), "table", 0.9, 0.01)], rng)
+    cams = jnp.asarray([[0.25, -0.1, TABLE_Z + 0.2], [0.25, 0.1, TABLE_Z + 0.2]])
+    box_x = 0.5 * (0.60 + 0.83)
+    off, cands_off = L.localize_candidates(g, f, q, neg, GroundingConfig(), cams)
+    st = np.asarray(cands_off.status)
+    assert (st == L.REJECTED_PLANAR).sum() >= 1, st
+    assert int(off.status) != L.FOUND or abs(float(off.position[0]) - box_x) > 0.05, L.describe(off)
+    on, cands = L.localize_candidates(g, f, q, neg, GroundingConfig(merge_behind=True), cams)
+    assert int(on.status) == L.FOUND, L.describe(on)
+    assert int(on.planar.reason) == 5 and not bool(on.planar.reject)
+    assert abs(float(on.position[0]) - box_x) < 0.02 and abs(float(on.position[1])) < 0.02, np.asarray(on.position)
+    sup = np.asarray(on.support)
+    assert sup[:len(near)].mean() > 0.95 and sup[len(near):len(near) + len(far)].mean() > 0.95
+    # without cameras there is no "behind": merge_behind does nothing
+    no_cam, _ = L.localize_candidates(g, f, q, neg, GroundingConfig(merge_behind=True))
+    assert int(no_cam.status) == int(off.status)
+    np.testing.assert_allclose(np.asarray(no_cam.position), np.asarray(off.position), atol=1e-6)
+
+
+def test_merge_behind_leaves_a_display_with_a_table_scrap_behind_it_rejected():
+    """A scrap of the phrase on the table 20 cm behind a display, far below the display's top
+    edge, is no far wall: with merge_behind the display stays rejected (merge_top_band 4 cm).
+    With a 0.5 m band the scrap qualifies and the display is merged (found, planar reason 5):
+    the band is what keeps it rejected."""
+    rng = np.random.default_rng(22)
+    q, neg = _query("banana"), jnp.asarray(E_NEG)
+    parts = _display_scene(rng)
+    scrap = np.stack([rng.uniform(0.79, 0.83, 40), rng.uniform(-0.03, 0.03, 40), TABLE_Z + 0.003 + 0.002 * rng.uniform(size=40)], 1)
+    parts.insert(1, (scrap, "banana", 0.9, 0.004))
+    g, f, _ = _scene(parts, rng)
+    cams = jnp.asarray([[0.25, -0.1, TABLE_Z + 0.25], [0.25, 0.1, TABLE_Z + 0.25]])
+    n_pic = len(parts[0][0])
+
+    def display_status(cfg):
+        _, cands = L.localize_candidates(g, f, q, neg, cfg, cams)
+        sup, st = np.asarray(cands.support), np.asarray(cands.status)
+        k = int(np.argmax(sup[:, :n_pic].sum(1)))
+        return int(st[k]), int(np.asarray(cands.planar.reason)[k])
+
+    assert display_status(GroundingConfig(merge_behind=True))[0] == L.REJECTED_PLANAR
+    assert display_status(GroundingConfig(merge_behind=True, merge_top_band=0.5)) == (L.FOUND, 5)
+
+
+def test_pick_evidence_chooses_the_candidate_of_largest_relevance_mass():
+    """Two found objects of the phrase whose confidences both saturate: "evidence" picks the one
+    of largest sum(s_k alpha_k) over its support (numpy reference from the candidates)."""
+    rng = np.random.default_rng(23)
+    q, neg = _query("banana"), jnp.asarray(E_NEG)
+    big = _ellipsoid(rng, 400, (0.45, -0.15, TABLE_Z + 0.04), (0.06, 0.04, 0.03))
+    small = _ellipsoid(rng, 80, (0.70, 0.20, TABLE_Z + 0.03), (0.04, 0.02, 0.02))
+    g, f, _ = _scene([(small, "banana", 0.6, 0.004), (big, "banana", 0.9, 0.004), (_table(rng), "table", 0.9, 0.01)], rng)
+    chosen, cands = L.localize_candidates(g, f, q, neg, GroundingConfig(pick="evidence"))
+    st = np.asarray(cands.status)
+    assert (st == L.FOUND).sum() == 2, st
+    s = np.asarray(chosen.relevance)
+    alpha = 1 / (1 + np.exp(-np.asarray(g.opacity_logits, np.float64)))
+    ev = np.where(st == L.FOUND, (np.asarray(cands.support) * (s * alpha)[None]).sum(1), -1)
+    np.testing.assert_array_equal(np.asarray(chosen.support), np.asarray(cands.support)[int(np.argmax(ev))])
+    assert np.linalg.norm(np.asarray(chosen.position)[:2] - [0.45, -0.15]) < 0.02
+    with pytest.raises(ValueError, match="pick"):
+        GroundingConfig(pick="mass").validate()

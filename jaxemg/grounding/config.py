@@ -220,6 +220,29 @@ class GroundingConfig:
     split_mass: float = 10.0
     """Opacity mass sum(alpha) the second heaviest part needs for a split (a few stray
     Gaussians beside a display stay in its candidate)."""
+    pick: str = "confidence"
+    """:func:`localize_candidates`: which found candidate is chosen. "confidence" = the largest
+    confidence (saturates at ~3 x mass_scale of support: two candidates of 130 and 900 alpha
+    mass tie at 1.00); "evidence" = the largest sum of s_k alpha_k over its support."""
+    merge_behind: bool = False
+    """:func:`localize_candidates` with camera centres: a candidate rejected as planar with a
+    found candidate behind its plane (seen from the mean camera, ``merge_min_gap`` ..
+    ``merge_max_gap`` behind, inside the rejected support's outline + ``merge_margin``) is
+    localized again on the union of the two supports (:func:`jaxemg.grounding.localize.merge_behind`):
+    low views of an open basket see its near wall (flat, upright, rejected as a display) and a
+    scrap of its far wall as another candidate."""
+    merge_min_gap: float = 0.05
+    """Least distance behind the rejected plane, m (a display board's own edges reach ~5 cm)."""
+    merge_max_gap: float = 0.40
+    """Largest distance behind the rejected plane, m (the deepest container, 34 cm, fits)."""
+    merge_margin: float = 0.02
+    """Lateral slack beyond the rejected support's in-plane radius, m."""
+    merge_top_band: float = 0.04
+    """The candidate behind must lie in the band seen over the rejected one's top edge: its
+    2 % height quantile >= the rejected one's 98 % quantile - this, m. Without it, 6 of 50
+    saved photo fits merged their display with table scraps or a flat object 27 cm behind it
+    (photo rejection 100 -> 88 %); the far walls of the three baskets it fixed lie 0.9-2.6 cm
+    below their near wall's top."""
 
     def validate(self) -> "GroundingConfig":
         require(self.tau > 0, "tau must be > 0")
@@ -234,6 +257,10 @@ class GroundingConfig:
         require(self.component_link is None or self.component_link > 0, "component_link must be > 0 or None")
         require(0 <= self.component_min_fraction <= 1, "component_min_fraction must be in [0, 1]")
         require(self.component_capacity >= 1, "component_capacity must be >= 1")
+        require(self.pick in ("confidence", "evidence"), f"pick: expected 'confidence' or 'evidence', got {self.pick!r}")
+        require(0 <= self.merge_min_gap < self.merge_max_gap and self.merge_margin >= 0 and self.merge_top_band >= 0,
+                "merge_min_gap, merge_max_gap, merge_margin, merge_top_band: need 0 <= merge_min_gap < merge_max_gap, "
+                "merge_margin >= 0 and merge_top_band >= 0")
         require(self.trace_eps > 0, "trace_eps must be > 0")
         require(self.skew_eps >= 0, "skew_eps must be >= 0")
         require(self.icp_iterations >= 0 and self.icp_capacity >= 3,

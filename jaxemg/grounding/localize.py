@@ -240,6 +240,94 @@ def _split_parts(members: jax.Array, lab: jax.Array, part_mass: jax.Array, min_m
     return members & (lab == idx[0]), top2[1] >= min_mass
 
 
+def behind_partner(cands: GroundingResult, alpha: jax.Array, means: jax.Array, camera: jax.Array,
+                   min_gap: float, max_gap: float, margin: float, top_band: float) -> jax.Array:
+    """(C,) int32: for each candidate rejected as planar, the found or rejected candidate
+    standing behind its plane (the heaviest if several), else -1 (:func:`merge_behind`).
+
+    Candidate j stands behind rejected candidate i when the opacity-weighted mean of j's support
+    centres lies min_gap..max_gap (m) behind i's plane, seen from ``camera`` (3,) (the mean
+    camera centre, world, m), within i's in-plane radius + ``margin`` of i's plane centre, and
+    j lies in the band seen over i's top edge: the opacity-weighted 2 % height quantile of j is
+    at least i's 98 % quantile - ``top_band`` (a far wall seen over a near wall shows its top
+    only; what lies behind a display on the table, or stands lower, does not qualify).
+
+    Args:
+      cands: GroundingResult with a leading (C,) axis; alpha: (N,) opacity; means: (N, 3) world, m.
+    """
+    C = cands.status.shape[0]
+    a = jnp.where(cands.support, alpha[None, :], 0.0)                        # (C, N)
+    mass = jnp.sum(a, axis=1)
+    centre_j = (a @ means) / jnp.maximum(mass, 1e-12)[:, None]               # (C, 3)
+    c_i, n_i = cands.planar.centre, cands.planar.normal                      # (C, 3)
+    n_i = n_i * jnp.where(jnp.sum(n_i * (c_i - camera), axis=1) < 0, -1.0, 1.0)[:, None]  # away from camera
+    d = centre_j[None, :, :] - c_i[:, None, :]                               # (i, j, 3)
+    depth = jnp.sum(d * n_i[:, None, :], axis=-1)
+    lateral = jnp.linalg.norm(d - depth[..., None] * n_i[:, None, :], axis=-1)
+    partner_ok = (cands.status == FOUND) | (cands.status == REJECTED_PLANAR)
+    z = means[:, 2]
+    z_lo = jax.vmap(lambda w: weighted_quantile(z, w, 0.02))(a)              # (C,)
+    z_hi = jax.vmap(lambda w: weighted_quantile(z, w, 0.98))(a)
+    ok = ((cands.status == REJECTED_PLANAR)[:, None] & partner_ok[None, :]
+          & ~jnp.eye(C, dtype=bool) & (depth >= min_gap) & (depth <= max_gap)
+          & (lateral <= cands.planar.radius[:, None] + margin)
+          & (z_lo[None, :] >= z_hi[:, None] - top_band))
+    best = jnp.argmax(jnp.where(ok, mass[None, :], -1.0), axis=1)
+    return jnp.where(jnp.any(ok, axis=1), best, -1).astype(jnp.int32)
+
+
+def merge_behind(g: Gaussians, s: jax.Array, cands: GroundingResult, cameras: jax.Array,
+                 cfg: GroundingConfig) -> tuple[GroundingResult, jax.Array]:
+    """Join a container's near wall, rejected as a flat display, with its far wall behind it.
+
+    Few low views of an open basket see its near wall (flat, upright: it passes the planar
+    check) and, over the rim, a part of its far wall, 10-30 cm behind it, as a separate
+    candidate; the far-wall scrap was then reported ~7 cm from the basket's centre. A picture
+    on a display has nothing of the phrase behind it inside its outline (the photo setting's
+    real target stands in front of or beside the display). So a rejected candidate i with a
+    found or rejected candidate j behind it (:func:`behind_partner`, ``cfg.merge_min_gap`` ..
+    ``cfg.merge_max_gap`` behind i's plane, inside its outline + ``cfg.merge_margin``, in the
+    band seen over i's top edge (``cfg.merge_top_band``); two parallel flat walls are a box too) is localized again on the union of both supports,
+    without the component filter and the planar check (the near wall holds most of the mass, so
+    the union is as flat as it; both parts are connected candidates already). If the union is
+    found (enough support), it replaces i, its planar diagnostics are i's with reason 5
+    ("a container's near wall"), and j is marked absorbed (it cannot be chosen).
+
+    Args:
+      g: Gaussians; s: (N,) relevance; cands: (C,) candidates of :func:`localize_candidates`;
+      cameras: (V, 3) fitted camera centres, world, m; cfg: the candidates' config.
+    Returns:
+      (candidates with the merged results in place of the rejected ones, absorbed (C,) bool).
+    """
+    C = cands.status.shape[0]
+    # both parts are connected candidates already, and the near wall alone is flat: the union is
+    # localized without the component filter (it would drop a far-wall scrap of 2 % of the mass)
+    # and without the planar check (the near wall holds most of the mass, so the union is flat too)
+    merged_cfg = dataclasses.replace(cfg, component_link=None, outlier_radius=None,
+                                     planar=dataclasses.replace(cfg.planar, enabled=False))
+    partner = behind_partner(cands, g.opacity(), g.means, jnp.mean(cameras, axis=0),
+                             cfg.merge_min_gap, cfg.merge_max_gap, cfg.merge_margin, cfg.merge_top_band)
+
+    def one(absorbed, i):
+        j = partner[i]
+        cand_i = jax.tree_util.tree_map(lambda x: x[i], cands)
+
+        def merge(_):
+            union = cands.support[i] | cands.support[jnp.maximum(j, 0)]
+            res = localize_from_relevance(g, jnp.where(union, s, 0.0), merged_cfg, cameras)
+            res = res.replace(planar=cand_i.planar.replace(reject=jnp.zeros((), bool), reason=jnp.asarray(5, jnp.int32)))
+            take = res.status == FOUND
+            out = jax.tree_util.tree_map(lambda m, o: jnp.where(take, m, o), res, cand_i)
+            return out, take
+
+        out, take = jax.lax.cond(j >= 0, merge, lambda _: (cand_i, jnp.zeros((), bool)), None)
+        absorbed = absorbed.at[jnp.maximum(j, 0)].set(absorbed[jnp.maximum(j, 0)] | take)
+        return absorbed, out
+
+    absorbed, merged = jax.lax.scan(one, jnp.zeros((C,), bool), jnp.arange(C))
+    return merged, absorbed
+
+
 @functools.partial(jax.jit, static_argnames=("cfg",))
 def localize_candidates(g: Gaussians, f_clip: jax.Array, e_pos: jax.Array, e_neg: jax.Array,
                         cfg: GroundingConfig = GroundingConfig(), cameras: jax.Array | None = None
@@ -264,6 +352,10 @@ def localize_candidates(g: Gaussians, f_clip: jax.Array, e_pos: jax.Array, e_neg
     (``cfg.split_rejected``); the other parts go back to the rest for the next candidates. A
     display and the real object beside it in one ball (a bottle 4 cm from its photo, both in the
     display's plane) otherwise make one flat candidate that is rejected with the object in it.
+
+    With ``cfg.merge_behind`` and ``cameras`` given, a rejected candidate with a found candidate
+    behind its plane is localized again on both (:func:`merge_behind`: a basket's near and far
+    walls); the absorbed candidate cannot be chosen.
     """
     s = relevance(f_clip, e_pos, e_neg, g.valid, cfg.tau, cfg.relevance_mode)
     # A grown candidate is one connected object already; the robust step's ball around its
@@ -288,9 +380,16 @@ def localize_candidates(g: Gaussians, f_clip: jax.Array, e_pos: jax.Array, e_neg
 
     base = g.valid & (s > cfg.delta)
     _, cands = jax.lax.scan(step, base, None, length=cfg.num_candidates)
-    found = cands.status == FOUND
-    rejected = cands.status == REJECTED_PLANAR
-    score = jnp.where(found, cands.confidence, -1.0)
+    absorbed = jnp.zeros((cfg.num_candidates,), bool)
+    if cfg.merge_behind and cameras is not None:
+        cands, absorbed = merge_behind(g, s, cands, jnp.asarray(cameras, g.means.dtype), cand_cfg)
+    found = (cands.status == FOUND) & ~absorbed
+    rejected = (cands.status == REJECTED_PLANAR) & ~absorbed
+    if cfg.pick == "evidence":       # relevance-weighted opacity mass of each candidate's support
+        value = jnp.sum(jnp.where(cands.support, (s * g.opacity())[None, :], 0.0), axis=1)
+    else:
+        value = cands.confidence
+    score = jnp.where(found, value, -1.0)
     pick = jnp.where(jnp.any(found), jnp.argmax(score),
                      jnp.where(jnp.any(rejected), jnp.argmax(rejected), 0))
     chosen = jax.tree_util.tree_map(lambda x: x[pick], cands)

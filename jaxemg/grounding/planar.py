@@ -41,6 +41,7 @@ PLANAR_REASONS = (
     "flat and tilted, but no coplanar panel around it",
     "flat and tilted (display-like; with require_panel: inside a coplanar panel): photo distractor",
     "planar check disabled",
+    "flat and tilted, but a part matching the phrase stands behind it: a container's near wall (merged)",
 )
 """Reason code -> text (index = PlanarCheck.reason)."""
 
@@ -55,7 +56,9 @@ class PlanarCheck:
     opacity mass; coplanar_mass: sum of alpha of the coplanar context Gaussians;
     inlier_fraction: share of the support's opacity mass within inlier_band of the plane;
     depth: depth_quantile of the support's |distance| to the plane (opacity-weighted), m;
-    centre: (3,) centroid of the (trimmed) plane fit, world, m (where a rejected display is).
+    centre: (3,) centroid of the (trimmed) plane fit, world, m (where a rejected display is);
+    normal: (3,) unit plane normal (e3 of the fit, sign as the PCA gives it), world;
+    radius: largest in-plane distance of a support centre from ``centre``, m.
     """
     reject: jax.Array
     reason: jax.Array
@@ -67,6 +70,8 @@ class PlanarCheck:
     inlier_fraction: jax.Array
     depth: jax.Array
     centre: jax.Array
+    normal: jax.Array
+    radius: jax.Array
 
 
 def trimmed_plane(means: jax.Array, w: jax.Array, keep: float, iterations: int
@@ -100,7 +105,8 @@ def planar_check(means: jax.Array, opacity: jax.Array, valid: jax.Array, support
     dt = means.dtype
     if not cfg.enabled:
         z = jnp.zeros((), dt)
-        return PlanarCheck(jnp.zeros((), bool), jnp.asarray(4, jnp.int32), z, z, z, z, z, z, z, jnp.zeros((3,), dt))
+        return PlanarCheck(jnp.zeros((), bool), jnp.asarray(4, jnp.int32), z, z, z, z, z, z, z, jnp.zeros((3,), dt),
+                           jnp.array([0.0, 0.0, 1.0], dt), z)
     w = jnp.where(support, weights, 0.0)
     c, R, std = trimmed_plane(means, w, cfg.trim_keep, cfg.trim_iterations)
     if cfg.refit:
@@ -133,4 +139,4 @@ def planar_check(means: jax.Array, opacity: jax.Array, valid: jax.Array, support
 
     reject = flat & tilted & (panel | (not cfg.require_panel))
     reason = jnp.where(~flat, 0, jnp.where(~tilted, 1, jnp.where(reject, 3, 2))).astype(jnp.int32)
-    return PlanarCheck(reject, reason, thickness, flatness, tilt, frac, m_cop, inlier_fraction, depth, c)
+    return PlanarCheck(reject, reason, thickness, flatness, tilt, frac, m_cop, inlier_fraction, depth, c, n, r_support)
