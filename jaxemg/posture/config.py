@@ -127,6 +127,11 @@ class RewardScales:
     transition costs of a switch (mode_height lags while the base moves) over the critic's horizon."""
     stance: float = 0.0
     """exp(-|p_xy - p*_xy|^2 / stance_sigma^2) * exp(-dpsi^2 / yaw_sigma^2); the stance task turns it on."""
+    stance_fine: float = 0.0
+    """exp(-|p_xy - p*_xy|^2 / stance_fine_sigma^2) * exp(-dpsi^2 / yaw_fine_sigma^2): a narrow
+    kernel at the stance. With ``stance`` alone (sigma 0.25 m: 0.85 at 10 cm, 0.96 at 5 cm) the
+    H100 stance run settled at 0.10 m mean distance = the success tolerance, ~55 % success
+    (docs/results.md); off by default until a GPU run shows what weight helps."""
     drift: float = -2.0
     """|p_xy - p_xy(start)|^2 (posture task: the base stays in place)."""
     upright: float = -5.0
@@ -170,6 +175,10 @@ class RewardConfig:
     """Width of the stance position kernel, m."""
     yaw_sigma: float = 0.4
     """Width of the stance heading kernel, rad."""
+    stance_fine_sigma: float = 0.05
+    """Width of the narrow stance position kernel (``scales.stance_fine``), m."""
+    yaw_fine_sigma: float = 0.1
+    """Width of the narrow stance heading kernel, rad."""
     soft_limit_factor: float = 0.95
     """Soft joint limits as a fraction of the joint range around its centre."""
     contact_height: float = 0.01

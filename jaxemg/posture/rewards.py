@@ -73,6 +73,12 @@ def stance(c: RewardContext, cfg: RewardConfig) -> jax.Array:
     return pos * yaw
 
 
+def stance_fine(c: RewardContext, cfg: RewardConfig) -> jax.Array:
+    pos = jnp.exp(-jnp.sum(jnp.square(c.stance_err[:2])) / cfg.stance_fine_sigma**2)
+    yaw = jnp.exp(-jnp.square(c.stance_err[2]) / cfg.yaw_fine_sigma**2)
+    return pos * yaw
+
+
 def drift(c: RewardContext, cfg: RewardConfig) -> jax.Array:
     return jnp.sum(jnp.square(c.drift))
 
@@ -128,7 +134,8 @@ def alive(c: RewardContext, cfg: RewardConfig) -> jax.Array:
 
 
 TERMS = {
-    "reach": reach, "mode_height": mode_height, "mode_rule": mode_rule, "stance": stance, "drift": drift,
+    "reach": reach, "mode_height": mode_height, "mode_rule": mode_rule, "stance": stance, "stance_fine": stance_fine,
+    "drift": drift,
     "upright": upright, "lin_vel": lin_vel, "ang_vel": ang_vel, "torque": torque, "energy": energy,
     "residual": residual, "action_rate": action_rate, "joint_limit": joint_limit, "foot_slip": foot_slip, "switch": switch,
     "termination": termination, "alive": alive,
