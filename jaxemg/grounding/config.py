@@ -226,7 +226,7 @@ class GroundingConfig:
     mass tie at 1.00); "evidence" = the largest sum of s_k alpha_k over its support."""
     merge_behind: bool = False
     """:func:`localize_candidates` with camera centres: a candidate rejected as planar with a
-    found candidate behind its plane (seen from the mean camera, ``merge_min_gap`` ..
+    found or rejected candidate behind its plane (seen from the mean camera, ``merge_min_gap`` ..
     ``merge_max_gap`` behind, inside the rejected support's outline + ``merge_margin``) is
     localized again on the union of the two supports (:func:`jaxemg.grounding.localize.merge_behind`):
     low views of an open basket see its near wall (flat, upright, rejected as a display) and a

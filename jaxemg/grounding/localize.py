@@ -257,7 +257,7 @@ def behind_partner(cands: GroundingResult, alpha: jax.Array, means: jax.Array, c
     """
     C = cands.status.shape[0]
     a = jnp.where(cands.support, alpha[None, :], 0.0)                        # (C, N)
-    mass = jnp.sum(a, axis=1)
+    mass = cands.support_mass                                                # (C,) = a.sum(1)
     centre_j = (a @ means) / jnp.maximum(mass, 1e-12)[:, None]               # (C, 3)
     c_i, n_i = cands.planar.centre, cands.planar.normal                      # (C, 3)
     n_i = n_i * jnp.where(jnp.sum(n_i * (c_i - camera), axis=1) < 0, -1.0, 1.0)[:, None]  # away from camera
@@ -287,8 +287,9 @@ def merge_behind(g: Gaussians, s: jax.Array, cands: GroundingResult, cameras: ja
     real target stands in front of or beside the display). So a rejected candidate i with a
     found or rejected candidate j behind it (:func:`behind_partner`, ``cfg.merge_min_gap`` ..
     ``cfg.merge_max_gap`` behind i's plane, inside its outline + ``cfg.merge_margin``, in the
-    band seen over i's top edge (``cfg.merge_top_band``); two parallel flat walls are a box too) is localized again on the union of both supports,
-    without the component filter and the planar check (the near wall holds most of the mass, so
+    band seen over i's top edge (``cfg.merge_top_band``); two parallel flat walls are a box too)
+    is localized again on the union of both supports, without the component filter and the
+    planar check (the near wall holds most of the mass, so
     the union is as flat as it; both parts are connected candidates already). If the union is
     found (enough support), it replaces i, its planar diagnostics are i's with reason 5
     ("a container's near wall"), and j is marked absorbed (it cannot be chosen).
@@ -353,8 +354,8 @@ def localize_candidates(g: Gaussians, f_clip: jax.Array, e_pos: jax.Array, e_neg
     display and the real object beside it in one ball (a bottle 4 cm from its photo, both in the
     display's plane) otherwise make one flat candidate that is rejected with the object in it.
 
-    With ``cfg.merge_behind`` and ``cameras`` given, a rejected candidate with a found candidate
-    behind its plane is localized again on both (:func:`merge_behind`: a basket's near and far
+    With ``cfg.merge_behind`` and ``cameras`` given, a rejected candidate with a found or
+    rejected candidate behind its plane is localized again on both (:func:`merge_behind`: a basket's near and far
     walls); the absorbed candidate cannot be chosen.
     """
     s = relevance(f_clip, e_pos, e_neg, g.valid, cfg.tau, cfg.relevance_mode)

@@ -67,16 +67,17 @@ def mode_rule(c: RewardContext, cfg: RewardConfig) -> jax.Array:
     return (c.mode == c.rule_mode).astype(jnp.float32)
 
 
+def _stance_kernel(err: jax.Array, sigma_xy: float, sigma_yaw: float) -> jax.Array:
+    """exp(-(dx^2 + dy^2) / sigma_xy^2) * exp(-dpsi^2 / sigma_yaw^2) of err = (dx, dy, dpsi)."""
+    return jnp.exp(-jnp.sum(jnp.square(err[:2])) / sigma_xy**2) * jnp.exp(-jnp.square(err[2]) / sigma_yaw**2)
+
+
 def stance(c: RewardContext, cfg: RewardConfig) -> jax.Array:
-    pos = jnp.exp(-jnp.sum(jnp.square(c.stance_err[:2])) / cfg.stance_sigma**2)
-    yaw = jnp.exp(-jnp.square(c.stance_err[2]) / cfg.yaw_sigma**2)
-    return pos * yaw
+    return _stance_kernel(c.stance_err, cfg.stance_sigma, cfg.yaw_sigma)
 
 
 def stance_fine(c: RewardContext, cfg: RewardConfig) -> jax.Array:
-    pos = jnp.exp(-jnp.sum(jnp.square(c.stance_err[:2])) / cfg.stance_fine_sigma**2)
-    yaw = jnp.exp(-jnp.square(c.stance_err[2]) / cfg.yaw_fine_sigma**2)
-    return pos * yaw
+    return _stance_kernel(c.stance_err, cfg.stance_fine_sigma, cfg.yaw_fine_sigma)
 
 
 def drift(c: RewardContext, cfg: RewardConfig) -> jax.Array:
