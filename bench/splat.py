@@ -29,13 +29,20 @@ machine: not a same-run ratio). ``--profile``: per-stage forward times (projecti
 sort, per-tile lists, compositing) and the backward (min of the repeats, first --features
 variant per N); with ``--sweep-tile-batch 4,64,...`` also those tile_batch values.
 
+``--kernels xla,pallas``: one row per RasterConfig.kernel (pallas: the Triton kernels of
+jaxemg/splat/composite_pallas.py, GPU only; pallas_interpret runs them anywhere, slowly); rows
+after the first give their largest difference to the first kernel's images and gradients
+(max |a - b| / max |b| per output).
+
   python bench/splat.py --n 10000 --repeats 5 --profile --sweep-tile-batch 4,64   # CPU
+  python bench/splat.py --n 10000,100000,300000 --kernels xla,pallas --gsplat       # GPU
   python bench/splat.py --n 10000,100000,300000 --gsplat --anchor    # GPU, ours vs gsplat
   python bench/splat.py --n 100000 --max-per-tile 1024 --tile-batch 64 --json out.json
 """
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import os
 import sys
@@ -128,7 +135,18 @@ def choose_config(pr: dict, args) -> RasterConfig:
     if chunk:
         K = round_up(K, chunk)  # slot_chunk must divide K
     return RasterConfig(max_tiles_per_gaussian=M, max_per_tile=K, tile_batch=args.tile_batch,
-                        remat=not args.no_remat, slot_chunk=chunk)
+                        remat=not args.no_remat, slot_chunk=chunk, pallas_chunk=args.pallas_chunk)
+
+
+def max_rel_diff(a, b) -> float:
+    """max |a - b| / max |b| over a pytree's leaves (0 where b is all zero)."""
+    worst = 0.0
+    for x, y in zip(jax.tree_util.tree_leaves(a), jax.tree_util.tree_leaves(b)):
+        x, y = np.asarray(x, np.float64), np.asarray(y, np.float64)
+        scale = float(np.abs(y).max()) if y.size else 0.0
+        if scale > 0:
+            worst = max(worst, float(np.abs(x - y).max()) / scale)
+    return worst
 
 
 # ------------------------------------------------------------------------------------------------
@@ -243,6 +261,27 @@ def profile(g, cam, cfg, repeats: int, warmup: int, bwd: bool = True) -> dict:
 
 
 # ------------------------------------------------------------------------------------------------
+def _row(rec, pr, cfg, c_f, gs_ok, args, anchor_ok, n, C) -> list:
+    caps = ("(lists unbounded)" if cfg.kernel != "xla" else f"K={cfg.max_per_tile} tb={cfg.tile_batch}"
+            + (f" chunk={cfg.slot_chunk}" if cfg.slot_chunk else ""))
+    row = [f"{n:,}", f"{C} + depth + alpha", cfg.kernel, f"M={cfg.max_tiles_per_gaussian} {caps}",
+           f"{pr['intersections']:,} ({pr['max_per_tile']} max/tile)",
+           f"{rec['fwd_ms']:.2f}", f"{rec['fwdbwd_ms']:.2f}" if "fwdbwd_ms" in rec else "-",
+           f"{c_f:.1f} / {rec['compile_fwdbwd_s']:.1f}" if "compile_fwdbwd_s" in rec else f"{c_f:.1f}",
+           ovf_str(rec["overflow"])]
+    if gs_ok:
+        gsr = rec["gsplat"]
+        row += [f"{gsr['fwd_ms']:.2f}", f"{gsr['fwdbwd_ms']:.2f}", f"{rec['fwd_ms'] / gsr['fwd_ms']:.1f}x",
+                f"{rec['fwdbwd_ms'] / gsr['fwdbwd_ms']:.1f}x" if "fwdbwd_ms" in rec else "-"]
+    if args.anchor:
+        a = ANCHOR_H100.get((n, C)) if anchor_ok else None
+        row += [f"{a[0]:.2f} / {a[1]:.2f}" if a else "-"]
+    if len([k for k in args.kernels.split(",") if k]) > 1:
+        row += [f"{rec['max_rel_diff_images']:.1e} / {rec.get('max_rel_diff_grads', float('nan')):.1e}"
+                if "max_rel_diff_images" in rec else "-"]
+    return row
+
+
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ints = lambda s: [int(float(x)) for x in s.split(",") if x]  # noqa: E731
@@ -263,6 +302,9 @@ def main(argv=None) -> int:
     p.add_argument("--no-remat", action="store_true", help="RasterConfig(remat=False)")
     p.add_argument("--slot-chunk", type=int, default=0,
                    help="RasterConfig.slot_chunk (0: dense compositing; > 0: chunked, K rounded up to a multiple)")
+    p.add_argument("--kernels", default="xla", help="RasterConfig.kernel values, comma-separated (xla, pallas); "
+                   "with both, the pallas rows also give their largest relative difference to xla's images and gradients")
+    p.add_argument("--pallas-chunk", type=int, default=RasterConfig.pallas_chunk)
     p.add_argument("--no-bwd", action="store_true", help="time the forward only")
     p.add_argument("--gsplat", action="store_true", help="also time gsplat (torch, CUDA) in this process")
     p.add_argument("--anchor", action="store_true", help="add the recorded H100 gsplat anchor as a column")
@@ -284,6 +326,7 @@ def main(argv=None) -> int:
         gs_ok, gs_msg = splat_gsplat.available()
         print(("gsplat: " if gs_ok else "gsplat: SKIPPED -- ") + gs_msg, flush=True)
 
+    kernels = [k for k in args.kernels.split(",") if k]
     rows, results = [], []
     for n in args.n:
         geom = workload(n, 3 + max(args.features), args.seed)
@@ -298,23 +341,44 @@ def main(argv=None) -> int:
                 print(f"N={n}: probe {pr} -> M={cfg.max_tiles_per_gaussian} K={cfg.max_per_tile} "
                       f"tile_batch={cfg.tile_batch} remat={cfg.remat} slot_chunk={cfg.slot_chunk}", flush=True)
             pa = (g.params(), g.valid, cam)
-            rec = {"n": n, "channels": C, "features": F, "probe": pr,
-                   "config": {"max_tiles_per_gaussian": cfg.max_tiles_per_gaussian,
-                              "max_per_tile": cfg.max_per_tile, "tile_batch": cfg.tile_batch,
-                              "remat": cfg.remat, "slot_chunk": cfg.slot_chunk}}
-            c_f, fwd_ms, fwd_all, out = time_compiled(forward_fn(cfg), pa, args.repeats, args.warmup)
-            rec.update(fwd_ms=fwd_ms, fwd_all_ms=fwd_all, compile_fwd_s=c_f, overflow=ovf_dict(out.overflow))
-            del out
-            if not args.no_bwd:
-                c_b, bwd_ms, bwd_all, (( _, o2), _) = time_compiled(fwdbwd_fn(cfg), pa, args.repeats, args.warmup)
-                rec.update(fwdbwd_ms=bwd_ms, fwdbwd_all_ms=bwd_all, compile_fwdbwd_s=c_b,
-                           overflow_fwdbwd=ovf_dict(o2))
-            print(f"N={n} C={C}: fwd {fwd_ms:.2f} ms, fwd+bwd {rec.get('fwdbwd_ms', float('nan')):.2f} ms, "
-                  f"overflow {rec['overflow']}", flush=True)
-            if gs_ok:
-                from bench import splat_gsplat
-                rec["gsplat"] = splat_gsplat.run(w, w["colors"], W, H, args.fx, args.fy)
-                print(f"  gsplat: {rec['gsplat']}", flush=True)
+            gs_rec, first = None, {}
+            for kernel in kernels:
+                kcfg = dataclasses.replace(cfg, kernel=kernel)
+                rec = {"n": n, "channels": C, "features": F, "probe": pr, "kernel": kernel,
+                       "config": {"max_tiles_per_gaussian": cfg.max_tiles_per_gaussian,
+                                  "max_per_tile": cfg.max_per_tile, "tile_batch": cfg.tile_batch,
+                                  "remat": cfg.remat, "slot_chunk": cfg.slot_chunk,
+                                  "kernel": kernel, "pallas_chunk": cfg.pallas_chunk}}
+                c_f, fwd_ms, fwd_all, out = time_compiled(forward_fn(kcfg), pa, args.repeats, args.warmup)
+                rec.update(fwd_ms=fwd_ms, fwd_all_ms=fwd_all, compile_fwd_s=c_f, overflow=ovf_dict(out.overflow))
+                grads = None
+                if not args.no_bwd:
+                    c_b, bwd_ms, bwd_all, ((_, o2), grads) = time_compiled(fwdbwd_fn(kcfg), pa, args.repeats,
+                                                                           args.warmup)
+                    rec.update(fwdbwd_ms=bwd_ms, fwdbwd_all_ms=bwd_all, compile_fwdbwd_s=c_b,
+                               overflow_fwdbwd=ovf_dict(o2))
+                images = (out.rgb, out.depth, out.alpha, out.features)
+                if first:
+                    rec["max_rel_diff_images"] = max_rel_diff(images, first["images"])
+                    if grads is not None and first["grads"] is not None:
+                        rec["max_rel_diff_grads"] = max_rel_diff(grads, first["grads"])
+                else:
+                    first = {"images": jax.device_get(images), "grads": jax.device_get(grads),
+                             "kernel": kernel}
+                del out, grads, images
+                diff = (f", vs {first['kernel']}: images {rec['max_rel_diff_images']:.1e}, grads "
+                        f"{rec.get('max_rel_diff_grads', float('nan')):.1e}" if "max_rel_diff_images" in rec else "")
+                print(f"N={n} C={C} {kernel}: fwd {fwd_ms:.2f} ms, fwd+bwd {rec.get('fwdbwd_ms', float('nan')):.2f} ms, "
+                      f"overflow {rec['overflow']}{diff}", flush=True)
+                if gs_ok:
+                    if gs_rec is None:
+                        from bench import splat_gsplat
+                        gs_rec = splat_gsplat.run(w, w["colors"], W, H, args.fx, args.fy)
+                        print(f"  gsplat: {gs_rec}", flush=True)
+                    rec["gsplat"] = gs_rec
+                results.append(rec)
+                rows.append(_row(rec, pr, kcfg, c_f, gs_ok, args, anchor_ok, n, C))
+            del first
             if args.profile and F == args.features[0]:
                 rec["profile"] = profile(g, cam, cfg, max(3, args.repeats // 2), args.warmup, not args.no_bwd)
                 sweep = {}
@@ -329,28 +393,13 @@ def main(argv=None) -> int:
                     sweep[tb] = {"fwd_ms": f_ms, "fwdbwd_ms": b_ms}
                     print(f"  [sweep] tile_batch={tb}: fwd {f_ms:.2f} ms, fwd+bwd {b_ms:.2f} ms", flush=True)
                 rec["tile_batch_sweep"] = sweep
-            results.append(rec)
 
-            row = [f"{n:,}", f"{C} + depth + alpha",
-                   f"M={cfg.max_tiles_per_gaussian} K={cfg.max_per_tile} tb={cfg.tile_batch}"
-                   + (f" chunk={cfg.slot_chunk}" if cfg.slot_chunk else ""),
-                   f"{pr['intersections']:,} ({pr['max_per_tile']} max/tile)",
-                   f"{fwd_ms:.2f}", f"{rec['fwdbwd_ms']:.2f}" if "fwdbwd_ms" in rec else "-",
-                   f"{c_f:.1f} / {rec['compile_fwdbwd_s']:.1f}" if "compile_fwdbwd_s" in rec else f"{c_f:.1f}",
-                   ovf_str(rec["overflow"])]
-            if gs_ok:
-                gsr = rec["gsplat"]
-                row += [f"{gsr['fwd_ms']:.2f}", f"{gsr['fwdbwd_ms']:.2f}", f"{fwd_ms / gsr['fwd_ms']:.1f}x",
-                        f"{rec['fwdbwd_ms'] / gsr['fwdbwd_ms']:.1f}x" if "fwdbwd_ms" in rec else "-"]
-            if args.anchor:
-                a = ANCHOR_H100.get((n, C)) if anchor_ok else None
-                row += [f"{a[0]:.2f} / {a[1]:.2f}" if a else "-"]
-            rows.append(row)
-
-    headers = ["N", "channels", "capacities", "intersections", "fwd ms", "fwd+bwd ms",
+    headers = ["N", "channels", "kernel", "capacities", "intersections", "fwd ms", "fwd+bwd ms",
                "compile s (fwd / fwd+bwd)", "overflow"]
     if gs_ok:
         headers += ["gsplat fwd ms", "gsplat fwd+bwd ms", "ours/gsplat fwd", "ours/gsplat fwd+bwd"]
+    if len(kernels) > 1:
+        headers += [f"max rel. diff to {kernels[0]}: images / grads"]
     if args.anchor:
         headers += ["recorded anchor: gsplat 1.5.3 H100 2026-12-14, fwd / fwd+bwd ms (other run)"]
     print()

@@ -48,6 +48,7 @@ import jax.numpy as jnp
 from flax import struct
 
 from jaxemg.splat.camera import Camera
+from jaxemg.splat.composite_pallas import GEO_WIDTH, KERNELS, composite_tiles
 from jaxemg.splat.gaussians import Gaussians
 from jaxemg.splat.projection import ALPHA_MAX, ALPHA_MIN, T_MIN, Projected, project
 
@@ -89,6 +90,14 @@ class RasterConfig:
         rounding); they pay off when most lists are much shorter than K. Under jax.vmap (e.g.
         over cameras) a cond with a batched predicate runs both branches, so render several
         views with lax.map to keep the savings (jaxemg.splat.fit does).
+      kernel: "xla" (default): steps 4-5 above in plain XLA. "pallas": the Pallas (Triton) GPU
+        kernels of composite_pallas.py instead: each tile walks its own depth-sorted list
+        (no K slots, max_per_tile, tile_batch, remat and slot_chunk unused, nothing truncated)
+        with a per-pixel early exit, and the backward pass recomputes the list front to back
+        instead of storing per-slot residuals. float32 only; GPU only (on other backends
+        rasterize raises). "pallas_interpret": the same kernels in Pallas interpret mode, any
+        backend (slow: for tests on CPU). Render several views with lax.map, not vmap.
+      pallas_chunk: entries composited between two early-exit checks of the Pallas kernels.
     """
     tile_size: int = 16
     max_tiles_per_gaussian: int = 16
@@ -100,6 +109,8 @@ class RasterConfig:
     background: tuple = (0.0, 0.0, 0.0)
     remat: bool = True
     slot_chunk: int = 0
+    kernel: str = "xla"
+    pallas_chunk: int = 16
 
     def __post_init__(self):
         for name in ("tile_size", "max_tiles_per_gaussian", "max_per_tile", "tile_batch"):
@@ -110,6 +121,14 @@ class RasterConfig:
         if isinstance(c, bool) or not isinstance(c, int) or c < 0 or (c and self.max_per_tile % c):
             raise ValueError(f"slot_chunk: expected 0 (dense) or a positive divisor of max_per_tile="
                              f"{self.max_per_tile}, got {c!r}")
+        if self.kernel not in ("xla",) + KERNELS:
+            raise ValueError(f"kernel: expected one of {('xla',) + KERNELS}, got {self.kernel!r}")
+        c = self.pallas_chunk
+        if isinstance(c, bool) or not isinstance(c, int) or c <= 0:
+            raise ValueError(f"pallas_chunk: expected a positive int, got {c!r}")
+        if self.kernel != "xla" and (self.tile_size * self.tile_size) & (self.tile_size ** 2 - 1):
+            raise ValueError(f"tile_size: the Pallas kernels need tile_size^2 a power of two, got "
+                             f"{self.tile_size}")
         if not (0 < self.near < self.far):
             raise ValueError(f"near/far: expected 0 < near < far, got near={self.near}, far={self.far}")
         if not self.eps2d > 0:
@@ -239,20 +258,21 @@ def _tile_ids(proj: Projected, tile_size: int, tiles_x: int, tiles_y: int, M: in
     return jnp.where(m < n_cover[:, None], tile_id, tiles_x * tiles_y), n_cover
 
 
-def _tile_lists(tile_id: jax.Array, depth: jax.Array, n_tiles: int, K: int,
-                packed: Optional[bool] = None):
-    """Front-to-back Gaussian lists of every tile, truncated to K.
+def _sorted_entries(tile_id: jax.Array, depth: jax.Array, n_tiles: int,
+                    packed: Optional[bool] = None):
+    """The (tile, depth)-sorted intersection list.
 
     Args:
       tile_id: (N, M) int32 tile of each entry, n_tiles for no entry.
       depth: (N,) sort depth (no gradient); ties keep the Gaussian index order.
-      n_tiles: number of tiles. K: slots per tile.
+      n_tiles: number of tiles.
       packed: True: one sort of int32 keys tile * N + depth rank (requires
         (n_tiles + 1) * N < PACKED_KEY_LIMIT, ValueError otherwise); False: the stable 2-key
         sort of (tile, depth); None: packed when it fits. Both give identical lists.
     Returns:
-      gids (n_tiles, K) int32 Gaussian ids (0 in empty slots), ok (n_tiles, K) bool slot used,
-      counts (n_tiles,) int32 entries per tile before truncation.
+      gids (N * M,) int32 Gaussian id of each sorted entry (entries of tile t are
+      gids[starts[t]:starts[t] + counts[t]], front to back; the sentinels come last),
+      starts (n_tiles,) int32, counts (n_tiles,) int32.
     """
     N, M = tile_id.shape
     fits = (n_tiles + 1) * N < PACKED_KEY_LIMIT
@@ -269,24 +289,33 @@ def _tile_lists(tile_id: jax.Array, depth: jax.Array, n_tiles: int, K: int,
         # Unique keys except the sentinels (>= n_tiles * N, never listed): stability is moot.
         keys = jax.lax.sort((tile_id * N + rank[:, None]).reshape(-1), is_stable=False)
         bounds = jnp.arange(n_tiles + 1, dtype=jnp.int32) * N
-
-        def gid_of(slot):
-            return order[keys[slot] % N]
+        gids = order[keys % N]
     else:
-        keys, _, sorted_gid = jax.lax.sort(
+        keys, _, gids = jax.lax.sort(
             (tile_id.reshape(-1), jnp.broadcast_to(depth[:, None], (N, M)).reshape(-1),
              jnp.broadcast_to(jnp.arange(N, dtype=jnp.int32)[:, None], (N, M)).reshape(-1)),
             num_keys=2, is_stable=True)
         bounds = jnp.arange(n_tiles + 1, dtype=jnp.int32)
-
-        def gid_of(slot):
-            return sorted_gid[slot]
     edges = jnp.searchsorted(keys, bounds, side="left", method="scan").astype(jnp.int32)
-    starts, counts = edges[:-1], edges[1:] - edges[:-1]
+    return gids, edges[:-1], edges[1:] - edges[:-1]
+
+
+def _tile_lists(tile_id: jax.Array, depth: jax.Array, n_tiles: int, K: int,
+                packed: Optional[bool] = None):
+    """Front-to-back Gaussian lists of every tile, truncated to K (_sorted_entries' list cut
+    into (n_tiles, K) slots).
+
+    Args:
+      tile_id, depth, n_tiles, packed: as _sorted_entries. K: slots per tile.
+    Returns:
+      gids (n_tiles, K) int32 Gaussian ids (0 in empty slots), ok (n_tiles, K) bool slot used,
+      counts (n_tiles,) int32 entries per tile before truncation.
+    """
+    flat, starts, counts = _sorted_entries(tile_id, depth, n_tiles, packed)
     k = jnp.arange(K, dtype=jnp.int32)[None, :]
     ok = k < counts[:, None]
-    slot = jnp.minimum(starts[:, None] + k, N * M - 1)
-    return jnp.where(ok, gid_of(slot), 0), ok, counts
+    slot = jnp.minimum(starts[:, None] + k, flat.shape[0] - 1)
+    return jnp.where(ok, flat[slot], 0), ok, counts
 
 
 def _cumsum0(x: jax.Array) -> jax.Array:
@@ -413,6 +442,10 @@ def rasterize(g: Gaussians, cam: Camera, config: RasterConfig = RasterConfig()) 
     # --- binning and per-tile lists (first K entries of each tile, front to back) -----------------
     tile_id, n_cover = _tile_ids(proj, ts, tiles_x, tiles_y, M)
     sort_depth = jnp.where(proj.visible, proj.depths, jnp.inf)  # culled rows last (never listed)
+    if config.kernel != "xla":
+        acc, T, overflow = _composite_pallas(proj, values, tile_id, sort_depth, n_cover,
+                                             tiles_x, n_tiles, config)
+        return _stitch(acc, T, overflow, tiles_x, tiles_y, ts, W, H, config.background)
     tile_gids, slot_ok, counts = _tile_lists(tile_id, sort_depth, n_tiles, K)
 
     # Pixel offsets inside a tile, row-major; centres at +0.5.
@@ -450,11 +483,47 @@ def rasterize(g: Gaussians, cam: Camera, config: RasterConfig = RasterConfig()) 
         gaussians_over_tile_capacity=jnp.sum(n_cover > M).astype(jnp.int32),
         tiles_truncated=jnp.sum(truncated).astype(jnp.int32))
 
-    # --- stitch tiles (n_tiles, P, .) -> (H, W, .) ------------------------------------------------
-    C = values.shape[-1]
+    return _stitch(acc, T, overflow, tiles_x, tiles_y, ts, W, H, config.background)
+
+
+def _stitch(acc, T, overflow: Overflow, tiles_x: int, tiles_y: int, ts: int, W: int, H: int,
+            background) -> RenderOutput:
+    """Tiles (n_tiles, P, C) channels and (n_tiles, P) transmittance -> RenderOutput (H, W)."""
+    C = acc.shape[-1]
     acc = acc.reshape(tiles_y, tiles_x, ts, ts, C).transpose(0, 2, 1, 3, 4)
     acc = acc.reshape(tiles_y * ts, tiles_x * ts, C)[:H, :W]
     T = T.reshape(tiles_y, tiles_x, ts, ts).transpose(0, 2, 1, 3).reshape(tiles_y * ts, tiles_x * ts)
     T = T[:H, :W]
-    rgb, depth, alpha, feats = finish(acc, T, config.background)
+    rgb, depth, alpha, feats = finish(acc, T, background)
     return RenderOutput(rgb=rgb, depth=depth, alpha=alpha, features=feats, overflow=overflow)
+
+
+def _composite_pallas(proj: Projected, values: jax.Array, tile_id: jax.Array,
+                      sort_depth: jax.Array, n_cover: jax.Array, tiles_x: int, n_tiles: int,
+                      config: RasterConfig):
+    """Steps 3-5 with the Pallas kernels (RasterConfig.kernel): the flat sorted list, the
+    per-Gaussian tables (geo (N, 8), values padded to a power of two) and composite_tiles ->
+    (n_tiles, P, C) channels, (n_tiles, P) T, Overflow (no per-tile capacity: only
+    max_tiles_per_gaussian can overflow)."""
+    interpret = config.kernel == "pallas_interpret"
+    if not interpret and jax.default_backend() != "gpu":
+        raise ValueError(f"RasterConfig.kernel='pallas' runs on a GPU only (backend here: "
+                         f"{jax.default_backend()!r}); use kernel='xla', or 'pallas_interpret' "
+                         f"for a (slow) check of the kernels")
+    if values.dtype != jnp.float32:
+        raise ValueError(f"RasterConfig.kernel={config.kernel!r} is float32 only, got Gaussians "
+                         f"of dtype {values.dtype}")
+    gids, starts, counts = _sorted_entries(tile_id, sort_depth, n_tiles)
+    N, C = values.shape
+    zero = jnp.zeros((N, GEO_WIDTH - 6), values.dtype)
+    geo = jnp.concatenate([proj.means2d, proj.conics, proj.opacities[:, None], zero], axis=1)
+    Cp = 1 << max(0, (C - 1).bit_length())
+    vals = jnp.pad(values, ((0, 0), (0, Cp - C)))
+    acc, T, _ = composite_tiles(gids, starts, counts, geo, vals, tiles_x, config.tile_size,
+                                config.pallas_chunk, interpret)
+    z = jnp.zeros((), jnp.int32)
+    overflow = Overflow(tiles_over_capacity=z, max_per_tile_seen=jnp.max(counts).astype(jnp.int32),
+                        gaussians_over_tile_capacity=jnp.sum(n_cover > config.max_tiles_per_gaussian
+                                                             ).astype(jnp.int32),
+                        tiles_truncated=z)
+    return acc[..., :C], T, overflow
