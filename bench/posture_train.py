@@ -103,6 +103,10 @@ def main(argv=None) -> int:
                    "episode_return": float(m.get("episode_return", np.nan)), "episode_success": episode_success(m),
                    "reachable": float(m.get("env/reachable", np.nan)), "fell": float(m.get("env/fell", np.nan)),
                    "stance_dist": float(m.get("env/stance_dist", np.nan))}
+            ends = float(m.get("env/episode_end", 0.0))
+            for k in sorted(m):  # per success condition: fraction of the ended episodes passing it
+                if k.startswith("env/pass_") and k.endswith("_end"):
+                    row[k[len("env/"):]] = float(m[k]) / ends if ends > 0 else float("nan")
             rows.append(row)
             if log is not None:
                 if writer is None:
@@ -118,7 +122,8 @@ def main(argv=None) -> int:
             if row["iteration"] % 10 == 0:
                 print(f"it {row['iteration']} {wall:6.0f}s steps {row['env_steps']:,} return {row['episode_return']:.2f} "
                       f"success {row['episode_success']:.3f} reachable {row['reachable']:.3f} "
-                      f"stance_dist {row['stance_dist']:.3f}", flush=True)
+                      f"stance_dist {row['stance_dist']:.3f} pass "
+                      + " ".join(f"{k[5:-4]} {v:.2f}" for k, v in row.items() if k.startswith("pass_")), flush=True)
         result["training"] = {"rows": len(rows), "final": rows[-1] if rows else None, "reached_goal": reached,
                               "success_goal": args.success_goal, "minutes": args.train_minutes}
         print(f"success goal {args.success_goal}: " + (f"reached at iteration {reached['iteration']}, "

@@ -40,7 +40,8 @@ def fns(env):
                            fell=s.metrics["fell"], mode=s.info.mode, step=s.info.step,
                            success=s.metrics["success"], success_end=s.metrics["success_end"],
                            episode_end=s.metrics["episode_end"], reachable=s.metrics["reachable"],
-                           rule=s.metrics["rule_mode"], truncated=s.info.truncated)
+                           rule=s.metrics["rule_mode"], truncated=s.info.truncated,
+                           passes={k: v for k, v in s.metrics.items() if k.startswith("pass_")})
         return jax.lax.scan(body, state, actions)
 
     return reset, rollout
@@ -173,7 +174,12 @@ def test_success_metrics_are_consistent(env, fns):
     crouch = z < env.cfg.crouch_below
     acts = jnp.zeros((T, B, 13)).at[:, :, 12].set(jnp.where(jnp.asarray(crouch), 1.0, -1.0)[None])
     _, out = rollout(s, acts)
+    passes = {k: np.asarray(v) for k, v in out.pop("passes").items()}
     o = {k: np.asarray(v) for k, v in out.items()}
+    # The per-condition end metrics: success_end is their product; each holds only on time-outs.
+    assert sorted(passes) == ["pass_height_end", "pass_mode_end", "pass_reachable_end", "pass_still_end"]
+    np.testing.assert_array_equal(np.prod(np.stack(list(passes.values())), axis=0), o["success_end"])
+    np.testing.assert_array_equal(passes["pass_reachable_end"], o["reachable"] * o["truncated"])
     live = o["done"] == 0  # on a done step the info (mode) is already the next episode's
     assert np.all(o["success"] <= o["reachable"]) and np.all(o["success"][live & (o["mode"] != o["rule"])] == 0)
     np.testing.assert_array_equal(o["episode_end"], o["done"])

@@ -220,8 +220,10 @@ class PostureEnv:
     def metric_names(self) -> list[str]:
         scales = self.cfg.reward.scales
         terms = [f"reward/{k}" for k in rewards.TERMS if getattr(scales, k) != 0.0]
+        conds = ["reachable", "mode", "height", "still"] + (
+            ["stance_pos", "stance_yaw"] if self.cfg.task == "stance" else [])
         return terms + ["reach_score", "reachable", "height_error", "mode", "rule_mode", "fell", "stance_dist",
-                        "success", "success_end", "episode_end"]
+                        "success", "success_end", "episode_end"] + [f"pass_{c}_end" for c in conds]
 
     def step(self, state: EnvState, action: jax.Array) -> EnvState:
         """One control step: latency, PD targets, pushes, ``n_substeps`` physics steps, obs, reward, done."""
@@ -275,12 +277,20 @@ class PostureEnv:
             switched=(mode != info.mode).astype(jnp.float32), fell=fell.astype(jnp.float32))
         reward, parts = rewards.total(ctx, cfg.reward, self.dt)
         sc = cfg.success
-        ok = (reach.reachable & (mode == rule) & (jnp.abs(blend - mode.astype(jnp.float32)) < 1e-3)
-              & (jnp.abs(base_h - h_nom) < sc.height_tol) & (jnp.linalg.norm(ro.qvel[0:3]) < sc.speed_tol) & ~fell)
+        conds = {"reachable": reach.reachable,
+                 "mode": (mode == rule) & (jnp.abs(blend - mode.astype(jnp.float32)) < 1e-3),
+                 "height": jnp.abs(base_h - h_nom) < sc.height_tol,
+                 "still": jnp.linalg.norm(ro.qvel[0:3]) < sc.speed_tol}
         if cfg.task == "stance":
-            ok = ok & (jnp.linalg.norm(aux["stance_err"][:2]) < sc.stance_pos_tol) & (
-                jnp.abs(aux["stance_err"][2]) < sc.stance_yaw_tol)
+            conds["stance_pos"] = jnp.linalg.norm(aux["stance_err"][:2]) < sc.stance_pos_tol
+            conds["stance_yaw"] = jnp.abs(aux["stance_err"][2]) < sc.stance_yaw_tol
+        ok = ~fell
+        for c in conds.values():
+            ok = ok & c
         metrics = dict(parts)
+        # pass_<condition>_end: that success condition holds at a time-out step; over
+        # episode_end, the fraction of ended episodes passing it (which condition fails).
+        metrics.update({f"pass_{k}_end": (c & truncated).astype(jnp.float32) for k, c in conds.items()})
         metrics.update({
             "reach_score": reach.score, "reachable": reach.reachable.astype(jnp.float32),
             "height_error": jnp.abs(base_h - h_nom), "mode": mode.astype(jnp.float32),
