@@ -45,3 +45,17 @@ def test_total_weights_terms_and_skips_zero_weights():
     np.testing.assert_allclose(float(r), sum(float(v) for v in parts.values()), rtol=1e-6)
     _, parts0 = R.total(c, RewardConfig(), dt=0.02)
     assert "reward/stance_fine" not in parts0
+
+
+def test_settle_is_the_fine_kernel_times_a_speed_kernel():
+    cfg = RewardConfig()
+    for err, v in (([0.0, 0.0, 0.0], [0.0, 0.0, 0.0]), ([0.03, -0.02, 0.05], [0.1, 0.05, 0.0]),
+                   ([0.0, 0.0, 0.0], [0.3, 0.0, 0.1])):
+        c = _ctx(err).replace(lin_vel=jnp.asarray(v, jnp.float32))
+        ref = (np.exp(-(err[0] ** 2 + err[1] ** 2) / cfg.stance_fine_sigma ** 2)
+               * np.exp(-err[2] ** 2 / cfg.yaw_fine_sigma ** 2)
+               * np.exp(-sum(x * x for x in v) / cfg.settle_sigma ** 2))
+        np.testing.assert_allclose(float(R.settle(c, cfg)), ref, rtol=1e-4, atol=1e-7)
+    still, moving = (float(R.settle(_ctx([0.0, 0.0, 0.0]).replace(lin_vel=jnp.asarray([s, 0.0, 0.0])), cfg))
+                     for s in (0.05, 0.15))
+    assert still > 0.75 and moving < 0.15  # at the stance: 5 cm/s vs the 15 cm/s success limit

@@ -132,6 +132,9 @@ class RewardScales:
     kernel at the stance. With ``stance`` alone (sigma 0.25 m: 0.85 at 10 cm, 0.96 at 5 cm) the
     H100 stance run settled at 0.10 m mean distance = the success tolerance, ~55 % success
     (docs/results.md); off by default until a GPU run shows what weight helps."""
+    settle: float = 0.0
+    """stance_fine's kernel x exp(-|v|^2 / settle_sigma^2): rewards standing still at the stance
+    (stance task; off by default until a GPU run shows what weight helps)."""
     drift: float = -2.0
     """|p_xy - p_xy(start)|^2 (posture task: the base stays in place)."""
     upright: float = -5.0
@@ -179,6 +182,8 @@ class RewardConfig:
     """Width of the narrow stance position kernel (``scales.stance_fine``), m."""
     yaw_fine_sigma: float = 0.1
     """Width of the narrow stance heading kernel, rad."""
+    settle_sigma: float = 0.1
+    """Width of the settle term's speed kernel, m/s (success needs < 0.15 m/s)."""
     soft_limit_factor: float = 0.95
     """Soft joint limits as a fraction of the joint range around its centre."""
     contact_height: float = 0.01

@@ -80,6 +80,12 @@ def stance_fine(c: RewardContext, cfg: RewardConfig) -> jax.Array:
     return _stance_kernel(c.stance_err, cfg.stance_fine_sigma, cfg.yaw_fine_sigma)
 
 
+def settle(c: RewardContext, cfg: RewardConfig) -> jax.Array:
+    """stance_fine's kernel times exp(-|v|^2 / settle_sigma^2): standing still at the stance
+    (the success condition "base speed < speed_tol" fails most at time-out, docs/results.md)."""
+    return stance_fine(c, cfg) * jnp.exp(-jnp.sum(jnp.square(c.lin_vel)) / cfg.settle_sigma**2)
+
+
 def drift(c: RewardContext, cfg: RewardConfig) -> jax.Array:
     return jnp.sum(jnp.square(c.drift))
 
@@ -136,7 +142,7 @@ def alive(c: RewardContext, cfg: RewardConfig) -> jax.Array:
 
 TERMS = {
     "reach": reach, "mode_height": mode_height, "mode_rule": mode_rule, "stance": stance, "stance_fine": stance_fine,
-    "drift": drift,
+    "settle": settle, "drift": drift,
     "upright": upright, "lin_vel": lin_vel, "ang_vel": ang_vel, "torque": torque, "energy": energy,
     "residual": residual, "action_rate": action_rate, "joint_limit": joint_limit, "foot_slip": foot_slip, "switch": switch,
     "termination": termination, "alive": alive,
