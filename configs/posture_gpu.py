@@ -1,5 +1,11 @@
 """Large GPU config: the `stance` task (walk to the paper's stance, then choose stand/crouch)
-with 8,192 MJX envs on one GPU."""
+with 8,192 MJX envs on one GPU.
+
+Reward: the wide stance kernel (2.0) plus the narrow stance_fine (2.0) and settle (3.0) terms.
+Measured (docs/results.md, GPU stance runs): success at 80 s of training 0.48 with the wide
+kernel alone (H100), 0.56 with stance_fine (H100 and H200), 0.80 with stance_fine + settle
+(H200; 0.86 when the call ended at 86 s). At time-out the failing condition was the base speed
+(< 0.15 m/s), which settle rewards."""
 from jaxemg.config import apply_overrides
 from jaxemg.posture.train_config import TrainConfig
 
@@ -8,6 +14,8 @@ CONFIG = apply_overrides(TrainConfig(), [
     "env.task=stance",
     "env.episode_length=500",
     "env.reward.scales.stance=2.0",
+    "env.reward.scales.stance_fine=2.0",
+    "env.reward.scales.settle=3.0",
     "env.reward.scales.drift=0.0",
     "env.physics.backend=mjx",
     "ppo.num_envs=8192",

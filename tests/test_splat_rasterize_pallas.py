@@ -160,3 +160,18 @@ def test_pallas_kernels_lower_to_triton_for_cuda(monkeypatch):
     )(g.params())
     text = exp.mlir_module()
     assert text.count("__gpu$xla.gpu.triton") >= 2  # forward and backward kernels
+
+
+def test_auto_kernel_resolves_per_backend_dtype_and_tile(monkeypatch):
+    from jaxemg.splat.fit import FitConfig
+    from jaxemg.splat.rasterize import resolve_kernel
+    cfg = RasterConfig(kernel="auto")
+    assert FitConfig().raster.kernel == "auto"
+    assert resolve_kernel(cfg, jnp.float32) == ("pallas" if jax.default_backend() == "gpu" else "xla")
+    monkeypatch.setattr(jax, "default_backend", lambda: "gpu")
+    assert resolve_kernel(cfg, jnp.float32) == "pallas"
+    assert resolve_kernel(cfg, jnp.float64) == "xla"
+    assert resolve_kernel(dataclasses.replace(cfg, tile_size=12), jnp.float32) == "xla"
+    assert resolve_kernel(RasterConfig(kernel="pallas_interpret"), jnp.float32) == "pallas_interpret"
+    monkeypatch.setattr(jax, "default_backend", lambda: "cpu")
+    assert resolve_kernel(cfg, jnp.float32) == "xla"

@@ -135,9 +135,11 @@ class FitConfig:
     """Divide the pooled rendered latent by the pooled alpha (max(alpha, 1e-2)) before decoding."""
     feature_map_size: tuple[int, int] | None = None
     """(h, w) the feature targets are resampled to; None keeps the FeatureMaps' resolution."""
-    raster: RasterConfig = RasterConfig(max_per_tile=768, max_tiles_per_gaussian=64, tile_batch=32)
+    raster: RasterConfig = RasterConfig(max_per_tile=768, max_tiles_per_gaussian=64, tile_batch=32, kernel="auto")
     """Rasterizer capacities (max_per_tile, max_tiles_per_gaussian), tile batch and remat
-    (sized for 50k Gaussians in 640 x 480 views: ~450 per tile seen at init)."""
+    (sized for 50k Gaussians in 640 x 480 views: ~450 per tile seen at init); kernel "auto":
+    the Pallas compositor on a GPU (fit of 4 views at 640 x 480 on an H100: 2.4 s with 150
+    iterations, 1.7 s with 100, vs 14.5 s on the XLA path), XLA elsewhere."""
     init: InitConfig = InitConfig(opacity=0.5, scale_multiplier=0.7)
     """Point filter, subsample seed, kNN scale rule, initial opacity. Opacity 0.5 (3DGS: 0.1;
     gsplat's MCMC preset: 0.5) and 0.7 x the kNN scale: a better start for short schedules
@@ -276,7 +278,8 @@ def raster_for_size(width: int, height: int) -> RasterConfig:
     in the backward). On the 2-core CPU (AMD EPYC, 2026-12-18), 4-view 128 x 96 fits ran 1.8x
     faster per iteration (renders 2.0-3.0x) than with dense compositing of all tiles in one
     batch (the previous setting), the same images up to float rounding (docs/benchmarks.md,
-    bench/splat_chunk.py)."""
+    bench/splat_chunk.py). The small-image setting keeps kernel="xla" (the Pallas kernels with
+    8 px tiles are tested in interpret mode only, not yet on a GPU)."""
     if width * height > 320 * 240:
         return FitConfig().raster
     tiles = -(-width // 8) * -(-height // 8)

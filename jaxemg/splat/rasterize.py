@@ -96,7 +96,11 @@ class RasterConfig:
         with a per-pixel early exit, and the backward pass recomputes the list front to back
         instead of storing per-slot residuals. float32 only; GPU only (on other backends
         rasterize raises). "pallas_interpret": the same kernels in Pallas interpret mode, any
-        backend (slow: for tests on CPU). Render several views with lax.map, not vmap.
+        backend (slow: for tests on CPU). "auto": "pallas" for float32 Gaussians when JAX's
+        default backend is a GPU (and tile_size^2 is a power of two), "xla" otherwise
+        (FitConfig's default). On an H100 (640 x 480,
+        RGB + 16 features, docs/benchmarks.md) the Pallas forward + backward took 1.1x gsplat's
+        time at 100k and 300k Gaussians where the XLA path took 7.6x and 17x.
       pallas_chunk: entries composited between two early-exit checks of the Pallas kernels.
     """
     tile_size: int = 16
@@ -121,12 +125,12 @@ class RasterConfig:
         if isinstance(c, bool) or not isinstance(c, int) or c < 0 or (c and self.max_per_tile % c):
             raise ValueError(f"slot_chunk: expected 0 (dense) or a positive divisor of max_per_tile="
                              f"{self.max_per_tile}, got {c!r}")
-        if self.kernel not in ("xla",) + KERNELS:
-            raise ValueError(f"kernel: expected one of {('xla',) + KERNELS}, got {self.kernel!r}")
+        if self.kernel not in ("xla", "auto") + KERNELS:
+            raise ValueError(f"kernel: expected one of {('xla', 'auto') + KERNELS}, got {self.kernel!r}")
         c = self.pallas_chunk
         if isinstance(c, bool) or not isinstance(c, int) or c <= 0:
             raise ValueError(f"pallas_chunk: expected a positive int, got {c!r}")
-        if self.kernel != "xla" and (self.tile_size * self.tile_size) & (self.tile_size ** 2 - 1):
+        if self.kernel in KERNELS and (self.tile_size * self.tile_size) & (self.tile_size ** 2 - 1):
             raise ValueError(f"tile_size: the Pallas kernels need tile_size^2 a power of two, got "
                              f"{self.tile_size}")
         if not (0 < self.near < self.far):
@@ -442,7 +446,7 @@ def rasterize(g: Gaussians, cam: Camera, config: RasterConfig = RasterConfig()) 
     # --- binning and per-tile lists (first K entries of each tile, front to back) -----------------
     tile_id, n_cover = _tile_ids(proj, ts, tiles_x, tiles_y, M)
     sort_depth = jnp.where(proj.visible, proj.depths, jnp.inf)  # culled rows last (never listed)
-    if config.kernel != "xla":
+    if resolve_kernel(config, dtype) != "xla":
         acc, T, overflow = _composite_pallas(proj, values, tile_id, sort_depth, n_cover,
                                              tiles_x, n_tiles, config)
         return _stitch(acc, T, overflow, tiles_x, tiles_y, ts, W, H, config.background)
@@ -498,6 +502,16 @@ def _stitch(acc, T, overflow: Overflow, tiles_x: int, tiles_y: int, ts: int, W: 
     return RenderOutput(rgb=rgb, depth=depth, alpha=alpha, features=feats, overflow=overflow)
 
 
+def resolve_kernel(config: RasterConfig, dtype) -> str:
+    """RasterConfig.kernel -> the compositor used: "auto" is "pallas" for float32 on a GPU
+    backend with tile_size^2 a power of two, and "xla" otherwise; other values unchanged."""
+    if config.kernel != "auto":
+        return config.kernel
+    pow2 = not (config.tile_size ** 2) & (config.tile_size ** 2 - 1)
+    gpu = jax.default_backend() == "gpu"
+    return "pallas" if gpu and pow2 and jnp.dtype(dtype) == jnp.float32 else "xla"
+
+
 def _composite_pallas(proj: Projected, values: jax.Array, tile_id: jax.Array,
                       sort_depth: jax.Array, n_cover: jax.Array, tiles_x: int, n_tiles: int,
                       config: RasterConfig):
@@ -505,7 +519,7 @@ def _composite_pallas(proj: Projected, values: jax.Array, tile_id: jax.Array,
     per-Gaussian tables (geo (N, 8), values padded to a power of two) and composite_tiles ->
     (n_tiles, P, C) channels, (n_tiles, P) T, Overflow (no per-tile capacity: only
     max_tiles_per_gaussian can overflow)."""
-    interpret = config.kernel == "pallas_interpret"
+    interpret = resolve_kernel(config, values.dtype) == "pallas_interpret"
     if not interpret and jax.default_backend() != "gpu":
         raise ValueError(f"RasterConfig.kernel='pallas' runs on a GPU only (backend here: "
                          f"{jax.default_backend()!r}); use kernel='xla', or 'pallas_interpret' "
