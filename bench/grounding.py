@@ -170,11 +170,13 @@ def oracle_config(width: int, depicts: str | None, noise: float) -> OracleConfig
 
 
 def pipeline_config(args) -> PipelineConfig:
-    px = 4 * args.width * args.height
+    f = args.fit_downsample
+    fw, fh = args.width // f, args.height // f  # the fitted resolution
+    px = 4 * fw * fh
     cap = args.capacity or int(min(50_000, max(1_000, round(0.08 * px / 500) * 500)))
-    fit = dataclasses.replace(PipelineConfig().fit, capacity=cap, raster=raster_for_size(args.width, args.height),
+    fit = dataclasses.replace(PipelineConfig().fit, capacity=cap, raster=raster_for_size(fw, fh),
                               overflow="warn", iterations=args.iterations)   # the pipeline's other fit settings
-    return C.apply_overrides(PipelineConfig(fit=fit), args.set)
+    return C.apply_overrides(PipelineConfig(fit=fit, fit_downsample=f), args.set)
 
 
 def run_trial(setting: str, seed: int, modes, args, cfg: PipelineConfig) -> list[dict]:
@@ -304,6 +306,9 @@ def main(argv=None) -> dict:
     ap.add_argument("--width", type=int, default=64)
     ap.add_argument("--height", type=int, default=48)
     ap.add_argument("--iterations", type=int, default=80, help="fit iterations")
+    ap.add_argument("--fit-downsample", type=int, default=1,
+                    help="PipelineConfig.fit_downsample: fit at 1/N of --width x --height (capacity and "
+                         "rasterizer settings follow the fitted size)")
     ap.add_argument("--capacity", type=int, default=None, help="Gaussians (default ~0.08 per pixel of 4 views)")
     ap.add_argument("--noise", type=float, default=0.0, help="oracle feature noise")
     ap.add_argument("--success-radius", type=float, default=0.05)
@@ -351,7 +356,9 @@ def main(argv=None) -> dict:
     m = machine()
     print()
     print(machine_line(m))
-    print(f"{args.width}x{args.height}, fit {cfg.fit.iterations} iterations, {cfg.fit.capacity} Gaussians, "
+    at = (f" at {args.width // cfg.fit_downsample}x{args.height // cfg.fit_downsample} (fit_downsample "
+          f"{cfg.fit_downsample})" if cfg.fit_downsample > 1 else "")
+    print(f"{args.width}x{args.height}, fit{at} {cfg.fit.iterations} iterations, {cfg.fit.capacity} Gaussians, "
           f"{len(seeds)} scenes per setting")
     print(summary_table(rows))
     if failed:

@@ -181,6 +181,35 @@ class Views:
             f["masks"] = np.asarray(self.masks)[idx]
         return Views(**f, class_ids=self.class_ids, class_names=self.class_names)
 
+    def downsampled(self, factor: int) -> "Views":
+        """The views at 1/``factor`` resolution (H // factor, W // factor; a remainder of rows or
+        columns at the bottom / right is cropped).
+
+        images: box average of each factor x factor block; depth, points, conf and masks: the
+        block's centre sample (pixel factor // 2 in each direction: no averaging across depth
+        edges or segment borders, so every point stays on a surface); K: fx, fy, cx, cy / factor
+        (pixel centres at j + 0.5 in both grids, so a block's continuous image coordinates map
+        exactly; the centre sample sits half an original pixel from the block centre when the
+        factor is even). factor 1 returns the views unchanged.
+        """
+        if isinstance(factor, bool) or not isinstance(factor, int) or factor < 1:
+            raise ValueError(f"factor: expected a positive int, got {factor!r}")
+        if factor == 1:
+            return self
+        f = factor
+        h, w = self.height // f, self.width // f
+        if h < 1 or w < 1:
+            raise ValueError(f"factor {f}: the {self.height} x {self.width} views would have no pixels")
+        img = np.asarray(self.images, np.float32)[:, :h * f, :w * f]
+        img = img.reshape(img.shape[0], h, f, w, f, img.shape[-1]).mean(axis=(2, 4))
+        c = f // 2
+        pick = lambda x: None if x is None else np.asarray(x)[:, c:h * f:f, c:w * f:f]  # noqa: E731
+        K = np.array(self.K, np.float32, copy=True)
+        K[:, :2, :] /= f
+        K[:, 2, :] = (0.0, 0.0, 1.0)
+        return self.replace(images=img, K=K, depth=pick(self.depth), points=pick(self.points),
+                            conf=pick(self.conf), masks=pick(self.masks))
+
     def scaled(self, s: float) -> "Views":
         """The same views with the world scaled by ``s`` (depth, points and camera translations
         times ``s``), e.g. to bring VGGT's normalized scale to metres."""

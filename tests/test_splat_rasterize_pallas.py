@@ -42,6 +42,15 @@ def test_pallas_matches_reference(seed):
     assert int(out.overflow.tiles_over_capacity) == 0 and int(out.overflow.tiles_truncated) == 0
 
 
+def test_pallas_with_8px_tiles_matches_reference():
+    """P = 64 pixels per program (the small-image tile of fit.raster_for_size)."""
+    g, cam = _gaussians(_random_scene(0)), _scene_cam()
+    cfg = dataclasses.replace(PCFG, tile_size=8, max_tiles_per_gaussian=48)
+    out = rasterize(g, cam, cfg)
+    check_overflow(out, cfg)
+    _assert_close_to_reference(out, render_reference(g, cam, CFG))
+
+
 def test_pallas_has_no_per_tile_capacity():
     """Thirty faint layers: the XLA path with K = 8 reports every tile over capacity; the Pallas
     kernels composite all 30 entries of every list and match the reference."""

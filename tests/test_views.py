@@ -245,3 +245,37 @@ def test_concat_and_select_views():
         V.concat_views(v, _views(masks=False))
     with pytest.raises(ValueError, match="nothing"):
         V.concat_views()
+
+
+@pytest.mark.parametrize("f", [2, 3])
+def test_downsampled_views_keep_points_on_their_rays(f):
+    """Box-averaged images, centre-sampled depth / points / conf / masks, K / f. For an odd
+    factor the centre sample is the block centre, so the kept points are exactly the unprojected
+    downsampled depth; for an even one they sit half an original pixel off (< 1 / f px of the
+    new grid), the documented offset."""
+    v = _views()
+    d = v.downsampled(f)
+    h, w = H // f, W // f  # 8 x 6 with f = 3 crops the last rows / columns
+    assert d.images.shape == (S, h, w, 3) and d.depth.shape == (S, h, w) and d.masks.shape == (S, h, w)
+    d.validate()
+    box = np.asarray(v.images)[:, :h * f, :w * f].reshape(S, h, f, w, f, 3).mean(axis=(2, 4))
+    np.testing.assert_allclose(d.images, box, rtol=1e-6)
+    c = f // 2
+    np.testing.assert_array_equal(d.depth, np.asarray(v.depth)[:, c::f, c::f][:, :h, :w])
+    np.testing.assert_array_equal(d.masks, np.asarray(v.masks)[:, c::f, c::f][:, :h, :w])
+    np.testing.assert_allclose(np.asarray(d.K)[:, :2], np.asarray(v.K)[:, :2] / f, rtol=1e-6)
+    # The kept points project into their own new pixel: at the centre for odd f, within
+    # (f // 2 + 0.5) / f - 0.5 px of it for even f.
+    cam = np.einsum("sij,shwj->shwi", np.asarray(d.T_cw)[:, :3, :3], d.points) + np.asarray(d.T_cw)[:, None, None, :3, 3]
+    uv = np.einsum("sij,shwj->shwi", np.asarray(d.K), cam)
+    ok = np.asarray(d.depth) > 0
+    uv = uv[..., :2] / np.where(ok[..., None], uv[..., 2:], 1.0)
+    jj, ii = np.meshgrid(np.arange(w) + 0.5, np.arange(h) + 0.5)
+    off = np.abs(uv - np.stack([jj, ii], -1)[None])[ok]
+    expected = (c + 0.5) / f - 0.5
+    np.testing.assert_allclose(off, expected, atol=1e-4)
+    assert v.downsampled(1) is v
+    with pytest.raises(ValueError, match="factor"):
+        v.downsampled(0)
+    with pytest.raises(ValueError, match="no pixels"):
+        v.downsampled(7)

@@ -64,6 +64,11 @@ class PipelineConfig:
     trials (128 x 96, 2026-12-18) the fixed mean raised the median localization error per
     setting from 0.52 / 1.07 / 0.94 / 0.80 cm to 0.98 / 1.22 / 1.39 / 0.90 cm (success 100 %
     either way)."""
+    fit_downsample: int = 1
+    """Fit the captured views at 1/this resolution (Views.downsampled: box-averaged images,
+    centre-sampled depth and points); the plan, the feature maps and localization are
+    unchanged. 1: full resolution. Meant for 640 x 480 wrist images, whose full-resolution fit
+    is most of the grounding time; set fit.capacity and fit.raster for the fitted size."""
     stance_d_x: float = 0.35
     """Stance stand-off behind the object along the base's forward axis, m (posture.stance)."""
     stance_d_y: float = 0.20
@@ -76,6 +81,9 @@ class PipelineConfig:
     def validate(self) -> "PipelineConfig":
         if self.view_mode not in VIEW_MODES:
             raise ValueError(f"view_mode: expected one of {VIEW_MODES}, got {self.view_mode!r}")
+        f = self.fit_downsample
+        if isinstance(f, bool) or not isinstance(f, int) or f < 1:
+            raise ValueError(f"fit_downsample: expected a positive int, got {f!r}")
         self.grounding.validate()
         self.views.validate()
         self.fit.validate()
@@ -208,7 +216,10 @@ def ground(instruction: str, first_view, capture_fn: Callable, config: PipelineC
             if cfg.include_first_view:
                 views = V.concat_views(first_view, views)
     fm = _timed(timings, "features", feature_source.extract, views)
-    res_fit = fit(views, cfg.fit, fm)
+    fit_views = views
+    if cfg.fit_downsample > 1:
+        fit_views = _timed(timings, "downsample", views.downsampled, cfg.fit_downsample)
+    res_fit = fit(fit_views, cfg.fit, fm)
     timings["fit"] = res_fit.timings["total"] - res_fit.timings["compile"]
     timings["compile_fit"] = res_fit.timings["compile"]
 
