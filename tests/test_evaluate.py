@@ -36,10 +36,15 @@ from jaxemg.posture.train_config import TrainConfig
 from jaxemg.rl import runner
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
-# tests/test_train.py's tiny run (C MuJoCo backend), two iterations with a checkpoint after each.
-TINY = ["env.physics.backend=mujoco", "env.episode_length=20", "ppo.num_envs=4", "ppo.unroll_length=8",
+# tests/test_train.py's tiny run (C MuJoCo backend), two iterations with a checkpoint after each,
+# trained without domain randomization and the scripted arm (about half the compile time of the
+# env's reset and step); the CLI test evaluates it with both back on (EVAL_SET: evaluate.py's
+# --set changes the evaluation env only).
+TINY = ["env.physics.backend=mujoco", "env.episode_length=20", "env.randomization.enabled=false",
+        "env.arm_motion.enabled=false", "ppo.num_envs=4", "ppo.unroll_length=8",
         "ppo.num_minibatches=2", "ppo.update_epochs=1", "ppo.actor_hidden=[16]", "ppo.critic_hidden=[16]",
         "ppo.num_iterations=2", "run.checkpoint_every=1", "run.tensorboard=false"]
+EVAL_SET = ["env.randomization.enabled=true", "env.arm_motion.enabled=true"]
 EPISODES = 6
 WIDE = dict(target_ahead=0.375, target_lateral=0.185, target_jitter=0.07)
 
@@ -83,8 +88,9 @@ def tiny_run(tmp_path_factory):
 
 def test_cli_writes_reports_and_same_seed_same_numbers(tiny_run, tmp_path):
     out = tmp_path / "cli"
+    sets = [a for kv in EVAL_SET for a in ("--set", kv)]
     r = subprocess.run([sys.executable, "evaluate.py", tiny_run, "--episodes", str(EPISODES), "--seed", "1",
-                        "--out", str(out)], cwd=ROOT, capture_output=True, text=True, timeout=300)
+                        "--out", str(out), *sets], cwd=ROOT, capture_output=True, text=True, timeout=300)
     assert r.returncode == 0, r.stderr[-3000:]
     for name in ("eval.json", "eval.md", "learning_curve.png", "success.png"):
         assert (out / name).stat().st_size > 0, name
@@ -92,6 +98,7 @@ def test_cli_writes_reports_and_same_seed_same_numbers(tiny_run, tmp_path):
     assert blob["checkpoint"] == 2 and blob["command"][:2] == ["evaluate.py", tiny_run]
     assert blob["protocol"]["episodes"] == EPISODES and blob["protocol"]["shift_step"] == 50
     assert blob["config"]["backend"] == "mujoco" and blob["config"]["randomization"] is True
+    assert blob["config"]["arm_motion"] is True and blob["overrides"] == EVAL_SET  # the eval env, not the run's
     res = blob["results"]
     assert list(res) == ["policy", "rule_switch", "no_posture_control"]
     for m in res:
@@ -108,7 +115,8 @@ def test_cli_writes_reports_and_same_seed_same_numbers(tiny_run, tmp_path):
     assert "| method | 0->30 cm | 0->60 cm | 0->75 cm |" in r.stdout  # the table is printed
 
     # The same seed in another process gives the very same numbers.
-    again = E.run_evaluation(tiny_run, E.EvalConfig(episodes=EPISODES, seed=1), out_dir=str(tmp_path / "again"))
+    again = E.run_evaluation(tiny_run, E.EvalConfig(episodes=EPISODES, seed=1), out_dir=str(tmp_path / "again"),
+                             overrides=EVAL_SET)
     assert again["results"] == res
 
 

@@ -26,8 +26,11 @@ TESTS = os.path.join(ROOT, "tests")
 TINY_PPO = ["ppo.num_envs=8", "ppo.unroll_length=5", "ppo.num_minibatches=2", "ppo.update_epochs=2",
             "ppo.actor_hidden=[16]", "ppo.critic_hidden=[16]", "ppo.learning_rate=0.003", "ppo.num_iterations=2",
             "run.checkpoint_every=2", "run.tensorboard=false"]
-# test_train.py's tiny posture-env run (C MuJoCo backend)
-TINY_POSTURE = ["env.physics.backend=mujoco", "env.episode_length=20", "ppo.num_envs=4", "ppo.unroll_length=8",
+# test_train.py's tiny posture-env run (C MuJoCo backend), without domain randomization and the
+# scripted arm: this test checks devices, checkpoints and resume, not the env, and the two off
+# roughly halve the compile time of the env's reset and step (twice: the run and the resume).
+TINY_POSTURE = ["env.physics.backend=mujoco", "env.episode_length=20", "env.randomization.enabled=false",
+                "env.arm_motion.enabled=false", "ppo.num_envs=4", "ppo.unroll_length=8",
                 "ppo.num_minibatches=2", "ppo.update_epochs=1", "ppo.actor_hidden=[16]", "ppo.critic_hidden=[16]",
                 "ppo.num_iterations=2", "run.checkpoint_every=2", "run.tensorboard=false"]
 

@@ -66,7 +66,9 @@ def test_divergence_stops_and_keeps_last_good_checkpoint(tiny, tmp_path):
     with pytest.raises(runner.TrainingDiverged, match="non-finite values at iteration 3"):
         runner.train(bad, env, run_dir=run_dir, resume=True, log=lambda *_: None)
     assert ckpt.latest_step(run_dir) == 2
-    state, meta = ckpt.restore(run_dir, jax.jit(runner.make_train(env, cfg.ppo).init)(jax.random.PRNGKey(0)))
+    # the structure to restore into: runner's cached jitted init of this (env, config) (no new compile)
+    init = runner.compiled_steps(env, cfg.ppo, runner.sharding.make_mesh(runner.sharding.select_devices("all")))[1]
+    state, meta = ckpt.restore(run_dir, init(jax.random.PRNGKey(0)))
     assert meta["iteration"] == 2
     assert all(np.all(np.isfinite(np.asarray(x))) for x in jax.tree.leaves(state.actor_params))
     assert len(_rows(run_dir)) == 2  # no row for the diverged iteration
