@@ -85,6 +85,28 @@ def _entry(gid_ref, geo_ref, start, count, k, L: int, px, py):
     return gid, alpha, keep, (dx, dy, ca, cb, cc, op, raw)
 
 
+def _transmit(alpha, keep, T, alive):
+    """One entry's compositing rule on (P,) vectors: alpha, kept, T before, pixel not stopped ->
+    weight w = alpha T where composited (else 0), composited mask, T after, alive after. A pixel
+    stops before the entry that would bring T to <= T_MIN (that entry is not composited)."""
+    nT = T * (1.0 - alpha)
+    stops = keep & (nT <= T_MIN)
+    use = keep & alive & jnp.logical_not(stops)
+    return jnp.where(use, alpha * T, 0.0), use, jnp.where(use, nT, T), alive & jnp.logical_not(stops)
+
+
+def _walk(count, chunk: int, entry, carry):
+    """carry = entry(k, carry) for k = 0, 1, ... in chunks of ``chunk`` entries, until k reaches
+    the list length ``count`` or no pixel is alive (``carry[-1]``, (P,) bool, after a chunk)."""
+    def cond(c):
+        return (c[0] < count) & (jnp.max(c[-1].astype(jnp.float32)) > 0.0)
+
+    def body(c):
+        return (c[0] + chunk,) + tuple(jax.lax.fori_loop(c[0], c[0] + chunk, entry, c[1:]))
+
+    return jax.lax.while_loop(cond, body, (jnp.int32(0),) + tuple(carry))[1:]
+
+
 def _fwd_kernel(gid_ref, start_ref, count_ref, geo_ref, vals_ref, acc_ref, t_ref, live_ref, *,
                 tiles_x: int, tile_size: int, chunk: int, L: int):
     t, px, py = _pixel_centres(tiles_x, tile_size)
@@ -94,28 +116,12 @@ def _fwd_kernel(gid_ref, start_ref, count_ref, geo_ref, vals_ref, acc_ref, t_ref
     def entry(k, carry):
         acc, T, alive = carry
         gid, alpha, keep, _ = _entry(gid_ref, geo_ref, start, count, k, L, px, py)
-        nT = T * (1.0 - alpha)
-        stops = keep & (nT <= T_MIN)
-        use = keep & alive & jnp.logical_not(stops)
-        w = jnp.where(use, alpha * T, 0.0)
-        v = vals_ref[pl.ds(gid, 1), :]  # (1, C)
-        acc = acc + w[:, None] * v
-        T = jnp.where(use, nT, T)
-        alive = alive & jnp.logical_not(stops)
+        w, _, T, alive = _transmit(alpha, keep, T, alive)
+        acc = acc + w[:, None] * vals_ref[pl.ds(gid, 1), :]  # (P, 1) x (1, C)
         return acc, T, alive
 
-    def cond(c):
-        k, _, _, alive = c
-        return (k < count) & (jnp.max(alive.astype(jnp.float32)) > 0.0)
-
-    def body(c):
-        k, acc, T, alive = c
-        acc, T, alive = jax.lax.fori_loop(k, k + chunk, entry, (acc, T, alive))
-        return k + chunk, acc, T, alive
-
-    init = (jnp.int32(0), jnp.zeros((P, C), jnp.float32), jnp.ones((P,), jnp.float32),
-            jnp.ones((P,), jnp.bool_))
-    _, acc, T, alive = jax.lax.while_loop(cond, body, init)
+    acc, T, alive = _walk(count, chunk, entry, (jnp.zeros((P, C), jnp.float32),
+                                                jnp.ones((P,), jnp.float32), jnp.ones((P,), jnp.bool_)))
     acc_ref[...] = acc
     t_ref[...] = T
     live_ref[...] = jnp.full((1,), jnp.max(alive.astype(jnp.int32)), jnp.int32)
@@ -134,15 +140,11 @@ def _bwd_kernel(gid_ref, start_ref, count_ref, geo_ref, vals_ref, gacc_ref, G_re
     col = jnp.arange(GEO_WIDTH, dtype=jnp.int32)
 
     def entry(k, carry):
-        T, alive, G_le = carry
+        G_le, T, alive = carry
         gid, alpha, keep, (dx, dy, ca, cb, cc, op, raw) = _entry(
             gid_ref, geo_ref, start, count, k, L, px, py)
-        nT = T * (1.0 - alpha)
-        stops = keep & (nT <= T_MIN)
-        use = keep & alive & jnp.logical_not(stops)
-        w = jnp.where(use, alpha * T, 0.0)
-        v = vals_ref[pl.ds(gid, 1), :]  # (1, C)
-        gv = jnp.sum(g * v, axis=1)  # (P,)
+        w, use, T_next, alive = _transmit(alpha, keep, T, alive)
+        gv = jnp.sum(g * vals_ref[pl.ds(gid, 1), :], axis=1)  # (P,) g . v
         G_le = G_le + w * gv
         inv = 1.0 / (1.0 - alpha)
         d_alpha = jnp.where(use, T * gv - (G - G_le) * inv - back * inv, 0.0)
@@ -157,27 +159,14 @@ def _bwd_kernel(gid_ref, start_ref, count_ref, geo_ref, vals_ref, gacc_ref, G_re
         row = (jnp.where(col == 0, d_u, 0.0) + jnp.where(col == 1, d_v, 0.0)
                + jnp.where(col == 2, d_a, 0.0) + jnp.where(col == 3, d_b, 0.0)
                + jnp.where(col == 4, d_c, 0.0) + jnp.where(col == 5, d_op, 0.0))
-        in_list = k < count
         _atomic_add(dgeo_ref, (pl.ds(gid, 1), slice(None)),
-                    jnp.where(in_list, row, 0.0)[None, :], interpret)
+                    jnp.where(k < count, row, 0.0)[None, :], interpret)
         dv = jnp.sum(w[:, None] * g, axis=0)  # (C,)
         _atomic_add(dvals_ref, (pl.ds(gid, 1), slice(None)), dv[None, :], interpret)
-        T = jnp.where(use, nT, T)
-        alive = alive & jnp.logical_not(stops)
-        return T, alive, G_le
+        return G_le, T_next, alive
 
-    def cond(c):
-        k, _, alive, _ = c
-        return (k < count) & (jnp.max(alive.astype(jnp.float32)) > 0.0)
-
-    def body(c):
-        k, T, alive, G_le = c
-        T, alive, G_le = jax.lax.fori_loop(k, k + chunk, entry, (T, alive, G_le))
-        return k + chunk, T, alive, G_le
-
-    init = (jnp.int32(0), jnp.ones((P,), jnp.float32), jnp.ones((P,), jnp.bool_),
-            jnp.zeros((P,), jnp.float32))
-    jax.lax.while_loop(cond, body, init)
+    _walk(count, chunk, entry, (jnp.zeros((P,), jnp.float32), jnp.ones((P,), jnp.float32),
+                                jnp.ones((P,), jnp.bool_)))
 
 
 def _check_inputs(gids, starts, counts, geo, vals, tile_size):
