@@ -56,12 +56,21 @@ from jaxemg.splat.fit import FitConfig, mean_colour, evaluate_views, fit, raster
 from jaxemg.splat.init import init_from_views  # noqa: E402
 
 
+LARGE_IMAGE_ITERATIONS = 100
+"""Iterations above 320 x 240 unless --iterations is given: at 640 x 480 on an H100, 100 steps
+fit 4 views in 1.70 s (held-out PSNR 26.99 dB, CLIP cos 0.943) and FitConfig's 150 in 2.39 s
+(27.26 dB, 0.944) (docs/results.md); the issue's goal is <= 2 s."""
+
+
 def default_config(width: int, height: int, iterations: int | None, capacity: int | None) -> FitConfig:
     """The bench's FitConfig: FitConfig defaults, with capacity 0.1 Gaussians per pixel of the 4
-    views (at most 50k, FitConfig's default), and :func:`jaxemg.splat.fit.raster_for_size`'s rasterizer settings."""
+    views (at most 50k, FitConfig's default), :func:`jaxemg.splat.fit.raster_for_size`'s rasterizer
+    settings, and LARGE_IMAGE_ITERATIONS above 320 x 240 (FitConfig's 150 below)."""
     px = 4 * width * height
     cap = capacity or int(min(50_000, max(2_000, round(0.1 * px / 1000) * 1000)))
     cfg = FitConfig(capacity=cap, raster=raster_for_size(width, height), overflow="warn")
+    if iterations is None and width * height > 320 * 240:
+        iterations = LARGE_IMAGE_ITERATIONS
     if iterations:
         cfg = dataclasses.replace(cfg, iterations=iterations)
     return cfg
@@ -136,7 +145,8 @@ def main(argv=None) -> dict:
     ap.add_argument("--views", type=int, default=4)
     ap.add_argument("--heldout", type=int, default=2)
     ap.add_argument("--heldout-mode", default="between", choices=("between", "closer"))
-    ap.add_argument("--iterations", type=int, default=None, help="FitConfig.iterations (default: FitConfig's)")
+    ap.add_argument("--iterations", type=int, default=None,
+                    help="FitConfig.iterations (default: FitConfig's 150; LARGE_IMAGE_ITERATIONS above 320 x 240)")
     ap.add_argument("--capacity", type=int, default=None, help="Gaussians (default ~0.08 per pixel of 4 views)")
     ap.add_argument("--clip-dim", type=int, default=512)
     ap.add_argument("--dino-dim", type=int, default=384)
