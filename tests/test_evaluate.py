@@ -98,7 +98,9 @@ def test_cli_writes_reports_and_same_seed_same_numbers(tiny_run, tmp_path):
     assert blob["checkpoint"] == 2 and blob["command"][:2] == ["evaluate.py", tiny_run]
     assert blob["protocol"]["episodes"] == EPISODES and blob["protocol"]["shift_step"] == 50
     assert blob["config"]["backend"] == "mujoco" and blob["config"]["randomization"] is True
-    assert blob["config"]["arm_motion"] is True and blob["overrides"] == EVAL_SET  # the eval env, not the run's
+    assert blob["config"]["arm_motion"] is True and blob["overrides"] == EVAL_SET  # the eval env, not the run's:
+    run_env = json.loads(open(os.path.join(tiny_run, "config.json")).read())["config"]["env"]
+    assert run_env["randomization"]["enabled"] is False and run_env["arm_motion"]["enabled"] is False
     res = blob["results"]
     assert list(res) == ["policy", "rule_switch", "no_posture_control"]
     for m in res:

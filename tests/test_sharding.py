@@ -35,9 +35,16 @@ TINY_POSTURE = ["env.physics.backend=mujoco", "env.episode_length=20", "env.rand
                 "ppo.num_iterations=2", "run.checkpoint_every=2", "run.tensorboard=false"]
 
 
+# The subprocesses' time is almost all XLA compilation (tiny runs, a few iterations); CPU codegen
+# at -O0 roughly halves it. Every comparison here is between programs compiled with the same flags
+# (in one process, or the two distributed processes); -O0 is not for the rest of the suite: it
+# slows long rollouts (MJX) many times over.
+FAST_COMPILE = "--xla_backend_optimization_level=0"
+
+
 def _env(devices: int | None) -> dict:
     env = dict(os.environ, PYTHONPATH=os.pathsep.join([ROOT, TESTS]), JAX_PLATFORMS="cpu")
-    env["XLA_FLAGS"] = "" if devices is None else f"--xla_force_host_platform_device_count={devices}"
+    env["XLA_FLAGS"] = FAST_COMPILE + ("" if devices is None else f" --xla_force_host_platform_device_count={devices}")
     return env
 
 

@@ -33,6 +33,7 @@ drawn with ``(seed, step)`` (dataset.py) and key ``fold_in(train_key, step)``.
 from __future__ import annotations
 
 import dataclasses
+import functools
 import json
 import math
 import os
@@ -151,6 +152,28 @@ def base_optimizer(cfg: PolicyTrainConfig) -> optax.GradientTransformation:
     return optax.chain(*parts)
 
 
+@functools.lru_cache(maxsize=4)
+def _optimizer_and_step(cfg: PolicyTrainConfig, pcfg: PolicyConfig, semantic: bool, params_def):
+    """(optimizer, stage-2 labels or None, jitted train step) of one run setup: the training
+    config (the whole config, of which base_optimizer reads the optimizer fields), the resolved
+    policy config, the stage and the parameter tree structure (the stage-2 labels depend on it
+    only).
+
+    Memoized (the last 4 setups, keyed on these hashable values), so another :func:`train` of
+    the same setup in one process (a resume after a stop, a notebook, the tests) reuses the
+    compiled step instead of tracing and compiling it again, as jaxemg.rl.runner.compiled_steps
+    does for PPO. Optimizers and the step are pure functions; the cache changes no result.
+    """
+    base = base_optimizer(cfg)
+    if semantic:
+        params = jax.tree_util.tree_unflatten(params_def, [0] * params_def.num_leaves)
+        labels = M.stage2_labels(params)
+        tx = M.stage2_optimizer(base, params)
+    else:
+        labels, tx = None, base
+    return tx, labels, make_train_step(pcfg, semantic, tx, labels)
+
+
 def get_demos(cfg: PolicyTrainConfig, run_dir: str, progress: bool = True) -> list[dict]:
     """The run's episodes: from ``demos_dir`` or generated into ``run_dir/demos``."""
     n = cfg.demos_per_task
@@ -267,17 +290,17 @@ def train(cfg: PolicyTrainConfig, run_dir: str | None = None, progress: bool = T
         else:
             params = M.init_stage1(pcfg, k_init)
             stats = fit_stats(episodes)
-    base = base_optimizer(cfg)
-    if semantic:
-        labels = M.stage2_labels(params)
-        tx = M.stage2_optimizer(base, params)
-    else:
-        labels, tx = None, base
+    tx, labels, step_fn = _optimizer_and_step(cfg, pcfg, semantic, jax.tree_util.tree_structure(params))
     opt_state = tx.init(params)
     if resume:
         restored = PC.restore_train_state(run_dir, {"opt_state": opt_state, "rng": k_train})
         opt_state, k_train = restored["opt_state"], restored["rng"]
-    step_fn = make_train_step(pcfg, semantic, tx, labels)
+    # A fresh state is uncommitted, a restored one committed to its device, and jit compiles once
+    # per committedness: commit every array to the device it is on (no transfer), so that a
+    # resumed run reuses the cached compiled step (_optimizer_and_step).
+    params, stats, opt_state, k_train = jax.tree_util.tree_map(
+        lambda x: jax.device_put(x, next(iter(x.devices()))) if isinstance(x, jax.Array) else x,
+        (params, stats, opt_state, k_train))
     if progress:
         print(f"stage {cfg.stage}: {len(episodes)} episodes ({len(cfg.tasks)} tasks), {len(ds)} samples, "
               f"{M.count_params(params):,} parameters, {cfg.steps} steps x {cfg.batch_size}; run {run_dir}",
