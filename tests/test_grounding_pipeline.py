@@ -41,7 +41,7 @@ def setup(gl):
 def _cfg(mode):
     from bench import grounding as B
     import argparse
-    args = argparse.Namespace(width=W, height=H, capacity=None, iterations=40, set=[])
+    args = argparse.Namespace(width=W, height=H, capacity=None, iterations=40, fit_downsample=1, set=[])
     return dataclasses.replace(B.pipeline_config(args), view_mode=mode)
 
 

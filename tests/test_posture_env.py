@@ -91,7 +91,8 @@ def test_same_key_same_trajectory_and_no_recompile(env, fns):
     _, a = rollout(reset(_keys(1)), acts)
     _, b = rollout(reset(_keys(1)), acts)
     for k in a:
-        np.testing.assert_array_equal(np.asarray(a[k]), np.asarray(b[k]), err_msg=k)
+        for x, y in zip(jax.tree_util.tree_leaves(a[k]), jax.tree_util.tree_leaves(b[k])):
+            np.testing.assert_array_equal(np.asarray(x), np.asarray(y), err_msg=k)
     _, c = rollout(reset(_keys(2)), acts)
     assert not np.array_equal(np.asarray(a["qpos"]), np.asarray(c["qpos"]))
     # Calls with new values reused one executable each.
