@@ -12,7 +12,6 @@ Demos are generated into RUN_DIR/demos (seeded, 24x32 wrist images, ground-truth
 --cues``. Every field: ``python train.py --config
 configs/policy_cpu.py --help-config`` (jaxemg/policy/training.py, PolicyTrainConfig).
 """
-import dataclasses
 
 from jaxemg.policy.training import PolicyTrainConfig, cpu_policy
 
