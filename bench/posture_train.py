@@ -34,7 +34,7 @@ import numpy as np  # noqa: E402
 from bench._common import machine, table  # noqa: E402
 from bench.posture_env import make_raw, raw_data  # noqa: E402
 from jaxemg import config as C  # noqa: E402
-from jaxemg.posture.env import PostureEnv, episode_success  # noqa: E402
+from jaxemg.posture.env import PostureEnv, end_fraction, episode_success  # noqa: E402
 from jaxemg.rl.ppo import make_train  # noqa: E402
 
 
@@ -103,10 +103,9 @@ def main(argv=None) -> int:
                    "episode_return": float(m.get("episode_return", np.nan)), "episode_success": episode_success(m),
                    "reachable": float(m.get("env/reachable", np.nan)), "fell": float(m.get("env/fell", np.nan)),
                    "stance_dist": float(m.get("env/stance_dist", np.nan))}
-            ends = float(m.get("env/episode_end", 0.0))
             for k in sorted(m):  # per success condition: fraction of the ended episodes passing it
                 if k.startswith("env/pass_") and k.endswith("_end"):
-                    row[k[len("env/"):]] = float(m[k]) / ends if ends > 0 else float("nan")
+                    row[k[len("env/"):]] = end_fraction(m, k)
             rows.append(row)
             if log is not None:
                 if writer is None:

@@ -113,14 +113,20 @@ def test_chunked_under_vmap_and_the_fits_view_loop():
             one = jax.tree_util.tree_map(lambda x: x[i], batch)
             _assert_same_render(one, d)
 
-    def loss(p, raster):
-        o = _render_views(g.replace(**p), Ks, Ts, cams[0].width, cams[0].height, raster)
+    assert_view_loop_grads_match(g, Ks, Ts, cams[0].width, cams[0].height, cfg)
+
+
+def assert_view_loop_grads_match(g, Ks, Ts, w, h, raster, ref=CFG, tol=1e-4):
+    """Gradients of a loss on the fit's view loop (_render_views over cameras Ks, Ts) with
+    ``raster`` equal those with the dense ``ref`` to tol x the largest entry, per parameter."""
+    def loss(p, cfg):
+        o = _render_views(g.replace(**p), Ks, Ts, w, h, cfg)
         return jnp.sum(o.rgb ** 2) + jnp.sum(o.depth) + jnp.sum(o.features)
-    gd = jax.jit(jax.grad(lambda p: loss(p, CFG)))(g.params())
-    gc = jax.jit(jax.grad(lambda p: loss(p, cfg)))(g.params())
+    gr = jax.jit(jax.grad(lambda p: loss(p, ref)))(g.params())
+    gt = jax.jit(jax.grad(lambda p: loss(p, raster)))(g.params())
     for name in PARAM_FIELDS:
-        a, b = np.asarray(gc[name], np.float64), np.asarray(gd[name], np.float64)
-        assert np.abs(a - b).max() <= 1e-4 * np.abs(b).max(), name
+        a, b = np.asarray(gt[name], np.float64), np.asarray(gr[name], np.float64)
+        assert np.abs(a - b).max() <= tol * np.abs(b).max(), name
 
 
 @pytest.mark.parametrize("chunk", [-1, 3, True, 2.0])

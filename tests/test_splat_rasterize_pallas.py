@@ -22,6 +22,7 @@ from jaxemg.splat.fit import _render_views
 from jaxemg.splat.gaussians import PARAM_FIELDS
 from jaxemg.splat.rasterize import RasterConfig, check_overflow, rasterize
 from jaxemg.splat.reference import render_reference
+from test_splat_rasterize_chunked import assert_view_loop_grads_match
 from test_splat_rasterize import (CFG, STACK_CFG, STOP_MARGIN, _assert_close_to_reference, _axis_cam,
                                   _gaussians, _loss_terms, _max_diff, _random_scene, _scene_cam,
                                   _stacked_scene, _stop_rule_margin)
@@ -108,14 +109,7 @@ def test_pallas_in_the_fits_view_loop_and_under_vmap():
             for x, y in ((one.rgb, single.rgb), (one.alpha, single.alpha), (one.features, single.features)):
                 assert _max_diff(x, y) <= 1e-5
 
-    def loss(p, raster):
-        o = _render_views(g.replace(**p), Ks, Ts, w, h, raster)
-        return jnp.sum(o.rgb ** 2) + jnp.sum(o.depth) + jnp.sum(o.features)
-    gx = jax.jit(jax.grad(lambda p: loss(p, CFG)))(g.params())
-    gp = jax.jit(jax.grad(lambda p: loss(p, PCFG)))(g.params())
-    for name in PARAM_FIELDS:
-        a, b = np.asarray(gp[name], np.float64), np.asarray(gx[name], np.float64)
-        assert np.abs(a - b).max() <= 1e-4 * np.abs(b).max(), name
+    assert_view_loop_grads_match(g, Ks, Ts, w, h, PCFG)
 
 
 def test_empty_scene_pallas_is_background_with_zero_gradients():

@@ -76,12 +76,26 @@ class EnvState:
     info: EnvInfo
 
 
-def episode_success(metrics) -> float:
-    """Fraction of the episodes that ended in a PPO iteration's rollout with success, from its
-    batch-mean metrics (``metrics["env/success_end"] / metrics["env/episode_end"]``; NaN when no
-    episode ended). The one definition behind train.py's progress bar and bench/posture_train.py."""
+SUCCESS_CONDITIONS = ("reachable", "mode", "height", "still")
+"""Success conditions of every task (besides not falling), as named in the pass_<c>_end metrics."""
+STANCE_CONDITIONS = ("stance_pos", "stance_yaw")
+"""Extra success conditions of the stance task."""
+
+
+def end_fraction(metrics, key: str) -> float:
+    """metrics[key] / metrics["env/episode_end"] of a PPO iteration's batch-mean metrics: the
+    fraction of the episodes ended in its rollout for which the per-step flag ``key`` (set only
+    on time-out steps, e.g. "env/success_end", "env/pass_still_end") held; NaN when no episode
+    ended."""
     ends = float(metrics.get("env/episode_end", 0.0))
-    return float(metrics["env/success_end"]) / ends if ends > 0 else float("nan")
+    return float(metrics[key]) / ends if ends > 0 else float("nan")
+
+
+def episode_success(metrics) -> float:
+    """Fraction of the episodes that ended in a PPO iteration's rollout with success
+    (end_fraction of ``env/success_end``). The one definition behind train.py's progress bar and
+    bench/posture_train.py."""
+    return end_fraction(metrics, "env/success_end")
 
 
 class PostureEnv:
@@ -220,8 +234,7 @@ class PostureEnv:
     def metric_names(self) -> list[str]:
         scales = self.cfg.reward.scales
         terms = [f"reward/{k}" for k in rewards.TERMS if getattr(scales, k) != 0.0]
-        conds = ["reachable", "mode", "height", "still"] + (
-            ["stance_pos", "stance_yaw"] if self.cfg.task == "stance" else [])
+        conds = SUCCESS_CONDITIONS + (STANCE_CONDITIONS if self.cfg.task == "stance" else ())
         return terms + ["reach_score", "reachable", "height_error", "mode", "rule_mode", "fell", "stance_dist",
                         "success", "success_end", "episode_end"] + [f"pass_{c}_end" for c in conds]
 

@@ -44,6 +44,11 @@ GEO_WIDTH = 8  # columns of the geo table: u, v, a, b, c, opacity, unused, unuse
 KERNELS = ("pallas", "pallas_interpret")
 
 
+def is_pow2(n: int) -> bool:
+    """n a positive power of two (Triton block shapes must be)."""
+    return n > 0 and not n & (n - 1)
+
+
 def _compiler_params(num_warps: int):
     from jax.experimental.pallas import triton as plgpu
     return plgpu.CompilerParams(num_warps=num_warps, num_stages=1)
@@ -171,10 +176,9 @@ def _bwd_kernel(gid_ref, start_ref, count_ref, geo_ref, vals_ref, gacc_ref, G_re
 
 def _check_inputs(gids, starts, counts, geo, vals, tile_size):
     C = vals.shape[1]
-    if C & (C - 1):
+    if not is_pow2(C):
         raise ValueError(f"vals: channel count must be a power of two (pad with zeros), got {C}")
-    P = tile_size * tile_size
-    if P & (P - 1):
+    if not is_pow2(tile_size * tile_size):
         raise ValueError(f"tile_size: tile_size^2 must be a power of two, got {tile_size}")
     if geo.shape != (vals.shape[0], GEO_WIDTH):
         raise ValueError(f"geo: expected ({vals.shape[0]}, {GEO_WIDTH}), got {geo.shape}")

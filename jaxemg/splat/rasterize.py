@@ -48,7 +48,7 @@ import jax.numpy as jnp
 from flax import struct
 
 from jaxemg.splat.camera import Camera
-from jaxemg.splat.composite_pallas import GEO_WIDTH, KERNELS, composite_tiles
+from jaxemg.splat.composite_pallas import GEO_WIDTH, KERNELS, composite_tiles, is_pow2
 from jaxemg.splat.gaussians import Gaussians
 from jaxemg.splat.projection import ALPHA_MAX, ALPHA_MIN, T_MIN, Projected, project
 
@@ -130,7 +130,7 @@ class RasterConfig:
         c = self.pallas_chunk
         if isinstance(c, bool) or not isinstance(c, int) or c <= 0:
             raise ValueError(f"pallas_chunk: expected a positive int, got {c!r}")
-        if self.kernel in KERNELS and (self.tile_size * self.tile_size) & (self.tile_size ** 2 - 1):
+        if self.kernel in KERNELS and not is_pow2(self.tile_size ** 2):
             raise ValueError(f"tile_size: the Pallas kernels need tile_size^2 a power of two, got "
                              f"{self.tile_size}")
         if not (0 < self.near < self.far):
@@ -274,9 +274,10 @@ def _sorted_entries(tile_id: jax.Array, depth: jax.Array, n_tiles: int,
         (n_tiles + 1) * N < PACKED_KEY_LIMIT, ValueError otherwise); False: the stable 2-key
         sort of (tile, depth); None: packed when it fits. Both give identical lists.
     Returns:
-      gids (N * M,) int32 Gaussian id of each sorted entry (entries of tile t are
-      gids[starts[t]:starts[t] + counts[t]], front to back; the sentinels come last),
-      starts (n_tiles,) int32, counts (n_tiles,) int32.
+      gid_of: (...) int32 positions in the sorted list of N * M entries -> their Gaussian ids
+        (entries of tile t are positions starts[t] .. starts[t] + counts[t] - 1, front to back;
+        the sentinels come last), a function so that callers gather only the positions they
+        read; starts (n_tiles,) int32, counts (n_tiles,) int32.
     """
     N, M = tile_id.shape
     fits = (n_tiles + 1) * N < PACKED_KEY_LIMIT
@@ -293,15 +294,20 @@ def _sorted_entries(tile_id: jax.Array, depth: jax.Array, n_tiles: int,
         # Unique keys except the sentinels (>= n_tiles * N, never listed): stability is moot.
         keys = jax.lax.sort((tile_id * N + rank[:, None]).reshape(-1), is_stable=False)
         bounds = jnp.arange(n_tiles + 1, dtype=jnp.int32) * N
-        gids = order[keys % N]
+
+        def gid_of(pos):
+            return order[keys[pos] % N]
     else:
-        keys, _, gids = jax.lax.sort(
+        keys, _, sorted_gid = jax.lax.sort(
             (tile_id.reshape(-1), jnp.broadcast_to(depth[:, None], (N, M)).reshape(-1),
              jnp.broadcast_to(jnp.arange(N, dtype=jnp.int32)[:, None], (N, M)).reshape(-1)),
             num_keys=2, is_stable=True)
         bounds = jnp.arange(n_tiles + 1, dtype=jnp.int32)
+
+        def gid_of(pos):
+            return sorted_gid[pos]
     edges = jnp.searchsorted(keys, bounds, side="left", method="scan").astype(jnp.int32)
-    return gids, edges[:-1], edges[1:] - edges[:-1]
+    return gid_of, edges[:-1], edges[1:] - edges[:-1]
 
 
 def _tile_lists(tile_id: jax.Array, depth: jax.Array, n_tiles: int, K: int,
@@ -315,11 +321,11 @@ def _tile_lists(tile_id: jax.Array, depth: jax.Array, n_tiles: int, K: int,
       gids (n_tiles, K) int32 Gaussian ids (0 in empty slots), ok (n_tiles, K) bool slot used,
       counts (n_tiles,) int32 entries per tile before truncation.
     """
-    flat, starts, counts = _sorted_entries(tile_id, depth, n_tiles, packed)
+    gid_of, starts, counts = _sorted_entries(tile_id, depth, n_tiles, packed)
     k = jnp.arange(K, dtype=jnp.int32)[None, :]
     ok = k < counts[:, None]
-    slot = jnp.minimum(starts[:, None] + k, flat.shape[0] - 1)
-    return jnp.where(ok, flat[slot], 0), ok, counts
+    slot = jnp.minimum(starts[:, None] + k, tile_id.size - 1)
+    return jnp.where(ok, gid_of(slot), 0), ok, counts
 
 
 def _cumsum0(x: jax.Array) -> jax.Array:
@@ -446,9 +452,10 @@ def rasterize(g: Gaussians, cam: Camera, config: RasterConfig = RasterConfig()) 
     # --- binning and per-tile lists (first K entries of each tile, front to back) -----------------
     tile_id, n_cover = _tile_ids(proj, ts, tiles_x, tiles_y, M)
     sort_depth = jnp.where(proj.visible, proj.depths, jnp.inf)  # culled rows last (never listed)
-    if resolve_kernel(config, dtype) != "xla":
+    kernel = resolve_kernel(config, dtype)
+    if kernel != "xla":
         acc, T, overflow = _composite_pallas(proj, values, tile_id, sort_depth, n_cover,
-                                             tiles_x, n_tiles, config)
+                                             tiles_x, n_tiles, config, kernel == "pallas_interpret")
         return _stitch(acc, T, overflow, tiles_x, tiles_y, ts, W, H, config.background)
     tile_gids, slot_ok, counts = _tile_lists(tile_id, sort_depth, n_tiles, K)
 
@@ -507,19 +514,17 @@ def resolve_kernel(config: RasterConfig, dtype) -> str:
     backend with tile_size^2 a power of two, and "xla" otherwise; other values unchanged."""
     if config.kernel != "auto":
         return config.kernel
-    pow2 = not (config.tile_size ** 2) & (config.tile_size ** 2 - 1)
     gpu = jax.default_backend() == "gpu"
-    return "pallas" if gpu and pow2 and jnp.dtype(dtype) == jnp.float32 else "xla"
+    return "pallas" if gpu and is_pow2(config.tile_size ** 2) and jnp.dtype(dtype) == jnp.float32 else "xla"
 
 
 def _composite_pallas(proj: Projected, values: jax.Array, tile_id: jax.Array,
                       sort_depth: jax.Array, n_cover: jax.Array, tiles_x: int, n_tiles: int,
-                      config: RasterConfig):
-    """Steps 3-5 with the Pallas kernels (RasterConfig.kernel): the flat sorted list, the
-    per-Gaussian tables (geo (N, 8), values padded to a power of two) and composite_tiles ->
-    (n_tiles, P, C) channels, (n_tiles, P) T, Overflow (no per-tile capacity: only
-    max_tiles_per_gaussian can overflow)."""
-    interpret = resolve_kernel(config, values.dtype) == "pallas_interpret"
+                      config: RasterConfig, interpret: bool):
+    """Steps 3-5 with the Pallas kernels (RasterConfig.kernel resolved to "pallas" or, with
+    ``interpret``, "pallas_interpret"): the flat sorted list, the per-Gaussian tables (geo
+    (N, 8), values padded to a power of two) and composite_tiles -> (n_tiles, P, C) channels,
+    (n_tiles, P) T, Overflow (no per-tile capacity: only max_tiles_per_gaussian can overflow)."""
     if not interpret and jax.default_backend() != "gpu":
         raise ValueError(f"RasterConfig.kernel='pallas' runs on a GPU only (backend here: "
                          f"{jax.default_backend()!r}); use kernel='xla', or 'pallas_interpret' "
@@ -527,11 +532,12 @@ def _composite_pallas(proj: Projected, values: jax.Array, tile_id: jax.Array,
     if values.dtype != jnp.float32:
         raise ValueError(f"RasterConfig.kernel={config.kernel!r} is float32 only, got Gaussians "
                          f"of dtype {values.dtype}")
-    gids, starts, counts = _sorted_entries(tile_id, sort_depth, n_tiles)
+    gid_of, starts, counts = _sorted_entries(tile_id, sort_depth, n_tiles)
+    gids = gid_of(jnp.arange(tile_id.size, dtype=jnp.int32))
     N, C = values.shape
     zero = jnp.zeros((N, GEO_WIDTH - 6), values.dtype)
     geo = jnp.concatenate([proj.means2d, proj.conics, proj.opacities[:, None], zero], axis=1)
-    Cp = 1 << max(0, (C - 1).bit_length())
+    Cp = 1 << max(0, (C - 1).bit_length())  # next power of two
     vals = jnp.pad(values, ((0, 0), (0, Cp - C)))
     acc, T, _ = composite_tiles(gids, starts, counts, geo, vals, tiles_x, config.tile_size,
                                 config.pallas_chunk, interpret)
