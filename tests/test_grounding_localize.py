@@ -22,6 +22,8 @@ from jaxemg.splat.gaussians import make_gaussians
 D = 512
 E_NEG = embed_phrases(lambda p: text_embedding(p, D), DEFAULT_NEGATIVES)
 TABLE_Z = 0.75
+PAD = 512
+"""Scenes are padded to a multiple of this many Gaussians (invalid rows), see _scene."""
 
 MEAN = GroundingConfig(position="mean")
 """The paper's weighted-centroid estimator (the default is the support's box centre)."""
@@ -40,7 +42,7 @@ def _angle(Ra, Rb):
 
 def _scene(parts, rng, noise=0.3):
     """parts: list of (means (n, 3), class name, alpha (n,) or float, std (n,) or float).
-    Returns Gaussians, f_clip (N, D) and the class label per row."""
+    Returns Gaussians, f_clip (N, D) and the class label per row ("" for padding rows)."""
     means, alphas, stds, feats, labels = [], [], [], [], []
     for m, cls, a, s in parts:
         n = len(m)
@@ -55,9 +57,15 @@ def _scene(parts, rng, noise=0.3):
     std = np.concatenate(stds)
     log_scales = np.log(np.stack([std, 0.8 * std, 0.5 * std], 1))
     quats = rng.standard_normal((len(means), 4))
+    feats, labels, n = np.concatenate(feats), np.array(labels), len(means)
+    # Pad to a multiple of PAD rows with invalid copies of row 0 (the support, weights and planes
+    # ignore invalid rows): scenes of different sizes then share localize's compiled programs.
+    pad = -n % PAD
+    take = np.r_[np.arange(n), np.zeros(pad, int)]
+    means, log_scales, quats, alpha, feats = (x[take] for x in (means, log_scales, quats, alpha, feats))
     g = make_gaussians(means, log_scales, quats, np.log(alpha / (1 - alpha)),
-                       np.full((len(means), 3), 0.5))
-    return g, jnp.asarray(np.concatenate(feats), jnp.float32), np.array(labels)
+                       np.full((n + pad, 3), 0.5), valid=np.arange(n + pad) < n)
+    return g, jnp.asarray(feats, jnp.float32), np.r_[labels, np.full(pad, "")]
 
 
 def _ellipsoid(rng, n, centre, half, R=np.eye(3)):
@@ -506,8 +514,8 @@ def test_grow_connected_adds_only_linked_support():
     chain = np.stack([np.linspace(0.51, 0.70, 20), np.zeros(20), np.full(20, 0.8)], 1)   # 1 cm steps
     far = _ellipsoid(rng, 50, (0.5, 0.4, 0.8), (0.03, 0.03, 0.03))                     # not linked
     g, _, _ = _scene([(a, "x", 0.9, 0.004), (chain, "x", 0.9, 0.004), (far, "x", 0.9, 0.004)], rng)
-    n = len(a) + len(chain) + len(far)
-    remaining = jnp.ones(n, bool)
+    n = g.means.shape[0]  # padded: the padding rows are not ``remaining``
+    remaining = g.valid
     members = jnp.arange(n) < 10
     out = np.asarray(L._grow_connected(g, remaining, members, 0.02, 1024)[0])
     assert out[:len(a) + len(chain)].all() and not out[len(a) + len(chain):].any()

@@ -25,6 +25,7 @@ from jaxemg.posture import observations as obs_layout
 from jaxemg.posture import randomization, rewards, stance as stance_mod, tasks
 from jaxemg.posture.config import PostureEnvConfig
 from jaxemg.posture.model_info import ModelInfo, model_info
+from jaxemg.rng import uniform_many
 from jaxemg.posture.physics import Readout, make_physics
 from jaxemg.robot import builder
 from jaxemg.robot.transforms import quat_to_rot, rot_z, wrap_angle, yaw_of_quat, yaw_quat
@@ -160,17 +161,15 @@ class PostureEnv:
         n = cfg.randomization.obs_noise
         if cfg.randomization.enabled:
             ks = jax.random.split(key, 7)
-
             scale = info.dr.obs_noise_scale
-
-            def noisy(k, x, s):
-                return x + scale * s * jax.random.uniform(k, x.shape, jnp.float32, -1.0, 1.0) if s > 0 else x
-
-            height_obs = noisy(ks[6], height, n.target)  # h* follows the measured height (as on the robot)
-            actor = [noisy(ks[0], gravity, n.gravity), noisy(ks[1], gyro, n.gyro),
-                     noisy(ks[2], leg_pos, n.joint_pos), noisy(ks[3], leg_vel, n.joint_vel),
-                     noisy(ks[4], arm_pos, n.joint_pos), info.last_action, mode,
-                     noisy(ks[5], target_b, n.target), stance_err, height_obs, h_star(height_obs)]
+            # (key index, signal, half-width); one batched draw for those with noise
+            parts = [(0, gravity, n.gravity), (1, gyro, n.gyro), (2, leg_pos, n.joint_pos), (3, leg_vel, n.joint_vel),
+                     (4, arm_pos, n.joint_pos), (5, target_b, n.target), (6, height, n.target)]
+            on = [p for p in parts if p[2] > 0]
+            draws = iter(uniform_many([ks[j] for j, _, _ in on], [(x.shape, -1.0, 1.0) for _, x, _ in on]))
+            g_o, w_o, lp_o, lv_o, a_o, t_o, h_o = (x + scale * s * next(draws) if s > 0 else x for _, x, s in parts)
+            # h* follows the measured height (as on the robot)
+            actor = [g_o, w_o, lp_o, lv_o, a_o, info.last_action, mode, t_o, stance_err, h_o, h_star(h_o)]
         foot_h = ro.foot_pos[:, 2] - self.info.foot_radius
         contact = (foot_h < cfg.reward.contact_height).astype(jnp.float32)
         lin_vel_b = R.T @ ro.qvel[0:3]
@@ -190,14 +189,17 @@ class PostureEnv:
         nbody = self.mj_model.nbody
         dr = randomization.sample(ks[0], cfg.randomization, i, nbody, self.dt)
         model = self.physics.randomized(dr)
-        mode = jax.random.bernoulli(ks[1]).astype(jnp.int32)
         rc = cfg.randomization
+        # one batched draw: bernoulli(ks[1]) is uniform(ks[1]) < 0.5; the initial pose noise
+        specs = [((), 0.0, 1.0)] + ([((), -rc.init_yaw, rc.init_yaw), ((2,), -rc.init_xy, rc.init_xy),
+                                      ((12,), -rc.init_joint_noise, rc.init_joint_noise)] if rc.enabled else [])
+        draws = uniform_many([ks[1], ks[2], ks[3], ks[4]][:len(specs)], specs)
+        mode = (draws[0] < 0.5).astype(jnp.int32)
         qpos = jnp.asarray(i.keyframe_qpos, jnp.float32)[mode]
-        yaw = jax.random.uniform(ks[2], (), jnp.float32, -rc.init_yaw, rc.init_yaw) if rc.enabled else 0.0
-        xy = jax.random.uniform(ks[3], (2,), jnp.float32, -rc.init_xy, rc.init_xy) if rc.enabled else jnp.zeros(2)
+        yaw, xy = (draws[1], draws[2]) if rc.enabled else (0.0, jnp.zeros(2))
         legs = qpos[7:19]
         if rc.enabled:
-            legs = legs + jax.random.uniform(ks[4], (12,), jnp.float32, -rc.init_joint_noise, rc.init_joint_noise)
+            legs = legs + draws[3]
         legs = jnp.clip(legs, i.leg_range[:, 0], i.leg_range[:, 1])
         qpos = qpos.at[0:2].set(xy).at[2].add(0.005).at[3:7].set(yaw_quat(yaw)).at[7:19].set(legs)
         qvel = jnp.zeros(self.mj_model.nv, jnp.float32)

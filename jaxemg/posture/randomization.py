@@ -14,6 +14,7 @@ from mujoco import mjx
 
 from jaxemg.posture.config import RandomizationConfig
 from jaxemg.posture.model_info import ModelInfo
+from jaxemg.rng import uniform_many
 
 
 @struct.dataclass
@@ -70,29 +71,22 @@ def sample(key: jax.Array, cfg: RandomizationConfig, info: ModelInfo, nbody: int
     if not cfg.enabled:
         return nominal(info, nbody, ctrl_dt)
     ks = jax.random.split(key, 14)
-
-    def u(k, rng, shape=()):
-        return jax.random.uniform(k, shape, jnp.float32, rng[0], rng[1])
-
     robot = jnp.asarray(info.robot_bodies)
-    mass_scale = jnp.where(robot, u(ks[1], cfg.mass_scale, (nbody,)), 1.0)
+    fields = {"floor_friction": (0, ()), "mass_scale": (1, (nbody,)), "payload_mass": (2, ()),
+              "payload_com": (3, (3,)), "kp_scale": (4, ()), "kd_scale": (5, ()), "motor_strength": (6, (12,)),
+              "damping_scale": (7, (12,)), "armature_scale": (8, (12,)), "joint_offset": (9, (12,)),
+              "push_velocity": (12, ()), "obs_noise_scale": (13, ())}
+    # one batched draw, the numbers of a jax.random.uniform per field with its key ks[i]
+    draws = uniform_many([ks[i] for i, _ in fields.values()],
+                         [(shape, *getattr(cfg, name)) for name, (_, shape) in fields.items()])
+    u = dict(zip(fields, draws))
+    u["mass_scale"] = jnp.where(robot, u["mass_scale"], 1.0)
     lo = max(1, int(round(cfg.push_interval[0] / ctrl_dt)))
     hi = max(lo + 1, int(round(cfg.push_interval[1] / ctrl_dt)) + 1)
     return DRParams(
-        floor_friction=u(ks[0], cfg.floor_friction),
-        mass_scale=mass_scale,
-        payload_mass=u(ks[2], cfg.payload_mass),
-        payload_com=u(ks[3], cfg.payload_com, (3,)),
-        kp_scale=u(ks[4], cfg.kp_scale),
-        kd_scale=u(ks[5], cfg.kd_scale),
-        motor_strength=u(ks[6], cfg.motor_strength, (12,)),
-        damping_scale=u(ks[7], cfg.damping_scale, (12,)),
-        armature_scale=u(ks[8], cfg.armature_scale, (12,)),
-        joint_offset=u(ks[9], cfg.joint_offset, (12,)),
+        **u,
         latency=jax.random.randint(ks[10], (), 0, cfg.max_latency + 1, jnp.int32),
         push_interval=jax.random.randint(ks[11], (), lo, hi, jnp.int32),
-        push_velocity=u(ks[12], cfg.push_velocity),
-        obs_noise_scale=u(ks[13], cfg.obs_noise_scale),
     )
 
 
