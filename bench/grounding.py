@@ -45,13 +45,12 @@ from jaxemg import views as V  # noqa: E402
 from jaxemg.features.oracle import OracleConfig, OracleFeatures, text_embedding  # noqa: E402
 from jaxemg.grounding.active_views import camera_ik  # noqa: E402
 from jaxemg.grounding.localize import REJECTED_PLANAR  # noqa: E402
-from jaxemg.grounding.pipeline import PipelineConfig, ground  # noqa: E402
+from jaxemg.grounding.pipeline import PipelineConfig, ground, pipeline_for_size  # noqa: E402
 from jaxemg.robot import arm_kinematics as ak  # noqa: E402
 from jaxemg.sim import objects as O  # noqa: E402
 from jaxemg.sim import render as R  # noqa: E402
 from jaxemg.sim import scenes as S  # noqa: E402
 from jaxemg.splat.decoder import decode_gaussians  # noqa: E402
-from jaxemg.splat.fit import raster_for_size  # noqa: E402
 from jaxemg.splat.gaussians import Gaussians  # noqa: E402
 
 GAUSSIAN_FIELDS = tuple(f.name for f in dataclasses.fields(Gaussians))
@@ -170,13 +169,9 @@ def oracle_config(width: int, depicts: str | None, noise: float) -> OracleConfig
 
 
 def pipeline_config(args) -> PipelineConfig:
-    f = args.fit_downsample
-    fw, fh = args.width // f, args.height // f  # the fitted resolution
-    px = 4 * fw * fh
-    cap = args.capacity or int(min(50_000, max(1_000, round(0.08 * px / 500) * 500)))
-    fit = dataclasses.replace(PipelineConfig().fit, capacity=cap, raster=raster_for_size(fw, fh),
-                              overflow="warn", iterations=args.iterations)   # the pipeline's other fit settings
-    return C.apply_overrides(PipelineConfig(fit=fit, fit_downsample=f), args.set)
+    cfg = pipeline_for_size(args.width, args.height, args.fit_downsample, iterations=args.iterations,
+                            capacity=args.capacity)
+    return C.apply_overrides(cfg, args.set)
 
 
 def run_trial(setting: str, seed: int, modes, args, cfg: PipelineConfig) -> list[dict]:

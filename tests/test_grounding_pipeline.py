@@ -1,5 +1,4 @@
 """ground(): instruction + first view -> target and stance, on a tiny rendered scene."""
-import dataclasses
 import os
 import sys
 
@@ -39,10 +38,21 @@ def setup(gl):
 
 
 def _cfg(mode):
-    from bench import grounding as B
-    import argparse
-    args = argparse.Namespace(width=W, height=H, capacity=None, iterations=40, fit_downsample=1, set=[])
-    return dataclasses.replace(B.pipeline_config(args), view_mode=mode)
+    return P.pipeline_for_size(W, H, iterations=40, view_mode=mode)
+
+
+def test_pipeline_for_size_scales_the_fit_and_names_bad_factors():
+    c = P.pipeline_for_size(640, 480, 5, iterations=60)
+    # 4 views of 128 x 96 px: 0.08 Gaussians per pixel -> 3932 -> 4000; small-image raster settings
+    assert c.fit_downsample == 5 and c.fit.capacity == 4000 and c.fit.iterations == 60
+    assert c.fit.raster.tile_size == 8 and c.fit.raster.kernel == "auto"
+    full = P.pipeline_for_size(640, 480)
+    assert full.fit.capacity == 50_000 and full.fit.raster.tile_size == 16
+    assert full.fit.iterations == P.PipelineConfig().fit.iterations
+    assert P.pipeline_for_size(128, 96, capacity=1234, view_mode="single").fit.capacity == 1234
+    for bad in (0, 100):
+        with pytest.raises(ValueError, match=f"fit_downsample={bad}"):
+            P.pipeline_for_size(640, 480, bad)
 
 
 def test_ground_active_finds_the_target_and_plans_feasible_views(setup, tmp_path):

@@ -40,7 +40,7 @@ from jaxemg.grounding.localize import (FOUND, REASONS, STATUS_NAMES, GroundingRe
                                        localize_candidates)
 from jaxemg.posture.stance import Stance, stance_in_world, world_to_footprint
 from jaxemg.splat.decoder import decode_gaussians
-from jaxemg.splat.fit import FitConfig, FitResult, fit
+from jaxemg.splat.fit import FitConfig, FitResult, fit, raster_for_size
 
 VIEW_MODES = ("active", "random", "single")
 
@@ -68,7 +68,8 @@ class PipelineConfig:
     """Fit the captured views at 1/this resolution (Views.downsampled: box-averaged images,
     centre-sampled depth and points); the plan, the feature maps and localization are
     unchanged. 1: full resolution. Meant for 640 x 480 wrist images, whose full-resolution fit
-    is most of the grounding time; set fit.capacity and fit.raster for the fitted size."""
+    is most of the grounding time; fit.capacity and fit.raster should suit the fitted size:
+    :func:`pipeline_for_size` sets them."""
     stance_d_x: float = 0.35
     """Stance stand-off behind the object along the base's forward axis, m (posture.stance)."""
     stance_d_y: float = 0.20
@@ -88,6 +89,27 @@ class PipelineConfig:
         self.views.validate()
         self.fit.validate()
         return self
+
+
+def pipeline_for_size(width: int, height: int, fit_downsample: int = 1, iterations: int | None = None,
+                      capacity: int | None = None, **fields) -> PipelineConfig:
+    """PipelineConfig for wrist images of (width, height) px fitted at 1/fit_downsample.
+
+    The fit's capacity follows the fitted pixel count (0.08 Gaussians per pixel of the 4 fitted
+    views, rounded to 500, within [1000, 50000]) and its rasterizer settings
+    :func:`jaxemg.splat.fit.raster_for_size` of the fitted size; ``iterations`` / ``capacity``
+    override the fit's; other keyword arguments set PipelineConfig fields. Measured (H200,
+    2026-12-22, docs/benchmarks.md): 640 x 480 views fitted at 128 x 96 (fit_downsample=5,
+    60 iterations, Pallas compositor) ground in 0.58 s (fit + localize)."""
+    if fit_downsample < 1 or width // fit_downsample < 8 or height // fit_downsample < 8:
+        raise ValueError(f"fit_downsample={fit_downsample!r} leaves no image of {width} x {height} px "
+                         f"(a positive int with >= 8 px per side)")
+    fw, fh = width // fit_downsample, height // fit_downsample
+    cap = capacity or int(min(50_000, max(1_000, round(0.08 * 4 * fw * fh / 500) * 500)))
+    fit_cfg = dataclasses.replace(PipelineConfig().fit, capacity=cap, raster=raster_for_size(fw, fh))
+    if iterations is not None:
+        fit_cfg = dataclasses.replace(fit_cfg, iterations=iterations)
+    return PipelineConfig(fit=fit_cfg, fit_downsample=fit_downsample, **fields).validate()
 
 
 @dataclasses.dataclass

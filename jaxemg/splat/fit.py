@@ -279,13 +279,14 @@ def raster_for_size(width: int, height: int) -> RasterConfig:
     in the backward). On the 2-core CPU (AMD EPYC, 2026-12-18), 4-view 128 x 96 fits ran 1.8x
     faster per iteration (renders 2.0-3.0x) than with dense compositing of all tiles in one
     batch (the previous setting), the same images up to float rounding (docs/benchmarks.md,
-    bench/splat_chunk.py). The small-image setting keeps kernel="xla" (the Pallas kernels with
-    8 px tiles are tested in interpret mode only, not yet on a GPU)."""
+    bench/splat_chunk.py). kernel="auto": the Pallas compositor on a GPU (with 8 px tiles it
+    fitted 128 x 96 grounding views 2.8x faster than XLA on an H200, the same localization
+    errors, 2026-12-22), XLA on CPU."""
     if width * height > 320 * 240:
         return FitConfig().raster
     tiles = -(-width // 8) * -(-height // 8)
     return RasterConfig(tile_size=8, max_per_tile=448, max_tiles_per_gaussian=min(tiles, 256),
-                        tile_batch=min(32, tiles), slot_chunk=64, remat=True)
+                        tile_batch=min(32, tiles), slot_chunk=64, remat=True, kernel="auto")
 
 
 def scene_extent(T_cw) -> float:
