@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import dataclasses
 import os
+from unittest import mock
 
 os.environ.setdefault("MUJOCO_GL", "egl")
 
@@ -28,7 +29,8 @@ from jaxemg.features.types import FeatureMaps, FeatureSource  # noqa: E402
 from jaxemg.splat import decoder as D  # noqa: E402
 from jaxemg.splat import fit as F  # noqa: E402
 from jaxemg.splat import losses as L  # noqa: E402
-from jaxemg.splat.init import InitConfig, init_from_views, knn_exact, knn_grid, knn_scales  # noqa: E402
+from jaxemg.splat import init as init_mod  # noqa: E402
+from jaxemg.splat.init import EXACT_KNN_MAX, InitConfig, init_from_views, knn_exact, knn_grid, knn_scales  # noqa: E402
 from jaxemg.splat.rasterize import RasterConfig, RasterOverflowError  # noqa: E402
 
 # ----------------------------------------------------------------------------- references
@@ -106,6 +108,13 @@ def test_knn_grid_matches_exact():
     assert np.all(idx != np.arange(len(p))[:, None])  # never itself
     np.testing.assert_allclose(np.linalg.norm(p[idx] - p[:, None], axis=-1), np.asarray(d), rtol=1e-4, atol=1e-6)
     np.testing.assert_allclose(knn_scales(p, 3, "grid"), knn_scales(p, 3, "exact"), rtol=1e-4, atol=1e-6)
+    # "auto" (InitConfig's default): the exact numpy kNN up to EXACT_KNN_MAX points, else the grid
+    assert len(p) <= EXACT_KNN_MAX
+    np.testing.assert_array_equal(knn_scales(p, 3, "auto"), knn_scales(p, 3, "exact"))
+    with mock.patch.object(init_mod, "EXACT_KNN_MAX", len(p) - 1):
+        np.testing.assert_array_equal(knn_scales(p, 3, "auto"), knn_scales(p, 3, "grid"))
+    with pytest.raises(ValueError, match="knn_method"):
+        knn_scales(p, 3, "kd")
     # one level, a too-small bucket read limit and a small fallback: truncation is reported,
     # the brute force resolves what it can, the rest is flagged approximate (upper bounds)
     d2, _, st2 = knn_grid(jnp.asarray(p), 3, max_per_cell=1, levels=1, fallback=16)

@@ -50,6 +50,11 @@ from flax import struct
 from jaxemg.splat.gaussians import Gaussians, make_gaussians
 
 
+KNN_METHODS = ("auto", "grid", "exact")
+EXACT_KNN_MAX = 2048
+"""knn_method="auto" uses the exact numpy kNN up to this many points."""
+
+
 @dataclasses.dataclass(frozen=True)
 class InitConfig:
     """Settings of :func:`init_from_views` (module docstring)."""
@@ -62,8 +67,10 @@ class InitConfig:
     """Seed of the subsample (and of feature noise)."""
     knn: int = 3
     """Neighbours of the scale rule (Inria / gsplat: 3)."""
-    knn_method: str = "grid"
-    """"grid" (hashed voxel grid, GPU-friendly) or "exact" (O(N^2) numpy reference)."""
+    knn_method: str = "auto"
+    """"grid" (hashed voxel grid, GPU-friendly), "exact" (O(N^2) numpy reference) or "auto":
+    exact up to EXACT_KNN_MAX points, else grid. The grid's compile (~6 s on a 2-core CPU) is
+    most of a small scene's init; exact takes 0.2 s for 1,000 points there (0.6 s for 2,048)."""
     scale_multiplier: float = 1.0
     """Factor on the kNN scale."""
     min_scale: float = 1e-4
@@ -78,8 +85,8 @@ class InitConfig:
     """Std of the initial latent (0: zeros, as Feature Splatting)."""
 
     def validate(self) -> "InitConfig":
-        if self.knn_method not in ("grid", "exact"):
-            raise ValueError(f"knn_method: expected 'grid' or 'exact', got {self.knn_method!r}")
+        if self.knn_method not in KNN_METHODS:
+            raise ValueError(f"knn_method: expected one of {KNN_METHODS}, got {self.knn_method!r}")
         if not 0.0 < self.opacity < 1.0:
             raise ValueError(f"opacity: expected in (0, 1), got {self.opacity}")
         if self.knn < 1:
@@ -282,14 +289,17 @@ def knn_grid(points: jax.Array, k: int = 3, cell_size=None, max_per_cell: int = 
 
 
 def knn_scales(points, k: int = 3, method: str = "grid") -> np.ndarray:
-    """(N,) sqrt(mean of squared distances to the k nearest other points) (module docstring)."""
+    """(N,) sqrt(mean of squared distances to the k nearest other points) (module docstring).
+    method: "grid", "exact" or "auto" (exact for N <= EXACT_KNN_MAX)."""
+    if method == "auto":
+        method = "exact" if len(points) <= EXACT_KNN_MAX else "grid"
     if method == "exact":
         d, _ = knn_exact(points, k)
         d = np.where(np.isfinite(d), d, np.nan)
         out = np.sqrt(np.nanmean(d ** 2, axis=1))
         return np.nan_to_num(out, nan=0.0)
     if method != "grid":
-        raise ValueError(f"knn_method: expected 'grid' or 'exact', got {method!r}")
+        raise ValueError(f"knn_method: expected one of {KNN_METHODS}, got {method!r}")
     d, _, _ = knn_grid(jnp.asarray(points, jnp.float32), k)
     d = np.asarray(d, np.float64)
     d = np.where(np.isfinite(d), d, np.nan)
