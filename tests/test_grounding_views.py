@@ -50,6 +50,13 @@ def test_camera_ik_recovers_reachable_poses_and_rejects_far_ones():
         # the achieved pose returned is the FK of the solution (= render.arm_camera_pose)
         np.testing.assert_allclose(np.asarray(res.T_cw[i]), arm_camera_pose(q, base_pos, BASE_QUAT), atol=1e-5)
     assert np.all(np.asarray(res.pos_err)[6:] > 1.0)
+    # candidates are padded to a power of two (>= 16) for the compiled IK: a subset gets the
+    # same rows, and the padding never shows
+    sub = A.camera_ik(T_reach[[4, 1]], np.asarray(ARM.ready), base_pos, BASE_QUAT, CFG)
+    assert sub.q.shape == (2, 6) and sub.feasible.shape == (2,)
+    np.testing.assert_allclose(np.asarray(sub.q), np.asarray(res.q)[[4, 1]], atol=1e-6)
+    with pytest.raises(ValueError, match="T_cw_targets"):
+        A.camera_ik(T_reach[0], np.asarray(ARM.ready), base_pos, BASE_QUAT, CFG)
 
 
 def test_candidate_poses_look_at_the_centroid_from_the_robot_side():

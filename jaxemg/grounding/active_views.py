@@ -272,8 +272,18 @@ def camera_ik(T_cw_targets, q_current, base_pos=None, base_quat=None,
     seeds = jnp.concatenate([q_current[None], ak.ik_seeds(num_random=cfg.ik_random_seeds)], axis=0)
     bp = jnp.zeros(3, F32) if base_pos is None else jnp.asarray(base_pos, F32)
     bq = jnp.asarray([1.0, 0, 0, 0], F32) if base_quat is None else jnp.asarray(base_quat, F32)
-    return _camera_ik(jnp.asarray(T_cw_targets, F32), seeds, q_current, bp, bq,
-                      float(cfg.ik_pos_tol), float(cfg.ik_rot_tol), int(cfg.ik_iterations))
+    T = jnp.asarray(T_cw_targets, F32)
+    c = T.shape[0]
+    if T.ndim != 3 or T.shape[1:] != (4, 4) or c == 0:
+        raise ValueError(f"T_cw_targets: expected shape (C >= 1, 4, 4), got {tuple(T.shape)}")
+    # Pad C to a power of two (>= 16) with copies of the first target: candidate grids of
+    # different sizes then share one compiled IK (its compile, ~5-9 s on a 2-core CPU, is most
+    # of a small plan's time); the padding rows are dropped.
+    width = max(16, 1 << (c - 1).bit_length())
+    T = jnp.concatenate([T, jnp.broadcast_to(T[:1], (width - c, 4, 4))]) if width > c else T
+    out = _camera_ik(T, seeds, q_current, bp, bq, float(cfg.ik_pos_tol), float(cfg.ik_rot_tol),
+                     int(cfg.ik_iterations))
+    return jax.tree.map(lambda x: x[:c], out)
 
 
 # ----------------------------------------------------------------------------- visibility
