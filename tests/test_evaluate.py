@@ -19,9 +19,8 @@ randomization, which makes every outcome a deterministic function of the target 
 import importlib.util
 import json
 import os
-import subprocess
-import sys
 
+import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
@@ -47,6 +46,7 @@ TINY = ["env.physics.backend=mujoco", "env.episode_length=20", "env.randomizatio
 EVAL_SET = ["env.randomization.enabled=true", "env.arm_motion.enabled=true"]
 EPISODES = 6
 WIDE = dict(target_ahead=0.375, target_lateral=0.185, target_jitter=0.07)
+NOMINAL = 12  # episodes per setting of the nominal-robot tests
 
 
 def _cli():
@@ -86,12 +86,16 @@ def tiny_run(tmp_path_factory):
     return run_dir
 
 
-def test_cli_writes_reports_and_same_seed_same_numbers(tiny_run, tmp_path):
+def test_cli_writes_reports_and_same_seed_same_numbers(tiny_run, tmp_path, capsys):
+    """evaluate.py's main (argument parsing, files, printed table) in this process; a second
+    evaluation with the same seed gives the very same numbers through the cached compiled
+    rollout (the policy's parameters are its inputs: another checkpoint, same executable, other
+    actions)."""
     out = tmp_path / "cli"
     sets = [a for kv in EVAL_SET for a in ("--set", kv)]
-    r = subprocess.run([sys.executable, "evaluate.py", tiny_run, "--episodes", str(EPISODES), "--seed", "1",
-                        "--out", str(out), *sets], cwd=ROOT, capture_output=True, text=True, timeout=300)
-    assert r.returncode == 0, r.stderr[-3000:]
+    rc = _cli().main([tiny_run, "--episodes", str(EPISODES), "--seed", "1", "--out", str(out), *sets])
+    printed = capsys.readouterr()
+    assert rc == 0, printed.err[-3000:]
     for name in ("eval.json", "eval.md", "learning_curve.png", "success.png"):
         assert (out / name).stat().st_size > 0, name
     blob = json.loads((out / "eval.json").read_text())
@@ -114,12 +118,24 @@ def test_cli_writes_reports_and_same_seed_same_numbers(tiny_run, tmp_path):
             assert len(times) == cell["success"]["k"] == sum(cell["per_episode"]["success"])
     md = (out / "eval.md").read_text()
     assert "| method | 0->30 cm | 0->60 cm | 0->75 cm |" in md and "| rule switch |" in md
-    assert "| method | 0->30 cm | 0->60 cm | 0->75 cm |" in r.stdout  # the table is printed
+    assert "| method | 0->30 cm | 0->60 cm | 0->75 cm |" in printed.out  # the table is printed
+    assert f"wrote {out}/eval.json" in printed.out
 
-    # The same seed in another process gives the very same numbers.
+    # The same seed gives the very same numbers, from the executable the CLI compiled.
+    env = E.load_run(tiny_run, overrides=EVAL_SET)[2]
+    rollout = E.compiled_rollout(env, E.EvalConfig().steps(env.dt)[1])
+    assert rollout._cache_size() == 1
     again = E.run_evaluation(tiny_run, E.EvalConfig(episodes=EPISODES, seed=1), out_dir=str(tmp_path / "again"),
                              overrides=EVAL_SET)
+    assert rollout._cache_size() == 1  # no new compile
     assert again["results"] == res
+    # Checkpoint 1 through the same executable: the policy's numbers change, the baselines' (same
+    # episodes, no policy) do not.
+    first = E.run_evaluation(tiny_run, E.EvalConfig(episodes=EPISODES, seed=1), checkpoint=1,
+                             out_dir=str(tmp_path / "first"), overrides=EVAL_SET)
+    assert rollout._cache_size() == 1 and first["checkpoint"] == 1
+    assert first["results"]["policy"] != res["policy"]
+    assert {m: first["results"][m] for m in res if m != "policy"} == {m: res[m] for m in res if m != "policy"}
 
 
 def test_cli_errors_name_the_problem(tiny_run, tmp_path, capsys):
@@ -157,6 +173,11 @@ def _zero_policy(obs):
     return jnp.zeros(13, jnp.float32)
 
 
+# As a Partial (a pytree function), the baselines' rollout of both start modes is one compiled
+# program (evaluation.compiled_rollout); the batch shape and rollout length are the same.
+ZERO_POLICY = jax.tree_util.Partial(_zero_policy)
+
+
 def _predicted(env, out, z, mode):
     """Analytic reachability margin (B,) of target height z from a level base at its start pose."""
     x, y, yaw = out["start_pose"].T
@@ -168,16 +189,17 @@ def _predicted(env, out, z, mode):
 
 
 def _run(env, initial_mode):
-    ecfg = E.EvalConfig(episodes=12, seed=3, initial_mode=initial_mode, methods=("rule_switch", "no_posture_control"),
-                        **WIDE)
-    res, out = E.evaluate(env, _zero_policy, ecfg)
+    ecfg = E.EvalConfig(episodes=NOMINAL, seed=3, initial_mode=initial_mode,
+                        methods=("rule_switch", "no_posture_control"), **WIDE)
+    res, out = E.evaluate(env, ZERO_POLICY, ecfg)
     z_end = np.array([s.platform1 + ecfg.object_height for s in ecfg.settings])[out["setting"]]
     return res, out, z_end
 
 
 def test_first_observation_sees_the_placed_target(nominal_env):
     env = nominal_env
-    ecfg = E.EvalConfig(episodes=4, seed=3, methods=("rule_switch",))
+    # NOMINAL episodes, as the geometry tests: the same reset batch, one compiled reset
+    ecfg = E.EvalConfig(episodes=NOMINAL, seed=3, methods=("rule_switch",))
     states, methods, settings, episodes = E.episode_batch(env, ecfg)
     assert np.all(np.asarray(states.info.mode) == CROUCH)  # the default start: the 0-cm target's mode
     t = states.info.target
@@ -189,12 +211,13 @@ def test_first_observation_sees_the_placed_target(nominal_env):
     fx = np.cos(yaw) * rel[:, 0] + np.sin(yaw) * rel[:, 1]
     fy = -np.sin(yaw) * rel[:, 0] + np.cos(yaw) * rel[:, 1]
     assert np.all(np.abs(fx - 0.35) <= 0.02 + 1e-5) and np.all(np.abs(np.abs(fy) - 0.20) <= 0.02 + 1e-5)
-    for e in range(4):
+    assert (fy > 0).any() and (fy < 0).any()
+    for e in range(NOMINAL):
         np.testing.assert_allclose(np.asarray(t.xy)[episodes == e], np.asarray(t.xy)[episodes == e][:1].repeat(3, 0),
                                    atol=1e-6)
     np.testing.assert_allclose(q0[:, :2], np.asarray(states.info.start_xy), atol=1e-6)
     np.testing.assert_allclose(np.asarray(t.z0), 0.05, atol=1e-6)
-    np.testing.assert_allclose(np.asarray(t.z1), np.repeat([0.35, 0.65, 0.80], 4), atol=1e-6)
+    np.testing.assert_allclose(np.asarray(t.z1), np.repeat([0.35, 0.65, 0.80], NOMINAL), atol=1e-6)
     assert np.all(np.asarray(t.shift_step) == 50)
     # No randomization, no noise: the observed target (base frame) is the placed one.
     q = np.asarray(states.physics.qpos)

@@ -168,9 +168,11 @@ def test_train_cli_two_devices_checkpoint_once_resume_and_evaluate(tmp_path):
     assert bad.returncode == 2 and "2 available" in bad.stderr, bad.stderr[-2000:]
     # resume on one device (the checkpoint holds the global state), then evaluate's loader
     r = _ok(subprocess.run([sys.executable, "train.py", "--resume", run_dir, "--devices", "1",
-                            "--set", "ppo.num_iterations=3"], cwd=ROOT, env=_env(None),
+                            "--set", "ppo.num_iterations=3"], cwd=ROOT, env=dict(_env(None), JAX_LOG_COMPILES="1"),
                            capture_output=True, text=True, timeout=600))
     assert "resumed" in r.stdout and ckpt.steps(run_dir) == [2, 3]
+    # the restore needs only the state's structure: the update is compiled, init is not
+    assert "compilation of jit(update)" in r.stderr and "compilation of jit(init)" not in r.stderr
     assert ckpt.restore_meta(run_dir)["devices"] == 1
     from jaxemg.posture.evaluation import load_run
     _, _, env, policy, step, _ = load_run(run_dir)

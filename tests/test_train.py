@@ -4,6 +4,7 @@ stops with the last good checkpoint kept. The train.py command line (run, resume
 loader) is tested with two devices in tests/test_sharding.py."""
 import csv
 import os
+import shutil
 
 import jax
 import numpy as np
@@ -57,18 +58,39 @@ def test_resume_equals_uninterrupted(tiny, tmp_path):
 
 
 def test_divergence_stops_and_keeps_last_good_checkpoint(tiny, tmp_path):
+    """A run whose next update turns non-finite stops with TrainingDiverged naming the iteration,
+    keeps its last good checkpoint as the latest and writes no metrics row for the bad iteration.
+
+    The blow-up: the run continues from a checkpoint (written with the checkpoint API) whose actor
+    parameters are huge but still finite (a good run's, x 1e30, as a diverging optimizer leaves
+    them): the next update's forward pass overflows (loss, gradients non-finite). Resuming with
+    the module's PPO config reuses the compiled update (an absurd ``ppo.learning_rate`` would be
+    a new trainer: the whole update with the env rollout compiled again)."""
     cfg, env = tiny
-    run_dir = str(tmp_path / "nan")
-    runner.train(cfg, env, run_dir=run_dir, stop_after=2, log=lambda *_: None)
-    assert ckpt.latest_step(run_dir) == 2
-    # Continue with an absurd step size: parameters blow up, the loss turns non-finite.
-    bad = C.apply_overrides(cfg, ["ppo.learning_rate=1e30", "ppo.max_grad_norm=1e30", "run.checkpoint_every=1"])
+    mesh = runner.sharding.make_mesh(runner.sharding.select_devices("all"))
+    _, init, update = runner.compiled_steps(env, cfg.ppo, mesh)
+    good_dir, run_dir = str(tmp_path / "good"), str(tmp_path / "nan")
+    runner.train(cfg, env, run_dir=good_dir, stop_after=2, log=lambda *_: None)
+    assert ckpt.steps(good_dir) == [2]
+    compiled = update._cache_size()
+    state, meta = ckpt.restore(good_dir, init(jax.random.PRNGKey(0)))
+    assert meta["iteration"] == int(state.iteration) == 2
+    blown = state.replace(actor_params=jax.tree.map(lambda x: x * 1e30, state.actor_params))
+    huge = [np.asarray(x) for x in jax.tree.leaves(blown.actor_params)]
+    assert all(np.all(np.isfinite(x)) for x in huge) and max(np.max(np.abs(x)) for x in huge) > 1e28
+    os.makedirs(run_dir)
+    shutil.copy(os.path.join(good_dir, "metrics.csv"), os.path.join(run_dir, "metrics.csv"))
+    ckpt.save(run_dir, 2, blown, meta)
+    # checkpoint_every=1: a good iteration 3 would be saved (run config only: same compiled update)
+    every = C.apply_overrides(cfg, ["run.checkpoint_every=1"])
     with pytest.raises(runner.TrainingDiverged, match="non-finite values at iteration 3"):
-        runner.train(bad, env, run_dir=run_dir, resume=True, log=lambda *_: None)
+        runner.train(every, env, run_dir=run_dir, resume=True, log=lambda *_: None)
+    assert update._cache_size() == compiled  # no new compile
     assert ckpt.latest_step(run_dir) == 2
     # the structure to restore into: runner's cached jitted init of this (env, config) (no new compile)
-    init = runner.compiled_steps(env, cfg.ppo, runner.sharding.make_mesh(runner.sharding.select_devices("all")))[1]
-    state, meta = ckpt.restore(run_dir, init(jax.random.PRNGKey(0)))
+    restored, meta = ckpt.restore(run_dir, init(jax.random.PRNGKey(0)))
     assert meta["iteration"] == 2
-    assert all(np.all(np.isfinite(np.asarray(x))) for x in jax.tree.leaves(state.actor_params))
+    for a, b in zip(jax.tree.leaves(restored.actor_params), huge):  # the last good parameters, finite
+        np.testing.assert_array_equal(np.asarray(a), b)
+    assert all(np.all(np.isfinite(np.asarray(x))) for x in jax.tree.leaves(restored.actor_params))
     assert len(_rows(run_dir)) == 2  # no row for the diverged iteration

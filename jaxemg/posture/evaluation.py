@@ -62,6 +62,7 @@ from __future__ import annotations
 
 import csv
 import dataclasses
+import functools
 import json
 import math
 import os
@@ -158,16 +159,30 @@ class EvalConfig:
 
 
 # ---------------------------------------------------------------------------- episodes
-_JIT_CACHE: dict[tuple[int, str], tuple[Any, Callable]] = {}
+_JIT_CACHE: dict[tuple[int, str], tuple[Any, Any]] = {}
 
 
-def _jitted(env, name: str, make: Callable[[], Callable]) -> Callable:
-    """One jitted function per (env, name), so repeated evaluations reuse their executables."""
+def _jitted(env, name: str, make: Callable[[], Any]) -> Any:
+    """One jitted function (or trainer) per (env, name), so repeated evaluations reuse their
+    executables."""
     key = (id(env), name)
     hit = _JIT_CACHE.get(key)
     if hit is None or hit[0] is not env:
         hit = _JIT_CACHE[key] = (env, make())
     return hit[1]
+
+
+@functools.lru_cache(maxsize=8)
+def env_for(env_cfg):
+    """The ``PostureEnv`` of an env config, built once per process (the last 8 configs).
+
+    The env's methods are pure functions of its config, so sharing one object changes no
+    result; it lets a second evaluation of the same run and env config in one process (a
+    notebook, the tests) reuse the compiled reset, target placement and rollout (they are
+    cached per env object)."""
+    from jaxemg.posture.env import PostureEnv
+
+    return PostureEnv(env_cfg)
 
 
 def _concat(trees):
@@ -244,7 +259,9 @@ def episode_batch(env, ecfg: EvalConfig):
     p0 = np.repeat([s.platform0 for s in ecfg.settings], N).astype(np.float32)
     p1 = np.repeat([s.platform1 for s in ecfg.settings], N).astype(np.float32)
     tiled = _take(base, np.tile(np.arange(N), S))
-    place = _jitted(env, f"place:{ecfg}:{shift}", lambda: jax.jit(jax.vmap(
+    # place_target reads only these fields of ecfg: configs that share them share the program
+    placement = (ecfg.target_ahead, ecfg.target_lateral, ecfg.target_jitter, ecfg.object_height)
+    place = _jitted(env, f"place:{placement}:{shift}", lambda: jax.jit(jax.vmap(
         lambda s, a, b: place_target(env, s, a, b, ecfg, shift))))
     per_setting = place(tiled, jnp.asarray(p0), jnp.asarray(p1))
     M = len(ecfg.methods)
@@ -281,32 +298,50 @@ def step_and_record(env, state, fallen, action):
     return nxt, fallen, rec
 
 
+def _rollout(env, n_steps: int, policy, states, methods):
+    def one(state, fallen, method, initial_mode):
+        a_pol = jnp.asarray(policy(state.obs), jnp.float32)
+        action = jnp.where(method == POLICY, a_pol, baseline_action(env, state, method, initial_mode))
+        return step_and_record(env, state, fallen, action)
+
+    initial_mode = states.info.mode
+
+    def body(carry, _):
+        s, fallen = carry
+        s, fallen, rec = jax.vmap(one)(s, fallen, methods, initial_mode)
+        return (s, fallen), rec
+
+    fallen0 = jnp.zeros(methods.shape, bool)
+    _, recs = jax.lax.scan(body, (states, fallen0), None, length=n_steps)
+    return recs
+
+
+def compiled_rollout(env, n_steps: int) -> Callable:
+    """The jitted ``rollout(policy, states, methods) -> records`` of :func:`make_rollout` for a
+    ``jax.tree_util.Partial`` policy, one per (env object, n_steps) in a process.
+
+    The policy is an argument: its arrays (e.g. the checkpoint's parameters) are inputs of the
+    compiled program, its function is part of the cache key (jit's pytree structure), so every
+    evaluation with the same env, rollout length, policy function and batch shape reuses one
+    executable (``_cache_size()`` counts them)."""
+    return _jitted(env, f"rollout:{int(n_steps)}",
+                   lambda: jax.jit(functools.partial(_rollout, env, int(n_steps))))
+
+
 def make_rollout(env, policy: Callable[[jax.Array], jax.Array], n_steps: int, ecfg: EvalConfig) -> Callable:
     """Jitted ``rollout(states (B, ...), methods (B,)) -> records {name: (n_steps, B)}``.
 
     Record ``t`` describes the state after ``t + 1`` control steps: ``fallen`` (a fall at any step so far), ``reachable``, ``mode_ok`` (commanded
     mode = rule mode, blend finished), ``height_err`` (|base z - rule mode height|, m),
     ``speed`` (|base linear velocity|, m/s), ``mode`` (commanded).
+
+    A ``policy`` that is a ``jax.tree_util.Partial`` (as :func:`load_run` returns) runs through
+    :func:`compiled_rollout`, compiled once per process; any other callable is traced into a
+    new jitted function (its closed-over arrays are constants of that program).
     """
-    def one(state, fallen, method, initial_mode):
-        a_pol = jnp.asarray(policy(state.obs), jnp.float32)
-        action = jnp.where(method == POLICY, a_pol, baseline_action(env, state, method, initial_mode))
-        return step_and_record(env, state, fallen, action)
-
-    @jax.jit
-    def rollout(states, methods):
-        initial_mode = states.info.mode
-
-        def body(carry, _):
-            s, fallen = carry
-            s, fallen, rec = jax.vmap(one)(s, fallen, methods, initial_mode)
-            return (s, fallen), rec
-
-        fallen0 = jnp.zeros(methods.shape, bool)
-        _, recs = jax.lax.scan(body, (states, fallen0), None, length=n_steps)
-        return recs
-
-    return rollout
+    if isinstance(policy, jax.tree_util.Partial):
+        return functools.partial(compiled_rollout(env, n_steps), policy)
+    return jax.jit(functools.partial(_rollout, env, n_steps, policy))
 
 
 # ---------------------------------------------------------------------------- metrics
@@ -540,14 +575,21 @@ def read_run(run_dir: str, checkpoint: int | None = None):
 def restore_policy(run_dir: str, saved, step: int, env=None):
     """(trainer, TrainState whose actor_params and obs_stats are the checkpoint's (the other
     fields are shape placeholders), meta) for the saved config; ``env`` defaults to
-    ``PostureEnv(saved.env)``. Only the policy and its normalizer are read, so a checkpoint stays
-    usable when other parts of the state change between code versions."""
-    from jaxemg.posture.env import PostureEnv
+    ``PostureEnv(saved.env)`` (:func:`env_for`). Only the policy and its normalizer are read, so
+    a checkpoint stays usable when other parts of the state change between code versions. The
+    trainer is built once per (env, PPO config) in a process (its functions are pure)."""
     from jaxemg.rl import checkpoint as ckpt
     from jaxemg.rl.ppo import make_train
 
-    trainer = make_train(env if env is not None else PostureEnv(saved.env), saved.ppo)
-    like = jax.eval_shape(trainer.init, jax.random.PRNGKey(0))
+    env = env if env is not None else env_for(saved.env)
+
+    def setup():
+        trainer = make_train(env, saved.ppo)
+        return trainer, jax.eval_shape(trainer.init, jax.random.PRNGKey(0))
+
+    # One trainer (and state structure) per (env, PPO config): load_run's policy is a function
+    # of the trainer, so the same trainer lets a second evaluation reuse the compiled rollout.
+    trainer, like = _jitted(env, f"trainer:{saved.ppo!r}", setup)
     try:
         fields, meta = ckpt.restore_fields(run_dir, like, ("actor_params", "obs_stats"), step)
     except (ValueError, FileNotFoundError) as e:
@@ -559,10 +601,14 @@ def load_run(run_dir: str, checkpoint: int | None = None, overrides: Sequence[st
     """(saved TrainConfig, eval TrainConfig, eval env, deterministic policy fn, checkpoint step, meta).
 
     ``overrides`` (``env.*`` keys) change the evaluation env only; the checkpoint is restored
-    with the saved config. Raises :class:`EvalError` naming the problem.
+    with the saved config. Raises :class:`EvalError` naming the problem. The policy,
+    ``policy(obs (58,)) -> action (13,)``, is a ``jax.tree_util.Partial`` holding the
+    checkpoint's actor parameters and normalizer (the trainer's deterministic ``policy_fn``), so
+    evaluations of any checkpoint of the run with the same env config share one compiled rollout
+    (:func:`compiled_rollout`). (As program inputs rather than folded constants, the parameters
+    can give actions that differ in the last float32 bit from a closure over them.)
     """
     from jaxemg import config as C
-    from jaxemg.posture.env import PostureEnv
 
     saved, step = read_run(run_dir, checkpoint)
     bad = [o for o in overrides if not o.strip().startswith("env.")]
@@ -572,10 +618,39 @@ def load_run(run_dir: str, checkpoint: int | None = None, overrides: Sequence[st
         cfg = C.apply_overrides(saved, list(overrides))
     except C.ConfigError as e:
         raise EvalError(f"bad --set: {e}") from e
-    env = PostureEnv(cfg.env)
+    env = env_for(cfg.env)
     trainer, state, meta = restore_policy(run_dir, saved, step, env if cfg.env == saved.env else None)
-    policy = trainer.policy_fn(state, deterministic=True)
+    policy = jax.tree_util.Partial(_DeterministicPolicy(trainer), state.actor_params, state.obs_stats)
     return saved, cfg, env, policy, step, meta
+
+
+class _DeterministicPolicy:
+    """``fn(actor_params, obs_stats, obs) -> action``: ``trainer.policy_fn(state,
+    deterministic=True)`` with the parameters as arguments. Equal (and hashing alike) for the
+    same trainer object, so a ``Partial`` of it is one cache key of :func:`compiled_rollout`."""
+
+    __slots__ = ("trainer",)
+
+    def __init__(self, trainer):
+        self.trainer = trainer
+
+    def __call__(self, actor_params, obs_stats, obs):
+        params = _PolicyParams(actor_params=actor_params, obs_stats=obs_stats)
+        return self.trainer.policy_fn(params, deterministic=True)(obs)
+
+    def __eq__(self, other):
+        return isinstance(other, _DeterministicPolicy) and other.trainer is self.trainer
+
+    def __hash__(self):
+        return hash(id(self.trainer))
+
+
+@dataclasses.dataclass(frozen=True)
+class _PolicyParams:
+    """The two TrainState fields that ``Trainer.policy_fn`` reads."""
+
+    actor_params: Any
+    obs_stats: Any
 
 
 def config_summary(cfg) -> dict:

@@ -29,6 +29,7 @@ import time
 from typing import Any, Callable
 
 import jax
+import jax.numpy as jnp
 import numpy as np
 
 from jaxemg import config as C
@@ -152,6 +153,13 @@ def save_checkpoint(run_dir: str, step: int, state, meta: dict, max_to_keep: int
         ckpt.save(run_dir, step, state, meta, max_to_keep=max_to_keep)
 
 
+def _empty_leaves_as_arrays(state):
+    """A restored state with its zero-size leaves as arrays: checkpoints store none (orbax cannot),
+    so a restore into an ``eval_shape`` structure gives them back as ShapeDtypeStructs; an empty
+    array of that shape and dtype is all init would have made."""
+    return jax.tree.map(lambda x: jnp.zeros(x.shape, x.dtype) if isinstance(x, jax.ShapeDtypeStruct) else x, state)
+
+
 @functools.lru_cache(maxsize=4)
 def compiled_steps(env, ppo_cfg, mesh) -> tuple[Any, Callable, Callable]:
     """(trainer, jitted init, jitted or sharded update) for one (env, PPO config, mesh).
@@ -193,12 +201,19 @@ def train(cfg, env, run_dir: str | None = None, resume: bool = False, stop_after
         os.makedirs(run_dir, exist_ok=True)
         C.save_json(cfg, os.path.join(run_dir, "config.json"), extra={"launch": launch})
     _, init, update = compiled_steps(env, cfg.ppo, mesh)
-    state = init(jax.random.PRNGKey(cfg.run.seed))  # on this process's first device
+    key = jax.random.PRNGKey(cfg.run.seed)
     if resume:
-        state, saved = ckpt.restore(run_dir, state)
+        # The restore needs only the state's structure (on the device init would use: the key's):
+        # no init compiled and run before a resume.
+        like = jax.tree.map(lambda x: jax.ShapeDtypeStruct(x.shape, x.dtype, weak_type=x.weak_type,
+                                                           sharding=key.sharding), jax.eval_shape(init, key))
+        state, saved = ckpt.restore(run_dir, like)
+        state = _empty_leaves_as_arrays(state)
         if primary:
             truncate_metrics(run_dir, int(state.iteration))
         log(f"resumed {run_dir} at iteration {int(state.iteration)} ({int(state.env_steps):,} env steps)")
+    else:
+        state = init(key)  # on this process's first device
     if mesh.size > 1:
         state = sharding.put_state(state, mesh)
         log(f"data-parallel over {mesh.size} devices ({launch['processes']} process(es)): "
