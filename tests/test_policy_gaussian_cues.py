@@ -5,6 +5,7 @@ views (48 x 64), 40 iterations."""
 import json
 
 import jax
+import jax.numpy as jnp
 import mujoco
 import numpy as np
 import pytest
@@ -97,10 +98,13 @@ def test_bad_config_values():
 
 @pytest.fixture(scope="module")
 def trial(tmp_path_factory, gl):
-    """A 0.3 s gaussians_single trial of a tiny stage-2 checkpoint (as test_policy_rollout)."""
+    """A 0.3 s gaussians_single trial of a tiny stage-2 checkpoint (as test_policy_rollout).
+
+    Its parameters are zeros of the stage-2 structure (M.param_shapes), not M.init_stage2's
+    (tested in test_policy_model; here ~5 module inits to compile): the actions are the same
+    either way, as the expert's zero-initialised final layer makes eps exactly 0 for both."""
     cfg = tiny_config()
-    p1 = M.init_stage1(cfg, jax.random.PRNGKey(0))
-    params = M.init_stage2(cfg, jax.random.PRNGKey(1), p1)
+    params = jax.tree_util.tree_map(lambda s: np.zeros(s.shape, s.dtype), M.param_shapes(cfg, True))
     run = tmp_path_factory.mktemp("run")
     PC.save(run, 0, cfg, 2, params, M.identity_stats(cfg), {"step": 0})
     actor = R.CheckpointActor(str(run), cues="gaussians_single")
@@ -154,8 +158,11 @@ def test_heatmap_overlaps_the_true_target_mask(trial):
     res = src.out.result
     soft = GC.cue_values_jit(src.gaussians, src.f_clip, res.relevance, res.support, res.position, pca=src.pca)
     cam = make_camera(wrist_camera_K(W, H), arm_camera_pose(q0, scene.base_pos, scene.base_quat), W, H)
-    hs = np.asarray(GC.render_cue_values_jit(src.gaussians, soft, res.position, 0.0, src._base_pos32,
-                                             src._base_quat32, cam, raster_for_size(W, H)).heatmap)
+    # arguments typed as src.render passes them (a float32 stance scalar, not a weak Python
+    # float): the program src.render compiled above for this size
+    hs = np.asarray(GC.render_cue_values_jit(src.gaussians, soft, jnp.asarray(res.position, jnp.float32),
+                                             jnp.float32(0.0), src._base_pos32, src._base_quat32, cam,
+                                             raster_for_size(W, H)).heatmap)
     assert hs[gt].mean() > 0.7 and 0.05 < hs[~gt].mean() < 0.3, (hs[gt].mean(), hs[~gt].mean())
     # r_t: the grounded banana in the base footprint frame, within 3 cm of the truth, standing
     truth = SC.target_pose(scene, scene.object_center(d, 0))[0]

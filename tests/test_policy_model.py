@@ -29,7 +29,10 @@ def _inputs(batch=B, seed=0):
 
 
 def _xt():
-    return jax.random.normal(jax.random.PRNGKey(4), (B, CFG.expert.chunk, CFG.expert.action_dim)), jnp.array([95, 7])
+    # normal(PRNGKey(4), (B, T, A)) drawn flat and reshaped: the same values, a cheaper compile
+    # (M._flat_draw)
+    shape = (B, CFG.expert.chunk, CFG.expert.action_dim)
+    return M._flat_draw(jax.random.normal, jax.random.PRNGKey(4), shape), jnp.array([95, 7])
 
 
 @pytest.fixture(scope="module")
@@ -42,19 +45,23 @@ def stage1(init1):
     """Stage-1 parameters perturbed away from their init (AdaLN-Zero gates and the zero final
     layer would otherwise make every output 0), standing in for a trained stage-1 policy."""
     rng = np.random.default_rng(1)
-    return jax.tree_util.tree_map(lambda v: v + jnp.asarray(0.2 * rng.standard_normal(v.shape), v.dtype), init1)
+    # in numpy (the same float32 sums as jnp's, without one small compile per leaf shape)
+    return jax.tree_util.tree_map(
+        lambda v: jnp.asarray(np.asarray(v) + (0.2 * rng.standard_normal(v.shape)).astype(v.dtype)), init1)
 
 
 @functools.partial(jax.jit, static_argnums=(0, 1))
-def _outputs_jit(cfg, semantic, params, obs, cues, key, x, t):
-    return (M.sample_actions(cfg, semantic, params, STATS, obs, cues, key),
-            M.predict_eps(cfg, semantic, params, x, t, M.normalize_observation(STATS, obs), cues))
+def _outputs_jit(cfg, semantic, params, stats, obs, cues, key, x, t):
+    return (M.sample_actions(cfg, semantic, params, stats, obs, cues, key),
+            M.predict_eps(cfg, semantic, params, x, t, M.normalize_observation(stats, obs), cues))
 
 
-def _outputs(cfg, semantic, params, obs, cues, key, x, t):
-    """(DDIM action chunk, eps) of one policy, in one compiled program per canonical config."""
+def _outputs(cfg, semantic, params, obs, cues, key, x, t, stats=None):
+    """(DDIM action chunk, eps) of one policy (statistics ``STATS`` unless given), in one
+    compiled program per canonical config and statistics structure."""
     cfg, semantic = M.canonical(cfg, semantic)
-    return _outputs_jit(cfg, semantic, params, obs, cues if semantic else None, key, x, t)
+    return _outputs_jit(cfg, semantic, params, STATS if stats is None else stats, obs,
+                        cues if semantic else None, key, x, t)
 
 
 STATS = M.PolicyStats(action=N.fit(np.stack([np.full(7, -0.5), np.linspace(0.1, 2.0, 7)])),
@@ -158,6 +165,18 @@ def test_stage2_freezes_everything_but_injector_and_head(stage2_run):
     assert not unchanged, f"trainable parameters that did not move: {unchanged}"
 
 
+def test_random_inputs_are_the_per_field_draws():
+    """random_inputs draws each field flat in one program: the values of the plain draws of the
+    field's shape (a rank-5, a bounded uniform and a normal field checked)."""
+    obs, cues = _inputs()
+    k = jax.random.split(jax.random.PRNGKey(0), 8)
+    np.testing.assert_array_equal(obs.images, jax.random.uniform(k[0], obs.images.shape))
+    np.testing.assert_array_equal(obs.proprio, jax.random.uniform(k[1], obs.proprio.shape, minval=-1.0, maxval=1.0))
+    np.testing.assert_array_equal(cues.pose, jax.random.normal(k[6], cues.pose.shape))
+    assert obs.images.shape == (B, CFG.obs.frames, 16, 16, 3) and cues.pca.shape == (B, 16, 16, 3)
+    np.testing.assert_array_equal(cues.alpha, 1.0)
+
+
 def test_injected_blocks_per_mode_and_size():
     h = EXPERT_PRESETS["H"].depth
     assert InjectorConfig(injected="last5").blocks(h) == (27, 28, 29, 30, 31)      # paper: L-4..L (1-based 28..32)
@@ -244,13 +263,21 @@ def test_pose_normaliser_is_applied_once_in_sampling_and_loss(stage1):
     with_pose = STATS.replace(pose=N.fit(np.stack([lo, hi])))
     by_hand = cues.replace(pose=jnp.asarray((raw_pose - (lo + hi) / 2) / np.where(hi - lo < 1e-4, 1.0, (hi - lo) / 2)))
     key = jax.random.PRNGKey(3)
-    a_norm = np.asarray(M.sample_actions(cfg2, True, p2, with_pose, obs, cues, key))
-    a_hand = np.asarray(M.sample_actions(cfg2, True, p2, STATS, obs, by_hand, key))
-    a_raw = np.asarray(M.sample_actions(cfg2, True, p2, STATS, obs, cues, key))
+    # raw-pose statistics: the program of test_stage2_starts_bitwise_equal_to_stage1[last5]
+    a_hand = np.asarray(_outputs(cfg2, True, p2, obs, by_hand, key, *_xt())[0])
+    a_raw = np.asarray(_outputs(cfg2, True, p2, obs, cues, key, *_xt())[0])
+    batch = Batch(obs=obs, actions=jnp.asarray(a_raw), cues=cues)
+
+    @jax.jit
+    def with_pose_stats(p2, with_pose, batch, by_hand, key):
+        """The sampler with r_t statistics and both losses, in one compiled program."""
+        return (M.sample_actions(cfg2, True, p2, with_pose, batch.obs, batch.cues, key),
+                diffusion_loss(cfg2, True, p2, with_pose, batch, key),
+                diffusion_loss(cfg2, True, p2, STATS, batch.replace(cues=by_hand), key))
+
+    a_norm, l_norm, l_hand = with_pose_stats(p2, with_pose, batch, by_hand, key)
+    a_norm = np.asarray(a_norm)
     np.testing.assert_allclose(a_norm, a_hand, rtol=1e-6, atol=1e-6)
     assert np.max(np.abs(a_norm - a_raw)) > 1e-4
-    batch = Batch(obs=obs, actions=jnp.asarray(a_raw), cues=cues)
-    l_norm = diffusion_loss(cfg2, True, p2, with_pose, batch, key)
-    l_hand = diffusion_loss(cfg2, True, p2, STATS, batch.replace(cues=by_hand), key)
     np.testing.assert_allclose(float(l_norm), float(l_hand), rtol=1e-6)
     assert M.normalize_cues(STATS, cues) is cues and M.normalize_cues(with_pose, None) is None

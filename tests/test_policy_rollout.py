@@ -122,9 +122,10 @@ def test_arm_link_into_the_table_is_a_collision():
 
 def test_checkpoint_actor_is_deterministic_per_seed(tmp_path):
     cfg = tiny_config()
-    key = jax.random.PRNGKey(0)
-    p1 = M.init_stage1(cfg, key)
-    params = M.init_stage2(cfg, jax.random.PRNGKey(1), p1)
+    # zeros of the stage-2 structure instead of M.init_stage2's values (tested in
+    # test_policy_model; ~5 module inits to compile here): the same actions, as the expert's
+    # zero-initialised final layer makes eps exactly 0 either way
+    params = jax.tree_util.tree_map(lambda s: np.zeros(s.shape, s.dtype), M.param_shapes(cfg, True))
     # make the injector matter: random (not zero) Proj, so the cues change the actions
     params = jax.tree_util.tree_map_with_path(
         lambda path, x: jax.random.normal(jax.random.PRNGKey(2), x.shape) * 0.3 if "sem_proj" in M._path(path) else x,

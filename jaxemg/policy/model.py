@@ -135,18 +135,36 @@ def dummy_inputs(cfg: PolicyConfig, batch: int = 1):
     return x, t, obs, cues
 
 
-def random_inputs(cfg: PolicyConfig, batch: int, key: jax.Array) -> tuple[Observation, Cues]:
-    """Random (obs, cues) of the right shapes (tests, benchmarks): images, cue maps in [0, 1),
-    proprio in [-1, 1), instruction and r_t standard normal, cue alpha 1."""
+def _flat_draw(draw, key: jax.Array, shape: tuple[int, ...], **kw) -> jax.Array:
+    """``draw(key, shape, **kw)`` made as one rank-1 draw of prod(shape) values, reshaped: the
+    same values (threefry's bits depend only on the flat index of an element, with or without
+    ``jax_threefry_partitionable``, and uniform / normal map bits elementwise), but XLA compiles
+    a rank-1 draw several times faster than a rank-4 / rank-5 one on CPU (as
+    :func:`jaxemg.policy.layers.flat2d` for the initialisers)."""
+    return draw(key, (int(np.prod(shape)),), **kw).reshape(shape)
+
+
+@functools.partial(jax.jit, static_argnums=(0, 1))
+def _random_inputs(cfg: PolicyConfig, batch: int, key: jax.Array) -> tuple[Observation, Cues]:
     k = jax.random.split(key, 8)
     h, w = cfg.obs.image_size
-    obs = Observation(images=jax.random.uniform(k[0], (batch, cfg.obs.frames, h, w, 3)),
-                      proprio=jax.random.uniform(k[1], (batch, cfg.obs.proprio_dim), minval=-1.0, maxval=1.0),
-                      instruction=jax.random.normal(k[2], (batch, cfg.obs.instruction_dim)))
-    cues = Cues(heatmap=jax.random.uniform(k[3], (batch, h, w)), occupancy=jax.random.uniform(k[4], (batch, h, w)),
-                pca=jax.random.uniform(k[5], (batch, h, w, 3)), alpha=jnp.ones((batch, h, w)),
-                pose=jax.random.normal(k[6], (batch, cfg.injector.pose_dim)))
+    u = functools.partial(_flat_draw, jax.random.uniform)
+    n = functools.partial(_flat_draw, jax.random.normal)
+    obs = Observation(images=u(k[0], (batch, cfg.obs.frames, h, w, 3)),
+                      proprio=u(k[1], (batch, cfg.obs.proprio_dim), minval=-1.0, maxval=1.0),
+                      instruction=n(k[2], (batch, cfg.obs.instruction_dim)))
+    cues = Cues(heatmap=u(k[3], (batch, h, w)), occupancy=u(k[4], (batch, h, w)),
+                pca=u(k[5], (batch, h, w, 3)), alpha=jnp.ones((batch, h, w)),
+                pose=n(k[6], (batch, cfg.injector.pose_dim)))
     return obs, cues
+
+
+def random_inputs(cfg: PolicyConfig, batch: int, key: jax.Array) -> tuple[Observation, Cues]:
+    """Random (obs, cues) of the right shapes (tests, benchmarks): images, cue maps in [0, 1),
+    proprio in [-1, 1), instruction and r_t standard normal, cue alpha 1. Field i is drawn with
+    ``jax.random.split(key, 8)[i]`` (the values of ``jax.random.uniform / normal`` of the
+    field's shape with that key), all in one compiled program per (cfg, batch)."""
+    return _random_inputs(cfg, int(batch), key)
 
 
 # Initialisation is per module: one compiled init per distinct module (the observation
@@ -193,10 +211,25 @@ def _init_adapter(width: int, hidden: int, dtype: str, key: jax.Array):
     return Adapter(width, hidden, dtype).init(key, jnp.zeros((1, width), jnp.float32))["params"]
 
 
-def param_shapes(cfg: PolicyConfig, semantic: bool) -> dict:
-    """The model's parameter structure (ShapeDtypeStructs), without computing anything."""
+def _trace_param_shapes(cfg: PolicyConfig, semantic: bool) -> dict:
     x, t, obs, cues = dummy_inputs(cfg)
     return jax.eval_shape(lambda k: Policy(cfg, semantic).init(k, x, t, obs, cues)["params"], jax.random.PRNGKey(0))
+
+
+_param_shapes = functools.lru_cache(maxsize=32)(_trace_param_shapes)
+
+
+def param_shapes(cfg: PolicyConfig, semantic: bool) -> dict:
+    """The model's parameter structure (ShapeDtypeStructs), without computing anything.
+
+    Memoized per (cfg, semantic) (tracing the model's init costs ~0.5 s on CPU, and every
+    :func:`init_stage1` / :func:`init_stage2` and checkpoint restore needs it); each call returns
+    new containers (the same immutable leaves), so a caller may modify its tree."""
+    try:
+        shapes = _param_shapes(cfg, bool(semantic))
+    except TypeError:          # an unhashable config (a list where a tuple belongs): not memoized
+        shapes = _trace_param_shapes(cfg, bool(semantic))
+    return jax.tree_util.tree_map(lambda s: s, shapes)
 
 
 def init_stage1(cfg: PolicyConfig, key: jax.Array) -> dict:

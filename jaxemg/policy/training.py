@@ -357,10 +357,18 @@ def offline_action_mse(run_dir: str, episodes: list[dict], samples: int = 64, se
     and overall. Not a closed-loop success rate."""
     pcfg, stage, params, stats, b = _demo_batch(run_dir, episodes, samples, seed, step)
     pred = M.sample_actions(pcfg, stage == 2, params, stats, b.obs, b.cues, jax.random.PRNGKey(seed))
-    err = jnp.square(pred - b.actions) * b.mask[..., None]
-    per_dim = jnp.sum(err, axis=(0, 1)) / jnp.maximum(jnp.sum(b.mask), 1.0)
-    return {"stage": stage, "samples": int(b.actions.shape[0]), "action_mse": float(jnp.mean(per_dim)),
+    per_dim, mse = _masked_mse(pred, b.actions, b.mask)
+    return {"stage": stage, "samples": int(b.actions.shape[0]), "action_mse": float(mse),
             "action_mse_per_dim": [float(x) for x in per_dim]}
+
+
+@jax.jit
+def _masked_mse(pred, actions, mask):
+    """((A,) squared error of (B, T, A) chunks summed over the real steps (``mask`` (B, T)) and
+    divided by their number, its mean over A), in one compiled program."""
+    err = jnp.square(pred - actions) * mask[..., None]
+    per_dim = jnp.sum(err, axis=(0, 1)) / jnp.maximum(jnp.sum(mask), 1.0)
+    return per_dim, jnp.mean(per_dim)
 
 
 def cue_reliance_losses(pcfg, params: dict, stats, batch, key: jax.Array) -> tuple[float, float]:
@@ -373,10 +381,18 @@ def cue_reliance_losses(pcfg, params: dict, stats, batch, key: jax.Array) -> tup
     if b < 2 or batch.cues is None:
         raise ValueError(f"cue reliance needs a stage-2 batch of >= 2 samples with cues (got {b}, "
                          f"cues {'set' if batch.cues is not None else 'None'})")
-    shifted = jax.tree_util.tree_map(lambda x: jnp.roll(x, b // 2, axis=0), batch.cues)
-    own = diffusion_loss(pcfg, True, params, stats, batch, key)
-    other = diffusion_loss(pcfg, True, params, stats, batch.replace(cues=shifted), key)
+    own = _shifted_cue_loss(pcfg, params, stats, batch, key, 0)
+    other = _shifted_cue_loss(pcfg, params, stats, batch, key, b // 2)
     return float(own), float(other)
+
+
+@functools.partial(jax.jit, static_argnums=(0,))
+def _shifted_cue_loss(pcfg, params, stats, batch, key, shift):
+    """The stage-2 diffusion loss of ``batch`` with its cues rolled by ``shift`` samples along
+    the batch (0: the own cues). Jitted with ``shift`` traced, so that both losses of
+    :func:`cue_reliance_losses` run one compiled program (op by op they compiled ~200)."""
+    cues = jax.tree_util.tree_map(lambda x: jnp.roll(x, shift, axis=0), batch.cues)
+    return diffusion_loss(pcfg, True, params, stats, batch.replace(cues=cues), key)
 
 
 def cue_reliance(run_dir: str, episodes: list[dict], samples: int = 256, seed: int = 0,
