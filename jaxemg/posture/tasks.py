@@ -120,13 +120,9 @@ def _arm_goal_from(u: jax.Array, cfg: ArmMotionConfig, info: ModelInfo) -> jax.A
     return jnp.clip(q, info.arm_range[:, 0], info.arm_range[:, 1])
 
 
-def arm_goal(key: jax.Array, cfg: ArmMotionConfig, info: ModelInfo) -> jax.Array:
-    return _arm_goal_from(jax.random.uniform(key, (6,), jnp.float32, -1.0, 1.0), cfg, info)
-
-
 def _next_move(key: jax.Array, cfg: PostureEnvConfig, info: ModelInfo) -> tuple[jax.Array, jax.Array]:
-    """(goal (6,), duration () int32 steps) of a random move: arm_goal(k1) and _duration(k2) for
-    k1, k2 = split(key), in one batched draw."""
+    """(goal (6,), duration () int32 steps) of a random move: the goal from uniform(k1, (6,),
+    -1, 1) and _duration(k2) for k1, k2 = split(key), in one batched draw."""
     k1, k2 = jax.random.split(key)
     lo, hi = cfg.arm_motion.move_time
     u, d = uniform_many([k1, k2], [((6,), -1.0, 1.0), ((), lo, hi)])
