@@ -106,6 +106,12 @@ def main(argv=None) -> int:
             for k in sorted(m):  # per success condition: fraction of the ended episodes passing it
                 if k.startswith("env/pass_") and k.endswith("_end"):
                     row[k[len("env/"):]] = end_fraction(m, k)
+            if "env/late_push_end" in m:  # episodes pushed in their last second, and success without them
+                row["late_push"] = end_fraction(m, "env/late_push_end")
+                row["height_err_end"] = end_fraction(m, "env/height_err_end")
+                rest = float(m["env/episode_end"]) - float(m["env/late_push_end"])
+                row["success_no_late_push"] = ((float(m["env/success_end"]) - float(m["env/success_late_push_end"]))
+                                               / rest if rest > 0 else float("nan"))
             rows.append(row)
             if log is not None:
                 if writer is None:
@@ -122,7 +128,9 @@ def main(argv=None) -> int:
                 print(f"it {row['iteration']} {wall:6.0f}s steps {row['env_steps']:,} return {row['episode_return']:.2f} "
                       f"success {row['episode_success']:.3f} reachable {row['reachable']:.3f} "
                       f"stance_dist {row['stance_dist']:.3f} pass "
-                      + " ".join(f"{k[5:-4]} {v:.2f}" for k, v in row.items() if k.startswith("pass_")), flush=True)
+                      + " ".join(f"{k[5:-4]} {v:.2f}" for k, v in row.items() if k.startswith("pass_"))
+                      + (f" late_push {row['late_push']:.2f} success_no_late_push {row['success_no_late_push']:.3f}"
+                         f" height_err_end {100 * row['height_err_end']:+.2f} cm" if "late_push" in row else ""), flush=True)
         result["training"] = {"rows": len(rows), "final": rows[-1] if rows else None, "reached_goal": reached,
                               "success_goal": args.success_goal, "minutes": args.train_minutes}
         print(f"success goal {args.success_goal}: " + (f"reached at iteration {reached['iteration']}, "

@@ -237,3 +237,37 @@ def test_obs_noise_scale_zero_gives_clean_observations(env, fns):
     o, p = np.asarray(clean["obs"]), np.asarray(clean["priv"])[..., :ACTOR_SIZE]
     np.testing.assert_array_equal(o[live], p[live])
     assert not np.allclose(np.asarray(noisy["obs"])[live], np.asarray(noisy["priv"])[..., :ACTOR_SIZE][live])
+
+
+def test_push_quiet_end_and_late_push_metric():
+    """randomization.push_quiet_end: pushes every push_interval steps stop push_quiet_end before
+    the time-out; the late_push_end diagnostic flags exactly the time-outs whose last push (read
+    from the recorded pushes) came within LATE_PUSH_S, and success_late_push_end = success & late."""
+    from jaxemg.posture.env import LATE_PUSH_S
+    L, n = 120, 8
+    e = PostureEnv(apply_overrides(PostureEnvConfig(), [
+        "physics.backend=mujoco", f"episode_length={L}", "randomization.push_interval=[0.6,1.0]",
+        "randomization.push_velocity=[0.05,0.1]", "randomization.push_quiet_end=0.5"]))
+    quiet, late_steps = 25, int(round(LATE_PUSH_S / e.dt))
+
+    @jax.jit
+    def run(keys):
+        def body(s, _):
+            s = jax.vmap(e.step)(s, jnp.zeros((n, 13)))
+            return s, (s.info.pushed, s.info.truncated, s.metrics["late_push_end"],
+                       s.metrics["success_late_push_end"], s.metrics["success_end"])
+        s0 = jax.vmap(e.reset)(keys)
+        return s0.info.dr.push_interval, jax.lax.scan(body, s0, None, length=L)[1]
+
+    interval, (pushed, trunc, late, s_late, s_end) = jax.device_get(run(jax.random.split(jax.random.PRNGKey(3), n)))
+    pre = np.arange(L)[:, None]  # record i is the step taken at info.step == i
+    expect = (pre > 0) & (pre % interval[None] == 0) & (pre < L - quiet)
+    np.testing.assert_array_equal(pushed > 0, expect)
+    assert expect.any(axis=0).all()
+    ended = trunc[L - 1] > 0
+    assert ended.sum() >= n - 1  # tiny pushes on a standing robot: (nearly) every env times out
+    last = np.array([np.flatnonzero(pushed[:, j]).max() for j in range(n)])
+    np.testing.assert_array_equal(late[L - 1] > 0, ended & ((L - 1) - last < late_steps))
+    assert 0 < (late[L - 1] > 0).sum() < n  # both cases occur (periods 30-51 steps: last push 48-90)
+    np.testing.assert_array_equal(s_late[L - 1], s_end[L - 1] * late[L - 1])
+    assert late[: L - 1].sum() == 0

@@ -267,6 +267,11 @@ class RandomizationConfig:
     """Seconds between random base pushes."""
     push_velocity: tuple[float, float] = (0.0, 0.4)
     """Horizontal velocity kick of a push, m/s."""
+    push_quiet_end: float = 0.0
+    """No pushes in an episode's last this many seconds, so that the success judged at the
+    time-out sees the policy's own settled state rather than the first instants of a push's
+    recovery (with pushes every 2-5 s, ~18 % of episodes are otherwise pushed in their last
+    0.5 s). 0 = pushes until the end."""
     max_latency: int = 2
     """Action latency drawn from {0, ..., max_latency} control steps."""
     obs_noise: ObsNoiseConfig = ObsNoiseConfig()
@@ -283,6 +288,7 @@ class RandomizationConfig:
         check_range("randomization.payload_com", self.payload_com)
         check_range("randomization.joint_offset", self.joint_offset)
         require(self.push_interval[0] > 0, "randomization.push_interval must be > 0 s")
+        require(self.push_quiet_end >= 0, f"randomization.push_quiet_end must be >= 0 s, got {self.push_quiet_end}")
         require(0 <= self.max_latency <= 4, "randomization.max_latency must be in 0..4 control steps")
 
 

@@ -77,6 +77,8 @@ class EnvState:
     info: EnvInfo
 
 
+LATE_PUSH_S = 1.0
+"""Window of the late_push_end diagnostic: a push this many seconds or less before the time-out."""
 SUCCESS_CONDITIONS = ("reachable", "mode", "height", "still")
 """Success conditions of every task (besides not falling), as named in the pass_<c>_end metrics."""
 STANCE_CONDITIONS = ("stance_pos", "stance_yaw")
@@ -238,7 +240,8 @@ class PostureEnv:
         terms = [f"reward/{k}" for k in rewards.TERMS if getattr(scales, k) != 0.0]
         conds = SUCCESS_CONDITIONS + (STANCE_CONDITIONS if self.cfg.task == "stance" else ())
         return terms + ["reach_score", "reachable", "height_error", "mode", "rule_mode", "fell", "stance_dist",
-                        "success", "success_end", "episode_end"] + [f"pass_{c}_end" for c in conds]
+                        "success", "success_end", "episode_end"] + [f"pass_{c}_end" for c in conds] + [
+                        "late_push_end", "success_late_push_end", "height_err_end"]
 
     def step(self, state: EnvState, action: jax.Array) -> EnvState:
         """One control step: latency, PD targets, pushes, ``n_substeps`` physics steps, obs, reward, done."""
@@ -261,7 +264,8 @@ class PostureEnv:
 
         model = self.physics.randomized(info.dr)
         phys = state.physics
-        push = (info.step > 0) & (info.step % info.dr.push_interval == 0)
+        quiet = int(round(cfg.randomization.push_quiet_end / cfg.physics.ctrl_dt))
+        push = (info.step > 0) & (info.step % info.dr.push_interval == 0) & (info.step < cfg.episode_length - quiet)
         ang = jax.random.uniform(k_push, (), jnp.float32, 0.0, 2 * jnp.pi)
         kick = jnp.where(push, info.dr.push_velocity, 0.0) * jnp.stack([jnp.cos(ang), jnp.sin(ang)])
         phys = self.physics.set_qvel(phys, phys.qvel.at[0:2].add(kick))
@@ -306,6 +310,14 @@ class PostureEnv:
         # pass_<condition>_end: that success condition holds at a time-out step; over
         # episode_end, the fraction of ended episodes passing it (which condition fails).
         metrics.update({f"pass_{k}_end": (c & truncated).astype(jnp.float32) for k, c in conds.items()})
+        # Diagnostics at the time-out: late_push_end, a push in the last LATE_PUSH_S (steps since the
+        # last push from the push period; a quiet end moves it one period back); the signed height error.
+        last = info.step - info.step % info.dr.push_interval
+        last = jnp.where(last >= cfg.episode_length - quiet, last - info.dr.push_interval, last)
+        late = truncated & (last > 0) & (info.step - last < int(round(LATE_PUSH_S / cfg.physics.ctrl_dt)))
+        metrics.update({"late_push_end": late.astype(jnp.float32),
+                        "success_late_push_end": (late & ok).astype(jnp.float32),
+                        "height_err_end": jnp.where(truncated, base_h - h_nom, 0.0)})
         metrics.update({
             "reach_score": reach.score, "reachable": reach.reachable.astype(jnp.float32),
             "height_error": jnp.abs(base_h - h_nom), "mode": mode.astype(jnp.float32),
