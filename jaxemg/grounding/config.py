@@ -220,17 +220,19 @@ class GroundingConfig:
     split_mass: float = 10.0
     """Opacity mass sum(alpha) the second heaviest part needs for a split (a few stray
     Gaussians beside a display stay in its candidate)."""
-    pick: str = "confidence"
+    pick: str = "evidence"
     """:func:`localize_candidates`: which found candidate is chosen. "confidence" = the largest
     confidence (saturates at ~3 x mass_scale of support: two candidates of 130 and 900 alpha
-    mass tie at 1.00); "evidence" = the largest sum of s_k alpha_k over its support."""
-    merge_behind: bool = False
+    mass tie at 1.00); "evidence" (default since 2026-12-23) = the largest sum of s_k alpha_k
+    over its support."""
+    merge_behind: bool = True
     """:func:`localize_candidates` with camera centres: a candidate rejected as planar with a
     found or rejected candidate behind its plane (seen from the mean camera, ``merge_min_gap`` ..
     ``merge_max_gap`` behind, inside the rejected support's outline + ``merge_margin``) is
     localized again on the union of the two supports (:func:`jaxemg.grounding.localize.merge_behind`):
     low views of an open basket see its near wall (flat, upright, rejected as a display) and a
-    scrap of its far wall as another candidate."""
+    scrap of its far wall as another candidate. Default since 2026-12-23 (with the el15 view
+    grid, docs/results.md)."""
     merge_min_gap: float = 0.05
     """Least distance behind the rejected plane, m (a display board's own edges reach ~5 cm)."""
     merge_max_gap: float = 0.40
@@ -313,21 +315,23 @@ class ViewPlanConfig:
     """A candidate whose C_sem (raw fraction of support points visible) is below this is chosen
     only when no remaining feasible candidate reaches it (a view without the target adds nothing
     to grounding, whatever its other terms)."""
-    azimuths_deg: tuple[float, ...] = (-75.0, -50.0, -25.0, 0.0, 25.0, 50.0, 75.0)
+    azimuths_deg: tuple[float, ...] = (-40.0, -30.0, -20.0, -10.0, 0.0, 10.0, 20.0, 30.0, 40.0)
     """Candidate azimuths about world z through the support centroid, degrees, relative to the
     direction from the centroid towards the robot base (0 = the robot side; the 0.51 m arm cannot
-    reach behind the object from a stance 0.35 m behind it)."""
-    elevations_deg: tuple[float, ...] = (25.0, 45.0, 65.0)
+    reach behind the object from a stance 0.35 m behind it, and nothing beyond +-40 deg was
+    IK-feasible in bench/view_coverage.py's clutter scenes)."""
+    elevations_deg: tuple[float, ...] = (15.0, 20.0, 25.0, 30.0)
     """Candidate elevations above the horizontal plane through the centroid, degrees.
-    Measured in bench/view_coverage.py's clutter scenes (docs/results.md, 2026-12-21): with the
-    base 0.35-0.45 m behind a target on the table, only poses of the 25 deg ring are IK-feasible
-    (median 3-4 of this grid's 42 per scene), so the plan has little to choose from. Feasible
-    poses lie at 5-30 deg and within +-40 deg of azimuth; a grid there (el15: 9 azimuths x 15-30
-    deg x 0.15-0.35 m) lets active views beat random ones on mean error, but its low views see
-    only a basket's near wall (rejected as a display): not the default."""
-    distances: tuple[float, ...] = (0.25, 0.35)
+    The "el15" grid (9 x 4 x 3 = 108 poses; default since 2026-12-23). Measured in
+    bench/view_coverage.py's clutter scenes (docs/results.md, 2026-12-21): with the base
+    0.35-0.45 m behind a target on the table, feasible poses lie at 5-30 deg; the earlier grid
+    (7 azimuths -75..75 x 25/45/65 deg x 0.25/0.35 m) had a median of 0 feasible poses of 42 per
+    scene, so its plan had no choice, while el15 leaves 6-81. El15's low views see only a
+    basket's near wall, which ``GroundingConfig.merge_behind`` joins to the far wall."""
+    distances: tuple[float, ...] = (0.15, 0.25, 0.35)
     """Candidate camera distances from the centroid, m (wrist-camera range, like
-    :func:`jaxemg.sim.render.wrist_camera_poses`' 0.3-0.6 m, shortened to what the arm reaches)."""
+    :func:`jaxemg.sim.render.wrist_camera_poses`' 0.3-0.6 m, shortened to what the arm reaches;
+    0.15-0.35 m were all feasible)."""
     min_height_above_top: float | None = None
     """If set (m): an IK-feasible candidate whose achieved camera centre lies lower than the
     coarse support's top (its highest point, world z) plus this counts as infeasible, unless
