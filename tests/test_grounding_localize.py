@@ -687,7 +687,7 @@ def test_merge_behind_joins_a_container_near_wall_with_its_far_wall():
     g, f, _ = _scene([(near, "basket", 0.9, 0.004), (far, "basket", 0.9, 0.004), (_table(rng), "table", 0.9, 0.01)], rng)
     cams = jnp.asarray([[0.25, -0.1, TABLE_Z + 0.2], [0.25, 0.1, TABLE_Z + 0.2]])
     box_x = 0.5 * (0.60 + 0.83)
-    off, cands_off = L.localize_candidates(g, f, q, neg, GroundingConfig(), cams)
+    off, cands_off = L.localize_candidates(g, f, q, neg, GroundingConfig(merge_behind=False), cams)
     st = np.asarray(cands_off.status)
     assert (st == L.REJECTED_PLANAR).sum() >= 1, st
     assert int(off.status) != L.FOUND or abs(float(off.position[0]) - box_x) > 0.05, L.describe(off)
