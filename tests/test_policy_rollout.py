@@ -122,14 +122,14 @@ def test_arm_link_into_the_table_is_a_collision():
 
 def test_checkpoint_actor_is_deterministic_per_seed(tmp_path):
     cfg = tiny_config()
-    # zeros of the stage-2 structure instead of M.init_stage2's values (tested in
-    # test_policy_model; ~5 module inits to compile here): the same actions, as the expert's
-    # zero-initialised final layer makes eps exactly 0 either way
-    params = jax.tree_util.tree_map(lambda s: np.zeros(s.shape, s.dtype), M.param_shapes(cfg, True))
-    # make the injector matter: random (not zero) Proj, so the cues change the actions
-    params = jax.tree_util.tree_map_with_path(
-        lambda path, x: jax.random.normal(jax.random.PRNGKey(2), x.shape) * 0.3 if "sem_proj" in M._path(path) else x,
-        params)
+    # Random values of the stage-2 structure instead of M.init_stage2's (tested in
+    # test_policy_model; ~5 module inits to compile here). Every leaf random, the zero-initialised
+    # final layer and adapters included, so the predicted noise depends on the observation and
+    # the cues (with M.init_stage2's zeros it is exactly 0 whatever they are).
+    shapes = M.param_shapes(cfg, True)
+    leaves, tree = jax.tree_util.tree_flatten(shapes)
+    rng = np.random.default_rng(2)
+    params = jax.tree_util.tree_unflatten(tree, [(0.3 * rng.standard_normal(s.shape)).astype(s.dtype) for s in leaves])
     PC.save(tmp_path, 0, cfg, 2, params, M.identity_stats(cfg), {"step": 0})
     actor = R.CheckpointActor(str(tmp_path))
     assert actor.needs_cues and actor.image_size == (16, 16)
@@ -140,6 +140,11 @@ def test_checkpoint_actor_is_deterministic_per_seed(tmp_path):
     assert a.chunks == 2 and a.method == "last5"
     c, rc = R.run_trial(actor, "banana_to_bowl", 6, rcfg, record=True)
     assert not np.array_equal(ra["actions"], rc["actions"])
+    # the parameters act: zero parameters (eps = 0 exactly) give other actions for the same seed
+    zero_dir = tmp_path / "zero"
+    PC.save(zero_dir, 0, cfg, 2, jax.tree_util.tree_map(np.zeros_like, params), M.identity_stats(cfg), {"step": 0})
+    _, rz = R.run_trial(R.CheckpointActor(str(zero_dir)), "banana_to_bowl", 5, rcfg, record=True)
+    assert np.abs(ra["actions"] - rz["actions"]).max() > 1e-3
 
 
 def test_segmentation_cues_match_the_recorded_demo_cues():
