@@ -239,12 +239,15 @@ class GroundingConfig:
     """Largest distance behind the rejected plane, m (the deepest container, 34 cm, fits)."""
     merge_margin: float = 0.02
     """Lateral slack beyond the rejected support's in-plane radius, m."""
-    merge_top_band: float = 0.04
+    merge_top_band: float = 0.06
     """The candidate behind must lie in the band seen over the rejected one's top edge: its
     2 % height quantile >= the rejected one's 98 % quantile - this, m. Without it, 6 of 50
-    saved photo fits merged their display with table scraps or a flat object 27 cm behind it
-    (photo rejection 100 -> 88 %); the far walls of the three baskets it fixed lie 0.9-2.6 cm
-    below their near wall's top."""
+    saved photo fits (the old 42-pose grid) merged their display with table scraps or a flat
+    object 27 cm behind it (photo rejection 100 -> 88 %); the far walls of the three baskets
+    it fixed lie 0.9-2.6 cm below their near wall's top. 0.04 until 2026-12-23; 0.06 on the
+    el15 grid's 250 saved fits (50 photo, 150 clutter, 50 single / heights) changes one trial:
+    a basket beside its photo (seed 16), whose far wall reaches lower, is found (1.2 cm)
+    instead of rejected; every display stays rejected."""
 
     def validate(self) -> "GroundingConfig":
         require(self.tau > 0, "tau must be > 0")
