@@ -20,7 +20,7 @@ CFG = ViewPlanConfig()
 # the default el15 grid the same scene gives planned 0.69 vs random 0.64-0.73: the plan's
 # objective (coverage of the coarse support) and the test's reference views (40 deg all around)
 # differ more for low views; docs/results.md compares the grids on fitted scenes.
-WIDE = ViewPlanConfig(azimuths_deg=(-75.0, -50.0, -25.0, 0.0, 25.0, 50.0, 75.0), elevations_deg=(25.0, 45.0, 65.0),
+OLD_GRID = ViewPlanConfig(azimuths_deg=(-75.0, -50.0, -25.0, 0.0, 25.0, 50.0, 75.0), elevations_deg=(25.0, 45.0, 65.0),
                       distances=(0.25, 0.35))
 BASE_QUAT = np.array([1.0, 0.0, 0.0, 0.0])
 
@@ -271,18 +271,18 @@ def test_planned_views_cover_the_target_better_than_random_views(gl):
     base_pos = np.array([tp[0] - 0.35, tp[1], 0.335])
     # first view: the arm's camera at its IK solution for a look-at from the robot side
     T0 = V.look_at(tp + np.array([-0.22, 0.0, 0.22]), tp)[None]
-    q0 = np.asarray(A.camera_ik(T0, np.asarray(ARM.ready), base_pos, BASE_QUAT, WIDE).q[0])
+    q0 = np.asarray(A.camera_ik(T0, np.asarray(ARM.ready), base_pos, BASE_QUAT, OLD_GRID).q[0])
     name = scene.class_names[scene.class_ids[scene.target_id]]
     e_pos = text_embedding(name)
     e_neg = np.stack([text_embedding(n) for n in DEFAULT_NEGATIVES])
     with R.ViewRenderer(scene, 64, 48) as r:
         first = r.render(A.fk_camera_T_cw(q0, base_pos, BASE_QUAT)[None])
         feats = OracleFeatures(OracleConfig(patch=4, map_width=32)).extract(first)
-        plan = A.plan_views(first, feats.clip, e_pos, e_neg, q0, base_pos, BASE_QUAT, WIDE, masks=feats.masks)
+        plan = A.plan_views(first, feats.clip, e_pos, e_neg, q0, base_pos, BASE_QUAT, OLD_GRID, masks=feats.masks)
         assert not bool(plan.support.empty) and int(plan.support.count) > 20
         assert np.linalg.norm(np.asarray(plan.support.centroid) - tp) < 0.1
         assert plan.ok.all() and len(set(plan.index.tolist())) == 4
-        n_grid = len(WIDE.azimuths_deg) * len(WIDE.elevations_deg) * len(WIDE.distances)
+        n_grid = len(OLD_GRID.azimuths_deg) * len(OLD_GRID.elevations_deg) * len(OLD_GRID.distances)
         assert plan.num_candidates == n_grid and 4 <= plan.num_feasible < n_grid
         assert np.asarray(plan.candidates.feasible)[plan.index].all()
         for i in range(4):  # the plan's poses are the FK of its joint targets

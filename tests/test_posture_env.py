@@ -244,11 +244,11 @@ def test_push_quiet_end_and_late_push_metric():
     the time-out; the late_push_end diagnostic flags exactly the time-outs whose last push (read
     from the recorded pushes) came within LATE_PUSH_S, and success_late_push_end = success & late."""
     from jaxemg.posture.env import LATE_PUSH_S
-    L, n = 120, 8
+    L, n = 120, 16
     e = PostureEnv(apply_overrides(PostureEnvConfig(), [
-        "physics.backend=mujoco", f"episode_length={L}", "randomization.push_interval=[0.6,1.0]",
-        "randomization.push_velocity=[0.05,0.1]", "randomization.push_quiet_end=0.5"]))
-    quiet, late_steps = 25, int(round(LATE_PUSH_S / e.dt))
+        "physics.backend=mujoco", f"episode_length={L}", "randomization.push_interval=[0.3,0.6]",
+        "randomization.push_velocity=[0.05,0.1]", "randomization.push_quiet_end=0.7"]))
+    quiet, late_steps = 35, int(round(LATE_PUSH_S / e.dt))
 
     @jax.jit
     def run(keys):
@@ -259,7 +259,7 @@ def test_push_quiet_end_and_late_push_metric():
         s0 = jax.vmap(e.reset)(keys)
         return s0.info.dr.push_interval, jax.lax.scan(body, s0, None, length=L)[1]
 
-    interval, (pushed, trunc, late, s_late, s_end) = jax.device_get(run(jax.random.split(jax.random.PRNGKey(3), n)))
+    interval, (pushed, trunc, late, s_late, s_end) = jax.device_get(run(jax.random.split(jax.random.PRNGKey(4), n)))
     pre = np.arange(L)[:, None]  # record i is the step taken at info.step == i
     expect = (pre > 0) & (pre % interval[None] == 0) & (pre < L - quiet)
     np.testing.assert_array_equal(pushed > 0, expect)
@@ -267,7 +267,13 @@ def test_push_quiet_end_and_late_push_metric():
     ended = trunc[L - 1] > 0
     assert ended.sum() >= n - 1  # tiny pushes on a standing robot: (nearly) every env times out
     last = np.array([np.flatnonzero(pushed[:, j]).max() for j in range(n)])
+    # the quiet end (35 steps) is longer than some periods (15-30 steps): for some envs the last
+    # push lies two or more periods before the time-out's multiple of the period, so that going
+    # one period back would misjudge "late" (periods 17, 22, 23 here)
+    top = (L - 1) - (L - 1) % interval
+    one_back = np.where(top >= L - quiet, top - interval, top)
+    assert np.any(((L - 1) - one_back < late_steps) != ((L - 1) - last < late_steps)), interval
     np.testing.assert_array_equal(late[L - 1] > 0, ended & ((L - 1) - last < late_steps))
-    assert 0 < (late[L - 1] > 0).sum() < n  # both cases occur (periods 30-51 steps: last push 48-90)
+    assert 0 < (late[L - 1] > 0).sum() < n  # both cases occur (last push 58-84, late if > 69)
     np.testing.assert_array_equal(s_late[L - 1], s_end[L - 1] * late[L - 1])
     assert late[: L - 1].sum() == 0

@@ -270,8 +270,8 @@ class RandomizationConfig:
     push_quiet_end: float = 0.0
     """No pushes in an episode's last this many seconds, so that the success judged at the
     time-out sees the policy's own settled state rather than the first instants of a push's
-    recovery (with pushes every 2-5 s, ~18 % of episodes are otherwise pushed in their last
-    0.5 s). 0 = pushes until the end."""
+    recovery (with pushes every 2-5 s, the last push falls in the final 0.5 s of a 10-s
+    episode for 17 % of the push periods). 0 = pushes until the end."""
     max_latency: int = 2
     """Action latency drawn from {0, ..., max_latency} control steps."""
     obs_noise: ObsNoiseConfig = ObsNoiseConfig()

@@ -310,10 +310,10 @@ class PostureEnv:
         # pass_<condition>_end: that success condition holds at a time-out step; over
         # episode_end, the fraction of ended episodes passing it (which condition fails).
         metrics.update({f"pass_{k}_end": (c & truncated).astype(jnp.float32) for k, c in conds.items()})
-        # Diagnostics at the time-out: late_push_end, a push in the last LATE_PUSH_S (steps since the
-        # last push from the push period; a quiet end moves it one period back); the signed height error.
-        last = info.step - info.step % info.dr.push_interval
-        last = jnp.where(last >= cfg.episode_length - quiet, last - info.dr.push_interval, last)
+        # Diagnostics at the time-out: late_push_end, a push in the last LATE_PUSH_S (the last push is
+        # the last multiple of the push period before the quiet end); the signed height error.
+        cap = jnp.minimum(info.step, cfg.episode_length - quiet - 1)
+        last = cap - cap % info.dr.push_interval
         late = truncated & (last > 0) & (info.step - last < int(round(LATE_PUSH_S / cfg.physics.ctrl_dt)))
         metrics.update({"late_push_end": late.astype(jnp.float32),
                         "success_late_push_end": (late & ok).astype(jnp.float32),
