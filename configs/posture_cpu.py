@@ -25,5 +25,11 @@ CONFIG = apply_overrides(TrainConfig(), [
     "ppo.ent_coef=0.002",
     "env.reward.scales.residual=-0.3",  # stay near the nominal poses unless it pays
     "ppo.num_iterations=600",
+    # Learning rate decayed linearly to 0 over the run: with a constant 3e-4 the last updates
+    # still moved the deterministic switch, and the final checkpoint's 0->30 success depended on
+    # the CPU's float rounding (82 % on a 2-core AMD EPYC against 100 % on the Xeon it was tuned
+    # on, same seed; checkpoints 550 / 575 gave 93 / 95 %). Linear decay: 98-99 % on both seeds
+    # there (docs/results.md, "The CPU recipe on another CPU").
+    "ppo.lr_schedule=linear",
     "run.checkpoint_every=25",
 ])
