@@ -29,7 +29,8 @@ CONFIG = apply_overrides(TrainConfig(), [
     # still moved the deterministic switch, and the final checkpoint's 0->30 success depended on
     # the CPU's float rounding (82 % on a 2-core AMD EPYC against 100 % on the Xeon it was tuned
     # on, same seed; checkpoints 550 / 575 gave 93 / 95 %). Linear decay: 98-99 % on both seeds
-    # there (docs/results.md, "The CPU recipe on another CPU").
+    # there (docs/results.md, "The CPU recipe on another CPU"). The decay runs over
+    # ppo.num_iterations: `--resume RUN --set ppo.num_iterations=N` spreads it over N instead.
     "ppo.lr_schedule=linear",
     "run.checkpoint_every=25",
 ])
