@@ -52,6 +52,7 @@ from jaxemg.sim import render as R  # noqa: E402
 from jaxemg.sim import scenes as S  # noqa: E402
 from jaxemg.splat.decoder import decode_gaussians  # noqa: E402
 from jaxemg.splat.gaussians import Gaussians  # noqa: E402
+from jaxemg.splat.rasterize import resolve_kernel  # noqa: E402
 
 GAUSSIAN_FIELDS = tuple(f.name for f in dataclasses.fields(Gaussians))
 STAGES = ("features_first", "plan", "capture", "features", "fit", "localize", "stance", "total")
@@ -190,7 +191,7 @@ def run_trial(setting: str, seed: int, modes, args, cfg: PipelineConfig) -> list
                          base_pos=base_pos, base_quat=base_quat, vocabulary=O.CLASS_NAMES[1:])
             rec = trial_metrics(scene, out, setting, args.success_radius, out.fit.gaussians)
             rec.update(setting=setting, mode=mode, wall_s=time.perf_counter() - t0, notes=out.notes,
-                       num_views=int(out.views.num_views))
+                       num_views=int(out.views.num_views), fit_overflow=fit_occupancy(out.fit))
             if args.save_fits:
                 save_fit(os.path.join(args.save_fits, f"{setting}_{seed:03d}_{mode}.npz"), out, setting, seed, mode)
             recs.append(rec)
@@ -201,6 +202,34 @@ def run_trial(setting: str, seed: int, modes, args, cfg: PipelineConfig) -> list
                   (f" photo rejected {int(rec['photo_rejected'])}" if setting == "photo" else "") +
                   f"  ({rec['wall_s']:.1f} s)", flush=True)
     return recs
+
+
+def fit_occupancy(res) -> dict:
+    """The fit's final-render capacity record (FitResult.overflow, per view): the fullest tile
+    (max_per_tile_seen, the occupancy to size RasterConfig.max_per_tile from), tiles listing more
+    than K (tiles_truncated), tiles that lost visible Gaussians (tiles_over_capacity: K too small
+    where it matters) and Gaussians past M; plus the capacities used and ``ok``."""
+    o = res.overflow
+    r = res.config.raster
+    return {"ok": bool(o["ok"]), "max_per_tile_seen": o["max_per_tile_seen"],
+            "tiles_over_capacity": o["tiles_over_capacity"], "tiles_truncated": o.get("tiles_truncated"),
+            "gaussians_over_tile_capacity": o["gaussians_over_tile_capacity"],
+            "training_max_tiles_over": o.get("training_max_tiles_over"), "kernel": resolve_kernel(r, np.float32),
+            "max_per_tile": r.max_per_tile, "max_tiles_per_gaussian": r.max_tiles_per_gaussian, "tile_size": r.tile_size}
+
+
+def occupancy_line(recs: list[dict]) -> str:
+    """One line: trials whose final render dropped visible Gaussians, and the fullest tile's
+    distribution over trials (max over each trial's views)."""
+    rr = [r["fit_overflow"] for r in recs if r.get("fit_overflow")]
+    if not rr:
+        return "tile occupancy: not recorded"
+    full = np.array([max(o["max_per_tile_seen"]) for o in rr])
+    bad = sum(not o["ok"] for o in rr)
+    trunc = sum(bool(o["tiles_truncated"]) and max(o["tiles_truncated"]) > 0 for o in rr)
+    return (f"tile overflow: {bad} of {len(rr)} trials dropped visible Gaussians; {trunc} listed more than K "
+            f"(K = {rr[0]['max_per_tile']}, {rr[0]['tile_size']} px tiles, kernel {rr[0]['kernel']}); fullest tile per "
+            f"trial: median {np.median(full):.0f}, p90 {np.percentile(full, 90):.0f}, max {full.max()}")
 
 
 def save_fit(path: str, out, setting: str, seed: int, mode: str) -> None:
@@ -356,6 +385,7 @@ def main(argv=None) -> dict:
     print(f"{args.width}x{args.height}, fit{at} {cfg.fit.iterations} iterations, {cfg.fit.capacity} Gaussians, "
           f"{len(seeds)} scenes per setting")
     print(summary_table(rows))
+    print(occupancy_line(recs))
     if failed:
         print(f"{len(failed)} scenes skipped (setup failed): " + "; ".join(f"{f['setting']} {f['seed']}" for f in failed))
     out = {"machine": m, "args": vars(args), "config": C.to_dict(cfg), "summary": rows, "trials": recs,

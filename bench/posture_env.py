@@ -3,7 +3,9 @@
 Full env: ``jit(scan(vmap(env.step_autoreset)))`` with uniform random actions, full domain
 randomization (per-env models), pushes, latency, observation noise and auto-reset.
 Ceiling: ``jit(scan(vmap(mjx.step)))`` on the nominal model of the same env, with random
-leg targets held for each control period. ratio = env steps/s x substeps / physics steps/s.
+leg targets held for each control period, at full float32 matmul precision like the env's physics
+(``jaxemg.precision``; ``make_raw(..., precision="default")`` gives JAX's default, TF32 on Hopper).
+ratio = env steps/s x substeps / physics steps/s.
 
   python bench/posture_env.py --envs 64,256,1024          # CPU
   python bench/posture_env.py --envs 1024,4096,8192       # GPU
@@ -39,13 +41,14 @@ def make_full(env: PostureEnv, steps: int):
     return run
 
 
-def make_raw(env: PostureEnv, steps: int):
+def make_raw(env: PostureEnv, steps: int, precision: str = "highest"):
+    """jit(scan(vmap(mjx.step))) over ``steps`` control periods, traced under
+    ``jax.default_matmul_precision(precision)``."""
     mx = env.physics.model
     n_sub = env.n_substeps
     stand = jnp.asarray(env.info.targets[0])
     arm = jnp.asarray(env.info.arm_stow)
 
-    @jax.jit
     def run(data, key):
         def control(carry, _):
             d, k = carry
@@ -57,7 +60,11 @@ def make_raw(env: PostureEnv, steps: int):
             return (d, k), d.qpos[:, 2].mean()
         (data, key), z = jax.lax.scan(control, (data, key), None, length=steps)
         return data, z
-    return run
+
+    def traced(data, key):
+        with jax.default_matmul_precision(precision):
+            return run(data, key)
+    return jax.jit(traced)
 
 
 def raw_data(env: PostureEnv, n: int):

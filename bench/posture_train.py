@@ -4,8 +4,10 @@ Part 1 (throughput): ``jit(trainer.update)`` of the config (rollout of ``num_env
 ``unroll_length`` env steps with the full env, GAE, ``update_epochs`` x ``num_minibatches``
 SGD steps) timed over ``--iters`` iterations after compilation; the ceiling is
 ``bench/posture_env.py``'s raw ``vmap(mjx.step)`` scan on the same model with the same env
-count and the same number of control steps, measured in the same process.
-ratio = training env steps/s x substeps / raw physics steps/s.
+count and the same number of control steps, measured in the same process, at full float32
+matmul precision like the env's physics (``--ceiling-precisions highest,default`` also times it at
+JAX's default, TF32 on Hopper GPUs: the cost of full precision in the raw physics).
+ratio = training env steps/s x substeps / raw physics steps/s (the first ceiling).
 
 Part 2 (``--train-minutes M``): keeps training from the same state for M minutes of wall time
 and logs, per iteration, wall time, env steps, episode return and the fraction of the episodes
@@ -49,6 +51,8 @@ def main(argv=None) -> int:
                    help="part 2: stop this many seconds after the goal is reached (< 0: train the full time)")
     p.add_argument("--csv", default=None, help="part 2 log (CSV)")
     p.add_argument("--json", default=None, help="write all results as JSON here")
+    p.add_argument("--ceiling-precisions", default="highest",
+                   help="matmul precisions of the raw mjx.step ceiling, comma-separated (the first sets the ratio)")
     args = p.parse_args(argv)
 
     cfg = C.apply_overrides(C.load_config_file(args.config), args.overrides)
@@ -70,20 +74,24 @@ def main(argv=None) -> int:
         times.append(time.perf_counter() - t)
     train_sps = batch / float(np.median(times))
 
-    raw = make_raw(env, T)
     data = raw_data(env, n)
-    jax.block_until_ready(raw(data, jax.random.PRNGKey(2)))
-    raw_t = []
-    for i in range(3):
-        t = time.perf_counter()
-        jax.block_until_ready(raw(data, jax.random.PRNGKey(3 + i)))
-        raw_t.append(time.perf_counter() - t)
-    raw_pps = batch * env.n_substeps / min(raw_t)
+    ceilings = {}
+    for prec in args.ceiling_precisions.split(","):
+        raw = make_raw(env, T, prec)
+        jax.block_until_ready(raw(data, jax.random.PRNGKey(2)))
+        raw_t = []
+        for i in range(3):
+            t = time.perf_counter()
+            jax.block_until_ready(raw(data, jax.random.PRNGKey(3 + i)))
+            raw_t.append(time.perf_counter() - t)
+        ceilings[prec] = batch * env.n_substeps / min(raw_t)
+        print(f"raw mjx.step ceiling at matmul precision {prec}: {ceilings[prec]:,.0f} physics steps/s", flush=True)
+    raw_pps = next(iter(ceilings.values()))
     ratio = train_sps * env.n_substeps / raw_pps
     result = {"machine": info, "config": args.config, "overrides": args.overrides, "num_envs": n,
               "unroll_length": T, "update_epochs": cfg.ppo.update_epochs, "num_minibatches": cfg.ppo.num_minibatches,
               "substeps": env.n_substeps, "train_env_steps_per_s": train_sps, "raw_physics_steps_per_s": raw_pps,
-              "ratio": ratio, "compile_s": compile_s, "iteration_s_median": float(np.median(times))}
+              "ratio": ratio, "ceilings_by_precision": ceilings, "compile_s": compile_s, "iteration_s_median": float(np.median(times))}
     print(f"Machine: {info['device']}; CPU {info['cpu']}; jax {info['jax']}; {info['date']}; commit {info['commit']}")
     print(table(["config", "envs x unroll", "training env steps/s (incl. PPO)", "= physics steps/s",
                  "raw mjx.step physics steps/s", "ratio", "s / iteration", "compile s"],

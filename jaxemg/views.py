@@ -52,6 +52,8 @@ import jax.numpy as jnp
 import numpy as np
 from flax import struct
 
+from jaxemg.precision import highest_precision
+
 SYNTHETIC_CONF = 100.0
 """Confidence of simulated pixels that see a surface (1 + 99; VGGT's are 1 + exp(x) and its
 official VGGT -> 3DGS path keeps depth_conf >= 5)."""
@@ -255,6 +257,7 @@ def _xp(*arrays):
     return jnp if any(isinstance(a, jax.Array) for a in arrays) else np
 
 
+@highest_precision
 def invert_rigid(T):
     """Inverse of rigid transforms (..., 4, 4) (numpy or jax, matching the input)."""
     xp = _xp(T)
@@ -288,6 +291,7 @@ def pixel_grid(height: int, width: int, xp=np):
     return xp.stack([u, v], axis=-1)
 
 
+@highest_precision
 def unproject(depth, K, T_cw):
     """World points of z-depth maps (pixel centres at + 0.5; module docstring).
 
@@ -316,6 +320,7 @@ def unproject(depth, K, T_cw):
     return xp.einsum("...ji,...hwj->...hwi", R, diff).astype(xp.float32)
 
 
+@highest_precision
 def project(points, K, T_cw):
     """Pixel coordinates of world points (inverse of :func:`unproject`).
 

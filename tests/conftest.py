@@ -35,3 +35,23 @@ def gl():
         R.ensure_gl(probe=True)
     except R.RenderError as e:
         pytest.skip(f"no OpenGL backend for MuJoCo's offscreen renderer here: {e}")
+
+
+@pytest.fixture(scope="session", autouse=True)
+def precision_audit():
+    """JAXEMG_PRECISION_AUDIT=FILE: records every float32 matmul the tests trace and writes
+    those at JAX's default precision (TF32 on Hopper GPUs), one call site a line, to FILE."""
+    path = os.environ.get("JAXEMG_PRECISION_AUDIT")
+    if not path:
+        yield
+        return
+    from jaxemg.precision import record_matmuls
+    with record_matmuls() as found:
+        yield
+    sites = {}
+    for site, full in found:
+        if not full:
+            sites[site.where] = sites.get(site.where, 0) + 1
+    with open(f"{path}.{os.getpid()}", "w") as f:
+        for where, n in sorted(sites.items()):
+            f.write(f"{where}\t{n}\n")

@@ -9,6 +9,7 @@ sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
 from jaxemg.features.oracle import OracleFeatures, text_embedding  # noqa: E402
 from jaxemg.grounding import pipeline as P  # noqa: E402
+from jaxemg.precision import record_matmuls  # noqa: E402
 from jaxemg.sim import objects as O  # noqa: E402
 
 W, H = 64, 48
@@ -63,9 +64,11 @@ def test_ground_active_finds_the_target_and_plans_feasible_views(setup, tmp_path
         captured.append((np.asarray(T), np.asarray(q)))
         return r.render(np.asarray(T, np.float64))
 
-    out = P.ground(f"please pick up the {scene.target.class_name}", first, capture, _cfg("active"),
-                   feature_source=orc, encode_text=text_embedding, q_current=q0, base_pos=bp, base_quat=bq,
-                   vocabulary=O.CLASS_NAMES[1:])
+    with record_matmuls() as dots:  # plan, camera IK, fit, localization, cues: full float32 precision
+        out = P.ground(f"please pick up the {scene.target.class_name}", first, capture, _cfg("active"),
+                       feature_source=orc, encode_text=text_embedding, q_current=q0, base_pos=bp, base_quat=bq,
+                       vocabulary=O.CLASS_NAMES[1:])
+    assert dots and not [d for d, full in dots if not full], sorted({d.where for d, full in dots if not full})
     assert out.phrase == scene.target.class_name and out.found, out.summary()
     err = np.linalg.norm(out.position_world - scene.target_pos)
     assert err < 0.05, (err, out.summary())

@@ -26,6 +26,7 @@ from jaxemg import views as V  # noqa: E402
 from jaxemg.features.oracle import OracleConfig, OracleFeatures, text_embedding  # noqa: E402
 from jaxemg.features.pooling import mask_average_pool, mask_average_pool_reference  # noqa: E402
 from jaxemg.features.types import FeatureMaps, FeatureSource  # noqa: E402
+from jaxemg.precision import record_matmuls  # noqa: E402
 from jaxemg.splat import decoder as D  # noqa: E402
 from jaxemg.splat import fit as F  # noqa: E402
 from jaxemg.splat import losses as L  # noqa: E402
@@ -330,7 +331,9 @@ def test_densify_keeps_shapes_and_changes_valid_count(scene_views):
     cfg = F.FitConfig(iterations=16, capacity=CAP, raster=RASTER, latent_dim=8, init=INIT, depth_weight=0.0,
                       mode="densify", densify_from=4, densify_every=4, densify_until=14,
                       densify_grad_threshold=1e-5, prune_opacity=0.09, views_per_iteration=2)
-    res = F.fit(vf, cfg)
+    with record_matmuls() as dots:  # the fit loop's matmuls (its only trace: a config of its own)
+        res = F.fit(vf, cfg)
+    assert dots and not [d for d, full in dots if not full], sorted({d.where for d, full in dots if not full})
     assert res.decoder is None and "clip" not in res.history
     g = res.gaussians
     assert g.means.shape == (CAP, 3) and g.features.shape == (CAP, 8) and g.valid.shape == (CAP,)

@@ -30,9 +30,10 @@ a CLIP BPE tokenizer outside this package, see jaxemg.features.extract)::
 of the largest id (OpenAI: the EOT id 49407 is the largest in the vocabulary). Embeddings are
 returned unnormalised (divide by the norm for cosine similarities).
 
-Precision: float32 throughout; on GPUs XLA's default matmul precision may use TF32 (set
-``jax.config.update("jax_default_matmul_precision", "highest")`` for bitwise-closer parity with
-torch). tests/test_features_models.py matches HF transformers to <= 1e-4 on CPU.
+Precision: float32 throughout; the network keeps JAX's default matmul precision on purpose
+(TF32 on Hopper GPUs; set ``jax.config.update("jax_default_matmul_precision", "highest")`` for
+bitwise-closer parity with torch). Geometry downstream asks for full precision itself
+(``jaxemg.precision``). tests/test_features_models.py matches HF transformers to <= 1e-4 on CPU.
 """
 from __future__ import annotations
 

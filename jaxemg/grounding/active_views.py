@@ -66,6 +66,7 @@ from jaxemg.features.pooling import mask_average_pool
 from jaxemg.features.types import nearest_pixel_index
 from jaxemg.grounding.config import GroundingConfig, ViewPlanConfig
 from jaxemg.grounding.relevance import relevance
+from jaxemg.precision import highest_precision
 from jaxemg.robot import arm_kinematics as ak
 from jaxemg.robot.arm_params import ARM
 from jaxemg.robot.transforms import camera_rotation
@@ -121,6 +122,7 @@ def subsample(mask: jax.Array, capacity: int) -> tuple[jax.Array, jax.Array, jax
 
 @functools.partial(jax.jit, static_argnames=("tau", "delta", "mode", "outlier_radius",
                                              "support_capacity", "occluder_capacity"))
+@highest_precision
 def _coarse_support(points, valid, clip, e_pos, e_neg, tau, delta, mode, outlier_radius,
                     support_capacity, occluder_capacity):
     H, W = valid.shape
@@ -215,6 +217,7 @@ class CameraIK:
     feasible: jax.Array
 
 
+@highest_precision
 def _tcp_from_camera(R_wc, c):
     """TCP target (pos (3,), rot (3, 3)) whose wrist camera has orientation R_wc and centre c."""
     R_c = jnp.asarray(camera_rotation(ARM.camera_pitch)[1], F32)
@@ -223,6 +226,7 @@ def _tcp_from_camera(R_wc, c):
     return c + R_tcp @ offset, R_tcp
 
 
+@highest_precision
 def fk_camera_T_cw(q, base_pos=None, base_quat=None) -> jax.Array:
     """(4, 4) float32 OpenCV world-to-camera transform of the wrist camera at joints q (6,)."""
     fk = ak.forward_kinematics(q, base_pos, base_quat)
@@ -232,6 +236,7 @@ def fk_camera_T_cw(q, base_pos=None, base_quat=None) -> jax.Array:
 
 
 @functools.partial(jax.jit, static_argnames=("iterations",))
+@highest_precision
 def _camera_ik(T_cw, seeds, q_ref, base_pos, base_quat, pos_tol, rot_tol, iterations):
     lo, hi = ak.joint_limits()
 
@@ -295,6 +300,7 @@ def zbuffer_shape(width: int, height: int, zbuffer_width: int) -> tuple[int, int
     return max(1, int(round(gw * height / width))), gw
 
 
+@highest_precision
 def support_visibility(points, valid, T_cw, K, width: int, height: int, occluders, occluder_valid,
                        cfg: ViewPlanConfig = ViewPlanConfig()) -> jax.Array:
     """(N,) bool: which support points one camera sees (module docstring, step 3).
@@ -366,6 +372,7 @@ def _unit(x):
 
 
 @functools.partial(jax.jit, static_argnames=("cfg",))
+@highest_precision
 def greedy_select(visible, valid, centers, q, feasible, q_current, first_center, centroid,
                   cfg: ViewPlanConfig = ViewPlanConfig()) -> Selection:
     """K greedy argmax steps of J (module docstring, step 4).

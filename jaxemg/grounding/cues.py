@@ -28,6 +28,7 @@ from flax import struct
 
 from jaxemg.grounding.localize import weighted_quantile
 from jaxemg.posture.stance import world_to_footprint
+from jaxemg.precision import highest_precision
 from jaxemg.splat.camera import Camera
 from jaxemg.splat.gaussians import Gaussians
 from jaxemg.splat.rasterize import RasterConfig, rasterize
@@ -66,6 +67,7 @@ class Cues:
     pose: jax.Array
 
 
+@highest_precision
 def semantic_pca(f_clip: jax.Array, weights: jax.Array, percentile: float = 1.0) -> jax.Array:
     """(N, 3) in [0, 1]: the per-Gaussian features' first three weighted principal components.
 

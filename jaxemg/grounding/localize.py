@@ -43,6 +43,7 @@ from jaxemg.grounding.config import GroundingConfig
 from jaxemg.grounding.planar import PLANAR_REASONS, PlanarCheck, planar_check
 from jaxemg.grounding.pose import icp, pca_frame, weighted_quantile  # noqa: F401 (re-exported)
 from jaxemg.grounding.relevance import relevance
+from jaxemg.precision import highest_precision
 from jaxemg.splat.gaussians import Gaussians
 
 FOUND, NOT_FOUND, REJECTED_PLANAR = 0, 1, 2
@@ -95,6 +96,7 @@ def weighted_median(x: jax.Array, w: jax.Array) -> jax.Array:
     return weighted_quantile(x, w, 0.5)
 
 
+@highest_precision
 def completion_shift(means: jax.Array, support: jax.Array, centre: jax.Array, cameras: jax.Array) -> jax.Array:
     """Symmetric amodal completion of a support seen from one side (``cfg.completion``).
 
@@ -128,6 +130,7 @@ def completion_shift(means: jax.Array, support: jax.Array, centre: jax.Array, ca
     return jnp.where(any_support & (n > 1e-3), shift, 0.0) * u
 
 
+@highest_precision
 def localize_from_relevance(g: Gaussians, s: jax.Array, cfg: GroundingConfig = GroundingConfig(),
                             cameras: jax.Array | None = None) -> GroundingResult:
     """Steps 2-7 of the module docstring for given relevance s (N,) (not jitted by itself);
@@ -240,6 +243,7 @@ def _split_parts(members: jax.Array, lab: jax.Array, part_mass: jax.Array, min_m
     return members & (lab == idx[0]), top2[1] >= min_mass
 
 
+@highest_precision
 def behind_partner(cands: GroundingResult, alpha: jax.Array, means: jax.Array, camera: jax.Array,
                    min_gap: float, max_gap: float, margin: float, top_band: float) -> jax.Array:
     """(C,) int32: for each candidate rejected as planar, the found or rejected candidate
@@ -276,6 +280,7 @@ def behind_partner(cands: GroundingResult, alpha: jax.Array, means: jax.Array, c
     return jnp.where(jnp.any(ok, axis=1), best, -1).astype(jnp.int32)
 
 
+@highest_precision
 def merge_behind(g: Gaussians, s: jax.Array, cands: GroundingResult, cameras: jax.Array,
                  cfg: GroundingConfig) -> tuple[GroundingResult, jax.Array]:
     """Join a container's near wall, rejected as a flat display, with its far wall behind it.

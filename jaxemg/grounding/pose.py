@@ -22,12 +22,15 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from jaxemg.precision import highest_precision
+
 REF_MAJOR = np.array([1.0, 0.5, 0.25], np.float32) / np.linalg.norm([1.0, 0.5, 0.25])
 """World reference of e1 when its spread is symmetric (about +x)."""
 REF_MINOR = np.array([0.25, 0.5, 1.0], np.float32) / np.linalg.norm([0.25, 0.5, 1.0])
 """World reference of e3 when its spread is symmetric (about +z)."""
 
 
+@highest_precision
 def weighted_moments(points: jax.Array, w: jax.Array) -> tuple[jax.Array, jax.Array]:
     """(centre (3,), covariance (3, 3)) of points (N, 3) with weights w (N,) >= 0 (zero total
     weight gives a zero centre and covariance)."""
@@ -48,6 +51,7 @@ def weighted_quantile(x: jax.Array, w: jax.Array, q) -> jax.Array:
     return x[order][jnp.clip(i, 0, x.shape[0] - 1)]
 
 
+@highest_precision
 def pca_frame(points: jax.Array, w: jax.Array, skew_eps: float = 0.1
               ) -> tuple[jax.Array, jax.Array, jax.Array]:
     """Weighted PCA with the module's sign convention.
@@ -81,6 +85,7 @@ def pca_frame(points: jax.Array, w: jax.Array, skew_eps: float = 0.1
     return c, jnp.stack([e1, e2, e3], axis=1), std
 
 
+@highest_precision
 def canonicalize_template(points: np.ndarray, skew_eps: float = 0.1) -> np.ndarray:
     """(M, 3) template points expressed in their own PCA frame (centre 0, axes as
     :func:`pca_frame`), so a localized support's (R, position) is a consistent ICP start."""
@@ -89,6 +94,7 @@ def canonicalize_template(points: np.ndarray, skew_eps: float = 0.1) -> np.ndarr
     return np.asarray((p - c) @ R)
 
 
+@highest_precision
 def kabsch(src: jax.Array, dst: jax.Array, w: jax.Array) -> tuple[jax.Array, jax.Array]:
     """Weighted rigid fit: (R (3, 3), t (3,)) minimising sum w |R src + t - dst|^2.
 
@@ -106,6 +112,7 @@ def kabsch(src: jax.Array, dst: jax.Array, w: jax.Array) -> tuple[jax.Array, jax
     return R, cd - R @ cs
 
 
+@highest_precision
 def icp(observed: jax.Array, w: jax.Array, template: jax.Array, R0: jax.Array, t0: jax.Array,
         iterations: int = 20, max_distance: float | None = None
         ) -> tuple[jax.Array, jax.Array, jax.Array]:

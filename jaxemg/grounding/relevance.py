@@ -20,6 +20,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from jaxemg.grounding.config import DEFAULT_NEGATIVES
+from jaxemg.precision import highest_precision
 
 _EPS = 1e-12
 
@@ -29,6 +30,7 @@ def _normalize(x: jax.Array) -> jax.Array:
     return x * jax.lax.rsqrt(jnp.maximum(n2, _EPS))
 
 
+@highest_precision
 def cosines(f_clip: jax.Array, e_pos: jax.Array, e_neg: jax.Array) -> jax.Array:
     """(N, 1 + M) cosines [cos(f_k, e+), cos(f_k, e-_1..M)].
 

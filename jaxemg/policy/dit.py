@@ -23,7 +23,9 @@ init); other Linear kernels Xavier-uniform, biases 0; the final layer's modulati
 Linear are zero-initialised (DiT), so an untrained expert predicts eps = 0.
 
 ``dtype`` is the compute dtype (float32 or bfloat16); LayerNorm statistics and the attention
-softmax run in float32 either way, and eps is returned in float32.
+softmax run in float32 either way, and eps is returned in float32. Matmuls keep JAX's default
+precision on purpose (TF32 on Hopper GPUs for float32; bfloat16 where chosen): a learned network,
+not geometry (``jaxemg.precision`` is for the latter).
 """
 from __future__ import annotations
 

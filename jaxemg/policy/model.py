@@ -18,6 +18,8 @@ Everything the caller holds is raw (proprio in rad, actions in rad / gripper uni
 metres); the policy normalises with :class:`PolicyStats` (min-max, stored in the checkpoint).
 :func:`sample_actions` is the jitted chunk inference: observation encoding + injector +
 ``cfg.diffusion.sample_steps`` DDIM steps in one ``lax.scan`` -> (B, 15, 7) raw actions.
+
+Precision: the networks keep JAX's default matmul precision on purpose (dit.py says why).
 """
 from __future__ import annotations
 

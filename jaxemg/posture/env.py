@@ -25,6 +25,7 @@ from jaxemg.posture import observations as obs_layout
 from jaxemg.posture import randomization, rewards, stance as stance_mod, tasks
 from jaxemg.posture.config import PostureEnvConfig
 from jaxemg.posture.model_info import ModelInfo, model_info
+from jaxemg.precision import highest_precision
 from jaxemg.rng import uniform_many
 from jaxemg.posture.physics import Readout, make_physics
 from jaxemg.robot import builder
@@ -184,6 +185,7 @@ class PostureEnv:
         return obs, priv, aux
 
     # ------------------------------------------------------------------ API
+    @highest_precision
     def reset(self, key: jax.Array) -> EnvState:
         """Samples randomization, initial mode and pose, target plan; returns the first state."""
         cfg, i = self.cfg, self.info
@@ -229,6 +231,7 @@ class PostureEnv:
         return EnvState(physics=phys, obs=obs, privileged_obs=priv, reward=jnp.zeros(()), done=jnp.zeros(()),
                         metrics=metrics, info=info)
 
+    @highest_precision
     def observe(self, state: EnvState, key: jax.Array) -> EnvState:
         """``state`` with ``obs`` and ``privileged_obs`` recomputed from its physics and info
         (for callers that edit a state, e.g. evaluation placing its own target)."""
@@ -243,6 +246,7 @@ class PostureEnv:
                         "success", "success_end", "episode_end"] + [f"pass_{c}_end" for c in conds] + [
                         "late_push_end", "success_late_push_end", "height_err_end"]
 
+    @highest_precision
     def step(self, state: EnvState, action: jax.Array) -> EnvState:
         """One control step: latency, PD targets, pushes, ``n_substeps`` physics steps, obs, reward, done."""
         cfg, i = self.cfg, self.info

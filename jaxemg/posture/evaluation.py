@@ -73,6 +73,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from jaxemg.posture import outcomes as O, tasks
+from jaxemg.precision import highest_precision
 from jaxemg.stats import rate
 from jaxemg.posture.stance import CROUCH, STAND
 from jaxemg.robot.transforms import rot_z, yaw_of_quat
@@ -223,6 +224,7 @@ def target_offset(key: jax.Array, ecfg: EvalConfig) -> jax.Array:
     return jnp.stack([ecfg.target_ahead + jit[0], side * (ecfg.target_lateral + jit[1])])
 
 
+@highest_precision
 def place_target(env, state, platform0, platform1, ecfg: EvalConfig, shift_step: int):
     """One env's reset state with the target plan of a height-shift setting (pure, vmappable).
 

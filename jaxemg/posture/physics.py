@@ -24,6 +24,7 @@ from mujoco import mjx
 
 from jaxemg.posture import randomization
 from jaxemg.posture.model_info import ModelInfo
+from jaxemg.precision import highest_precision
 
 
 @struct.dataclass
@@ -61,12 +62,14 @@ class MjxPhysics:
         """The nominal MJX model with one env's randomized parameters written in."""
         return randomization.apply(self.model, dr, self.info)
 
+    @highest_precision
     def init(self, model: mjx.Model, qpos: jax.Array, qvel: jax.Array, ctrl: jax.Array) -> mjx.Data:
         """Physics state at (qpos, qvel) with positions (kinematics) computed; the first
         ``step`` runs the full forward dynamics, so a costly ``mjx.forward`` is skipped."""
         d = self._data0.replace(qpos=qpos, qvel=qvel, ctrl=ctrl)
         return mjx.kinematics(model, d)
 
+    @highest_precision
     def step(self, model: mjx.Model, data: mjx.Data, ctrl: jax.Array, n_substeps: int) -> mjx.Data:
         """``n_substeps`` physics steps holding ``ctrl`` (servo targets)."""
         data = data.replace(ctrl=ctrl)

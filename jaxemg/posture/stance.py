@@ -21,9 +21,10 @@ import jax
 import jax.numpy as jnp
 from flax import struct
 
-from jaxemg.robot.transforms import highest_precision, quat_to_rot, rot_z, wrap_angle, yaw_of_quat
+from jaxemg.precision import highest_precision
 from jaxemg.robot.arm_params import ARM, ArmParams
 from jaxemg.robot.poses import MODES
+from jaxemg.robot.transforms import quat_to_rot, rot_z, wrap_angle, yaw_of_quat
 
 F32 = jnp.float32
 STAND, CROUCH = MODES.index("stand"), MODES.index("crouch")

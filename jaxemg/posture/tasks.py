@@ -12,6 +12,7 @@ from flax import struct
 
 from jaxemg.posture.config import ArmMotionConfig, PostureEnvConfig
 from jaxemg.posture.model_info import ModelInfo
+from jaxemg.precision import highest_precision
 from jaxemg.robot.transforms import rot_z
 from jaxemg.rng import uniform_many
 
@@ -71,6 +72,7 @@ def sample_platform(key: jax.Array, cfg: PostureEnvConfig) -> jax.Array:
     return _platform_from(k_level, uniform_many(keys, specs), cfg)
 
 
+@highest_precision
 def sample_target(key: jax.Array, cfg: PostureEnvConfig, base_xy: jax.Array, base_yaw: jax.Array) -> TargetPlan:
     """Places the target relative to the initial base pose (footprint frame) and plans its shift.
 

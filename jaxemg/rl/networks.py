@@ -9,6 +9,10 @@ Initialization: orthogonal kernels with gain sqrt(2) for hidden layers, 0.01 for
 zero biases. With ``state_dependent_std=False`` the log-std is a free (12,) parameter initialized
 to ``init_log_std``; with ``True`` it is a head (gain 0.01) whose *bias* starts at
 ``init_log_std`` and whose output is clipped to [LOG_STD_MIN, LOG_STD_MAX].
+
+Precision: the MLPs keep JAX's default matmul precision on purpose (TF32 on Hopper GPUs, exact
+float32 on CPUs): they are learned functions under policy noise, not geometry. The env they act
+in runs its physics and geometry at full precision (``jaxemg.precision``).
 """
 from __future__ import annotations
 

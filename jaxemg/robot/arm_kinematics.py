@@ -31,7 +31,8 @@ import numpy as np
 from flax import struct
 
 from jaxemg.robot.arm_params import ARM, ArmParams
-from jaxemg.robot.transforms import camera_rotation, highest_precision, quat_to_rot, rot_to_quat
+from jaxemg.precision import highest_precision
+from jaxemg.robot.transforms import camera_rotation, quat_to_rot, rot_to_quat
 
 NUM_JOINTS = 6
 _ACTIVE_SET_PASSES = 3

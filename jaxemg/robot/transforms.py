@@ -4,7 +4,6 @@ JAX functions broadcast over leading axes: ``quat (..., 4)``, ``R (..., 3, 3)``.
 """
 from __future__ import annotations
 
-import functools
 import math
 
 import jax
@@ -12,17 +11,6 @@ import jax.numpy as jnp
 import numpy as np
 
 F32 = jnp.float32
-
-
-def highest_precision(fn):
-    """Traces ``fn`` with float32 matmuls at full precision. On GPUs JAX's default matmul
-    precision is TF32 (about 1e-3 relative error), which is visible in kinematics; this keeps
-    GPU results equal to CPU ones (tested to 1e-5 m against MuJoCo)."""
-    @functools.wraps(fn)
-    def wrapped(*args, **kwargs):
-        with jax.default_matmul_precision("highest"):
-            return fn(*args, **kwargs)
-    return wrapped
 
 
 def quat_to_rot(quat: jax.Array) -> jax.Array:

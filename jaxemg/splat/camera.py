@@ -11,6 +11,8 @@ import jax.numpy as jnp
 import numpy as np
 from flax import struct
 
+from jaxemg.precision import highest_precision
+
 
 @struct.dataclass
 class Camera:
@@ -126,6 +128,7 @@ def _hat(w: jax.Array) -> jax.Array:
                       jnp.stack([-w[1], w[0], z])])
 
 
+@highest_precision
 def se3_exp(xi: jax.Array) -> jax.Array:
     """Exponential map of se(3).
 
@@ -157,6 +160,7 @@ def se3_exp(xi: jax.Array) -> jax.Array:
     return jnp.concatenate([top, bottom], axis=0)
 
 
+@highest_precision
 def se3_perturb(T_cw: jax.Array, xi: jax.Array) -> jax.Array:
     """exp(xi) @ T_cw: a left (camera-frame) perturbation of a world-to-camera pose.
 

@@ -25,6 +25,7 @@ import functools
 import jax
 import jax.numpy as jnp
 
+from jaxemg.precision import highest_precision
 from jaxemg.splat.gaussians import Gaussians
 
 
@@ -52,6 +53,7 @@ def _init(key, latent_dim, clip_dim, dino_dim, hidden, dtype):
             "dino": dense(k3, hidden, dino_dim)}
 
 
+@highest_precision
 def decode(params: dict, latent: jax.Array) -> tuple[jax.Array, jax.Array]:
     """(clip (..., Dc), dino (..., Dd)) of latents (..., F)."""
     h = jax.nn.relu(latent @ params["hidden"]["w"] + params["hidden"]["b"])

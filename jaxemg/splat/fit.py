@@ -64,6 +64,7 @@ import optax
 
 from jaxemg.features.pooling import mask_average_pool, num_segments_of
 from jaxemg.features.types import FeatureMaps, nearest_pixel_index
+from jaxemg.precision import highest_precision
 from jaxemg.splat import decoder as dec_mod
 from jaxemg.splat import losses
 from jaxemg.splat.camera import Camera
@@ -248,7 +249,7 @@ class FitResult:
         max_per_tile_seen, num_valid, and for "densify": num_cloned, num_split, num_pruned
         (non-zero on densify steps).
       overflow: final render of every training view: per-view lists tiles_over_capacity,
-        max_per_tile_seen, gaussians_over_tile_capacity; "ok" (nothing dropped) and
+        max_per_tile_seen, gaussians_over_tile_capacity, tiles_truncated; "ok" (nothing dropped) and
         "training_max_tiles_over" (largest per-step count during the fit).
       timings: seconds: init (points, kNN, targets), compile (0 if the loop was cached),
         optimize (the scan, after compile, block_until_ready), final_render, total.
@@ -353,6 +354,7 @@ def _cameras(K, T_cw, width: int, height: int) -> Camera:
     return Camera(K=K, T_cw=T_cw, width=width, height=height)
 
 
+@highest_precision
 def _render_views(g: Gaussians, K, T_cw, width: int, height: int, raster: RasterConfig,
                   deltas=None) -> RenderOutput:
     """rasterize over cameras (and optional per-view mean offsets (V, N, 3)): vmap, or lax.map
@@ -405,6 +407,7 @@ def _reset_rows(state, mask: jax.Array, n: int):
     return jax.tree_util.tree_map(f, state)
 
 
+@highest_precision
 def _densify(params: dict, valid, acc, cnt, extent, key, cfg: FitConfig):
     """One clone/split/prune step at fixed capacity (module docstring, 4)."""
     n = valid.shape[0]
@@ -547,7 +550,7 @@ def _build_loop(cfg: FitConfig, width: int, height: int, fmap: tuple[int, int] |
         params, valid, aux = carry[:3]
         return params, valid, aux, hist
 
-    return jax.jit(run)
+    return jax.jit(highest_precision(run))  # the whole fit, the feature decoder included
 
 
 _LOOP_CACHE: dict = {}
@@ -580,7 +583,7 @@ def render_all(g: Gaussians, K, T_cw, width: int, height: int, raster: RasterCon
 def overflow_report(o: Overflow) -> dict:
     """Per-view overflow lists of a batched Overflow, plus "ok"."""
     rep = {k: np.asarray(getattr(o, k)).reshape(-1).tolist()
-           for k in ("tiles_over_capacity", "max_per_tile_seen", "gaussians_over_tile_capacity")}
+           for k in ("tiles_over_capacity", "max_per_tile_seen", "gaussians_over_tile_capacity", "tiles_truncated")}
     rep["ok"] = not (any(rep["tiles_over_capacity"]) or any(rep["gaussians_over_tile_capacity"]))
     return rep
 
@@ -696,6 +699,7 @@ def composite(out: RenderOutput, background) -> jax.Array:
 
 
 @functools.partial(jax.jit, static_argnames=("padding",))
+@highest_precision
 def _image_metrics(out: RenderOutput, bg, images, padding: str, seen=None):
     """(psnr, ssim, l1, psnr over ``seen`` or None), each (V,)."""
     rgb = jnp.clip(composite(out, bg), 0.0, 1.0)
@@ -704,6 +708,7 @@ def _image_metrics(out: RenderOutput, bg, images, padding: str, seen=None):
 
 
 @functools.partial(jax.jit, static_argnames=("normalize",))
+@highest_precision
 def _feature_cosines(decoder, out: RenderOutput, tg: dict, normalize: bool):
     h, w = tg["clip"].shape[1:3]
     c_hat, d_hat = _decode_maps(decoder, out, h, w, normalize)

@@ -20,6 +20,8 @@ import jax.numpy as jnp
 import numpy as np
 from flax import struct
 
+from jaxemg.precision import highest_precision
+
 
 PARAM_FIELDS = ("means", "log_scales", "quats", "opacity_logits", "colors", "features")
 
@@ -95,6 +97,7 @@ def quat_to_rotmat(quats: jax.Array) -> jax.Array:
     return jnp.stack([jnp.stack(r, axis=-1) for r in rows], axis=-2)
 
 
+@highest_precision
 def covariance(quats: jax.Array, log_scales: jax.Array) -> jax.Array:
     """Sigma = R S S^T R^T.
 

@@ -19,6 +19,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from jaxemg.precision import highest_precision
+
 SSIM_WINDOW = 11
 SSIM_SIGMA = 1.5
 SSIM_C1 = 0.01 ** 2
@@ -37,6 +39,7 @@ def l1(pred: jax.Array, target: jax.Array) -> jax.Array:
     return jnp.mean(jnp.abs(pred - target), axis=(-3, -2, -1))
 
 
+@highest_precision
 def _blur(x: jax.Array, g: jax.Array, padding: str) -> jax.Array:
     """Separable Gaussian filter of (B, H, W) maps ('valid' or zero-'same')."""
     k = g.shape[0]

@@ -19,6 +19,7 @@ import jax
 import jax.numpy as jnp
 from flax import struct
 
+from jaxemg.precision import highest_precision
 from jaxemg.splat.camera import Camera
 from jaxemg.splat.gaussians import Gaussians, covariance
 
@@ -49,6 +50,7 @@ class Projected:
     visible: jax.Array
 
 
+@highest_precision
 def project(g: Gaussians, cam: Camera, near: float = 0.01, far: float = 1e10,
             eps2d: float = 0.3) -> Projected:
     """Projects all N Gaussians (see the module docstring for the exact rules).

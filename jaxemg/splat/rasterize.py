@@ -47,6 +47,7 @@ import jax
 import jax.numpy as jnp
 from flax import struct
 
+from jaxemg.precision import highest_precision
 from jaxemg.splat.camera import Camera
 from jaxemg.splat.composite_pallas import GEO_WIDTH, KERNELS, composite_tiles, is_pow2
 from jaxemg.splat.gaussians import Gaussians
@@ -429,6 +430,7 @@ def _composite_tiles_chunked(tile_fn, tiles, gids, ok, counts, B: int, chunk: in
 
 
 @functools.partial(jax.jit, static_argnames=("config",))
+@highest_precision
 def rasterize(g: Gaussians, cam: Camera, config: RasterConfig = RasterConfig()) -> RenderOutput:
     """Renders rgb, expected depth, alpha and features of one camera (fast tiled path).
 
