@@ -5,8 +5,8 @@ read from ``--cache``), the Gaussians initialised from the views (bench/splat_fi
 0.1 per pixel of the 4 views) are rendered in all 4 views at once as in the fit
 (jaxemg.splat.fit._render_views) with two rasterizer settings:
 
-  dense    8 px tiles, K = 448, every tile in one batch, no remat (the small-image setting used
-           up to 2026-12-18);
+  dense    raster_for_size's tiles and capacities (K = 1024 since issue 29, 448 before), every
+           tile in one batch, no remat (the small-image setting used up to 2026-12-18);
   chunked  jaxemg.splat.fit.raster_for_size: the same tiles and capacities, slot_chunk 64,
            batches of 32 tiles sorted by list length, remat per chunk.
 

@@ -274,19 +274,14 @@ def raster_for_size(width: int, height: int) -> RasterConfig:
     """Rasterizer settings for fitting or rendering (width, height) images.
 
     Above 320 x 240: FitConfig's default (16 px tiles, dense compositing). Small images (CPU
-    checks, the policy's cue renders): 8 px tiles with K = 448 slots and M = min(tiles, 256)
-    (lists of 200-320 Gaussians per 8 px tile seen in 128 x 96 grounding fits), chunked
-    compositing (slot_chunk 64, batches of 32 tiles sorted by list length, each chunk recomputed
-    in the backward). On the 2-core CPU (AMD EPYC, 2026-12-18), 4-view 128 x 96 fits ran 1.8x
-    faster per iteration (renders 2.0-3.0x) than with dense compositing of all tiles in one
-    batch (the previous setting), the same images up to float rounding (docs/benchmarks.md,
-    bench/splat_chunk.py). kernel="auto": the Pallas compositor on a GPU (with 8 px tiles it
-    fitted 128 x 96 grounding views 2.8x faster than XLA on an H200, the same localization
-    errors, 2026-12-22), XLA on CPU."""
+    checks, grounding fits at 128 x 96, the policy's cue renders): 8 px tiles with K = 1024
+    slots and M = min(tiles, 256), chunked compositing (slot_chunk 64, batches of 32 tiles sorted
+    by list length, each chunk recomputed in the backward), kernel="auto" (the Pallas compositor
+    on a GPU, XLA on CPU). Why these values: docs/decisions.md ("Small-image rasterizer")."""
     if width * height > 320 * 240:
         return FitConfig().raster
     tiles = -(-width // 8) * -(-height // 8)
-    return RasterConfig(tile_size=8, max_per_tile=448, max_tiles_per_gaussian=min(tiles, 256),
+    return RasterConfig(tile_size=8, max_per_tile=1024, max_tiles_per_gaussian=min(tiles, 256),
                         tile_batch=min(32, tiles), slot_chunk=64, remat=True, kernel="auto")
 
 
