@@ -1,7 +1,8 @@
 #!/bin/bash
 # One device call (H100/H200, <= 10 min): issue 29's GPU numerics checks.
 #   parity: bench/splat_parity.py (ours vs gsplat: 2D means, images, alpha, depth, gradients) at
-#           N = 10k and 100k, two cameras, the Pallas and XLA compositors.
+#           N = 10k and 100k, two cameras, the Pallas and XLA compositors (KERNELS; the old copy:
+#           KERNELS_OLD, default pallas).
 #   time:   bench/splat.py --kernels pallas --gsplat, fwd / fwd+bwd at 10k and 100k (RGB + 16 + D).
 # With OLD=DIR (a copy of an earlier commit's jaxemg/ and bench/, e.g. `git archive COMMIT jaxemg
 # bench | tar -x -C DIR`, carried), each part also runs on that copy, alternating new / old, so the
@@ -20,7 +21,8 @@ for p in ${*:-parity time}; do
   case $p in
     parity) for t in $trees; do (cd "$ROOT/$t" && tag=$( [ "$t" = . ] && echo new || echo old ) && \
               timeout ${PARITY_S:-300} python3 bench/splat_parity.py --n ${PARITY_N:-10000,100000} \
-              --kernels ${KERNELS:-pallas,xla} --json "$OUT/parity_$tag.json" 2>&1 | tail -14); done ;;
+              --kernels $( [ "$tag" = new ] && echo ${KERNELS:-pallas,xla} || echo ${KERNELS_OLD:-pallas} ) \
+              --json "$OUT/parity_$tag.json" 2>&1 | tail -14); done ;;
     time)   for r in 1 2; do for t in $trees; do (cd "$ROOT/$t" && tag=$( [ "$t" = . ] && echo new || echo old ) && \
               echo "--- $tag run $r" && timeout ${TIME_S:-150} python3 bench/splat.py --n ${TIME_N:-10000,100000} --features 16 \
               --kernels pallas --gsplat --repeats ${REPEATS:-20} --json "$OUT/time_${tag}_$r.json" 2>&1 | tail -6); done; done ;;
