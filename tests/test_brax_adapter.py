@@ -6,6 +6,7 @@ docs/benchmarks.md; it is too slow to compile for CI.)"""
 import jax
 import jax.numpy as jnp
 import numpy as np
+import pytest
 from brax.envs.wrappers import training as brax_training
 
 from jaxemg import config as C
@@ -15,6 +16,7 @@ from jaxemg.posture.env import PostureEnv
 from jaxemg.posture.observations import ACTOR_SIZE, PRIVILEGED_SIZE
 
 
+@pytest.mark.slow
 def test_brax_wrappers_count_episodes_and_reset():
     install_device_put_replicated_shim()
     assert hasattr(jax, "device_put_replicated")

@@ -86,6 +86,7 @@ def tiny_run(tmp_path_factory):
     return run_dir
 
 
+@pytest.mark.slow
 def test_cli_writes_reports_and_same_seed_same_numbers(tiny_run, tmp_path, capsys):
     """evaluate.py's main (argument parsing, files, printed table) in this process; a second
     evaluation with the same seed gives the very same numbers through the cached compiled

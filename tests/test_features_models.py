@@ -332,6 +332,7 @@ def test_resize_matrix_matches_torch_interpolate(antialias):
     assert ref.shape[-2:] == (6, 4) and _max(ours, ref[0]) <= 1e-6
 
 
+@pytest.mark.slow
 def test_extract_pipeline_random_models():
     """Runs without torch: shapes, masks, and extract == the towers on hand-prepared inputs."""
     import jax

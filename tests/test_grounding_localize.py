@@ -262,6 +262,7 @@ def _display_scene(rng, with_panel=True, vertical=True):
     return parts
 
 
+@pytest.mark.slow
 def test_planar_rejects_display_and_accepts_real_object():
     rng = np.random.default_rng(5)
     q, neg = _query("banana"), jnp.asarray(E_NEG)
@@ -677,6 +678,7 @@ def _basket_walls(rng):
     return near, far
 
 
+@pytest.mark.slow
 def test_merge_behind_joins_a_container_near_wall_with_its_far_wall():
     """The near wall alone is flat and upright (rejected as a display); the far wall's top band is
     another candidate. merge_behind localizes the two together (found, between the walls, planar

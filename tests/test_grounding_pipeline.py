@@ -56,6 +56,7 @@ def test_pipeline_for_size_scales_the_fit_and_names_bad_factors():
             P.pipeline_for_size(640, 480, bad)
 
 
+@pytest.mark.slow
 def test_ground_active_finds_the_target_and_plans_feasible_views(setup, tmp_path):
     scene, bp, bq, q0, first, r, orc = setup
     captured = []
@@ -98,6 +99,7 @@ def test_ground_active_finds_the_target_and_plans_feasible_views(setup, tmp_path
         BO.relocalize(d, _cfg("active"))
 
 
+@pytest.mark.slow
 def test_ground_single_view_and_absent_object(setup):
     scene, bp, bq, q0, first, r, orc = setup
     absent = [c for c in O.TARGET_CLASSES if c not in {o.class_name for o in scene.objects}][0]

@@ -262,6 +262,7 @@ def test_greedy_picks_distinct_views_never_the_blind_one_first():
 # ----------------------------------------------------------------------------- rendered scene
 
 
+@pytest.mark.slow
 def test_planned_views_cover_the_target_better_than_random_views(gl):
     from jaxemg.features.oracle import OracleConfig, OracleFeatures, text_embedding
     from jaxemg.sim import render as R, scenes as S
@@ -340,6 +341,7 @@ def _synthetic_first_view(depth_fn, target_mask, fov_deg: float, seed: int, H: i
     return view, clip[None], e_pos, e_neg, q0, base_pos, pts, K
 
 
+@pytest.mark.slow
 def test_plan_falls_back_to_the_nearest_reachable_cluster():
     """The robust step keeps the larger, unreachable part of the support (a photo of the target
     2 m away): no ring around its centroid is IK-feasible, so the planner re-centres on the

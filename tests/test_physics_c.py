@@ -142,6 +142,7 @@ def test_matches_plain_c_mujoco(setup):
         assert np.abs(d.qpos[7:19] - np.asarray(qpos[i])[7:19]).max() > 0.1
 
 
+@pytest.mark.slow
 def test_env_matches_mjx():
     """PostureEnv with backend "mujoco" vs "mjx": same reset keys, zero residuals, 1 s, DR off.
     A second call (same executables) runs 8 single-field DR variants x 2 reset keys to check
@@ -263,6 +264,7 @@ def test_batch_shapes(setup):
     np.testing.assert_array_equal(np.asarray(out[0]), np.asarray(ref[0]))
 
 
+@pytest.mark.slow
 def test_env_jit_vmap_scan_no_recompile():
     """The env (full DR, autoreset) under jit(vmap(scan(...))): finite, deterministic, one
     executable for calls with new values."""

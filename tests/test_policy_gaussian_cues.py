@@ -112,6 +112,7 @@ def trial(tmp_path_factory, gl):
     return R.run_trial(actor, TASK, SEED, rcfg, record=True)
 
 
+@pytest.mark.slow
 def test_gaussian_trial_records_the_grounding(trial):
     res, rec = trial
     assert res.cues == "gaussians_single" and res.ground_s > 0 and res.ground_status == "found", res

@@ -89,6 +89,7 @@ def stage1_run(tmp_path_factory, episode_file):
     return cfg, state, run_dir
 
 
+@pytest.mark.slow
 def test_stage1_reduces_the_loss_and_writes_the_run(stage1_run):
     cfg, state, run_dir = stage1_run
     import csv
@@ -140,6 +141,7 @@ def test_resume_continues_bitwise(stage1_run, monkeypatch, capsys):
     capsys.readouterr()
 
 
+@pytest.mark.slow
 def test_stage2_starts_equal_and_freezes_the_prior(stage1_run, episode):
     cfg1, s1, run1 = stage1_run
     tmp = os.path.dirname(run1)

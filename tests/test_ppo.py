@@ -115,6 +115,7 @@ def jit_init(trainer):
     return jax.jit(trainer.init)
 
 
+@pytest.mark.slow
 def test_learns_point_goal(trainer):
     train = jax.jit(trainer.train, static_argnums=1)
     t0 = time.perf_counter()
@@ -196,6 +197,7 @@ def test_rollout_bootstraps_from_pre_reset_obs(trainer, jit_init, jit_update):
                                rtol=1e-5)
 
 
+@pytest.mark.slow
 def test_vmap_train_over_seeds_and_size_inference():
     t = ppo.make_train(SizelessPointEnv(), TINY)
     assert (t.obs_size, t.privileged_obs_size, t.action_size) == (6, 8, 13)

@@ -18,6 +18,7 @@ import sys
 import textwrap
 
 import numpy as np
+import pytest
 
 from jaxemg.rl import checkpoint as ckpt
 
@@ -139,12 +140,14 @@ print("OK")
 """
 
 
+@pytest.mark.slow
 def test_sharded_update_equals_single_device_layout():
     out = _ok(_python(EQUAL)).stdout
     assert "between 1 and the 2 available local cpu device(s)" in out and "'two'" in out
     assert "ppo.num_envs=8 is not divisible by the 3 devices" in out
 
 
+@pytest.mark.slow
 def test_train_cli_two_devices_checkpoint_once_resume_and_evaluate(tmp_path):
     """train.py --devices 2 writes one run directory and one checkpoint per save (the global
     state); a one-device resume and evaluate's policy loader read it."""

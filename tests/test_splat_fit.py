@@ -305,6 +305,7 @@ def scene_views(gl):
     return vf, vh, orc.extract(vf), orc.extract(vh)
 
 
+@pytest.mark.slow
 def test_tiny_fit_improves_heldout_psnr_and_features(scene_views):
     vf, vh, ff, fh = scene_views
     cfg = F.FitConfig(iterations=50, capacity=CAP, raster=RASTER, latent_dim=8, decoder_hidden=32, init=INIT)
@@ -346,6 +347,7 @@ def test_densify_keeps_shapes_and_changes_valid_count(scene_views):
     assert np.all(np.isfinite(np.asarray(g.log_scales)[np.asarray(g.valid)]))
 
 
+@pytest.mark.slow
 def test_background_mean_stays_fixed_and_learn_moves(scene_views):
     vf = scene_views[0]  # RGB only, no depth term: a small graph
     base = dict(iterations=12, capacity=CAP, raster=RASTER, latent_dim=8, init=INIT, depth_weight=0.0)

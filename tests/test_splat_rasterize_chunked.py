@@ -80,6 +80,7 @@ def _grad(cfg, g, cam):
     return jax.jit(jax.value_and_grad(loss, argnums=(0, 1)))(g.params(), jnp.zeros(6, g.means.dtype))
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("remat", [True, False])
 def test_chunked_gradients_float64_match_dense(remat):
     """Dense float64 gradients are checked against the reference and finite differences in
@@ -96,6 +97,7 @@ def test_chunked_gradients_float64_match_dense(remat):
         assert np.abs(np.asarray(gx_c) - np.asarray(gx_d)).max() <= 1e-9 * np.abs(np.asarray(gx_d)).max()
 
 
+@pytest.mark.slow
 def test_chunked_under_vmap_and_the_fits_view_loop():
     """Batched over cameras (vmap: the chunk skips become selects; the fit's lax.map over views)
     both give the dense images, and the fit's loop gives the dense gradients."""

@@ -93,6 +93,7 @@ def test_pallas_gradients_match_float64_xla():
     assert np.abs(np.asarray(gx, np.float64) - gx64).max() <= 1e-4 * np.abs(gx64).max()
 
 
+@pytest.mark.slow
 def test_pallas_in_the_fits_view_loop_and_under_vmap():
     """Two cameras through the fit's lax.map loop and through jax.vmap (Pallas adds a grid axis
     for the batch) give the single-view images; the loop's gradients match the XLA path's."""

@@ -32,6 +32,7 @@ def _rows(run_dir):
         return list(csv.DictReader(f))
 
 
+@pytest.mark.slow
 def test_resume_equals_uninterrupted(tiny, tmp_path):
     cfg, env = tiny
     full, full_dir = runner.train(cfg, env, run_dir=str(tmp_path / "full"), log=lambda *_: None)

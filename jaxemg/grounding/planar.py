@@ -34,6 +34,7 @@ from flax import struct
 
 from jaxemg.grounding.config import PlanarConfig
 from jaxemg.grounding.pose import pca_frame, weighted_quantile
+from jaxemg.precision import highest_precision
 
 PLANAR_REASONS = (
     "not flat: the support has thickness",
@@ -74,6 +75,7 @@ class PlanarCheck:
     radius: jax.Array
 
 
+@highest_precision
 def trimmed_plane(means: jax.Array, w: jax.Array, keep: float, iterations: int
                   ) -> tuple[jax.Array, jax.Array, jax.Array]:
     """Trimmed weighted PCA: :func:`pca_frame` of the rows nearest the plane.
@@ -93,6 +95,7 @@ def trimmed_plane(means: jax.Array, w: jax.Array, keep: float, iterations: int
     return c, R, std
 
 
+@highest_precision
 def planar_check(means: jax.Array, opacity: jax.Array, valid: jax.Array, support: jax.Array,
                  weights: jax.Array, cfg: PlanarConfig = PlanarConfig()) -> PlanarCheck:
     """Planar-distractor test of one support (module docstring).
