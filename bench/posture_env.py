@@ -21,10 +21,10 @@ sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
 import jax  # noqa: E402
 import jax.numpy as jnp  # noqa: E402
-from mujoco import mjx  # noqa: E402
 
 from bench._common import machine, table, timed  # noqa: E402
 from jaxemg.posture.env import PostureEnv  # noqa: E402
+from jaxemg.posture.mjx_import import mjx  # noqa: E402
 
 
 def make_full(env: PostureEnv, steps: int):

@@ -55,3 +55,14 @@ def test_evaluate_help_lists_options():
     assert r.returncode == 0
     for flag in ("--checkpoint", "--episodes", "--seed", "--out", "--set", "--window", "--initial-mode"):
         assert flag in r.stdout, flag
+
+
+def test_importing_the_env_prints_nothing():
+    """mujoco-mjx prints two 'Failed to import warp' lines at import without its optional Warp
+    backend; jaxemg imports it quietly (jaxemg/posture/mjx_import.py), brax's path too."""
+    r = run("-c", "import jaxemg.posture.env, jaxemg.posture.brax_adapter, jaxemg.cli; "
+                   "from jaxemg.posture import mjx_import as m; print('mjx said:', repr(m.IMPORT_OUTPUT))")
+    assert r.returncode == 0, r.stderr
+    lines = r.stdout.splitlines()
+    assert len(lines) == 1 and lines[0].startswith("mjx said:"), r.stdout
+    assert "Failed to import" not in r.stderr

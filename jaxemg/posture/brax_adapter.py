@@ -19,7 +19,9 @@ from __future__ import annotations
 
 import jax
 import numpy as np
-from brax.envs import base as brax_base
+
+from jaxemg.posture.mjx_import import mjx  # noqa: F401 (first: brax imports mjx, which prints at import)
+from brax.envs import base as brax_base  # noqa: E402  (isort: skip)
 
 from jaxemg.posture.env import EnvState, PostureEnv
 

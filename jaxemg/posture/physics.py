@@ -20,10 +20,10 @@ import jax
 import jax.numpy as jnp
 import mujoco
 from flax import struct
-from mujoco import mjx
 
 from jaxemg.posture import randomization
 from jaxemg.posture.model_info import ModelInfo
+from jaxemg.posture.mjx_import import mjx
 from jaxemg.precision import highest_precision
 
 

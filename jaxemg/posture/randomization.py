@@ -10,10 +10,10 @@ from __future__ import annotations
 import jax
 import jax.numpy as jnp
 from flax import struct
-from mujoco import mjx
 
 from jaxemg.posture.config import RandomizationConfig
 from jaxemg.posture.model_info import ModelInfo
+from jaxemg.posture.mjx_import import mjx
 from jaxemg.rng import uniform_many
 
 
