@@ -61,7 +61,7 @@ from bench._common import machine, table  # noqa: E402
 from jaxemg.splat.camera import intrinsics, make_camera  # noqa: E402
 from jaxemg.splat.gaussians import Gaussians, make_gaussians  # noqa: E402
 from jaxemg.splat.projection import project  # noqa: E402
-from jaxemg.splat.rasterize import RasterConfig, _tile_ids, _tile_lists, _tile_rects, channel_values, rasterize  # noqa: E402
+from jaxemg.splat.rasterize import RasterConfig, tile_ids, tile_lists, tile_rects, channel_values, rasterize  # noqa: E402
 
 # gsplat 1.5.3 on an H100, 640x480, this workload (splatting.md "Measured anchor", 2026-12-14):
 # (N, rendered colour channels) -> (forward ms, forward + backward ms).
@@ -108,7 +108,7 @@ def probe(g: Gaussians, cam, cfg: RasterConfig) -> dict:
     @jax.jit
     def rects(g, cam):
         proj = project(g, cam, cfg.near, cfg.far, cfg.eps2d)
-        return _tile_rects(proj, ts, tx, ty)
+        return tile_rects(proj, ts, tx, ty)
 
     x0, x1, y0, y1 = (np.asarray(a, np.int64) for a in rects(g, cam))
     cover = (x1 - x0) * (y1 - y0)
@@ -215,14 +215,14 @@ def stage_fns(cfg: RasterConfig, cam) -> dict:
         proj = project(g, cam, cfg.near, cfg.far, cfg.eps2d)
         return g, proj, channel_values(g, proj)
 
-    def s_bin(p, valid, cam):  # the rasterizer's own binning (rasterize._tile_ids)
+    def s_bin(p, valid, cam):  # the rasterizer's own binning (rasterize.tile_ids)
         g, proj, values = s_project(p, valid, cam)
-        tile_id, n_cover = _tile_ids(proj, ts, tiles_x, tiles_y, M)
+        tile_id, n_cover = tile_ids(proj, ts, tiles_x, tiles_y, M)
         return proj, values, n_cover, tile_id, jnp.where(proj.visible, proj.depths, jnp.inf)
 
-    def s_lists(p, valid, cam):  # + the packed-key sort and per-tile lists (rasterize._tile_lists)
+    def s_lists(p, valid, cam):  # + the packed-key sort and per-tile lists (rasterize.tile_lists)
         proj, values, n_cover, tile_id, depth = s_bin(p, valid, cam)
-        return proj, values, _tile_lists(tile_id, depth, n_tiles, K)
+        return proj, values, tile_lists(tile_id, depth, n_tiles, K)
 
     def s_full(p, valid, cam):
         return rasterize(Gaussians(valid=valid, **p), cam, cfg)

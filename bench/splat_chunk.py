@@ -3,7 +3,7 @@
 For ``--scenes`` generated tabletop scenes (bench/splat_fit.py's 4 fitting views, rendered or
 read from ``--cache``), the Gaussians initialised from the views (bench/splat_fit's capacity,
 0.1 per pixel of the 4 views) are rendered in all 4 views at once as in the fit
-(jaxemg.splat.fit._render_views) with two rasterizer settings:
+(jaxemg.splat.fit.render_views) with two rasterizer settings:
 
   dense    raster_for_size's tiles and capacities (K = 1024 since issue 29, 448 before), every
            tile in one batch, no remat (the small-image setting used up to 2026-12-18);
@@ -40,7 +40,7 @@ import numpy as np  # noqa: E402
 
 from bench._common import machine, machine_line, table  # noqa: E402
 from bench.splat_fit import default_config, scene_views  # noqa: E402
-from jaxemg.splat.fit import _cameras, _render_views, fit, raster_for_size  # noqa: E402
+from jaxemg.splat.fit import batched_cameras, fit, raster_for_size, render_views  # noqa: E402
 from jaxemg.splat.init import init_from_views  # noqa: E402
 from jaxemg.splat.reference import render_reference  # noqa: E402
 
@@ -67,7 +67,7 @@ def time_renders(views, fit_cfg, rasters: dict, repeats: int) -> dict:
     fns, outs = {}, {}
     for name, r in rasters.items():
         def render(p, r=r):
-            return _render_views(g.replace(**p), K, T, W, H, r)
+            return render_views(g.replace(**p), K, T, W, H, r)
 
         def loss(p, render=render):
             o = render(p)
@@ -84,7 +84,7 @@ def time_renders(views, fit_cfg, rasters: dict, repeats: int) -> dict:
                "max_per_tile_seen": [int(x) for x in np.asarray(outs[n].overflow.max_per_tile_seen)],
                "tiles_over_capacity": int(np.sum(outs[n].overflow.tiles_over_capacity))}
            for n, t in times.items()}
-    refs = [render_reference(g, _cameras(K[v], T[v], W, H), rasters["dense"]) for v in range(K.shape[0])]
+    refs = [render_reference(g, batched_cameras(K[v], T[v], W, H), rasters["dense"]) for v in range(K.shape[0])]
     for n, o in outs.items():
         d = np.stack([np.abs(np.asarray(o.rgb[v]) - np.asarray(refs[v].rgb)).max(-1) for v in range(len(refs))])
         rec[n].update(max_rgb_diff_vs_reference=float(d.max()), pixels_over_1e3=int((d > 1e-3).sum()))

@@ -3,7 +3,7 @@
 A cheap check of the view planner that needs no fit: for each clutter scene of
 ``bench/grounding.py`` (same base, same first view, same oracle CLIP map), the planned views
 (``plan_views``, "active") and ``views.num_views`` random IK-feasible candidates of the same
-plan ("random", the pipeline's ``_random_plan`` with the scene seed, as ``bench/grounding.py``
+plan ("random", the pipeline's ``random_plan`` with the scene seed, as ``bench/grounding.py``
 draws them) are rendered; coverage = the fraction of the *reachable* target surface that the
 first view and the chosen views see together.
 
@@ -40,7 +40,7 @@ from jaxemg import config as C  # noqa: E402
 from jaxemg.features.oracle import OracleFeatures, text_embedding  # noqa: E402
 from jaxemg.grounding import active_views as AV  # noqa: E402
 from jaxemg.grounding.config import GroundingConfig, ViewPlanConfig  # noqa: E402
-from jaxemg.grounding.pipeline import _random_plan  # noqa: E402
+from jaxemg.grounding.pipeline import random_plan  # noqa: E402
 from jaxemg.sim import render as R  # noqa: E402
 from jaxemg.sim import scenes as S  # noqa: E402
 
@@ -100,7 +100,7 @@ def scene_coverage(seed: int, grids: dict, width: int, height: int, voxel: float
         for name, cfg in grids.items():
             plan = AV.plan_views(first, clip, e_pos, e_neg, q0, base_pos, base_quat, cfg, grounding)
             picks = {"active": np.asarray(plan.T_cw)[np.asarray(plan.ok)],
-                     "random": _random_plan(plan, cfg.num_views, seed)[0]}
+                     "random": random_plan(plan, cfg.num_views, seed)[0]}
             row = {"feasible": int(plan.num_feasible)}
             for mode, T in picks.items():
                 seen = set(seen_first)

@@ -28,7 +28,7 @@ import pytest
 from jaxemg.splat.camera import intrinsics, look_at_pose, make_camera, se3_perturb
 from jaxemg.splat.gaussians import PARAM_FIELDS, Gaussians, make_gaussians
 from jaxemg.splat.projection import project as _project_eager
-from jaxemg.splat.rasterize import (RasterConfig, RasterOverflowError, _tile_lists,
+from jaxemg.splat.rasterize import (RasterConfig, RasterOverflowError, tile_lists,
                                     check_overflow, rasterize)
 from jaxemg.splat.reference import render_reference
 
@@ -396,7 +396,7 @@ def test_truncated_faint_layers_overflow():
 
 # ------------------------------------------------------------------------------------------------
 # per-tile lists
-_tile_lists_jit = jax.jit(_tile_lists, static_argnums=(2, 3, 4))
+_tile_lists_jit = jax.jit(tile_lists, static_argnums=(2, 3, 4))
 
 
 @pytest.mark.parametrize("packed", [True, False])
@@ -426,7 +426,7 @@ def test_tile_lists_front_to_back_ties_by_index(packed):
 
 def test_tile_lists_packed_key_must_fit_int32():
     with pytest.raises(ValueError, match="int32"):
-        _tile_lists(jnp.zeros((4, 1), jnp.int32), jnp.zeros(4), 2 ** 29, 1, True)
+        tile_lists(jnp.zeros((4, 1), jnp.int32), jnp.zeros(4), 2 ** 29, 1, True)
 
 
 # ------------------------------------------------------------------------------------------------

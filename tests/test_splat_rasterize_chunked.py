@@ -16,7 +16,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from jaxemg.splat.fit import _render_views
+from jaxemg.splat.fit import render_views
 from jaxemg.splat.gaussians import PARAM_FIELDS
 from jaxemg.splat.rasterize import RasterConfig, check_overflow, rasterize
 from jaxemg.splat.reference import render_reference
@@ -109,7 +109,7 @@ def test_chunked_under_vmap_and_the_fits_view_loop():
     cfg = _chunked(CFG, 16, 4, True)
     dense = [rasterize(g, c, CFG) for c in cams]
     vm = jax.jit(jax.vmap(lambda K, T: rasterize(g, cams[0].replace(K=K, T_cw=T), cfg)))(Ks, Ts)
-    mapped = jax.jit(lambda gg: _render_views(gg, Ks, Ts, cams[0].width, cams[0].height, cfg))(g)
+    mapped = jax.jit(lambda gg: render_views(gg, Ks, Ts, cams[0].width, cams[0].height, cfg))(g)
     for i, d in enumerate(dense):
         for batch in (vm, mapped):
             one = jax.tree_util.tree_map(lambda x: x[i], batch)
@@ -119,10 +119,10 @@ def test_chunked_under_vmap_and_the_fits_view_loop():
 
 
 def assert_view_loop_grads_match(g, Ks, Ts, w, h, raster, ref=CFG, tol=1e-4):
-    """Gradients of a loss on the fit's view loop (_render_views over cameras Ks, Ts) with
+    """Gradients of a loss on the fit's view loop (render_views over cameras Ks, Ts) with
     ``raster`` equal those with the dense ``ref`` to tol x the largest entry, per parameter."""
     def loss(p, cfg):
-        o = _render_views(g.replace(**p), Ks, Ts, w, h, cfg)
+        o = render_views(g.replace(**p), Ks, Ts, w, h, cfg)
         return jnp.sum(o.rgb ** 2) + jnp.sum(o.depth) + jnp.sum(o.features)
     gr = jax.jit(jax.grad(lambda p: loss(p, ref)))(g.params())
     gt = jax.jit(jax.grad(lambda p: loss(p, raster)))(g.params())

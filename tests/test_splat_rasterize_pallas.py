@@ -18,7 +18,7 @@ import numpy as np
 import pytest
 
 from jaxemg.splat.composite_pallas import composite_tiles
-from jaxemg.splat.fit import _render_views
+from jaxemg.splat.fit import render_views
 from jaxemg.splat.gaussians import PARAM_FIELDS
 from jaxemg.splat.rasterize import RasterConfig, check_overflow, rasterize
 from jaxemg.splat.reference import render_reference
@@ -101,7 +101,7 @@ def test_pallas_in_the_fits_view_loop_and_under_vmap():
     cams = [_scene_cam(), _axis_cam()]
     Ks, Ts = jnp.stack([c.K for c in cams]), jnp.stack([c.T_cw for c in cams])
     w, h = cams[0].width, cams[0].height
-    mapped = jax.jit(lambda gg: _render_views(gg, Ks, Ts, w, h, PCFG))(g)
+    mapped = jax.jit(lambda gg: render_views(gg, Ks, Ts, w, h, PCFG))(g)
     vm = jax.jit(jax.vmap(lambda K, T: rasterize(g, cams[0].replace(K=K, T_cw=T), PCFG)))(Ks, Ts)
     for i, c in enumerate(cams):
         single = rasterize(g, c, CFG)

@@ -176,7 +176,7 @@ def _timed(timings: dict, name: str, fn, *args, **kwargs):
     return out
 
 
-def _random_plan(plan: ViewPlan, k: int, seed: int) -> tuple[np.ndarray, np.ndarray]:
+def random_plan(plan: ViewPlan, k: int, seed: int) -> tuple[np.ndarray, np.ndarray]:
     feas = np.flatnonzero(np.asarray(plan.candidates.feasible))
     pick = np.random.default_rng(seed).choice(feas, size=min(k, feas.size), replace=False)
     return np.asarray(plan.candidates.T_cw)[pick], np.asarray(plan.candidates.q)[pick]
@@ -226,7 +226,7 @@ def ground(instruction: str, first_view, capture_fn: Callable, config: PipelineC
             ok = np.asarray(plan.ok)
             T_sel, q_sel = np.asarray(plan.T_cw)[ok], np.asarray(plan.q)[ok]
         else:
-            T_sel, q_sel = _random_plan(plan, cfg.views.num_views, cfg.seed)
+            T_sel, q_sel = random_plan(plan, cfg.views.num_views, cfg.seed)
         if 0 < len(T_sel) < cfg.views.num_views:
             notes.append(f"only {len(T_sel)} of {cfg.views.num_views} planned views available "
                          f"({plan.num_feasible} of {plan.num_candidates} candidate poses IK-feasible)")

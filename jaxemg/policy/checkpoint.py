@@ -42,7 +42,7 @@ def save(run_dir: str | os.PathLike, step: int, cfg: PolicyConfig, stage: int, p
 
 def _restore_subset(run_dir, like: dict, step) -> dict:
     """The subtrees ``like`` (a dict of top-level state entries) of a checkpoint holding more."""
-    step = ckpt._resolve(run_dir, step)
+    step = ckpt.resolve_step(run_dir, step)
     with ckpt.manager(run_dir, create=False) as mgr:
         values = mgr.restore(step, args=ocp.args.Composite(state=ocp.args.StandardRestore()))["state"]
     leaves, treedef = jax.tree_util.tree_flatten_with_path(like)
@@ -51,7 +51,7 @@ def _restore_subset(run_dir, like: dict, step) -> dict:
         if np.size(leaf) == 0:
             out.append(jnp.zeros(leaf.shape, leaf.dtype))
             continue
-        k = ckpt._key(path)
+        k = ckpt.leaf_key(path)
         if k not in values or tuple(np.shape(values[k])) != tuple(leaf.shape):
             raise ValueError(f"checkpoint {step} of {os.fspath(run_dir)!r}: leaf {k!r} missing or of another "
                              f"shape (expected {tuple(leaf.shape)})")

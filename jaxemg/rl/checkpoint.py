@@ -47,11 +47,12 @@ def _flat(tree: Any) -> dict[str, Any]:
     for path, leaf in jax.tree_util.tree_flatten_with_path(tree)[0]:
         if np.size(leaf) == 0:
             continue
-        out[_key(path)] = leaf
+        out[leaf_key(path)] = leaf
     return out
 
 
-def _key(path) -> str:
+def leaf_key(path) -> str:
+    """The flat checkpoint key of a pytree leaf path (``jax.tree_util`` key path -> "a.b_0")."""
     return re.sub(r"[^A-Za-z0-9_.]+", "_", jax.tree_util.keystr(path)).strip("_.") or "leaf"
 
 
@@ -77,7 +78,9 @@ def latest_step(run_dir: str | os.PathLike) -> int | None:
     return s[-1] if s else None
 
 
-def _resolve(run_dir, step):
+def resolve_step(run_dir, step):
+    """``step`` (None: the latest) checked against the run's finished checkpoints; raises
+    FileNotFoundError naming what is available."""
     available = steps(run_dir)
     if not available:
         raise FileNotFoundError(f"run {os.fspath(run_dir)!r} has no finished checkpoint under {_dir(run_dir)!r}")
@@ -90,7 +93,7 @@ def _resolve(run_dir, step):
 
 def restore_meta(run_dir: str | os.PathLike, step: int | None = None) -> dict:
     """The JSON ``meta`` of checkpoint ``step`` (default: latest)."""
-    step = _resolve(run_dir, step)
+    step = resolve_step(run_dir, step)
     with manager(run_dir, create=False) as mgr:
         return mgr.restore(step, args=ocp.args.Composite(meta=ocp.args.JsonRestore()))["meta"]
 
@@ -98,7 +101,7 @@ def restore_meta(run_dir: str | os.PathLike, step: int | None = None) -> dict:
 def restore(run_dir: str | os.PathLike, like: Any, step: int | None = None) -> tuple[Any, dict]:
     """(state, meta) of checkpoint ``step`` (default: latest); ``like`` is a pytree with the
     state's structure, shapes and dtypes (e.g. a freshly initialised state, or its eval_shape)."""
-    step = _resolve(run_dir, step)
+    step = resolve_step(run_dir, step)
     flat_like = _flat(like)
     abstract = {k: ocp.utils.to_shape_dtype_struct(v) for k, v in flat_like.items()}
     with manager(run_dir, create=False) as mgr:
@@ -115,7 +118,7 @@ def restore(run_dir: str | os.PathLike, like: Any, step: int | None = None) -> t
         if np.size(leaf) == 0:
             rebuilt.append(leaf)
             continue
-        rebuilt.append(values[_key(path)])
+        rebuilt.append(values[leaf_key(path)])
     return jax.tree_util.tree_unflatten(treedef, rebuilt), out["meta"]
 
 
@@ -129,7 +132,7 @@ def restore_fields(run_dir: str | os.PathLike, like: Any, fields: tuple[str, ...
     ``like`` gives the fields' structure, shapes and dtypes; a missing or differently shaped
     leaf raises ValueError naming it.
     """
-    step = _resolve(run_dir, step)
+    step = resolve_step(run_dir, step)
     with manager(run_dir, create=False) as mgr:
         out = mgr.restore(step, args=ocp.args.Composite(state=ocp.args.StandardRestore(),
                                                         meta=ocp.args.JsonRestore()))
@@ -140,7 +143,7 @@ def restore_fields(run_dir: str | os.PathLike, like: Any, fields: tuple[str, ...
         leaves, treedef = jax.tree_util.tree_flatten_with_path(sub)
         rebuilt = []
         for path, leaf in leaves:
-            key = _key((jax.tree_util.GetAttrKey(field),) + tuple(path))
+            key = leaf_key((jax.tree_util.GetAttrKey(field),) + tuple(path))
             if key not in values:
                 raise ValueError(f"checkpoint {step} of {os.fspath(run_dir)!r} has no entry {key!r} "
                                  f"(field {field!r} of a different network or code version?)")

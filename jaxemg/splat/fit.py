@@ -344,19 +344,19 @@ def prepare_targets(features: FeatureMaps, num_views: int, size: tuple[int, int]
             "dino": dino_t, "dino_mask": np.linalg.norm(dino, axis=-1) > 1e-12}
 
 
-def _cameras(K, T_cw, width: int, height: int) -> Camera:
+def batched_cameras(K, T_cw, width: int, height: int) -> Camera:
     """Batched Camera pytree (leaves with a leading view axis), no validation (traced)."""
     return Camera(K=K, T_cw=T_cw, width=width, height=height)
 
 
 @highest_precision
-def _render_views(g: Gaussians, K, T_cw, width: int, height: int, raster: RasterConfig,
+def render_views(g: Gaussians, K, T_cw, width: int, height: int, raster: RasterConfig,
                   deltas=None) -> RenderOutput:
     """rasterize over cameras (and optional per-view mean offsets (V, N, 3)): vmap, or lax.map
     with RasterConfig.slot_chunk (its chunk skips would become selects under vmap)."""
     def one(K1, T1, d1):
         gi = g if d1 is None else g.replace(means=g.means + d1)
-        return rasterize(gi, _cameras(K1, T1, width, height), raster)
+        return rasterize(gi, batched_cameras(K1, T1, width, height), raster)
     if raster.slot_chunk:
         def over_views(f, *xs):
             return jax.lax.map(lambda a: f(*a), xs)
@@ -458,7 +458,7 @@ def _build_loop(cfg: FitConfig, width: int, height: int, fmap: tuple[int, int] |
     def loss_fn(params, aux, deltas, valid, data, sel):
         g = Gaussians(valid=valid, **params)
         K, T = data["K"][sel], data["T_cw"][sel]
-        out = _render_views(g, K, T, width, height, raster, deltas)
+        out = render_views(g, K, T, width, height, raster, deltas)
         target = data["images"][sel]
         image = composite(out, aux["background"])
         rgb_v, parts = losses.photometric_loss(image, target, cfg.lambda_ssim, cfg.ssim_padding)
@@ -571,7 +571,7 @@ def render_all(g: Gaussians, K, T_cw, width: int, height: int, raster: RasterCon
     """Renders V cameras (K (V,3,3), T_cw (V,4,4)) with one jitted vmapped rasterize."""
     key = (width, height, raster)
     if key not in _RENDER_CACHE:
-        _RENDER_CACHE[key] = jax.jit(lambda g, K, T: _render_views(g, K, T, width, height, raster))
+        _RENDER_CACHE[key] = jax.jit(lambda g, K, T: render_views(g, K, T, width, height, raster))
     return _RENDER_CACHE[key](g, jnp.asarray(K, jnp.float32), jnp.asarray(T_cw, jnp.float32))
 
 

@@ -7,7 +7,7 @@ out plainly in reference.py):
      M = max_tiles_per_gaussian tile ids (row-major within the rectangle) into an (N, M)
      buffer; unused entries get the sentinel tile id n_tiles. Gaussians covering more than M
      tiles are counted (overflow.gaussians_over_tile_capacity).
-  3. Sort (_tile_lists): one stable argsort of the N depths (culled rows last) gives each
+  3. Sort (tile_lists): one stable argsort of the N depths (culled rows last) gives each
      Gaussian its depth rank; every entry gets the packed int32 key tile_id * N + rank and the
      N * M keys are sorted once (a single-operand sort): entries of a tile become contiguous and
      front-to-back, depth ties in Gaussian index order (the reference's stable order), sentinels
@@ -236,7 +236,7 @@ def finish(acc: jax.Array, T: jax.Array, background) -> tuple:
     return rgb, depth, 1.0 - T, acc[..., 5:]
 
 
-def _tile_rects(proj: Projected, tile_size: int, tiles_x: int, tiles_y: int):
+def tile_rects(proj: Projected, tile_size: int, tiles_x: int, tiles_y: int):
     """(N,) x0, x1, y0, y1 int32 tile ranges [x0, x1) x [y0, y1) covered by each box (gsplat's
     floor((m - r) / ts), ceil((m + r) / ts), clipped to the grid); empty when not visible."""
     m = jax.lax.stop_gradient(proj.means2d)
@@ -251,10 +251,10 @@ def _tile_rects(proj: Projected, tile_size: int, tiles_x: int, tiles_y: int):
     return tuple(a.astype(jnp.int32) for a in (x0, x1, y0, y1))
 
 
-def _tile_ids(proj: Projected, tile_size: int, tiles_x: int, tiles_y: int, M: int):
+def tile_ids(proj: Projected, tile_size: int, tiles_x: int, tiles_y: int, M: int):
     """(N, M) int32 tile ids emitted by each Gaussian (the sentinel n_tiles where none) and the
     (N,) number of tiles each box covers."""
-    x0, x1, y0, y1 = _tile_rects(proj, tile_size, tiles_x, tiles_y)
+    x0, x1, y0, y1 = tile_rects(proj, tile_size, tiles_x, tiles_y)
     bw = x1 - x0
     n_cover = bw * (y1 - y0)  # (N,) tiles covered (0 if not visible)
     m = jnp.arange(M, dtype=jnp.int32)[None, :]
@@ -311,7 +311,7 @@ def _sorted_entries(tile_id: jax.Array, depth: jax.Array, n_tiles: int,
     return gid_of, edges[:-1], edges[1:] - edges[:-1]
 
 
-def _tile_lists(tile_id: jax.Array, depth: jax.Array, n_tiles: int, K: int,
+def tile_lists(tile_id: jax.Array, depth: jax.Array, n_tiles: int, K: int,
                 packed: Optional[bool] = None):
     """Front-to-back Gaussian lists of every tile, truncated to K (_sorted_entries' list cut
     into (n_tiles, K) slots).
@@ -452,14 +452,14 @@ def rasterize(g: Gaussians, cam: Camera, config: RasterConfig = RasterConfig()) 
     values = channel_values(g, proj)  # (N, C)
 
     # --- binning and per-tile lists (first K entries of each tile, front to back) -----------------
-    tile_id, n_cover = _tile_ids(proj, ts, tiles_x, tiles_y, M)
+    tile_id, n_cover = tile_ids(proj, ts, tiles_x, tiles_y, M)
     sort_depth = jnp.where(proj.visible, proj.depths, jnp.inf)  # culled rows last (never listed)
     kernel = resolve_kernel(config, dtype)
     if kernel != "xla":
         acc, T, overflow = _composite_pallas(proj, values, tile_id, sort_depth, n_cover,
                                              tiles_x, n_tiles, config, kernel == "pallas_interpret")
         return _stitch(acc, T, overflow, tiles_x, tiles_y, ts, W, H, config.background)
-    tile_gids, slot_ok, counts = _tile_lists(tile_id, sort_depth, n_tiles, K)
+    tile_gids, slot_ok, counts = tile_lists(tile_id, sort_depth, n_tiles, K)
 
     # Pixel offsets inside a tile, row-major; centres at +0.5.
     pix = jnp.arange(P, dtype=jnp.int32)
