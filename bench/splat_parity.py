@@ -18,10 +18,9 @@ px; depth (camera z) max |diff| m; RGB max / mean |diff| and the PSNR of one ren
 other; expected depth, alpha and features max |diff|; and for the loss
 L = sum(W_c * colours) + sum(W_d * depth) + sum(W_a * alpha) (W ~ U(-1, 1), seeded, fixed) the
 gradient's relative L2 error ||g - g_gsplat|| / ||g_gsplat|| and cosine for means, log-scales,
-quats, opacity logits, colours and features. ``--precision default|highest`` runs ours inside
-``jax.default_matmul_precision`` (what the code does without it is the default: jaxemg's
-geometry asks for HIGHEST itself since issue 29, so "default" changes only what the library
-leaves to JAX).
+quats, opacity logits, colours and features. jaxemg's geometry asks for HIGHEST precision
+itself (issue 29); run this script on an older tree (bench/gpu_numerics.sh ``OLD=``) for the
+numbers before.
 
   python bench/splat_parity.py --n 10000,100000 --json parity.json        # GPU + gsplat
 Without torch + CUDA + gsplat it prints why and exits 0.
@@ -29,7 +28,6 @@ Without torch + CUDA + gsplat it prints why and exits 0.
 from __future__ import annotations
 
 import argparse
-import contextlib
 import os
 import sys
 
@@ -43,7 +41,7 @@ import numpy as np  # noqa: E402
 from bench._common import machine, table, write_json  # noqa: E402
 from bench.splat import probe, round_up, to_gaussians, workload  # noqa: E402
 from bench.splat_gsplat import available  # noqa: E402
-from jaxemg.splat.camera import intrinsics, look_at_pose, make_camera  # noqa: E402
+from jaxemg.splat.camera import look_at_pose, make_camera  # noqa: E402
 from jaxemg.splat.gaussians import Gaussians  # noqa: E402
 from jaxemg.splat.projection import project  # noqa: E402
 from jaxemg.splat.rasterize import RasterConfig, rasterize  # noqa: E402
@@ -146,8 +144,6 @@ def main(argv=None) -> int:
     ap.add_argument("--width", type=int, default=640)
     ap.add_argument("--height", type=int, default=480)
     ap.add_argument("--kernels", default="pallas,xla", help="RasterConfig.kernel values (pallas needs a GPU)")
-    ap.add_argument("--precision", choices=("library", "default", "highest"), default="library",
-                    help="library: as jaxemg asks; else ours runs inside jax.default_matmul_precision(...)")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--json", help="write all rows here")
     args = ap.parse_args(argv)
@@ -156,8 +152,6 @@ def main(argv=None) -> int:
     if not ok:
         print("gsplat parity skipped:", why)
         return 0
-    ctx = (contextlib.nullcontext() if args.precision == "library"
-           else jax.default_matmul_precision(args.precision))
     cams = cameras(args.width, args.height)
     rows = []
     for n in (int(s) for s in args.n.split(",")):
@@ -167,11 +161,10 @@ def main(argv=None) -> int:
         for kernel in args.kernels.split(","):
             cfg = raster_config(kernel, g, cams, args.width, args.height)
             for cname, (K, T) in cams.items():
-                with ctx:
-                    a = ours(g, K, T, args.width, args.height, cfg, w)
+                a = ours(g, K, T, args.width, args.height, cfg, w)
                 b = theirs(g, K, T, args.width, args.height, cfg, w)
                 r = compare(a, b)
-                r.update(n=n, camera=cname, kernel=kernel, overflow=a["overflow"], precision=args.precision)
+                r.update(n=n, camera=cname, kernel=kernel, overflow=a["overflow"])
                 rows.append(r)
                 print(f"N={n} {cname} {kernel}: means2d {r['means2d_max_px']:.2e} px, PSNR {r['rgb_psnr_db']:.1f} dB, "
                       f"worst grad rel {max(r['grad_rel_l2'].values()):.2e}", flush=True)

@@ -65,23 +65,35 @@ def _is_highest(precision) -> bool:
     return "F32_F32_F32" in name and "TF32" not in name and "BF16" not in name
 
 
+def _jaxemg_line(frames) -> str:
+    """The innermost jaxemg frame of ``frames`` ((file, line, function), innermost first), this
+    module skipped: "jaxemg/x.py:123 (function)", or "?" where none is jaxemg's."""
+    for file, line, func in frames:
+        path = os.path.abspath(file)
+        if path.startswith(_PACKAGE_DIR) and not path.endswith("precision.py"):
+            return f"{os.path.relpath(path, os.path.dirname(_PACKAGE_DIR))}:{line} ({func})"
+    return "?"
+
+
+def _site(primitive: str, precision, dtypes: tuple, where: str) -> tuple[DotSite, bool]:
+    """(DotSite, full): full = a non-float32 matmul or one at HIGHEST."""
+    full = "float32" not in dtypes or _is_highest(precision)
+    return DotSite(primitive, str(precision), dtypes, where), full
+
+
 def _where(eqn) -> str:
     try:
         frames = eqn.source_info.traceback.frames
     except AttributeError:
         return "?"
-    for fr in frames:  # innermost first
-        path = os.path.abspath(fr.file_name)
-        if path.startswith(_PACKAGE_DIR) and not path.endswith("precision.py"):
-            return f"{os.path.relpath(path, os.path.dirname(_PACKAGE_DIR))}:{fr.line_num} ({fr.function_name})"
-    return "?"
+    return _jaxemg_line((fr.file_name, fr.line_num, fr.function_name) for fr in frames)
 
 
 def _walk(jaxpr, out: list) -> None:
     for eqn in jaxpr.eqns:
         if eqn.primitive.name in ("dot_general", "conv_general_dilated"):
             dtypes = tuple(str(v.aval.dtype) for v in eqn.invars)
-            out.append((eqn, dtypes))
+            out.append(_site(eqn.primitive.name, eqn.params.get("precision"), dtypes, _where(eqn)))
         for sub in jex_core.jaxprs_in_params(eqn.params):
             _walk(sub.jaxpr if isinstance(sub, jex_core.ClosedJaxpr) else sub, out)
 
@@ -97,13 +109,7 @@ def dot_sites(fn, *args, **kwargs) -> list[tuple[DotSite, bool]]:
     closed = jax.make_jaxpr(fn)(*args, **kwargs)
     found: list = []
     _walk(closed.jaxpr, found)
-    res = []
-    for eqn, dtypes in found:
-        prec = eqn.params.get("precision")
-        f32 = any(d == "float32" for d in dtypes)
-        site = DotSite(eqn.primitive.name, str(prec), dtypes, _where(eqn))
-        res.append((site, (not f32) or _is_highest(prec)))
-    return res
+    return found
 
 
 def default_precision_dots(fn, *args, **kwargs) -> list[DotSite]:
@@ -112,14 +118,8 @@ def default_precision_dots(fn, *args, **kwargs) -> list[DotSite]:
     return [s for s, ok in dot_sites(fn, *args, **kwargs) if not ok]
 
 
-
-
 def _where_stack() -> str:
-    for fr in reversed(traceback.extract_stack()[:-2]):  # innermost first, this module skipped
-        path = os.path.abspath(fr.filename)
-        if path.startswith(_PACKAGE_DIR) and not path.endswith("precision.py"):
-            return f"{os.path.relpath(path, os.path.dirname(_PACKAGE_DIR))}:{fr.lineno} ({fr.name})"
-    return "?"
+    return _jaxemg_line((fr.filename, fr.lineno, fr.name) for fr in reversed(traceback.extract_stack()))
 
 
 @contextlib.contextmanager
@@ -137,10 +137,7 @@ def record_matmuls():
 
         def bind(*args, _orig=orig, _name=prim.name, **params):
             dtypes = tuple(str(getattr(a, "dtype", "?")) for a in args)
-            prec = params.get("precision")
-            f32 = any(d == "float32" for d in dtypes)
-            found.append((DotSite(_name, str(prec), dtypes, _where_stack()),
-                          (not f32) or _is_highest(prec)))
+            found.append(_site(_name, params.get("precision"), dtypes, _where_stack()))
             return _orig(*args, **params)
         prim.bind = bind
         patched.append((prim, orig))

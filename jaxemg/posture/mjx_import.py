@@ -9,16 +9,11 @@ from __future__ import annotations
 
 import contextlib
 import io
-import sys
 
-if "mujoco.mjx" in sys.modules:  # already imported elsewhere: nothing to hide
-    IMPORT_OUTPUT = ""
+_buf = io.StringIO()
+with contextlib.redirect_stdout(_buf):  # an mjx imported before prints nothing here
     from mujoco import mjx  # noqa: E402
-else:
-    _buf = io.StringIO()
-    with contextlib.redirect_stdout(_buf):
-        from mujoco import mjx  # noqa: E402
-    IMPORT_OUTPUT = _buf.getvalue()
-    del _buf
+IMPORT_OUTPUT = _buf.getvalue()
+del _buf
 
 __all__ = ["mjx", "IMPORT_OUTPUT"]
