@@ -30,7 +30,7 @@ from jaxemg.posture import evaluation as E
 from jaxemg.posture import outcomes as O
 from jaxemg.stats import wilson
 from jaxemg.posture.env import PostureEnv
-from jaxemg.posture.stance import CROUCH, STAND, reachability_for_mode
+from jaxemg.robot.stance import CROUCH, STAND, reachability_for_mode
 from jaxemg.posture.train_config import TrainConfig
 from jaxemg.rl import runner
 

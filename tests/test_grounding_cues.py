@@ -5,7 +5,7 @@ import numpy as np
 
 from jaxemg import views as V
 from jaxemg.grounding import cues as C
-from jaxemg.posture.stance import world_to_footprint
+from jaxemg.robot.stance import world_to_footprint
 from jaxemg.splat.camera import make_camera
 from jaxemg.splat.gaussians import make_gaussians
 from jaxemg.splat.rasterize import RasterConfig

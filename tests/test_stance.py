@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from jaxemg.robot.transforms import quat_to_rot, yaw_of_quat
-from jaxemg.posture import stance as st
+from jaxemg.robot import stance as st
 from jaxemg.robot import arm_kinematics as ak
 from jaxemg.robot import builder, poses
 from jaxemg.robot.arm_params import ARM

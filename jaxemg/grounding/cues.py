@@ -27,7 +27,7 @@ import jax.numpy as jnp
 from flax import struct
 
 from jaxemg.grounding.localize import weighted_quantile
-from jaxemg.posture.stance import world_to_footprint
+from jaxemg.robot.stance import world_to_footprint
 from jaxemg.precision import highest_precision
 from jaxemg.splat.camera import Camera
 from jaxemg.splat.gaussians import Gaussians
@@ -106,7 +106,7 @@ def obstacle_mask(g: Gaussians, support: jax.Array, target_pos: jax.Array, cfg: 
 def target_pose_cue(target_pos: jax.Array, stance_mode: jax.Array, base_pos: jax.Array,
                     base_quat: jax.Array) -> jax.Array:
     """r_t = [p^B_obj, h_t] (4,): the target in the base's footprint frame (x forward, y left
-    from the base, yaw only, z = height above the floor: jaxemg.posture.stance.world_to_footprint,
+    from the base, yaw only, z = height above the floor: jaxemg.robot.stance.world_to_footprint,
     the stance rule's frame), and h*."""
     p_b = world_to_footprint(target_pos, base_pos, base_quat)
     return jnp.concatenate([p_b, jnp.reshape(jnp.asarray(stance_mode, p_b.dtype), (1,))])

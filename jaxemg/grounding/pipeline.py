@@ -16,7 +16,7 @@
 6. ``fit``: the semantic Gaussians (:func:`jaxemg.splat.fit.fit`);
 7. ``localize``: per-Gaussian CLIP features (decoded), relevance, candidate clusters, planar
    check (:func:`jaxemg.grounding.localize.localize_candidates`);
-8. ``stance``: (x*, y*, psi*, h*) from the target (:func:`jaxemg.posture.stance.stance_in_world`)
+8. ``stance``: (x*, y*, psi*, h*) from the target (:func:`jaxemg.robot.stance.stance_in_world`)
    and the target in the base frame.
 
 Timings are wall seconds after ``block_until_ready``; the first call of a shape includes its
@@ -38,7 +38,7 @@ from jaxemg.grounding.active_views import ViewPlan, plan_views
 from jaxemg.grounding.config import GroundingConfig, ViewPlanConfig
 from jaxemg.grounding.localize import (FOUND, REASONS, STATUS_NAMES, GroundingResult, describe,
                                        localize_candidates)
-from jaxemg.posture.stance import Stance, stance_in_world, world_to_footprint
+from jaxemg.robot.stance import Stance, stance_in_world, world_to_footprint
 from jaxemg.splat.decoder import decode_gaussians
 from jaxemg.splat.fit import FitConfig, FitResult, fit, raster_for_size
 
@@ -71,7 +71,7 @@ class PipelineConfig:
     is most of the grounding time; fit.capacity and fit.raster should suit the fitted size:
     :func:`pipeline_for_size` sets them."""
     stance_d_x: float = 0.35
-    """Stance stand-off behind the object along the base's forward axis, m (posture.stance)."""
+    """Stance stand-off behind the object along the base's forward axis, m (robot.stance)."""
     stance_d_y: float = 0.20
     """Lateral stance stand-off, m."""
     crouch_below: float = 0.30

@@ -33,7 +33,7 @@ the training-data stand-in for the grounding cues (jaxemg.policy.dataset):
   ``object_mask`` (T, H, W) uint8  mask of every other task object and the container
   ``class_map``   (T, H, W) uint8  per pixel 1 + index into :data:`CUE_CLASSES` (0 = none)
   ``target_pose`` (T, 4) float32   r_t = [current pick object's centre in the base footprint
-                  frame (m, jaxemg.posture.stance.world_to_footprint), h = 0 (standing)]
+                  frame (m, jaxemg.robot.stance.world_to_footprint), h = 0 (standing)]
 Waypoint noise: each waypoint's xy is jittered by ``noise`` metres (uniform, from the episode
 seed), so episodes of one scene seed differ only through that seed; the same seed gives
 bitwise the same episode (deterministic C MuJoCo on one machine, IK in float32 on CPU).

@@ -11,7 +11,7 @@ Raw arrays (what demos store), per wrist-camera frame of (H, W) pixels:
   object_mask  (H, W) uint8  1 on pixels of every other task object and of the container
   class_map    (H, W) uint8  1 + index into :data:`CUE_CLASSES` of the pixel's object, 0 = none
   target_pose  (4,) float32  r_t = [current pick object's centre in the base footprint frame
-                             (m, :func:`jaxemg.posture.stance.world_to_footprint`), h = 0 (standing)]
+                             (m, :func:`jaxemg.robot.stance.world_to_footprint`), h = 0 (standing)]
 
 Cue fields (:func:`cue_fields`, what the policy's injector reads, :class:`~jaxemg.grounding.cues.Cues`):
 heatmap = target_mask, occupancy = object_mask, pca = :data:`CLASS_COLOURS` of class_map,
@@ -52,7 +52,7 @@ def current_pick(scene, first_placed) -> int:
 
 def target_pose(scene, xyz: np.ndarray) -> np.ndarray:
     """(T, 4) float32 r_t of world centres ``xyz`` (T, 3): [footprint-frame position (m), 0]."""
-    from jaxemg.posture.stance import world_to_footprint
+    from jaxemg.robot.stance import world_to_footprint
 
     xyz = np.asarray(xyz, np.float32).reshape(-1, 3)
     p_b = np.asarray(world_to_footprint(xyz, np.asarray(scene.base_pos, np.float32)[None],

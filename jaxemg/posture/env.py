@@ -22,7 +22,8 @@ import mujoco
 from flax import struct
 
 from jaxemg.posture import observations as obs_layout
-from jaxemg.posture import randomization, rewards, stance as stance_mod, tasks
+from jaxemg.posture import randomization, rewards, tasks
+from jaxemg.robot import stance as stance_mod
 from jaxemg.posture.config import PostureEnvConfig
 from jaxemg.posture.model_info import ModelInfo, model_info
 from jaxemg.precision import highest_precision
@@ -186,6 +187,11 @@ class PostureEnv:
 
     # ------------------------------------------------------------------ API
     @highest_precision
+    def derived_metrics(self, metrics) -> dict[str, float]:
+        """Columns the trainer adds to an iteration's metrics row (rl.runner calls it when an env
+        has it): ``episode_success`` when the row has ``env/success_end``."""
+        return {"episode_success": episode_success(metrics)} if "env/success_end" in metrics else {}
+
     def reset(self, key: jax.Array) -> EnvState:
         """Samples randomization, initial mode and pose, target plan; returns the first state."""
         cfg, i = self.cfg, self.info

@@ -75,7 +75,7 @@ import numpy as np
 from jaxemg.posture import outcomes as O, tasks
 from jaxemg.precision import highest_precision
 from jaxemg.stats import rate
-from jaxemg.posture.stance import CROUCH, STAND
+from jaxemg.robot.stance import CROUCH, STAND
 from jaxemg.robot.transforms import rot_z, yaw_of_quat
 
 METHODS: tuple[str, ...] = ("policy", "rule_switch", "no_posture_control")

@@ -33,7 +33,6 @@ import jax.numpy as jnp
 import numpy as np
 
 from jaxemg import config as C
-from jaxemg.posture.env import episode_success
 from jaxemg.rl import checkpoint as ckpt
 from jaxemg.rl import sharding
 from jaxemg.rl.ppo import make_train
@@ -231,6 +230,8 @@ def train(cfg, env, run_dir: str | None = None, resume: bool = False, stop_after
     metrics_log = MetricsLog(run_dir, cfg.run.tensorboard) if primary else None
     progress = Progress(total, start) if primary else None
     batch = cfg.ppo.batch_size
+    # Columns the env derives from an iteration's metrics (PostureEnv: episode_success), if any.
+    derived = getattr(env, "derived_metrics", lambda row: {})
     it = start
     last_saved = start if resume else None
     try:
@@ -249,8 +250,7 @@ def train(cfg, env, run_dir: str | None = None, resume: bool = False, stop_after
             row = {"iteration": float(it), "env_steps": float(state.env_steps), "seconds": dt,
                    "steps_per_s": batch / dt}
             row.update({k: float(v) for k, v in m.items() if k != "nonfinite"})
-            if "env/success_end" in row:
-                row["episode_success"] = episode_success(row)
+            row.update(derived(row))
             ret = row.get("episode_return", float("nan"))
             if primary:
                 metrics_log.write(row)
