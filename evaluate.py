@@ -27,7 +27,7 @@ Policy runs (RUN_DIR of ``train.py --config configs/policy_cpu.py``, config.json
 
 the action MSE (raw units, real steps) of sampled chunks against the demo chunks of N random
 steps of the held-out demos DIR/<task>/*.npz of the run's tasks (e.g. ``python -m
-jaxemg.policy.demos --seed 1000 --num 2 --height 24 --width 32 --cues --out DIR``; stage 2
+jaxemg.sim.demos --seed 1000 --num 2 --height 24 --width 32 --cues --out DIR``; stage 2
 needs ``--cues``); writes OUT/offline.json (OUT defaults to RUN_DIR/eval).
 Exit status: 0 done, 2 bad run directory, checkpoint or arguments, or no video (missing OpenGL
 backend or writer; the evaluation's files are written before the video is rendered).

@@ -4,7 +4,7 @@ Each method is a trained policy run directory (``train.py --config configs/polic
 stage 2 runs read scene cues, by default the simulation's ground truth: see below); every
 method runs the same scene seeds ``--seed0 ..``. Prints the table (success, collision-free,
 false-grasp and missed-grasp rates with 95 % Wilson intervals, the median gripper-close offset,
-time to success, chunk latency; definitions in jaxemg/policy/rollout.py) and writes
+time to success, chunk latency; definitions in jaxemg/trials/rollout.py) and writes
 ``--json`` (trials + summary), ``--jsonl`` (one line per trial as it finishes; rerunning with
 the same file resumes) and ``--plot`` (success bars with error bars).
 
@@ -14,7 +14,7 @@ the same file resumes) and ``--plot`` (success bars with error bars).
 
 ``--method hold`` adds the do-nothing baseline (arm holds its start pose).
 
-Cues of the stage-2 methods (``jaxemg.policy.rollout.CUE_SOURCES``): ``--cues oracle`` (default,
+Cues of the stage-2 methods (``jaxemg.trials.rollout.CUE_SOURCES``): ``--cues oracle`` (default,
 ground-truth segmentation), ``gaussians`` (rendered from the semantic Gaussian field fitted at
 the start of each trial from the first wrist view + 3 active views, the paper's) or
 ``gaussians_single`` (the field of the first view only: the single-view-semantics ablation);
@@ -39,10 +39,10 @@ import sys
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
 from bench._common import machine, machine_line  # noqa: E402
-from jaxemg.policy import evaluation as EV  # noqa: E402
-from jaxemg.policy import gaussian_cues as G  # noqa: E402
-from jaxemg.policy import rollout as R  # noqa: E402
-from jaxemg.policy import tasks as TK  # noqa: E402
+from jaxemg.trials import summary as EV  # noqa: E402
+from jaxemg.trials import gaussian_cues as G  # noqa: E402
+from jaxemg.trials import rollout as R  # noqa: E402
+from jaxemg.sim import tasks as TK  # noqa: E402
 
 
 def _actor(spec: str):

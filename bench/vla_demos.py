@@ -1,4 +1,4 @@
-"""Scripted-expert demonstrations of the four VLA tasks (:mod:`jaxemg.policy.demos`).
+"""Scripted-expert demonstrations of the four VLA tasks (:mod:`jaxemg.sim.demos`).
 
 Writes ``OUT/<task>/ep<k>_seed<s>.npz`` (successful episodes only: 30 Hz joint targets +
 gripper, wrist RGB, proprioception, instruction embedding) and ``OUT/summary.json`` (expert
@@ -14,7 +14,7 @@ import sys
 
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
-from jaxemg.policy.demos import main  # noqa: E402
+from jaxemg.sim.demos import main  # noqa: E402
 
 if __name__ == "__main__":
     main()

@@ -8,7 +8,7 @@ Stage 2 (freeze it, train the semantic injector + action head, 10 demos per task
       --set name=policy_cpu_s2
 
 Demos are generated into RUN_DIR/demos (seeded, 24x32 wrist images, ground-truth cues) unless
-``--set demos_dir=DIR`` points at demos of ``python -m jaxemg.policy.demos --height 24 --width 32
+``--set demos_dir=DIR`` points at demos of ``python -m jaxemg.sim.demos --height 24 --width 32
 --cues``. Every field: ``python train.py --config
 configs/policy_cpu.py --help-config`` (jaxemg/policy/training.py, PolicyTrainConfig).
 """

@@ -5,7 +5,7 @@ test size), 24x32 wrist images with spatial-softmax readouts (ObsEncoderConfig.p
 stage-1 demos per task. Trains on 2 CPU cores in tens of minutes per stage. The whole comparison
 (demos with cues at 24x32 in DEMOS; a directory of 50 per task is grown to 100)::
 
-  python -m jaxemg.policy.demos --num 100 --height 24 --width 32 --cues --out DEMOS
+  python -m jaxemg.sim.demos --num 100 --height 24 --width 32 --cues --out DEMOS
   python train.py --config configs/policy_eval_cpu.py --set demos_dir=DEMOS
   for m in none last5 all; do
     python train.py --config configs/policy_eval_cpu.py --set demos_dir=DEMOS --set stage=2 \\

@@ -11,8 +11,8 @@ import pytest
 from jaxemg import config as C
 from jaxemg.policy import checkpoint as PC
 from jaxemg.policy import dataset as DS
-from jaxemg.policy import demos as DM
-from jaxemg.policy import expert as E
+from jaxemg.sim import demos as DM
+from jaxemg.sim import expert as E
 from jaxemg.policy import model as M
 from jaxemg.policy import training as TR
 from jaxemg.rl import checkpoint as RC
@@ -22,7 +22,7 @@ STEPS = 40
 
 @pytest.fixture(scope="module")
 def episode_file(tmp_path_factory):
-    ep = E.run_episode("banana_to_bowl", 0, E.ExpertConfig(image_size=(24, 32), record_cues=True),
+    ep = E.run_episode("banana_to_bowl", 0, E.ScriptedExpertConfig(image_size=(24, 32), record_cues=True),
                        max_steps=STEPS)
     return DM.save_episode(tmp_path_factory.mktemp("demos") / "banana_to_bowl" / "ep000_seed0.npz", ep)
 
@@ -45,7 +45,7 @@ def test_cue_recording_is_optional_and_consistent(episode):
     assert np.all((cm > 0) == ((tm | om) > 0))            # class map covers exactly the task objects
     assert np.all(cm[tm > 0] == 1 + E.CUE_CLASSES.index("banana"))
     assert np.all(episode["target_pose"][:, 3] == 0) and 0.05 < episode["target_pose"][0, 0] < 1.0
-    short = E.run_episode("banana_to_bowl", 0, E.ExpertConfig(image_size=(24, 32)), max_steps=3)
+    short = E.run_episode("banana_to_bowl", 0, E.ScriptedExpertConfig(image_size=(24, 32)), max_steps=3)
     assert short.cues is None and "target_mask" not in DM.episode_arrays(short)
     np.testing.assert_array_equal(short.images, episode["images"][:3])   # recording unchanged
 

@@ -1,4 +1,6 @@
-"""Diffusion VLA manipulation policy with late-block semantic injection (pure JAX / flax.linen).
+"""Diffusion VLA manipulation policy with late-block semantic injection (pure JAX / flax.linen):
+the model, its training and its checkpoints. The tasks, the scripted expert and the demos it
+trains on are simulation (:mod:`jaxemg.sim`); closed-loop trials are :mod:`jaxemg.trials`.
 
 Modules:
   config.py       PolicyConfig = ExpertConfig (ScaleDP Ti/S/B/L/H presets + "test") +
@@ -17,15 +19,6 @@ Modules:
                   sample_actions (jitted chunk inference).
   train.py        epsilon-MSE loss and the jitted train step.
   checkpoint.py   params + normalisation stats + config in one orbax checkpoint.
-  tasks.py        the four MuJoCo tasks (banana->bowl, bottle->basket, ordered toy/banana/bottle
-                  ->bowl, cluttered banana->bowl): fixed-base Go2 + arm at a table, free objects
-                  from jaxemg.sim.objects, success detectors (in footprint, below rim, released,
-                  placement order).
-  expert.py       scripted IK-waypoint expert (approach, grasp, lift, move, place, retreat),
-                  recording 30 Hz joint targets + gripper, wrist RGB and proprioception
-                  (optionally ground-truth target / object masks, classes and r_t).
-  demos.py        demo files (.npz per episode + metadata), the generator CLI
-                  (python -m jaxemg.policy.demos) with the expert's success rate per task.
   dataset.py      demos -> samples: 2 frames + proprio + instruction, 15-step chunk (last action
                   repeated, mask), ground-truth stand-in cues for stage 2; min-max stats; seeded batches.
   training.py     PolicyTrainConfig; stage 1 / stage 2 loops (train.py --config configs/policy_cpu.py),

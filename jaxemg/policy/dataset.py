@@ -1,6 +1,6 @@
 """Demonstration episodes -> fixed-shape training samples of the diffusion policy.
 
-One sample per control step t of every episode (the format of :mod:`jaxemg.policy.demos`):
+One sample per control step t of every episode (the format of :mod:`jaxemg.sim.demos`):
 
   observation  images (F, H, W, 3) float32 in [0, 1]: the F (= ``obs.frames``, 2) most recent
                wrist frames t-F+1 .. t, oldest first; before the episode's start the first
@@ -13,14 +13,14 @@ One sample per control step t of every episode (the format of :mod:`jaxemg.polic
                (jaxemg.policy.train.diffusion_loss) averages over real steps only.
   cues         (stage 2) the ground-truth stand-in for the grounding cues, from the demo's
                ``target_mask`` / ``object_mask`` / ``class_map`` / ``target_pose``
-               (recorded with ``ExpertConfig(record_cues=True)``) at step t:
+               (recorded with ``jaxemg.sim.expert.ScriptedExpertConfig(record_cues=True)``) at step t:
                  H_t heatmap   = the current pick object's wrist-camera mask (0/1)
                  O_t occupancy = every other task object's and the container's mask (0/1)
                  P_t pca       = a fixed colour per object class (sim_cues.CLASS_COLOURS), 0 elsewhere
                  alpha         = any task object or container (0/1)
                  r_t pose      = [pick object centre in the base footprint frame (m), h = 0]
-               (jaxemg.policy.sim_cues computes them; the closed-loop trials of
-               jaxemg.policy.rollout give the policy the same fields at test time. The
+               (jaxemg.sim.oracle_cues computes them; the closed-loop trials of
+               jaxemg.trials.rollout give the policy the same fields at test time. The
                Gaussian-field cues, jaxemg.grounding.cues.render_cues, are not used in
                training or trials yet.)
 
@@ -39,10 +39,10 @@ import jax.numpy as jnp
 import numpy as np
 
 from jaxemg.grounding.cues import Cues
-from jaxemg.policy import demos as DM
+from jaxemg.sim import demos as DM
 from jaxemg.policy import normalizer as N
 from jaxemg.policy.config import PolicyConfig
-from jaxemg.policy import sim_cues as SC
+from jaxemg.sim import oracle_cues as SC
 from jaxemg.policy.model import Observation, PolicyStats
 from jaxemg.policy.train import Batch
 
@@ -116,7 +116,7 @@ class DemoDataset:
                                  f"match action_dim {cfg.expert.action_dim} / proprio_dim {cfg.obs.proprio_dim}")
             if semantic and not all(k in ep for k in CUE_ARRAYS):
                 raise ValueError(f"episode {i}: stage 2 needs the cue arrays {CUE_ARRAYS} (demos recorded with "
-                                 "ExpertConfig(record_cues=True))")
+                                 "ScriptedExpertConfig(record_cues=True))")
         index = np.concatenate([np.stack([np.full(len(e["actions"]), i), np.arange(len(e["actions"]))], 1)
                                 for i, e in enumerate(episodes)]).astype(np.int64)
         inst = [_instruction(e, cfg.obs.instruction_dim) for e in episodes]

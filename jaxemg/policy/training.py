@@ -14,7 +14,7 @@
 
 Demos: read from ``demos_dir/<task>/*.npz`` (the first N files of each task), or, when
 ``demos_dir`` is empty, generated (seeded: ``demo_seed``, ``demo_seed + 1``, ... per task,
-failures skipped; jaxemg.policy.demos.generate) into ``RUN_DIR/demos`` at the policy's image
+failures skipped; jaxemg.sim.demos.generate) into ``RUN_DIR/demos`` at the policy's image
 size with the ground-truth cues recorded; stage 2 first reuses ``init_from/demos`` when it
 holds enough demos of every task. Both stages with the same ``demo_seed`` use the
 same seed stream, so stage 2's demos are the first ``stage2_demos`` of stage 1's.
@@ -48,12 +48,12 @@ import optax
 from jaxemg import config as C
 from jaxemg.config import require
 from jaxemg.policy import checkpoint as PC
-from jaxemg.policy import demos as DM
+from jaxemg.sim import demos as DM
 from jaxemg.policy import model as M
-from jaxemg.policy import tasks as TK
+from jaxemg.sim import tasks as TK
 from jaxemg.policy.config import EXPERT_PRESETS, InjectorConfig, ObsEncoderConfig, PolicyConfig
 from jaxemg.policy.dataset import DemoDataset, fit_pose_stats, fit_stats, load_demos
-from jaxemg.policy.expert import ExpertConfig
+from jaxemg.sim.expert import ScriptedExpertConfig
 from jaxemg.policy.train import diffusion_loss, make_train_step
 from jaxemg.rl import runner
 
@@ -185,7 +185,7 @@ def get_demos(cfg: PolicyTrainConfig, run_dir: str, progress: bool = True) -> li
             and all(os.path.isdir(os.path.join(prior, t)) for t in cfg.tasks):
         return load_demos(prior, tuple(cfg.tasks), n)   # the stage-1 run's demos (same seed stream)
     out = os.path.join(run_dir, "demos")
-    ecfg = ExpertConfig(image_size=tuple(cfg.policy.obs.image_size), record_cues=True)
+    ecfg = ScriptedExpertConfig(image_size=tuple(cfg.policy.obs.image_size), record_cues=True)
     summary = {t: DM.generate(t, n, out, cfg.demo_seed, ecfg, progress=progress) for t in cfg.tasks}
     with open(os.path.join(out, "summary.json"), "w") as f:
         json.dump({"seed": cfg.demo_seed, "image_size": list(ecfg.image_size), "tasks": summary}, f, indent=2)

@@ -1,5 +1,6 @@
-"""Simulated scenes for grounding and splatting: procedural MuJoCo tabletop scenes rendered to
-:class:`jaxemg.views.Views` (VGGT's output convention).
+"""Simulation: procedural MuJoCo tabletop scenes for grounding and splatting (rendered to
+:class:`jaxemg.views.Views`, VGGT's output convention), and the manipulation tasks with their
+scripted expert, demonstrations and ground-truth cues.
 
 Files:
   objects.py  household-like objects (banana, bottle, bowl, basket, book, plush toy; cube,
@@ -11,6 +12,16 @@ Files:
   render.py   ``render_views(scene, cameras, width, height) -> Views`` (RGB, metric z-depth,
               instance masks, K from fovy, OpenCV T_cw), wrist-camera look-at poses and the
               arm's wrist-camera pose from joint angles.
+  tasks.py    the four manipulation tasks (banana->bowl, bottle->basket, ordered toy/banana/bottle
+              ->bowl, cluttered banana->bowl): fixed-base Go2 + arm at a table, free objects
+              from objects.py, success detectors (in footprint, below rim, released, order).
+  expert.py   scripted IK-waypoint expert (approach, grasp, lift, move, place, retreat),
+              recording 30 Hz joint targets + gripper, wrist RGB and proprioception.
+  oracle_cues.py  ground-truth cues from the simulator (target / object masks, classes, r_t):
+              the stand-in for grounding in demos and the "oracle" cue source of trials.
+  task_views.py   the robot's grounding views of a task scene.
+  demos.py    demo files (.npz per episode + metadata) and the generator CLI
+              (python -m jaxemg.sim.demos) with the expert's success rate per task.
 
 Nothing is imported here (``mujoco`` loads with ``scenes``/``render``).
 """

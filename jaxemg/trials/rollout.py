@@ -1,6 +1,6 @@
 """Closed-loop trials of a manipulation policy in the task scenes (issue 7 item 5).
 
-One trial (:func:`run_trial`): build the scene of ``(task, seed)`` (:func:`jaxemg.policy.tasks.build_task_scene`,
+One trial (:func:`run_trial`): build the scene of ``(task, seed)`` (:func:`jaxemg.sim.tasks.build_task_scene`,
 the demos' scene generator; evaluation seeds should not overlap the training demos' seeds), reset,
 and at every control step (30 Hz), exactly as the demo recorder does:
 
@@ -9,20 +9,20 @@ and at every control step (30 Hz), exactly as the demo recorder does:
      an actor that wants them, the cues of the current pick object from the cue source
      :attr:`RolloutConfig.cues` (the actor's own ``cues`` attribute, when set, overrides it):
 
-     * "oracle": the raw cue arrays (:mod:`jaxemg.policy.sim_cues`: ground-truth segmentation,
+     * "oracle": the raw cue arrays (:mod:`jaxemg.sim.oracle_cues`: ground-truth segmentation,
        the same fields the stage-2 demos carry) as ``obs`` keys target_mask, object_mask,
        class_map, target_pose;
      * "gaussians" / "gaussians_single": the fields rendered from the semantic Gaussian field
-       fitted at step 0 from the wrist views (:class:`jaxemg.policy.gaussian_cues.GaussianCueSource`:
+       fitted at step 0 from the wrist views (:class:`jaxemg.trials.gaussian_cues.GaussianCueSource`:
        the first view + 3 active views, or the first view only), as ``obs["cues"]`` (the keys
-       of :func:`jaxemg.policy.sim_cues.cue_fields`); the grounding's wall time is
+       of :func:`jaxemg.sim.oracle_cues.cue_fields`); the grounding's wall time is
        :attr:`TrialResult.ground_s` (included in ``wall_s``);
   2. when the action queue is empty, ask the actor for a chunk (T, 7) and queue its first
      :attr:`RolloutConfig.execute` actions (receding horizon);
   3. apply the next action (6 arm joint targets, rad; gripper command clipped to [0, 1]),
      step the physics ``substeps`` times, update the success tracker and the monitors.
 
-The trial ends at success (the task's detector, :class:`~jaxemg.policy.tasks.SuccessTracker`:
+The trial ends at success (the task's detector, :class:`~jaxemg.sim.tasks.SuccessTracker`:
 every pick object inside the container and released, in order for the ordered task) or at the
 time budget (:data:`TIME_BUDGETS`, about 2.5x the scripted expert's mean episode).
 
@@ -58,9 +58,11 @@ import time
 import mujoco
 import numpy as np
 
-from jaxemg.policy import sim_cues as SC
-from jaxemg.policy import tasks as TK
-from jaxemg.policy.gaussian_cues import GaussianCueConfig
+from jaxemg.sim import oracle_cues as SC
+from jaxemg.sim import tasks as TK
+from jaxemg.sim import success as SU
+from jaxemg.sim import task_scene as TS
+from jaxemg.trials.gaussian_cues import GaussianCueConfig
 from jaxemg.robot.arm_params import ARM
 
 CUE_SOURCES = ("oracle", "gaussians", "gaussians_single")
@@ -105,7 +107,7 @@ class RolloutConfig:
     cues: str = "oracle"
     """Cue source of actors that need cues, one of :data:`CUE_SOURCES` (module docstring)."""
     gaussian: GaussianCueConfig = GaussianCueConfig()
-    """Fit settings of the "gaussians*" sources (:class:`jaxemg.policy.gaussian_cues.GaussianCueConfig`)."""
+    """Fit settings of the "gaussians*" sources (:class:`jaxemg.trials.gaussian_cues.GaussianCueConfig`)."""
 
     def validate(self) -> "RolloutConfig":
         check_cues(self.cues)
@@ -296,7 +298,7 @@ class CheckpointActor:
         import jax
 
         from jaxemg.policy import checkpoint as PC
-        from jaxemg.policy import demos as DM
+        from jaxemg.sim import demos as DM
 
         self.jax = jax
         self.cues = None if cues is None else check_cues(cues)
@@ -359,7 +361,7 @@ def run_trial(actor, task: str, seed: int, cfg: RolloutConfig = RolloutConfig(),
     """
     cfg.validate()
     spec = TK.get_task(task)
-    scene = TK.build_task_scene(spec.name, seed, scene_cfg)
+    scene = TS.build_task_scene(spec.name, seed, scene_cfg)
     m = scene.model
     d = mujoco.MjData(m)
     scene.reset(d)
@@ -378,13 +380,13 @@ def run_trial(actor, task: str, seed: int, cfg: RolloutConfig = RolloutConfig(),
     if source == "oracle":
         seg = SC.SegmentationCues(scene, H, W)
     elif source:
-        from jaxemg.policy.gaussian_cues import GaussianCueSource
+        from jaxemg.trials.gaussian_cues import GaussianCueSource
 
         gauss = GaussianCueSource(scene, d, d.qpos[scene.arm_qpos].copy(), (H, W),
                                   "single" if source == "gaussians_single" else "active", cfg.gaussian)
         ground_s = gauss.ground_s
     renderer = mujoco.Renderer(m, H, W)
-    tracker = TK.SuccessTracker(scene)
+    tracker = SU.SuccessTracker(scene)
     monitor = TrialMonitor(scene, d, cfg)
     fmax = ARM.finger_range[1]
     nsub = scene.config.substeps

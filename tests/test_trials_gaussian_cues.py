@@ -1,4 +1,4 @@
-"""Gaussian-field cues of the closed-loop trials (jaxemg.policy.gaussian_cues, task_views).
+"""Gaussian-field cues of the closed-loop trials (jaxemg.trials.gaussian_cues, task_views).
 
 One grounding in the whole file (a short gaussians_single trial, module fixture): tiny fit
 views (48 x 64), 40 iterations."""
@@ -12,13 +12,14 @@ import pytest
 
 from jaxemg.grounding import cues as GC
 from jaxemg.policy import checkpoint as PC
-from jaxemg.policy import gaussian_cues as G
+from jaxemg.trials import gaussian_cues as G
 from jaxemg.policy import model as M
-from jaxemg.policy import rollout as R
+from jaxemg.trials import rollout as R
 from jaxemg.splat.fit import raster_for_size
-from jaxemg.policy import sim_cues as SC
-from jaxemg.policy import task_views as TV
-from jaxemg.policy import tasks as TK
+from jaxemg.sim import oracle_cues as SC
+from jaxemg.sim import task_views as TV
+from jaxemg.sim import tasks as TK
+from jaxemg.sim import task_scene as TS
 from jaxemg.policy.config import tiny_config
 from jaxemg.robot.arm_params import ARM
 from jaxemg.sim.render import arm_camera_pose, wrist_camera_K
@@ -29,7 +30,7 @@ TASK, SEED = "banana_to_bowl", 0
 
 
 def _reset(task=TASK, seed=SEED):
-    scene = TK.build_task_scene(task, seed)
+    scene = TS.build_task_scene(task, seed)
     d = mujoco.MjData(scene.model)
     scene.reset(d)
     return scene, d
@@ -98,7 +99,7 @@ def test_bad_config_values():
 
 @pytest.fixture(scope="module")
 def trial(tmp_path_factory, gl):
-    """A 0.3 s gaussians_single trial of a tiny stage-2 checkpoint (as test_policy_rollout).
+    """A 0.3 s gaussians_single trial of a tiny stage-2 checkpoint (as test_trials_rollout).
 
     Its parameters are zeros of the stage-2 structure (M.param_shapes), not M.init_stage2's
     (tested in test_policy_model; here ~5 module inits to compile): the actions are the same

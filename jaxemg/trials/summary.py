@@ -1,6 +1,6 @@
 """Closed-loop evaluation of policy methods over tasks: trials, Wilson intervals, table, plot.
 
-:func:`evaluate_methods` runs ``trials`` closed-loop trials (:func:`jaxemg.policy.rollout.run_trial`)
+:func:`evaluate_methods` runs ``trials`` closed-loop trials (:func:`jaxemg.trials.rollout.run_trial`)
 per (method, task) on scene seeds ``seed0, seed0 + 1, ...`` (the same seeds for every method,
 so methods are compared on the same scenes), optionally appending each trial to a JSONL file
 as it finishes (a rerun with the same file skips the trials it already holds: interrupted
@@ -19,7 +19,7 @@ import time
 import numpy as np
 
 from jaxemg import stats as S
-from jaxemg.policy import rollout as R
+from jaxemg.trials import rollout as R
 
 
 def _key(d: dict) -> tuple[str, str, int]:
@@ -40,7 +40,7 @@ def evaluate_methods(actors: dict, tasks, trials: int, seed0: int = 10_000,
     """Runs the trials (module docstring); returns the trial dicts (TrialResult.to_dict).
 
     Args:
-      actors: method label -> actor (:mod:`jaxemg.policy.rollout`); the label overrides the
+      actors: method label -> actor (:mod:`jaxemg.trials.rollout`); the label overrides the
         actor's own.
       tasks: task names; trials: per (method, task); seed0: first scene seed.
       jsonl: append each finished trial here and skip trials already in it.
@@ -79,7 +79,7 @@ def evaluate_methods(actors: dict, tasks, trials: int, seed0: int = 10_000,
 def summarize(trials: list[dict]) -> list[dict]:
     """Per (method, task) in first-seen order: n, success / collision_free / false_grasp /
     missed_grasp rate dicts ({k, n, rate, lo, hi}; missed_grasp: failure "missed grasp", see
-    :mod:`jaxemg.policy.rollout`), median close_offset_cm (nan if unknown: trials recorded before
+    :mod:`jaxemg.trials.rollout`), median close_offset_cm (nan if unknown: trials recorded before
     it existed), mean success time (s, nan if none), mean act_ms."""
     groups: dict[tuple[str, str], list[dict]] = {}
     for d in trials:

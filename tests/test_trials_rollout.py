@@ -1,4 +1,4 @@
-"""Closed-loop trials (jaxemg.policy.rollout) and their evaluation summary (jaxemg.policy.evaluation)."""
+"""Closed-loop trials (jaxemg.trials.rollout) and their evaluation summary (jaxemg.trials.summary)."""
 import json
 import math
 
@@ -7,21 +7,21 @@ import numpy as np
 import pytest
 
 from jaxemg.policy import checkpoint as PC
-from jaxemg.policy import evaluation as EV
-from jaxemg.policy import expert as E
+from jaxemg.trials import summary as EV
+from jaxemg.sim import expert as E
 from jaxemg.policy import model as M
-from jaxemg.policy import rollout as R
-from jaxemg.policy import sim_cues as SC
-from jaxemg.policy import tasks as TK
+from jaxemg.trials import rollout as R
+from jaxemg.sim import oracle_cues as SC
+from jaxemg.sim import task_scene as TS
 from jaxemg.policy.config import tiny_config
 
-NO_IMAGES = E.ExpertConfig(image_size=(0, 0))
+NO_IMAGES = E.ScriptedExpertConfig(image_size=(0, 0))
 
 
 def _plan_actions(task: str, seed: int, target: int, settle: int = 5) -> np.ndarray:
     """The scripted expert's (L, 7) actions for moving object ``target`` (index into
     scene.objects, any role) to the container, planned at the reset state."""
-    scene = TK.build_task_scene(task, seed)
+    scene = TS.build_task_scene(task, seed)
     import mujoco
 
     d = mujoco.MjData(scene.model)
@@ -71,7 +71,7 @@ def test_lifted_but_not_released_is_not_placed():
 def test_grasping_a_distractor_is_a_false_grasp_and_a_collision():
     # the first (seed, distractor cube) the expert can reach: plan the pick of it instead of the banana
     for seed in range(10):
-        scene = TK.build_task_scene("cluttered_banana_to_bowl", seed)
+        scene = TS.build_task_scene("cluttered_banana_to_bowl", seed)
         for k, o in enumerate(scene.objects):
             if o.role == "distractor" and o.class_name == "cube":
                 try:
@@ -93,7 +93,7 @@ def test_grasping_a_distractor_is_a_false_grasp_and_a_collision():
 
 
 def test_arm_link_into_the_table_is_a_collision():
-    scene = TK.build_task_scene("banana_to_bowl", 0)
+    scene = TS.build_task_scene("banana_to_bowl", 0)
     import mujoco
 
     d = mujoco.MjData(scene.model)
@@ -148,9 +148,9 @@ def test_checkpoint_actor_is_deterministic_per_seed(tmp_path):
 
 
 def test_segmentation_cues_match_the_recorded_demo_cues():
-    ep = E.run_episode("cluttered_banana_to_bowl", 0, E.ExpertConfig(image_size=(12, 16), record_cues=True),
+    ep = E.run_episode("cluttered_banana_to_bowl", 0, E.ScriptedExpertConfig(image_size=(12, 16), record_cues=True),
                        max_steps=3)
-    scene = TK.build_task_scene("cluttered_banana_to_bowl", 0)
+    scene = TS.build_task_scene("cluttered_banana_to_bowl", 0)
     import mujoco
 
     d = mujoco.MjData(scene.model)
@@ -167,7 +167,7 @@ def test_segmentation_cues_match_the_recorded_demo_cues():
 
 
 def test_current_pick_follows_the_instruction_order():
-    scene = TK.build_task_scene("ordered_into_bowl", 0)
+    scene = TS.build_task_scene("ordered_into_bowl", 0)
     picks = [k for k, o in enumerate(scene.objects) if o.role == "pick"]
     assert SC.current_pick(scene, [-1, -1, -1]) == picks[0]
     assert SC.current_pick(scene, [10, -1, -1]) == picks[1]

@@ -1,13 +1,13 @@
 """Scene cues of a task scene rendered from a fitted semantic Gaussian field (the paper's cues).
 
-The alternative to the ground-truth cues of :mod:`jaxemg.policy.sim_cues` for the closed-loop
-trials (:mod:`jaxemg.policy.rollout`, ``RolloutConfig.cues``). :class:`GaussianCueSource` is
+The alternative to the ground-truth cues of :mod:`jaxemg.sim.oracle_cues` for the closed-loop
+trials (:mod:`jaxemg.trials.rollout`, ``RolloutConfig.cues``). :class:`GaussianCueSource` is
 built once at the start of a trial:
 
 1. the first view: the wrist camera at the arm's current joints ``q0``
    (:func:`jaxemg.sim.render.arm_camera_pose` from the fixed base pose, intrinsics
    :func:`~jaxemg.sim.render.wrist_camera_K`), rendered at :attr:`GaussianCueConfig.fit_size`
-   from the task scene's current state (:mod:`jaxemg.policy.task_views`: the static scene, the
+   from the task scene's current state (:mod:`jaxemg.sim.task_views`: the static scene, the
    robot masked out);
 2. :func:`jaxemg.grounding.pipeline.ground` with ``view_mode`` "active" (the first view + the 3
    planned views, the paper's 4) or "single" (the first view only: the "single-view semantics"
@@ -28,7 +28,7 @@ same FK camera, so the cues line up with the wrist RGB ``wrist_cam``; tests chec
 agree) at the policy's image size, as :func:`jaxemg.grounding.cues.render_cues` renders them
 (its per-Gaussian values, whose PCA of the CLIP features costs an eigendecomposition, are
 computed once per target: :func:`~jaxemg.grounding.cues.cue_values`): the
-same keys, shapes and dtypes as :func:`jaxemg.policy.sim_cues.cue_fields` (heatmap,
+same keys, shapes and dtypes as :func:`jaxemg.sim.oracle_cues.cue_fields` (heatmap,
 occupancy, alpha (H, W), pca (H, W, 3), pose (4,) = [target in the base footprint frame (m),
 h* (0 stand / 1 crouch)], all float32). Unlike the ground truth, the fields are soft at the
 edges (composited opacity; with ``GaussianCueConfig.heatmap="relevance"`` H_t is the soft
@@ -48,7 +48,7 @@ from jaxemg.features.oracle import CLIP_DIM, DINO_DIM, OracleConfig, OracleFeatu
 from jaxemg.grounding import cues as GC
 from jaxemg.grounding import pipeline as P
 from jaxemg.grounding.localize import FOUND, STATUS_NAMES, localize_candidates
-from jaxemg.policy import task_views as TV
+from jaxemg.sim import task_views as TV
 from jaxemg.sim.render import arm_camera_pose, wrist_camera_K
 from jaxemg.splat.camera import make_camera
 from jaxemg.splat.decoder import decode_gaussians
@@ -81,11 +81,11 @@ class GaussianCueConfig:
     dino_dim: int = DINO_DIM
     """Width of the oracle's DINO vectors."""
     show_robot: bool = False
-    """Render the robot in the grounding views (:mod:`jaxemg.policy.task_views`)."""
+    """Render the robot in the grounding views (:mod:`jaxemg.sim.task_views`)."""
     heatmap: str = "support"
     """What H_t composites: "support" (the target support's indicator, 1 on the localized
     object's Gaussians, 0 elsewhere: the binary form of the ground-truth masks the stage-2
-    policies are trained on, :mod:`jaxemg.policy.sim_cues`) or "relevance" (the soft s_k of
+    policies are trained on, :mod:`jaxemg.sim.oracle_cues`) or "relevance" (the soft s_k of
     :func:`jaxemg.grounding.cues.cue_values`, the paper's; its floor off the target is the
     softmax's 1 / (1 + negatives), a cue a mask-trained policy never saw)."""
 
@@ -211,7 +211,7 @@ class GaussianCueSource:
     def render(self, q, current: int, size: tuple[int, int] | None = None) -> dict[str, np.ndarray]:
         """Cue fields of the wrist camera at arm joints ``q`` (6,) rad, for pick object
         ``current``: heatmap, occupancy, alpha (H, W), pca (H, W, 3), pose (4,), float32
-        (the keys of :func:`jaxemg.policy.sim_cues.cue_fields`); ``size``: (H, W), default the
+        (the keys of :func:`jaxemg.sim.oracle_cues.cue_fields`); ``size``: (H, W), default the
         policy's ``image_size``."""
         H, W = (self.H, self.W) if size is None else (int(size[0]), int(size[1]))
         vals, p, mode, _ = self.target(current)

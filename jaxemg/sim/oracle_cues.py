@@ -1,9 +1,9 @@
 """Ground-truth scene cues of a task scene, from MuJoCo's segmentation render.
 
 The simulation stand-in for the Gaussian-field cues of :mod:`jaxemg.grounding.cues` (H_t, O_t,
-P_t, r_t), shared by the demo recorder (:mod:`jaxemg.policy.expert`, ``record_cues``), the
+P_t, r_t), shared by the demo recorder (:mod:`jaxemg.sim.expert`, ``record_cues``), the
 training samples (:mod:`jaxemg.policy.dataset`) and the closed-loop evaluation
-(:mod:`jaxemg.policy.rollout`), so the policy sees the same fields in training and at test time.
+(:mod:`jaxemg.trials.rollout`), so the policy sees the same fields in training and at test time.
 
 Raw arrays (what demos store), per wrist-camera frame of (H, W) pixels:
 
@@ -42,7 +42,7 @@ assert len(CLASS_COLOURS) == 1 + len(CUE_CLASSES)
 def current_pick(scene, first_placed) -> int:
     """Index into ``scene.objects`` of the current pick object (module docstring);
     ``first_placed``: per pick object the step of its first placement, -1 = not yet
-    (:attr:`jaxemg.policy.tasks.SuccessTracker.first_placed`)."""
+    (:attr:`jaxemg.sim.tasks.SuccessTracker.first_placed`)."""
     picks = [k for k, o in enumerate(scene.objects) if o.role == "pick"]
     for k, fp in zip(picks, first_placed):
         if fp < 0:
@@ -61,7 +61,7 @@ def target_pose(scene, xyz: np.ndarray) -> np.ndarray:
 
 
 class SegmentationCues:
-    """Renders the raw cue masks of a :class:`~jaxemg.policy.tasks.TaskScene` from its wrist camera.
+    """Renders the raw cue masks of a :class:`~jaxemg.sim.tasks.TaskScene` from its wrist camera.
 
     Args:
       scene: the task scene; height, width: image size in pixels (the policy's ``obs.image_size``).

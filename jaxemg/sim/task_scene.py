@@ -1,11 +1,4 @@
-"""Manipulation tasks of the VLA policy in MuJoCo: task specs, physical scenes, success detectors.
-
-Tasks (:data:`TASKS`, the paper's four; ``../shared/research/vla.md``):
-
-  ``banana_to_bowl``            "put the banana in the bowl"
-  ``bottle_to_basket``          "put the bottle in the basket"
-  ``ordered_into_bowl``         "put the toy, then the banana, then the bottle in the bowl"
-  ``cluttered_banana_to_bowl``  banana-to-bowl with four distractors on the table
+"""Physical MuJoCo scenes of the manipulation tasks (:mod:`jaxemg.sim.tasks`).
 
 Scene (:func:`build_task_scene`, one integer seed -> one scene, ``numpy.random.default_rng``):
 
@@ -32,7 +25,7 @@ Scene (:func:`build_task_scene`, one integer seed -> one scene, ``numpy.random.d
   joint gains (position-controlled servos hold their target under load like a real arm's).
 * Cameras: the arm's ``wrist_cam`` (the policy's images) and a movable world camera
   :data:`VIEW_CAMERA` that only renderers use (the grounding views of
-  :mod:`jaxemg.policy.task_views`; it does not change the physics).
+  :mod:`jaxemg.sim.task_views`; it does not change the physics).
 * Physics: ``timestep = 1 / (fps * substeps)`` (default 1/480 s), implicit-fast integrator,
   elliptic friction cones, 30 solver iterations.
 
@@ -43,13 +36,6 @@ robot only touches the floor), objects 4/7 (touch robot, world, each other), fin
 Joint layout of the compiled model (no free base joint): qpos[0:12] legs, qpos[12:18] arm
 J1..J6, qpos[18:20] fingers, then 7 per free object (position + wxyz quaternion);
 :attr:`TaskScene.arm_qpos` etc. hold the addresses. ctrl: 12 legs, 6 arm, 2 fingers.
-
-Success (:class:`SuccessTracker`): a pick object is *placed* when its centre (body origin at
-the centre of its bounds) is inside the container's inner footprint (a circle of radius
-``inner_radius`` for the bowl, the inner rectangle of the basket, in the container frame),
-below the container's rim height, and no finger pad touches it (released). A task succeeds
-when every pick object is placed at the same time; the ordered task also needs their first
-placements in the instruction order.
 """
 from __future__ import annotations
 
@@ -60,64 +46,15 @@ import mujoco
 import numpy as np
 
 from jaxemg.robot import builder, poses
+from jaxemg.robot.arm_params import ARM
 from jaxemg.sim import objects as O
+
+from jaxemg.sim.tasks import (FINGERS, HOME_Q, VIEW_CAMERA, Container, TaskObject, TaskScene, TaskSceneConfig,
+                              TaskSpec, get_task)
 
 OBJ_CONTYPE, OBJ_CONAFFINITY = 4, 7
 FINGER_CONTYPE, FINGER_CONAFFINITY = 8, 6
 BOWL_WALL_SEGMENTS = 16
-FINGERS = ("finger_left", "finger_right")
-VIEW_CAMERA = "jaxemg_view"
-"""Name of the movable world camera of every task scene (grounding views, :mod:`jaxemg.policy.task_views`)."""
-HOME_Q: tuple[float, ...] = (0.0, -1.25, 1.43, 0.0, 1.39, 0.0)
-"""(6,) arm joints of the task start / end pose, rad: TCP about (0.28, 0, 0.56) m in the world
-(0.26 m above the table), pointing down, wrist camera looking at the table (IK, fixed base)."""
-
-
-# ----------------------------------------------------------------------------- task specs
-
-
-@dataclasses.dataclass(frozen=True)
-class TaskSpec:
-    """One manipulation task.
-
-    Attributes:
-      name: key in :data:`TASKS`.
-      instruction: the language instruction (embedded offline for the policy).
-      picks: classes to pick, in the order they must be placed.
-      container: class of the container ("bowl" or "basket").
-      distractors: classes of the distractor objects (free bodies, never picked).
-      ordered: success needs the placements in ``picks`` order.
-    """
-
-    name: str
-    instruction: str
-    picks: tuple[str, ...]
-    container: str
-    distractors: tuple[str, ...] = ()
-    ordered: bool = False
-
-
-TASKS: dict[str, TaskSpec] = {
-    "banana_to_bowl": TaskSpec("banana_to_bowl", "put the banana in the bowl", ("banana",), "bowl"),
-    "bottle_to_basket": TaskSpec("bottle_to_basket", "put the bottle in the basket", ("bottle",), "basket"),
-    "ordered_into_bowl": TaskSpec("ordered_into_bowl",
-                                  "put the toy, then the banana, then the bottle in the bowl",
-                                  ("plush_toy", "banana", "bottle"), "bowl", ordered=True),
-    "cluttered_banana_to_bowl": TaskSpec("cluttered_banana_to_bowl", "put the banana in the bowl",
-                                         ("banana",), "bowl", ("cube", "cylinder", "mug", "cube")),
-}
-"""The four tasks of the paper (issue 7 item 3)."""
-
-
-def get_task(name: str) -> TaskSpec:
-    """The :data:`TASKS` entry ``name`` (ValueError naming the known tasks otherwise)."""
-    if isinstance(name, TaskSpec):
-        return name
-    try:
-        return TASKS[name]
-    except (KeyError, TypeError):
-        raise ValueError(f"unknown task {name!r}; known: {', '.join(TASKS)}") from None
-
 
 CLASS_SIZES: dict[str, float] = {
     "banana": 0.15,      # arc length of the banana, m
@@ -139,181 +76,6 @@ ORDERED_SIZES: dict[str, float] = {"banana": 0.12, "bottle": 0.11, "plush_toy": 
 DENSITY: dict[str, float] = {"banana": 900.0, "bottle": 300.0, "plush_toy": 150.0, "cube": 500.0,
                              "cylinder": 400.0, "mug": 400.0, "book": 500.0}
 """Geom density per class, kg/m^3 (solid primitives; a 0.15 m bottle at 300 is ~0.1 kg)."""
-
-
-@dataclasses.dataclass(frozen=True)
-class TaskSceneConfig:
-    """Scene parameters (lengths in metres)."""
-
-    fps: int = 30
-    """Control rate, Hz (joint targets are recorded at this rate)."""
-    substeps: int = 16
-    """Physics steps per control step (timestep = 1 / (fps * substeps))."""
-    table_height: float = 0.30
-    """Table top height above the floor."""
-    table_gap: float = 0.03
-    """Gap between the trunk's front face and the table's near edge."""
-    table_half: tuple[float, float] = (0.22, 0.35)
-    """(x, y) half-extents of the table top."""
-    pick_region: tuple[tuple[float, float], tuple[float, float]] = ((0.25, 0.40), (-0.24, 0.24))
-    """((x lo, x hi), (y lo, y hi)) of the pick objects' and container's centres, base frame."""
-    reach: float = 0.34
-    """Largest horizontal distance of a pick object's or the container's centre from the arm's
-    yaw axis (top-down grasps are IK-feasible to about 0.40 m at this table height)."""
-    min_gap: float = 0.02
-    """Smallest clearance between footprint circles of two objects."""
-    object_friction: float = 1.0
-    finger_friction: float = 1.5
-    finger_kp: float = 400.0
-    """Finger servo gain, N/m (the builder's 200 squeezes too softly for a 0.1 kg bottle)."""
-    arm_kp_scale: float = 3.0
-    """Multiplier of the builder's arm joint gains (kp and kd)."""
-    solver_iterations: int = 30
-    max_tries: int = 200
-    """Position draws per object within one layout."""
-    max_layouts: int = 50
-    """Layouts drawn before giving up."""
-
-    @property
-    def timestep(self) -> float:
-        return 1.0 / (self.fps * self.substeps)
-
-
-# ----------------------------------------------------------------------------- scene data
-
-
-@dataclasses.dataclass(frozen=True)
-class TaskObject:
-    """A free object of a task scene (world frame at reset, metres / radians).
-
-    Attributes:
-      role: "pick" or "distractor".
-      class_name: object class.
-      body: MuJoCo body name; body_id its id.
-      qpos_adr: address of its free joint in qpos (position 3 + quaternion 4).
-      geom_ids: ids of its collision geoms.
-      yaw: initial yaw about z, radians.
-      center_offset: (3,) object-frame centre of its bounds relative to the footprint origin.
-      half_size: (3,) half-extents of its bounds in the object frame.
-      radius: footprint radius (any yaw).
-      grasp: (3,) object-frame grasp point (TCP target) relative to the body origin.
-      grasp_yaw: yaw of the finger closing axis relative to the object's yaw, radians.
-    """
-
-    role: str
-    class_name: str
-    body: str
-    body_id: int
-    qpos_adr: int
-    geom_ids: tuple[int, ...]
-    yaw: float
-    center_offset: np.ndarray
-    half_size: np.ndarray
-    radius: float
-    grasp: np.ndarray
-    grasp_yaw: float
-
-
-@dataclasses.dataclass(frozen=True)
-class Container:
-    """The (static) container.
-
-    Attributes:
-      class_name: "bowl" or "basket".
-      body_id: MuJoCo body id.
-      pos: (3,) footprint centre on the table top, world, metres.
-      yaw: rotation about z, radians.
-      inner_half: (2,) inner footprint: (radius, radius) for the bowl, (hx, hy) for the basket.
-      round: True for the bowl (circular footprint).
-      floor_z: world z of the inner floor; rim_z: world z of the rim.
-    """
-
-    class_name: str
-    body_id: int
-    pos: np.ndarray
-    yaw: float
-    inner_half: np.ndarray
-    round: bool
-    floor_z: float
-    rim_z: float
-
-    def contains(self, p: np.ndarray) -> bool:
-        """Whether world point ``p`` (3,) lies inside the footprint and below the rim."""
-        d = np.asarray(p, np.float64)[:2] - self.pos[:2]
-        c, s = math.cos(self.yaw), math.sin(self.yaw)
-        local = np.array([c * d[0] + s * d[1], -s * d[0] + c * d[1]])
-        if self.round:
-            inside = float(np.hypot(*local)) < self.inner_half[0]
-        else:
-            inside = bool(np.all(np.abs(local) < self.inner_half))
-        return inside and self.floor_z - 0.01 < float(p[2]) < self.rim_z
-
-    def place_points(self, n: int) -> np.ndarray:
-        """(n, 2) world (x, y) drop points inside the footprint (centre for n = 1, else a ring)."""
-        if n == 1:
-            return self.pos[None, :2].copy()
-        r = 0.45 * float(np.min(self.inner_half))
-        ang = self.yaw + math.pi + 2 * math.pi * np.arange(n) / n
-        return self.pos[:2] + r * np.stack([np.cos(ang), np.sin(ang)], 1)
-
-
-@dataclasses.dataclass
-class TaskScene:
-    """A built task scene.
-
-    Attributes:
-      task: the :class:`TaskSpec`; seed: the scene seed; config: the :class:`TaskSceneConfig`.
-      model: compiled ``MjModel`` (module docstring for the layout).
-      objects: pick objects first (in ``task.picks`` order), then distractors.
-      container: the :class:`Container`.
-      base_pos: (3,) / base_quat: (4,) fixed Go2 base pose, world (wxyz).
-      table_top: z of the table top, metres.
-      arm_qpos, finger_qpos: slices of qpos; arm_qvel: slice of qvel; leg_qpos: slice of qpos.
-      arm_ctrl, finger_ctrl: slices of ctrl.
-      finger_geoms: ids of the two finger pad geoms.
-      wrist_camera: id of camera ``wrist_cam``.
-      view_camera: id of the movable world camera :data:`VIEW_CAMERA` (no physics; renderers
-        move it, :mod:`jaxemg.policy.task_views`).
-      init_qpos: (nq,) reset state; init_ctrl: (nu,) reset controls.
-    """
-
-    task: TaskSpec
-    seed: int
-    config: TaskSceneConfig
-    model: mujoco.MjModel
-    objects: tuple[TaskObject, ...]
-    container: Container
-    base_pos: np.ndarray
-    base_quat: np.ndarray
-    table_top: float
-    arm_qpos: slice
-    arm_qvel: slice
-    finger_qpos: slice
-    leg_qpos: slice
-    arm_ctrl: slice
-    finger_ctrl: slice
-    finger_geoms: tuple[int, ...]
-    wrist_camera: int
-    init_qpos: np.ndarray
-    init_ctrl: np.ndarray
-    view_camera: int = -1
-
-    @property
-    def picks(self) -> tuple[TaskObject, ...]:
-        return tuple(o for o in self.objects if o.role == "pick")
-
-    def reset(self, data: mujoco.MjData) -> None:
-        """Puts ``data`` in the reset state (qpos, ctrl; zero velocities) and runs mj_forward."""
-        mujoco.mj_resetData(self.model, data)
-        data.qpos[:] = self.init_qpos
-        data.ctrl[:] = self.init_ctrl
-        mujoco.mj_forward(self.model, data)
-
-    def object_center(self, data: mujoco.MjData, k: int) -> np.ndarray:
-        """(3,) world centre of the bounds of object ``k`` (index into :attr:`objects`)."""
-        o = self.objects[k]
-        return data.xpos[o.body_id] + data.xmat[o.body_id].reshape(3, 3) @ o.center_offset
-
 
 # ----------------------------------------------------------------------------- objects
 
@@ -483,7 +245,6 @@ def _robot_spec(cfg: TaskSceneConfig) -> tuple[mujoco.MjSpec, np.ndarray, np.nda
         a = spec.actuator(f"finger_{side}")
         a.gainprm = [cfg.finger_kp] + [0.0] * 9
         a.biasprm = [0.0, -cfg.finger_kp, -10.0] + [0.0] * 7
-    from jaxemg.robot.arm_params import ARM
 
     for link in ARM.links:
         spec.body(link.name).gravcomp = 1.0
@@ -528,22 +289,9 @@ def _layout(rng, cont, objs, cfg, pick_box, table_box, yaw_axis):
     return (cxy, cyaw), out
 
 
-def build_task_scene(task: str | TaskSpec, seed: int, config: TaskSceneConfig | None = None) -> TaskScene:
-    """Builds the scene of ``task`` from ``seed`` (module docstring); same inputs, same scene.
-
-    Raises:
-      ValueError for an unknown task; RuntimeError if an object cannot be placed.
-    """
-    spec_t = get_task(task)
-    cfg = config or TaskSceneConfig()
-    rng = np.random.default_rng([int(seed), 7_3])
-    spec, base_pos, legs = _robot_spec(cfg)
-    spec.modelname = f"{spec_t.name}_{seed}"
-    spec.visual.global_.offwidth, spec.visual.global_.offheight = 640, 480
-    spec.visual.headlight.ambient = [0.4, 0.4, 0.4]
-    spec.visual.headlight.diffuse = [0.4, 0.4, 0.4]
-
-    # table
+def _add_table(spec, rng, cfg: TaskSceneConfig, base_pos) -> tuple[float, tuple[float, float], float]:
+    """Adds the table (top + four legs, wood colour from ``rng``) in front of the trunk;
+    returns (near edge x, (half length, half width), top height), m, world frame."""
     x0 = base_pos[0] + 0.1881 + cfg.table_gap
     hx, hy = cfg.table_half
     top = cfg.table_height
@@ -559,13 +307,29 @@ def build_task_scene(task: str | TaskSpec, seed: int, config: TaskSceneConfig | 
         g.pos = [x0 + hx + sx * (hx - 0.04), sy * (hy - 0.04), (top - 0.03) / 2]
         g.rgba = list(wood)
         g.contype, g.conaffinity = 0, 0
+    return x0, (hx, hy), top
+
+
+def build_task_scene(task: str | TaskSpec, seed: int, config: TaskSceneConfig | None = None) -> TaskScene:
+    """Builds the scene of ``task`` from ``seed`` (module docstring); same inputs, same scene.
+
+    Raises:
+      ValueError for an unknown task; RuntimeError if an object cannot be placed.
+    """
+    spec_t = get_task(task)
+    cfg = config or TaskSceneConfig()
+    rng = np.random.default_rng([int(seed), 7_3])
+    spec, base_pos, legs = _robot_spec(cfg)
+    spec.modelname = f"{spec_t.name}_{seed}"
+    spec.visual.global_.offwidth, spec.visual.global_.offheight = 640, 480
+    spec.visual.headlight.ambient = [0.4, 0.4, 0.4]
+    spec.visual.headlight.diffuse = [0.4, 0.4, 0.4]
+
+    x0, (hx, hy), top = _add_table(spec, rng, cfg, base_pos)
 
     (pxl, pxh), (pyl, pyh) = cfg.pick_region
     lo_pick, hi_pick = np.array([pxl, pyl]), np.array([pxh, pyh])
     lo_tab, hi_tab = np.array([x0 + 0.03, -hy + 0.03]), np.array([x0 + 2 * hx - 0.03, hy - 0.03])
-
-    from jaxemg.robot.arm_params import ARM
-
     yaw_axis = base_pos[:2] + np.asarray(ARM.mount_pos[:2])
     size = ORDERED_BOWL_RADIUS if spec_t.ordered else None
     cont = make_task_object(spec_t.container, rng, size)
@@ -592,10 +356,21 @@ def build_task_scene(task: str | TaskSpec, seed: int, config: TaskSceneConfig | 
         geoms = _add_free_object(spec, obj, name, (xy[0], xy[1], top), yaw, cfg)
         placed.append((role, cls, obj, name, geoms, yaw))
 
-    # a movable world camera for the grounding renders (jaxemg.policy.task_views); no physics
+    # a movable world camera for the grounding renders (jaxemg.sim.task_views); no physics
     cam = spec.worldbody.add_camera()
     cam.name, cam.fovy, cam.pos = VIEW_CAMERA, float(ARM.camera_fovy), [0.0, 0.0, 1.0]
     model = spec.compile()
+    return _task_scene(spec_t, int(seed), cfg, model, placed, (cpos, cyaw, inner, floor, rim), base_pos, legs)
+
+
+def _task_scene(spec_t: TaskSpec, seed: int, cfg: TaskSceneConfig, model: mujoco.MjModel, placed, container_geom,
+                base_pos: np.ndarray, legs: np.ndarray) -> TaskScene:
+    """The :class:`TaskScene` of a compiled ``model``: object and container records (ids, addresses,
+    grasps), qpos / ctrl slices and the initial state (legs at ``legs``, arm at HOME_Q, open gripper).
+    ``placed``: (role, class, ObjectModel, body name, geom names, yaw) per free object;
+    ``container_geom``: (position (3,) m, yaw rad, inner half-size, floor and rim heights above the top, m)."""
+    cpos, cyaw, inner, floor, rim = container_geom
+    top = cfg.table_height
     jid = lambda n: mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_JOINT, n)  # noqa: E731
     gid = lambda n: mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_GEOM, n)  # noqa: E731
     bid = lambda n: mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, n)  # noqa: E731
@@ -617,7 +392,6 @@ def build_task_scene(task: str | TaskSpec, seed: int, config: TaskSceneConfig | 
     v0 = int(model.jnt_dofadr[jid("arm_yaw_joint")])
     aid = lambda n: mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_ACTUATOR, n)  # noqa: E731
     ac0, fc0 = aid("arm_yaw"), aid("finger_left")
-    from jaxemg.robot.arm_params import ARM
 
     qpos = model.qpos0.copy()
     qpos[l0:l0 + 12] = legs
@@ -628,83 +402,10 @@ def build_task_scene(task: str | TaskSpec, seed: int, config: TaskSceneConfig | 
     ctrl[ac0:ac0 + 6] = HOME_Q
     ctrl[fc0:fc0 + 2] = ARM.finger_range[1]
     return TaskScene(
-        task=spec_t, seed=int(seed), config=cfg, model=model, objects=tuple(infos), container=container,
+        task=spec_t, seed=seed, config=cfg, model=model, objects=tuple(infos), container=container,
         base_pos=base_pos, base_quat=np.array([1.0, 0.0, 0.0, 0.0]), table_top=top,
         arm_qpos=slice(a0, a0 + 6), arm_qvel=slice(v0, v0 + 6), finger_qpos=slice(f0, f0 + 2),
         leg_qpos=slice(l0, l0 + 12), arm_ctrl=slice(ac0, ac0 + 6), finger_ctrl=slice(fc0, fc0 + 2),
         finger_geoms=(gid("finger_left_pad"), gid("finger_right_pad")),
         wrist_camera=mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_CAMERA, "wrist_cam"),
         init_qpos=qpos, init_ctrl=ctrl, view_camera=mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_CAMERA, VIEW_CAMERA))
-
-
-# ----------------------------------------------------------------------------- success
-
-
-def finger_contact(scene: TaskScene, data: mujoco.MjData, k: int) -> bool:
-    """Whether a finger pad touches object ``k`` (index into ``scene.objects``)."""
-    geoms = set(scene.objects[k].geom_ids)
-    fingers = set(scene.finger_geoms)
-    for i in range(data.ncon):
-        c = data.contact[i]
-        a, b = int(c.geom1), int(c.geom2)
-        if (a in fingers and b in geoms) or (b in fingers and a in geoms):
-            return True
-    return False
-
-
-def in_container(scene: TaskScene, data: mujoco.MjData, k: int) -> bool:
-    """Whether the centre of object ``k`` is inside the container footprint, below the rim."""
-    return scene.container.contains(scene.object_center(data, k))
-
-
-def placed(scene: TaskScene, data: mujoco.MjData, k: int) -> bool:
-    """Object ``k`` is in the container and released (no finger contact)."""
-    return in_container(scene, data, k) and not finger_contact(scene, data, k)
-
-
-class SuccessTracker:
-    """Success detector of a task, updated once per control step.
-
-    Attributes:
-      first_placed: per pick object, the first step at which it was placed (-1 = not yet).
-      success_step: first step at which the task succeeded (-1 = not yet).
-    """
-
-    def __init__(self, scene: TaskScene):
-        self.scene = scene
-        self.picks = [k for k, o in enumerate(scene.objects) if o.role == "pick"]
-        self.first_placed = [-1] * len(self.picks)
-        self.success_step = -1
-        self._step = 0
-
-    def status(self, data: mujoco.MjData) -> list[bool]:
-        """Placed flags of the pick objects now."""
-        return [placed(self.scene, data, k) for k in self.picks]
-
-    def order_ok(self) -> bool:
-        """Every pick placed at least once, first placements in the instruction order."""
-        fp = self.first_placed
-        if min(fp) < 0:
-            return False
-        return (not self.scene.task.ordered) or all(a < b for a, b in zip(fp[:-1], fp[1:]))
-
-    def update(self, data: mujoco.MjData) -> bool:
-        """Records step ``t`` (call once per control step); returns success now."""
-        now = self.status(data)
-        for i, p in enumerate(now):
-            if p and self.first_placed[i] < 0:
-                self.first_placed[i] = self._step
-        ok = all(now) and self.order_ok()
-        if ok and self.success_step < 0:
-            self.success_step = self._step
-        self._step += 1
-        return ok
-
-    @property
-    def success(self) -> bool:
-        return self.success_step >= 0
-
-
-def task_success(scene: TaskScene, data: mujoco.MjData) -> bool:
-    """Instantaneous success (ignores the order; use :class:`SuccessTracker` for ordered tasks)."""
-    return all(placed(scene, data, k) for k, o in enumerate(scene.objects) if o.role == "pick")

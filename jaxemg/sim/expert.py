@@ -1,4 +1,4 @@
-"""Scripted pick-and-place expert for the tasks of :mod:`jaxemg.policy.tasks`, recording demos.
+"""Scripted pick-and-place expert for the tasks of :mod:`jaxemg.sim.tasks`, recording demos.
 
 For each pick object (in the task's order) the expert reads the object's current pose from the
 simulator and plans top-down TCP waypoints (world frame, metres):
@@ -8,7 +8,7 @@ simulator and plans top-down TCP waypoints (world frame, metres):
   the rim only where that is out of reach) -> above the drop point -> descend (object bottom
   ``drop_height`` above the container floor) -> open -> retreat (back to the lift height)
 
-and after the last object returns to :data:`~jaxemg.policy.tasks.HOME_Q`. The pre-grasp and
+and after the last object returns to :data:`~jaxemg.sim.tasks.HOME_Q`. The pre-grasp and
 the carry height keep the finger pads ``clearance`` above the container rim. Orientation: the TCP's x axis
 (approach) points straight down and the finger closing axis (TCP y) is across the object
 (the banana's arc axis, else perpendicular to the arm's radial direction); of the two
@@ -26,7 +26,7 @@ Recording (control rate ``fps``, default 30 Hz), per step t, *before* the step's
   ``proprio``     (T, 7) float32 = [qpos, gripper] (the policy's ObsEncoderConfig.proprio_dim)
   ``actions``     (T, 7) float32 = [6 arm joint targets (rad), gripper command in [0, 1],
                   1 = open (finger servo target = command * finger_range[1])]
-Optional ground-truth cue recording (``ExpertConfig.record_cues``, default off; needs images),
+Optional ground-truth cue recording (``ScriptedExpertConfig.record_cues``, default off; needs images),
 the training-data stand-in for the grounding cues (jaxemg.policy.dataset):
   ``target_mask`` (T, H, W) uint8  wrist-camera segmentation mask of the current pick object
                   (the one being handled; the first before any, the last after all)
@@ -47,14 +47,16 @@ import jax.numpy as jnp
 import mujoco
 import numpy as np
 
-from jaxemg.policy import sim_cues as SC
-from jaxemg.policy import tasks as TK
+from jaxemg.sim import oracle_cues as SC
+from jaxemg.sim import tasks as TK
+from jaxemg.sim import success as SU
+from jaxemg.sim import task_scene as TS
 from jaxemg.robot import arm_kinematics as ak
 from jaxemg.robot.arm_params import ARM
 
 
 @dataclasses.dataclass(frozen=True)
-class ExpertConfig:
+class ScriptedExpertConfig:
     """Scripted expert and recording parameters (metres, seconds, rad/s)."""
 
     image_size: tuple[int, int] = (96, 128)
@@ -86,7 +88,7 @@ class ExpertConfig:
 
 
 CUE_CLASSES = SC.CUE_CLASSES
-"""Object classes of the recorded ``class_map`` (jaxemg.policy.sim_cues)."""
+"""Object classes of the recorded ``class_map`` (jaxemg.sim.oracle_cues)."""
 
 
 @dataclasses.dataclass
@@ -106,7 +108,7 @@ class Episode:
     actions: np.ndarray
     first_placed: tuple[int, ...] = ()
     cues: dict | None = None
-    """With ``ExpertConfig.record_cues``: target_mask, object_mask, class_map, target_pose."""
+    """With ``ScriptedExpertConfig.record_cues``: target_mask, object_mask, class_map, target_pose."""
 
     @property
     def length(self) -> int:
@@ -134,9 +136,9 @@ def _body_yaw(data: mujoco.MjData, body_id: int) -> float:
 
 
 class ScriptedExpert:
-    """Plans joint-space waypoints with IK for one :class:`~jaxemg.policy.tasks.TaskScene`."""
+    """Plans joint-space waypoints with IK for one :class:`~jaxemg.sim.tasks.TaskScene`."""
 
-    def __init__(self, scene: TK.TaskScene, cfg: ExpertConfig = ExpertConfig(), seed: int = 0):
+    def __init__(self, scene: TK.TaskScene, cfg: ScriptedExpertConfig = ScriptedExpertConfig(), seed: int = 0):
         self.scene, self.cfg = scene, cfg
         self.rng = np.random.default_rng([int(seed), 7_31])
         self.base_pos = jnp.asarray(scene.base_pos, jnp.float32)
@@ -247,26 +249,26 @@ def _render(renderer, data, cam, shadows: bool) -> np.ndarray:
     return renderer.render().copy()
 
 
-def run_episode(task: str, seed: int, cfg: ExpertConfig = ExpertConfig(),
+def run_episode(task: str, seed: int, cfg: ScriptedExpertConfig = ScriptedExpertConfig(),
                 scene_cfg: TK.TaskSceneConfig | None = None, max_steps: int | None = None) -> Episode:
     """Builds the scene of ``task`` / ``seed``, runs the scripted expert and records it.
 
     Args:
-      task: a :data:`~jaxemg.policy.tasks.TASKS` name.
+      task: a :data:`~jaxemg.sim.tasks.TASKS` name.
       seed: scene and waypoint-noise seed.
       cfg: expert config (image size, speeds, noise).
       scene_cfg: scene config (fps, substeps, physics).
       max_steps: stop recording after this many control steps (tests; success then only if reached).
     Returns:
-      :class:`Episode`; ``success`` from the task's :class:`~jaxemg.policy.tasks.SuccessTracker`
+      :class:`Episode`; ``success`` from the task's :class:`~jaxemg.sim.tasks.SuccessTracker`
       at the last step. Raises :class:`ExpertError` if a waypoint is out of reach.
     """
-    scene = TK.build_task_scene(task, seed, scene_cfg)
+    scene = TS.build_task_scene(task, seed, scene_cfg)
     m = scene.model
     d = mujoco.MjData(m)
     scene.reset(d)
     expert = ScriptedExpert(scene, cfg, seed)
-    tracker = TK.SuccessTracker(scene)
+    tracker = SU.SuccessTracker(scene)
     H, W = cfg.image_size
     renderer = None
     if H > 0 and W > 0:
@@ -340,7 +342,7 @@ def run_episode(task: str, seed: int, cfg: ExpertConfig = ExpertConfig(),
             renderer.close()
         if seg is not None:
             seg.close()
-    success = TK.task_success(scene, d) and tracker.order_ok()
+    success = SU.task_success(scene, d) and tracker.order_ok()
     T = len(rec["actions"])
     images = np.stack(rec["images"]) if rec["images"] else np.zeros((T, 0, 0, 3), np.uint8)
     qpos, gripper = np.stack(rec["qpos"]), np.stack(rec["gripper"])

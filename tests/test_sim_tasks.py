@@ -1,17 +1,19 @@
 """Manipulation tasks, success detectors, the scripted expert and the demo files
-(jaxemg.policy.tasks / expert / demos)."""
+(jaxemg.sim.tasks / expert / demos)."""
 import json
 
 import mujoco
 import numpy as np
 import pytest
 
-from jaxemg.policy import demos as D
-from jaxemg.policy import expert as E
-from jaxemg.policy import tasks as TK
+from jaxemg.sim import demos as D
+from jaxemg.sim import expert as E
+from jaxemg.sim import tasks as TK
+from jaxemg.sim import success as SU
+from jaxemg.sim import task_scene as TS
 from jaxemg.robot import arm_kinematics as ak
 
-SMALL = E.ExpertConfig(image_size=(24, 32))
+SMALL = E.ScriptedExpertConfig(image_size=(24, 32))
 
 
 def _put(scene, data, k, center_xyz, yaw=0.0):
@@ -25,7 +27,7 @@ def _put(scene, data, k, center_xyz, yaw=0.0):
 
 
 def _scene(task, seed=0):
-    s = TK.build_task_scene(task, seed)
+    s = TS.build_task_scene(task, seed)
     d = mujoco.MjData(s.model)
     s.reset(d)
     return s, d
@@ -35,7 +37,7 @@ def test_unknown_task_names_the_known_ones():
     with pytest.raises(ValueError, match="banana_to_bowl"):
         TK.get_task("banana_to_basket")
     with pytest.raises(ValueError, match="unknown task"):
-        TK.build_task_scene("nope", 0)
+        TS.build_task_scene("nope", 0)
 
 
 @pytest.mark.parametrize("task", list(TK.TASKS))
@@ -50,24 +52,24 @@ def test_scene_layout(task):
     np.testing.assert_allclose(d.qpos[s.arm_qpos], TK.HOME_Q)
     np.testing.assert_allclose(d.site("tcp").xpos, [0.28, 0.0, 0.56], atol=0.01)   # HOME_Q's docstring
     for k in range(len(s.objects)):          # every object starts on the table, outside the container
-        assert not TK.placed(s, d, k)
+        assert not SU.placed(s, d, k)
         assert abs(d.xpos[s.objects[k].body_id][2] - s.table_top) < 1e-9
     # same seed, same scene; another seed, another layout
-    s2 = TK.build_task_scene(task, 3)
+    s2 = TS.build_task_scene(task, 3)
     np.testing.assert_array_equal(s2.init_qpos, s.init_qpos)
-    assert not np.array_equal(TK.build_task_scene(task, 4).init_qpos, s.init_qpos)
+    assert not np.array_equal(TS.build_task_scene(task, 4).init_qpos, s.init_qpos)
 
 
 def test_bowl_detector_inside_outside_rim():
     s, d = _scene("banana_to_bowl")
     c = s.container
-    assert not TK.placed(s, d, 0)                                  # on the table
+    assert not SU.placed(s, d, 0)                                  # on the table
     _put(s, d, 0, c.pos + [0, 0, 0.02])
-    assert TK.in_container(s, d, 0) and TK.placed(s, d, 0) and TK.task_success(s, d)
+    assert SU.in_container(s, d, 0) and SU.placed(s, d, 0) and SU.task_success(s, d)
     _put(s, d, 0, c.pos + [c.inner_half[0] + 0.01, 0, 0.02])       # beyond the inner footprint
-    assert not TK.in_container(s, d, 0)
+    assert not SU.in_container(s, d, 0)
     _put(s, d, 0, np.r_[c.pos[:2], c.rim_z + 0.02])                # above the rim (carried over it)
-    assert not TK.in_container(s, d, 0)
+    assert not SU.in_container(s, d, 0)
 
 
 def test_basket_detector_rectangle():
@@ -75,13 +77,13 @@ def test_basket_detector_rectangle():
     c = s.container
     ex, ey = np.cos(c.yaw), np.sin(c.yaw)
     _put(s, d, 0, c.pos + [0, 0, 0.05])
-    assert TK.placed(s, d, 0)
+    assert SU.placed(s, d, 0)
     # inside along the long side, outside along the short side at the same distance
     r = 0.5 * (c.inner_half[0] + c.inner_half[1])
     _put(s, d, 0, c.pos + [r * ex, r * ey, 0.05])
-    assert TK.in_container(s, d, 0)
+    assert SU.in_container(s, d, 0)
     _put(s, d, 0, c.pos + [-r * ey, r * ex, 0.05])
-    assert not TK.in_container(s, d, 0)
+    assert not SU.in_container(s, d, 0)
 
 
 def test_still_grasped_is_not_success():
@@ -95,12 +97,12 @@ def test_still_grasped_is_not_success():
     d.qpos[s.arm_qpos] = np.asarray(ik.q)
     d.qpos[s.finger_qpos] = 0.0            # closed: both pads inside the banana
     _put(s, d, 0, tcp, yaw=0.0)            # banana axis along x, across the pads' closing axis (y)
-    assert TK.in_container(s, d, 0)
-    assert TK.finger_contact(s, d, 0)
-    assert not TK.placed(s, d, 0) and not TK.task_success(s, d)
+    assert SU.in_container(s, d, 0)
+    assert SU.finger_contact(s, d, 0)
+    assert not SU.placed(s, d, 0) and not SU.task_success(s, d)
     d.qpos[s.arm_qpos] = TK.HOME_Q          # hand away: released
     mujoco.mj_forward(s.model, d)
-    assert TK.placed(s, d, 0)
+    assert SU.placed(s, d, 0)
 
 
 def test_ordered_tracker_needs_the_instruction_order():
@@ -112,7 +114,7 @@ def test_ordered_tracker_needs_the_instruction_order():
     def run(order):
         for k in range(3):
             _put(s, d, k, home[k])
-        tr = TK.SuccessTracker(s)
+        tr = SU.SuccessTracker(s)
         tr.update(d)
         for k in order:                      # one placement per step
             _put(s, d, k, np.r_[pts[k], z])
@@ -122,7 +124,7 @@ def test_ordered_tracker_needs_the_instruction_order():
     good = run([0, 1, 2])
     assert good.success and good.first_placed == [1, 2, 3] and good.success_step == 3
     bad = run([2, 0, 1])
-    assert TK.task_success(s, d)             # all three are in the bowl ...
+    assert SU.task_success(s, d)             # all three are in the bowl ...
     assert not bad.success and not bad.order_ok()   # ... but the bottle went first
 
 
@@ -162,7 +164,7 @@ def test_expert_episode_succeeds_and_is_reproducible(tmp_path):
 
 
 def test_generate_keeps_successes_and_writes_summary(tmp_path):
-    cfg = E.ExpertConfig(image_size=(0, 0))          # physics only: fast
+    cfg = E.ScriptedExpertConfig(image_size=(0, 0))          # physics only: fast
     s = D.generate("bottle_to_basket", 2, tmp_path, seed0=0, cfg=cfg, progress=False)
     assert s["kept"] == 2 and s["tried"] >= 2 and 0 < s["success_rate"] <= 1
     files = sorted((tmp_path / "bottle_to_basket").glob("*.npz"))
@@ -178,7 +180,7 @@ def test_generate_keeps_successes_and_writes_summary(tmp_path):
 
 
 def test_generate_continues_a_directory_like_a_fresh_larger_run(tmp_path):
-    cfg = E.ExpertConfig(image_size=(0, 0))
+    cfg = E.ScriptedExpertConfig(image_size=(0, 0))
     D.generate("banana_to_bowl", 2, tmp_path / "grown", seed0=5, cfg=cfg, progress=False)
     first = {f.name: f.read_bytes() for f in (tmp_path / "grown" / "banana_to_bowl").glob("*.npz")}
     grown = D.generate("banana_to_bowl", 3, tmp_path / "grown", seed0=5, cfg=cfg, progress=False)
@@ -194,7 +196,7 @@ def test_generate_continues_a_directory_like_a_fresh_larger_run(tmp_path):
     np.testing.assert_array_equal(a["actions"], b["actions"])
     # a directory made with other settings is refused, not mixed
     with pytest.raises(ValueError, match="image size"):
-        D.generate("banana_to_bowl", 4, tmp_path / "grown", seed0=5, cfg=E.ExpertConfig(image_size=(8, 8)),
+        D.generate("banana_to_bowl", 4, tmp_path / "grown", seed0=5, cfg=E.ScriptedExpertConfig(image_size=(8, 8)),
                    progress=False)
     with pytest.raises(ValueError, match="--seed 9"):
         D.generate("banana_to_bowl", 4, tmp_path / "grown", seed0=9, cfg=cfg, progress=False)
@@ -203,7 +205,7 @@ def test_generate_continues_a_directory_like_a_fresh_larger_run(tmp_path):
 
 @pytest.mark.parametrize("task", list(TK.TASKS))
 def test_expert_solves_every_task_physics_only(task):
-    ep = E.run_episode(task, 1, E.ExpertConfig(image_size=(0, 0)))
+    ep = E.run_episode(task, 1, E.ScriptedExpertConfig(image_size=(0, 0)))
     assert ep.success, ep.first_placed
     assert ep.images.shape == (ep.length, 0, 0, 3)
     fp = ep.first_placed

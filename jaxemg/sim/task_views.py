@@ -2,13 +2,13 @@
 
 :class:`TaskViewScene` exposes what :class:`jaxemg.sim.render.ViewRenderer` reads from a scene
 (``model``, ``view_camera``, ``geom_instance``, ``class_ids``, ``class_names``,
-``config.shadows``) for a :class:`jaxemg.policy.tasks.TaskScene`:
+``config.shadows``) for a :class:`jaxemg.sim.tasks.TaskScene`:
 
 * instances: ``scene.objects[k]`` (pick objects, then distractors) is instance ``k + 1``, the
   container is instance ``len(objects) + 1``; floor, table and robot are structure (0). Class
   ids index :data:`jaxemg.sim.objects.CLASS_NAMES` (every task class is in it).
 * ``model`` is a render-only copy of the task model (the renderer moves its camera
-  :data:`~jaxemg.policy.tasks.VIEW_CAMERA`; the physics model is never edited). By default
+  :data:`~jaxemg.sim.tasks.VIEW_CAMERA`; the physics model is never edited). By default
   the robot's geoms and every site are moved to the hidden group :data:`HIDDEN_GROUP` in it
   (not drawn in RGB, depth or segmentation; alpha 0 would still write depth): the grounding views see
   the static scene only, as a real pipeline masks its own gripper out of the wrist images
@@ -26,7 +26,7 @@ import dataclasses
 import mujoco
 import numpy as np
 
-from jaxemg.policy import tasks as TK
+from jaxemg.sim import tasks as TK
 from jaxemg.sim import objects as O
 from jaxemg.sim.render import ViewRenderer
 

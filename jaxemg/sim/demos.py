@@ -12,11 +12,11 @@ File layout (:func:`save_episode` / :func:`load_episode`), T steps at ``fps`` (3
                                     (E = 512; the offline stand-in for CLIP's text tower)
   first_placed (P,)    int32        control step of each pick object's first placement
   target_mask, object_mask, class_map (T, H, W) uint8, target_pose (T, 4) float32: only for
-                                    demos recorded with ``ExpertConfig.record_cues`` (expert.py)
+                                    demos recorded with ``ScriptedExpertConfig.record_cues`` (expert.py)
   meta         ()      str          JSON: task, instruction, seed, fps, image_size, success,
                                     length, substeps, format version
 
-Generation (``python -m jaxemg.policy.demos --tasks banana_to_bowl --num 10 --out DIR``):
+Generation (``python -m jaxemg.sim.demos --tasks banana_to_bowl --num 10 --out DIR``):
 episode seeds ``seed0, seed0 + 1, ...``; an episode whose expert fails (the task's success
 detector is false at the last step, or a waypoint is out of IK reach) is dropped and the next
 seed is tried, so ``DIR/<task>/ep<k>_seed<s>.npz`` holds only successes. ``DIR/summary.json``
@@ -40,8 +40,8 @@ import time
 
 import numpy as np
 
-from jaxemg.policy import expert as E
-from jaxemg.policy import tasks as TK
+from jaxemg.sim import expert as E
+from jaxemg.sim import tasks as TK
 
 FORMAT_VERSION = 1
 ARRAYS = ("images", "qpos", "qvel", "gripper", "proprio", "actions")
@@ -90,7 +90,7 @@ def load_episode(path: str | pathlib.Path) -> dict:
 _EPISODE_FILE = re.compile(r"ep(\d+)_seed(\d+)\.npz$")
 
 
-def existing_episodes(task_dir: str | pathlib.Path, seed0: int, cfg: E.ExpertConfig) -> list[tuple[int, int]]:
+def existing_episodes(task_dir: str | pathlib.Path, seed0: int, cfg: E.ScriptedExpertConfig) -> list[tuple[int, int]]:
     """(seed, length) of the episodes already in ``task_dir`` (ep000.. in order; module
     docstring), checked against a run from ``seed0`` with ``cfg``; [] if there are none."""
     task_dir = pathlib.Path(task_dir)
@@ -114,7 +114,7 @@ def existing_episodes(task_dir: str | pathlib.Path, seed0: int, cfg: E.ExpertCon
 
 
 def generate(task: str, num: int, out: str | pathlib.Path | None, seed0: int = 0,
-             cfg: E.ExpertConfig = E.ExpertConfig(), scene_cfg: TK.TaskSceneConfig | None = None,
+             cfg: E.ScriptedExpertConfig = E.ScriptedExpertConfig(), scene_cfg: TK.TaskSceneConfig | None = None,
              max_tries: int | None = None, progress: bool = True) -> dict:
     """Generates ``num`` successful demos of ``task`` (module docstring); returns its summary.
 
@@ -171,14 +171,14 @@ def main(argv: list[str] | None = None) -> dict:
     p.add_argument("--out", default="demos", help="output directory")
     p.add_argument("--height", type=int, default=96, help="wrist image height (0 = no images)")
     p.add_argument("--width", type=int, default=128, help="wrist image width")
-    p.add_argument("--noise", type=float, default=E.ExpertConfig().noise, help="waypoint xy jitter, m")
+    p.add_argument("--noise", type=float, default=E.ScriptedExpertConfig().noise, help="waypoint xy jitter, m")
     p.add_argument("--cues", action="store_true",
                    help="also record the ground-truth cue arrays (stage-2 training / evaluation data)")
     args = p.parse_args(argv)
     tasks = [t.strip() for t in args.tasks.split(",") if t.strip()]
     for t in tasks:
         TK.get_task(t)   # fail early on a bad name
-    cfg = E.ExpertConfig(image_size=(args.height, args.width), noise=args.noise, record_cues=args.cues)
+    cfg = E.ScriptedExpertConfig(image_size=(args.height, args.width), noise=args.noise, record_cues=args.cues)
     summary = {"fps": TK.TaskSceneConfig().fps, "image_size": [args.height, args.width], "seed": args.seed,
                "tasks": {}}
     for t in tasks:
