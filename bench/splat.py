@@ -61,7 +61,9 @@ from bench._common import machine, table  # noqa: E402
 from jaxemg.splat.camera import intrinsics, make_camera  # noqa: E402
 from jaxemg.splat.gaussians import Gaussians, make_gaussians  # noqa: E402
 from jaxemg.splat.projection import project  # noqa: E402
-from jaxemg.splat.rasterize import RasterConfig, tile_ids, tile_lists, tile_rects, channel_values, rasterize  # noqa: E402
+from jaxemg.splat.binning import tile_ids, tile_lists, tile_rects  # noqa: E402
+from jaxemg.splat.composite import channel_values  # noqa: E402
+from jaxemg.splat.rasterize import RasterConfig, rasterize  # noqa: E402
 
 # gsplat 1.5.3 on an H100, 640x480, this workload (splatting.md "Measured anchor", 2026-12-14):
 # (N, rendered colour channels) -> (forward ms, forward + backward ms).

@@ -28,8 +28,8 @@ import pytest
 from jaxemg.splat.camera import intrinsics, look_at_pose, make_camera, se3_perturb
 from jaxemg.splat.gaussians import PARAM_FIELDS, Gaussians, make_gaussians
 from jaxemg.splat.projection import project as _project_eager
-from jaxemg.splat.rasterize import (RasterConfig, RasterOverflowError, tile_lists,
-                                    check_overflow, rasterize)
+from jaxemg.splat.binning import tile_lists
+from jaxemg.splat.rasterize import RasterConfig, RasterOverflowError, check_overflow, rasterize
 from jaxemg.splat.reference import render_reference
 
 W, H = 61, 45  # not multiples of 16: 4 x 3 tiles, padded and cropped

@@ -1,6 +1,6 @@
 """Per-tile compositing as Pallas kernels (GPU via Triton; CPU tests via interpret mode).
 
-The XLA path of rasterize.py composites every tile over a static K slots (dense (K, P)
+The XLA path (composite.py) composites every tile over a static K slots (dense (K, P)
 matrices, all slots always evaluated and their residuals stored for the backward pass). These
 kernels walk each tile's own slice of the depth-sorted intersection list, as gsplat's CUDA
 kernels do:
@@ -21,12 +21,12 @@ kernels do:
            tile's pixels) is added atomically to the Gaussian's row (float atomics: the order of
            the additions, hence the last bits, can differ between runs, as in gsplat).
 
-These are the same compositing rules as rasterize._composite (and the dense reference in
+These are the same compositing rules as the XLA path (composite.py; and the dense reference in
 reference.py), up to float rounding: transmittance is a running product here and a log-space
 prefix sum there. Unlike the XLA path there is no per-tile capacity K: every listed Gaussian is
 composited (RasterConfig.max_per_tile is not used; max_tiles_per_gaussian still bounds the list).
 
-Inputs are the flat sorted list (rasterize._sorted_entries) and per-Gaussian tables:
+Inputs are the flat sorted list (binning.sorted_entries) and per-Gaussian tables:
   geo  (N, 8) float32: u, v (2D mean, px), conic a, b, c (1/px^2), opacity, 0, 0.
   vals (N, C) float32 channel values, C a power of two (pad with zeros).
 """

@@ -24,7 +24,8 @@ import jax.numpy as jnp
 from jaxemg.splat.camera import Camera
 from jaxemg.splat.gaussians import Gaussians
 from jaxemg.splat.projection import ALPHA_MAX, ALPHA_MIN, T_MIN, project
-from jaxemg.splat.rasterize import Overflow, RasterConfig, RenderOutput
+from jaxemg.splat.raster_config import RasterConfig
+from jaxemg.splat.render_output import Overflow, RenderOutput
 
 
 @functools.partial(jax.jit, static_argnames=("config",))
