@@ -30,10 +30,10 @@ def reference_dir():
 @pytest.fixture(scope="session")
 def gl():
     """Skips (naming the reason) where MuJoCo's offscreen renderer has no OpenGL backend."""
-    from jaxemg.sim import render as R
+    from jaxemg import gl as G
     try:
-        R.ensure_gl(probe=True)
-    except R.RenderError as e:
+        G.ensure_gl(probe=True)
+    except G.RenderError as e:
         pytest.skip(f"no OpenGL backend for MuJoCo's offscreen renderer here: {e}")
 
 

@@ -26,14 +26,9 @@ Pipeline:
    held ``hold`` s. Episodes follow each other in ONE file written by imageio (``.mp4`` through
    imageio-ffmpeg's bundled ffmpeg, H.264; ``.gif`` through Pillow).
 
-OpenGL: MuJoCo picks its backend from the ``MUJOCO_GL`` environment variable when ``mujoco`` is
-first imported. :func:`prepare_gl` sets ``MUJOCO_GL=egl`` where it is unset (headless; on CPUs
-Mesa's software EGL, on NVIDIA GPUs the driver's), validates the value, and creates a tiny
-renderer to prove the backend works, raising :class:`VideoError` with the system packages to
-install otherwise (Debian/Ubuntu: ``libegl1`` + ``libgl1`` with Mesa's ``libegl-mesa0`` and
-``libgl1-mesa-dri`` for EGL on a CPU, or ``libosmesa6`` for ``MUJOCO_GL=osmesa``). If ``mujoco``
-was already imported with another backend, it re-selects the backend (reloads MuJoCo's small
-``gl_context`` module). Nothing in this module imports ``mujoco`` at import time, so
+OpenGL: :func:`prepare_gl` is :func:`jaxemg.gl.ensure_gl` (sets ``MUJOCO_GL=egl`` where it is
+unset, validates it, proves it with a tiny render) raising :class:`VideoError` with the system
+packages to install. Nothing in this module imports ``mujoco`` at import time, so
 ``evaluate.py`` calls :func:`prepare_gl` before anything else imports it (an invalid or missing
 backend makes ``import mujoco`` itself fail) and before the evaluation starts; a renderer that
 still fails later raises :class:`VideoError` after the evaluation's files are written.
@@ -52,17 +47,8 @@ from typing import Callable, Sequence
 import numpy as np
 
 from jaxemg import gl
+from jaxemg.sim.render import OffscreenRenderer
 
-GL_BACKENDS = ("egl", "osmesa", "glfw", "glx")
-DEFAULT_GL = "egl"
-_GL_ALIASES = ("enable", "enabled", "on", "true", "1")  # MuJoCo's names for its default (glfw)
-_GL_OFF = ("disable", "disabled", "off", "false", "0")
-
-GL_HELP = ("--video needs an OpenGL backend for MuJoCo's offscreen renderer, chosen by the MUJOCO_GL "
-           "environment variable: MUJOCO_GL=egl (the default here; Debian/Ubuntu packages libegl1 and libgl1, "
-           "with Mesa (libegl-mesa0 libgl1-mesa-dri) for rendering on the CPU or the NVIDIA driver on a GPU) or "
-           "MUJOCO_GL=osmesa "
-           "(package libosmesa6); MUJOCO_GL=glfw needs a display")
 WRITER_HELP = "--video needs imageio and imageio-ffmpeg: pip install 'jaxemg[video]'"
 
 
@@ -148,35 +134,13 @@ def parse_methods(text: str) -> tuple[str, ...]:
 
 
 # ---------------------------------------------------------------------------- OpenGL + writer
-def _gl_name() -> str:
-    return os.environ.get("MUJOCO_GL", "").strip().lower()
-
-
 def prepare_gl(probe: bool = True) -> str:
-    """Selects and checks MuJoCo's OpenGL backend; returns its name (module docstring).
-
-    Sets ``MUJOCO_GL=egl`` if unset, rejects values MuJoCo does not know, imports ``mujoco`` with
-    that backend (re-selecting it if ``mujoco`` was imported with another one) and, with
-    ``probe``, creates and closes a 16x16 renderer. Raises :class:`VideoError` naming MUJOCO_GL and
-    the system packages on failure.
-    """
-    name = _gl_name()
-    if not name:
-        os.environ["MUJOCO_GL"] = name = DEFAULT_GL
-    if name in _GL_OFF:
-        raise VideoError(f"MUJOCO_GL={name!r} turns MuJoCo's rendering off. {GL_HELP}")
-    if name not in GL_BACKENDS + _GL_ALIASES:
-        raise VideoError(f"invalid MUJOCO_GL={name!r} (known: {', '.join(GL_BACKENDS)}). {GL_HELP}")
-    gl.load_backend(name, lambda e: VideoError(f"MuJoCo cannot load the OpenGL backend MUJOCO_GL={name!r}: "
-                                               f"{type(e).__name__}: {e}. {GL_HELP}"))
-    if probe:
-        gl.probe_renderer(lambda e: VideoError(_renderer_error(e)))
-    return name
-
-
-def _renderer_error(e: BaseException) -> str:
-    return (f"cannot create MuJoCo's offscreen renderer with MUJOCO_GL={_gl_name()!r}: "
-            f"{type(e).__name__}: {e}. {GL_HELP}")
+    """:func:`jaxemg.gl.ensure_gl` (with a 16x16 probe render by default) for a video; returns the
+    backend's name. Raises :class:`VideoError` naming MUJOCO_GL and the system packages on failure."""
+    try:
+        return gl.ensure_gl(probe)
+    except gl.RenderError as e:
+        raise VideoError(f"--video: {e}") from None
 
 
 def check_writer(path: str) -> None:
@@ -340,7 +304,7 @@ def record(env, policy: Callable | None, ecfg, episodes: int = 1, methods: Seque
 
 # ---------------------------------------------------------------------------- rendering
 class SceneRenderer:
-    """Renders robot states of a posture-env model offscreen (C MuJoCo, ``mujoco.Renderer``)."""
+    """Renders robot states of a posture-env model offscreen (:class:`jaxemg.sim.render.OffscreenRenderer`)."""
 
     def __init__(self, mj_model, width: int = 640, height: int = 480, distance: float = 1.5,
                  elevation: float = -15.0, platform_half: float = 0.06, shadows: bool = True):
@@ -350,8 +314,6 @@ class SceneRenderer:
 
         self._mj = mujoco
         self.model = copy.deepcopy(mj_model)  # qpos0 and the framebuffer size are edited
-        g = self.model.vis.global_
-        g.offwidth, g.offheight = max(g.offwidth, width), max(g.offheight, height)
         q = self.model.vis.quality  # a 2048 shadow map looks the same here and renders ~2x faster on Mesa
         q.shadowsize = min(q.shadowsize, 2048)
         self.data = mujoco.MjData(self.model)
@@ -360,10 +322,9 @@ class SceneRenderer:
         self.mocap = int(self.model.body_mocapid[tid]) if tid >= 0 else -1
         self.platform_half = platform_half
         try:
-            self.renderer = mujoco.Renderer(self.model, height, width)
-        except Exception as e:
-            raise VideoError(_renderer_error(e)) from None
-        self.renderer.scene.flags[mujoco.mjtRndFlag.mjRND_SHADOW] = int(shadows)
+            self.offscreen = OffscreenRenderer(self.model, width, height, shadows)
+        except gl.RenderError as e:
+            raise VideoError(f"--video: {e}") from None
         self.camera = mujoco.MjvCamera()
         self.camera.type = mujoco.mjtCamera.mjCAMERA_FREE
         self.camera.distance, self.camera.elevation = distance, elevation
@@ -389,9 +350,12 @@ class SceneRenderer:
         cam = self.camera
         cam.azimuth = azimuth
         cam.lookat[:] = d.qpos[0:3] if lookat is None else lookat
-        self.renderer.update_scene(d, camera=cam)
+        return self.offscreen.render(d, cam, decorate=lambda scn: self._draw_platform(scn, target, platform))
+
+    def _draw_platform(self, scn, target: np.ndarray, platform: float) -> None:
+        """Adds the notional platform (a box of height ``platform`` under ``target``) to ``scn``."""
+        mj = self._mj
         if platform > 1e-4:
-            scn = self.renderer.scene
             if scn.ngeom < scn.maxgeom:
                 h = float(platform) / 2
                 mj.mjv_initGeom(scn.geoms[scn.ngeom], mj.mjtGeom.mjGEOM_BOX,
@@ -399,12 +363,9 @@ class SceneRenderer:
                                 np.array([target[0], target[1], h]), np.eye(3).reshape(9),
                                 np.array([0.6, 0.45, 0.3, 1.0], np.float32))
                 scn.ngeom += 1
-        return self.renderer.render()
 
     def close(self) -> None:
-        if getattr(self, "renderer", None) is not None:
-            self.renderer.close()
-            self.renderer = None
+        self.offscreen.close()
 
     def __enter__(self):
         return self

@@ -48,6 +48,7 @@ import mujoco
 import numpy as np
 
 from jaxemg.sim import oracle_cues as SC
+from jaxemg.sim.render import OffscreenRenderer
 from jaxemg.sim import tasks as TK
 from jaxemg.sim import success as SU
 from jaxemg.sim import task_scene as TS
@@ -243,12 +244,6 @@ class ScriptedExpert:
         return out
 
 
-def _render(renderer, data, cam, shadows: bool) -> np.ndarray:
-    renderer.update_scene(data, camera=cam)
-    renderer.scene.flags[mujoco.mjtRndFlag.mjRND_SHADOW] = int(shadows)
-    return renderer.render().copy()
-
-
 def run_episode(task: str, seed: int, cfg: ScriptedExpertConfig = ScriptedExpertConfig(),
                 scene_cfg: TK.TaskSceneConfig | None = None, max_steps: int | None = None) -> Episode:
     """Builds the scene of ``task`` / ``seed``, runs the scripted expert and records it.
@@ -270,12 +265,7 @@ def run_episode(task: str, seed: int, cfg: ScriptedExpertConfig = ScriptedExpert
     expert = ScriptedExpert(scene, cfg, seed)
     tracker = SU.SuccessTracker(scene)
     H, W = cfg.image_size
-    renderer = None
-    if H > 0 and W > 0:
-        from jaxemg.sim.render import ensure_gl
-
-        ensure_gl()
-        renderer = mujoco.Renderer(m, H, W)
+    renderer = OffscreenRenderer(m, W, H, cfg.shadows) if H > 0 and W > 0 else None
     fmax = ARM.finger_range[1]
     nsub = scene.config.substeps
     rec = {k: [] for k in ("images", "qpos", "qvel", "gripper", "actions", "target_mask", "object_mask",
@@ -300,7 +290,7 @@ def run_episode(task: str, seed: int, cfg: ScriptedExpertConfig = ScriptedExpert
         if max_steps is not None and steps >= max_steps:
             return False
         if renderer is not None:
-            rec["images"].append(_render(renderer, d, scene.wrist_camera, cfg.shadows))
+            rec["images"].append(renderer.render(d, scene.wrist_camera))
         if seg is not None:
             record_cues()
         rec["qpos"].append(d.qpos[scene.arm_qpos].astype(np.float32))

@@ -69,13 +69,11 @@ class SegmentationCues:
     """
 
     def __init__(self, scene, height: int, width: int):
-        from jaxemg.sim.render import ensure_gl
+        from jaxemg.sim.render import OffscreenRenderer
 
-        ensure_gl()
         m = scene.model
         self.scene = scene
-        self.renderer = mujoco.Renderer(m, height, width)
-        self.renderer.enable_segmentation_rendering()
+        self.renderer = OffscreenRenderer(m, width, height)
         root = m.body_rootid
         # geom id -> task-object index (objects), len(objects) (container), -1 (anything else);
         # the extra last entry serves pixels that show no geom (gid -1)
@@ -92,8 +90,7 @@ class SegmentationCues:
     def render(self, data: mujoco.MjData, current: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """(target_mask, object_mask, class_map), each (H, W) uint8, of the wrist camera now;
         ``current``: index into ``scene.objects`` of the current pick object."""
-        self.renderer.update_scene(data, camera=self.scene.wrist_camera)
-        ids = self.renderer.render()
+        ids = self.renderer.render(data, self.scene.wrist_camera, "segmentation")
         gid = np.where(ids[..., 1] == int(mujoco.mjtObj.mjOBJ_GEOM), ids[..., 0], -1)
         owner = self.geom_owner[gid]
         return ((owner == current).astype(np.uint8), ((owner >= 0) & (owner != current)).astype(np.uint8),

@@ -26,44 +26,82 @@ Camera placement helpers: :func:`wrist_camera_poses` (look-at poses on a ring ar
 joint angles q, from :func:`jaxemg.robot.arm_kinematics.forward_kinematics`; the robot itself
 is not part of the scene).
 
-OpenGL: MuJoCo reads ``MUJOCO_GL`` when ``mujoco`` is first imported; :func:`ensure_gl` sets
-``egl`` where it is unset (headless) and re-selects the backend if ``mujoco`` was imported with
-another one; failures raise :class:`RenderError`.
+OpenGL: every renderer here is an :class:`OffscreenRenderer`, which selects and checks
+MuJoCo's backend first (:func:`jaxemg.gl.ensure_gl`; failures raise
+:class:`jaxemg.gl.RenderError`).
 """
 from __future__ import annotations
 
 import math
-import os
 import numpy as np
 
 from jaxemg import gl, views as V
 
-GL_BACKENDS = ("egl", "osmesa", "glfw", "glx")
 _FLIP = np.diag([1.0, -1.0, -1.0])  # OpenCV <-> MuJoCo camera axes
+RENDER_MODES = ("rgb", "depth", "segmentation")
 
 
-class RenderError(RuntimeError):
-    """No usable OpenGL backend for MuJoCo's offscreen renderer."""
+class OffscreenRenderer:
+    """The one MuJoCo offscreen renderer of jaxemg (C MuJoCo's ``mujoco.Renderer``): grounding
+    views, demos and trials (wrist camera), ground-truth cue masks and evaluation videos.
 
-
-def ensure_gl(probe: bool = False) -> str:
-    """Selects MuJoCo's OpenGL backend (``MUJOCO_GL``, default ``egl``); returns its name.
-
-    With ``probe``, also creates and renders a 16x16 image. Raises :class:`RenderError` naming
-    ``MUJOCO_GL`` (EGL needs ``libegl1`` with Mesa's ``libegl-mesa0``/``libgl1-mesa-dri`` on a
-    CPU; ``MUJOCO_GL=osmesa`` needs ``libosmesa6``).
+    Construction selects the OpenGL backend (:func:`jaxemg.gl.ensure_gl`), grows ``model``'s
+    offscreen framebuffer to at least ``width`` x ``height`` (edits ``model.vis.global_`` in
+    place; no effect on physics) and creates the renderer; :class:`jaxemg.gl.RenderError`
+    naming ``MUJOCO_GL`` on failure. Keeps its GL context: close it (or use ``with``).
+    ``shadows``: draw shadows in RGB images.
     """
-    name = os.environ.get("MUJOCO_GL", "").strip().lower()
-    if not name:
-        os.environ["MUJOCO_GL"] = name = "egl"
-    if name not in GL_BACKENDS:
-        raise RenderError(f"MUJOCO_GL={name!r}: use one of {', '.join(GL_BACKENDS)} for offscreen rendering")
-    gl.load_backend(name, lambda e: RenderError(f"MuJoCo cannot load the OpenGL backend MUJOCO_GL={name!r}: "
-                                                f"{type(e).__name__}: {e}"))
-    if probe:
-        gl.probe_renderer(lambda e: RenderError(f"cannot create MuJoCo's offscreen renderer with "
-                                                f"MUJOCO_GL={name!r}: {type(e).__name__}: {e}"))
-    return name
+
+    def __init__(self, model, width: int, height: int, shadows: bool = True):
+        gl.ensure_gl()
+        import mujoco
+
+        self._mj = mujoco
+        self.model, self.width, self.height, self.shadows = model, int(width), int(height), bool(shadows)
+        g = model.vis.global_
+        g.offwidth, g.offheight = max(g.offwidth, self.width), max(g.offheight, self.height)
+        try:
+            self.renderer = mujoco.Renderer(model, self.height, self.width)
+        except Exception as e:
+            raise gl.renderer_error(e) from None
+
+    def render(self, data, camera, mode: str = "rgb", decorate=None) -> np.ndarray:
+        """One image of ``data``'s state from ``camera`` (a camera id or name of the model, or a
+        ``mujoco.MjvCamera``), a new array:
+
+          "rgb"           (H, W, 3) uint8
+          "depth"         (H, W) float32 metric z-depth, m (inf / far where nothing is hit)
+          "segmentation"  (H, W, 2) int32: object id, object type (mjtObj) per pixel; id -1 = none
+
+        ``decorate``: optional function of the ``mujoco.MjvScene``, called after the scene is
+        updated and before it is drawn (extra geoms, e.g. a notional platform).
+        """
+        if mode not in RENDER_MODES:
+            raise ValueError(f"render mode {mode!r}: use one of {', '.join(RENDER_MODES)}")
+        r = self.renderer
+        if mode == "depth":
+            r.enable_depth_rendering()
+        elif mode == "segmentation":
+            r.enable_segmentation_rendering()
+        r.update_scene(data, camera=camera)
+        r.scene.flags[self._mj.mjtRndFlag.mjRND_SHADOW] = int(self.shadows and mode == "rgb")
+        if decorate is not None:
+            decorate(r.scene)
+        out = r.render().copy()
+        r.disable_depth_rendering()
+        r.disable_segmentation_rendering()
+        return out
+
+    def close(self) -> None:
+        if getattr(self, "renderer", None) is not None:
+            self.renderer.close()
+            self.renderer = None
+
+    def __enter__(self) -> "OffscreenRenderer":
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
 
 
 # ----------------------------------------------------------------------------- cameras
@@ -200,24 +238,16 @@ class ViewRenderer:
     """Renders views of one scene at a fixed image size (keeps its GL context; close it)."""
 
     def __init__(self, scene, width: int, height: int, shadows: bool | None = None):
-        ensure_gl()
         import mujoco
 
         self._mj = mujoco
         self.scene, self.width, self.height = scene, int(width), int(height)
-        m = scene.model
-        g = m.vis.global_
-        g.offwidth, g.offheight = max(g.offwidth, self.width), max(g.offheight, self.height)
-        self.data = mujoco.MjData(m)
-        mujoco.mj_kinematics(m, self.data)
-        try:
-            self.renderer = mujoco.Renderer(m, self.height, self.width)
-        except Exception as e:
-            raise RenderError(f"cannot create MuJoCo's offscreen renderer with MUJOCO_GL="
-                              f"{os.environ.get('MUJOCO_GL')!r}: {type(e).__name__}: {e}") from None
         if shadows is None:
             shadows = getattr(scene.config, "shadows", True)
         self.shadows = bool(shadows)
+        self.offscreen = OffscreenRenderer(scene.model, self.width, self.height, self.shadows)
+        self.data = mujoco.MjData(scene.model)
+        mujoco.mj_kinematics(scene.model, self.data)
         self.cam = scene.view_camera
         # instance id of every (object id) for geoms; -1 stays "no surface"
         self._geom_instance = np.asarray(scene.geom_instance, np.int32)
@@ -230,20 +260,7 @@ class ViewRenderer:
         self._mj.mj_camlight(m, self.data)
 
     def _render(self, mode: str) -> np.ndarray:
-        r = self.renderer
-        if mode == "depth":
-            r.enable_depth_rendering()
-        elif mode == "segmentation":
-            r.enable_segmentation_rendering()
-        else:
-            r.disable_depth_rendering()
-            r.disable_segmentation_rendering()
-        r.update_scene(self.data, camera=self.cam)
-        r.scene.flags[self._mj.mjtRndFlag.mjRND_SHADOW] = int(self.shadows and mode == "rgb")
-        out = r.render()
-        r.disable_depth_rendering()
-        r.disable_segmentation_rendering()
-        return out
+        return self.offscreen.render(self.data, self.cam, mode)
 
     def render_one(self, K, T_cw) -> dict[str, np.ndarray]:
         """Arrays of one view: images (H,W,3), depth (H,W), masks (H,W) (module docstring)."""
@@ -274,9 +291,7 @@ class ViewRenderer:
             class_names=tuple(self.scene.class_names)).validate()
 
     def close(self) -> None:
-        if getattr(self, "renderer", None) is not None:
-            self.renderer.close()
-            self.renderer = None
+        self.offscreen.close()
 
     def __enter__(self) -> "ViewRenderer":
         return self
@@ -301,6 +316,6 @@ def render_views(scene, cameras, width: int, height: int, fovy: float | None = N
         return r.render(cameras, fovy)
 
 
-__all__ = ("RenderError", "ensure_gl", "fovy_from_K", "mujoco_camera_pose", "camera_list",
+__all__ = ("OffscreenRenderer", "fovy_from_K", "mujoco_camera_pose", "camera_list",
                           "wrist_camera_K", "wrist_camera_poses", "arm_camera_pose", "ViewRenderer",
                           "render_views")

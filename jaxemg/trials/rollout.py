@@ -59,6 +59,7 @@ import mujoco
 import numpy as np
 
 from jaxemg.sim import oracle_cues as SC
+from jaxemg.sim.render import OffscreenRenderer
 from jaxemg.sim import tasks as TK
 from jaxemg.sim import success as SU
 from jaxemg.sim import task_scene as TS
@@ -343,6 +344,32 @@ class CheckpointActor:
 # ----------------------------------------------------------------------------- trial
 
 
+def _open_cue_source(source: str, scene, d: mujoco.MjData, image_size: tuple[int, int], cfg: RolloutConfig):
+    """(SegmentationCues or None, GaussianCueSource or None) of cue ``source`` ("" = none); the
+    Gaussian source grounds the scene from the arm's current pose here (its ``ground_s``)."""
+    H, W = image_size
+    if source == "oracle":
+        return SC.SegmentationCues(scene, H, W), None
+    if source:
+        from jaxemg.trials.gaussian_cues import GaussianCueSource
+
+        return None, GaussianCueSource(scene, d, d.qpos[scene.arm_qpos].copy(), (H, W),
+                                       "single" if source == "gaussians_single" else "active", cfg.gaussian)
+    return None, None
+
+
+def _cue_observation(seg, gauss, scene, d: mujoco.MjData, current: int) -> dict:
+    """The cue entries of an observation: raw ground-truth arrays (target_mask, object_mask,
+    class_map, target_pose) from ``seg``, or ``cues`` (the cue fields) from ``gauss``, or none."""
+    if seg is not None:
+        tm, om, cm = seg.render(d, current)
+        return dict(target_mask=tm, object_mask=om, class_map=cm,
+                    target_pose=SC.target_pose(scene, scene.object_center(d, current))[0])
+    if gauss is not None:
+        return {"cues": gauss.render(d.qpos[scene.arm_qpos], current)}
+    return {}
+
+
 def run_trial(actor, task: str, seed: int, cfg: RolloutConfig = RolloutConfig(),
               scene_cfg: TK.TaskSceneConfig | None = None, image_size: tuple[int, int] | None = None,
               frames: int | None = None, record: bool = False) -> tuple[TrialResult, dict | None]:
@@ -370,22 +397,11 @@ def run_trial(actor, task: str, seed: int, cfg: RolloutConfig = RolloutConfig(),
     if hasattr(actor, "seed"):
         actor.seed = int(seed)
     actor.reset(scene)
-    from jaxemg.sim.render import ensure_gl
-
-    ensure_gl()
+    renderer = OffscreenRenderer(m, W, H, cfg.shadows)
     source = check_cues(getattr(actor, "cues", None) or cfg.cues) if actor.needs_cues else ""
     t_start = time.perf_counter()
-    seg = gauss = None
-    ground_s = 0.0
-    if source == "oracle":
-        seg = SC.SegmentationCues(scene, H, W)
-    elif source:
-        from jaxemg.trials.gaussian_cues import GaussianCueSource
-
-        gauss = GaussianCueSource(scene, d, d.qpos[scene.arm_qpos].copy(), (H, W),
-                                  "single" if source == "gaussians_single" else "active", cfg.gaussian)
-        ground_s = gauss.ground_s
-    renderer = mujoco.Renderer(m, H, W)
+    seg, gauss = _open_cue_source(source, scene, d, (H, W), cfg)
+    ground_s = gauss.ground_s if gauss is not None else 0.0
     tracker = SU.SuccessTracker(scene)
     monitor = TrialMonitor(scene, d, cfg)
     fmax = ARM.finger_range[1]
@@ -398,22 +414,15 @@ def run_trial(actor, task: str, seed: int, cfg: RolloutConfig = RolloutConfig(),
     cue_rec = []
     try:
         for step in range(max_steps):
-            renderer.update_scene(d, camera=scene.wrist_camera)
-            renderer.scene.flags[mujoco.mjtRndFlag.mjRND_SHADOW] = int(cfg.shadows)
-            img = renderer.render().copy()
+            img = renderer.render(d, scene.wrist_camera)
             history = (history or [img] * F)[1:] + [img]
             proprio = np.r_[d.qpos[scene.arm_qpos], np.mean(d.qpos[scene.finger_qpos]) / fmax].astype(np.float32)
             current = SC.current_pick(scene, tracker.first_placed)
             if not queue:
-                obs = {"images": np.stack(history), "proprio": proprio, "step": step}
-                if seg is not None:
-                    tm, om, cm = seg.render(d, current)
-                    obs.update(target_mask=tm, object_mask=om, class_map=cm,
-                               target_pose=SC.target_pose(scene, scene.object_center(d, current))[0])
-                elif gauss is not None:
-                    obs["cues"] = gauss.render(d.qpos[scene.arm_qpos], current)
-                    if rec is not None:
-                        cue_rec.append(obs["cues"])
+                obs = {"images": np.stack(history), "proprio": proprio, "step": step,
+                       **_cue_observation(seg, gauss, scene, d, current)}
+                if gauss is not None and rec is not None:
+                    cue_rec.append(obs["cues"])
                 t0 = time.perf_counter()
                 chunk = np.asarray(actor.act(obs), np.float64)
                 act_times.append(time.perf_counter() - t0)
