@@ -40,7 +40,8 @@ import numpy as np  # noqa: E402
 
 from bench._common import machine, machine_line, table  # noqa: E402
 from bench.splat_fit import default_config, scene_views  # noqa: E402
-from jaxemg.splat.fit import batched_cameras, fit, raster_for_size, render_views  # noqa: E402
+from jaxemg.splat.fit import fit, raster_for_size  # noqa: E402
+from jaxemg.splat.multiview import batched_cameras, render_views  # noqa: E402
 from jaxemg.splat.init import init_from_views  # noqa: E402
 from jaxemg.splat.reference import render_reference  # noqa: E402
 

@@ -52,7 +52,8 @@ from bench._common import machine, machine_line, table, write_json  # noqa: E402
 from jaxemg import config as C  # noqa: E402
 from jaxemg import views as V  # noqa: E402
 from jaxemg.features.oracle import OracleConfig, OracleFeatures  # noqa: E402
-from jaxemg.splat.fit import FitConfig, mean_colour, evaluate_views, fit, raster_for_size  # noqa: E402
+from jaxemg.splat.fit import FitConfig, mean_colour, fit, raster_for_size  # noqa: E402
+from jaxemg.splat.fit_metrics import evaluate_views  # noqa: E402
 from jaxemg.splat.init import init_from_views  # noqa: E402
 
 

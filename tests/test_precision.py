@@ -144,6 +144,7 @@ def _splat_cases():
 def _fit_and_camera_cases():
     from jaxemg.splat import decoder as D
     from jaxemg.splat import fit as F
+    from jaxemg.splat import multiview
     from jaxemg.splat import losses
     from jaxemg.splat.camera import se3_perturb
     g = _scene(200, seed=2)
@@ -153,7 +154,7 @@ def _fit_and_camera_cases():
     dec = D.init_decoder(jax.random.PRNGKey(0), 4, 8, 6, 16)
     img = jnp.linspace(0, 1, 2 * H * W * 3).reshape(2, H, W, 3)
     return {
-        "fit.render_all": lambda: F.render_all(g, Ks, Ts, W, H, raster),
+        "multiview.render_all": lambda: multiview.render_all(g, Ks, Ts, W, H, raster),
         "decoder.decode fwd+bwd": lambda: jax.grad(lambda d: sum(jnp.sum(x) for x in D.decode(d, g.features)))(dec),
         "losses.photometric_loss fwd+bwd": lambda: jax.grad(
             lambda a: jnp.sum(losses.photometric_loss(a, img[::-1], 0.2)[0]))(img),

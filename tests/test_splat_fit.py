@@ -29,6 +29,7 @@ from jaxemg.features.types import FeatureMaps, FeatureSource  # noqa: E402
 from jaxemg.precision import record_matmuls  # noqa: E402
 from jaxemg.splat import decoder as D  # noqa: E402
 from jaxemg.splat import fit as F  # noqa: E402
+from jaxemg.splat import fit_metrics as FM  # noqa: E402
 from jaxemg.splat import losses as L  # noqa: E402
 from jaxemg.splat import init as init_mod  # noqa: E402
 from jaxemg.splat.init import EXACT_KNN_MAX, InitConfig, init_from_views, knn_exact, knn_grid, knn_scales  # noqa: E402
@@ -231,13 +232,13 @@ def test_overflow_report_names_the_raster_field():
     rep = {"tiles_over_capacity": [0, 3], "max_per_tile_seen": [10, 70], "gaussians_over_tile_capacity": [0, 0],
            "ok": False}
     with pytest.raises(RasterOverflowError, match="max_per_tile"):
-        F._check_report(rep, RasterConfig(max_per_tile=64), "raise", "fit")
+        FM.check_overflow_report(rep, RasterConfig(max_per_tile=64), "raise", "fit")
     with pytest.warns(RuntimeWarning, match="max_per_tile"):
-        F._check_report(rep, RasterConfig(max_per_tile=64), "warn", "fit")
+        FM.check_overflow_report(rep, RasterConfig(max_per_tile=64), "warn", "fit")
     rep2 = dict(rep, tiles_over_capacity=[0, 0], gaussians_over_tile_capacity=[2, 0])
     with pytest.raises(RasterOverflowError, match="max_tiles_per_gaussian"):
-        F._check_report(rep2, RasterConfig(), "raise", "fit")
-    F._check_report(dict(rep, ok=True), RasterConfig(), "raise", "fit")  # nothing dropped: no error
+        FM.check_overflow_report(rep2, RasterConfig(), "raise", "fit")
+    FM.check_overflow_report(dict(rep, ok=True), RasterConfig(), "raise", "fit")  # nothing dropped: no error
 
 
 def test_decoder_shapes_and_per_gaussian_decode():
@@ -317,8 +318,8 @@ def test_tiny_fit_improves_heldout_psnr_and_features(scene_views):
     assert res.overflow["ok"] and res.gaussians.num == CAP and int(res.gaussians.num_valid) == CAP
     g0 = init_from_views(vf, CAP, dataclasses.replace(cfg.init, num_features=8))
     dec0 = D.init_decoder(jax.random.fold_in(jax.random.PRNGKey(cfg.seed), 1), 8, 32, 16, 32)  # fit's init
-    e0 = F.evaluate_views(g0, dec0, vh, fh, cfg, F.mean_colour(vf.images))
-    e1 = F.evaluate_views(res.gaussians, res.decoder, vh, fh, cfg, res.background, seen=V.coverage(vh, vf))
+    e0 = FM.evaluate_views(g0, dec0, vh, fh, cfg, F.mean_colour(vf.images))
+    e1 = FM.evaluate_views(res.gaussians, res.decoder, vh, fh, cfg, res.background, seen=V.coverage(vh, vf))
     assert e1["psnr_mean"] > e0["psnr_mean"] + 1.5, (e0["psnr"], e1["psnr"])  # measured +2.0 dB
     assert 0.3 < e1["seen_fraction_mean"] <= 1.0
     assert e1["psnr_seen_mean"] > e1["psnr_mean"] - 0.5   # the unseen periphery is the harder part

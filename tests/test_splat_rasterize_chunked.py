@@ -16,7 +16,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from jaxemg.splat.fit import render_views
+from jaxemg.splat.multiview import render_views
 from jaxemg.splat.gaussians import PARAM_FIELDS
 from jaxemg.splat.rasterize import RasterConfig, check_overflow, rasterize
 from jaxemg.splat.reference import render_reference
