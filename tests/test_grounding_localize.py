@@ -14,6 +14,7 @@ import pytest
 
 from jaxemg.features.oracle import text_embedding
 from jaxemg.grounding import localize as L
+from jaxemg.grounding.components import grow_connected
 from jaxemg.grounding.config import DEFAULT_NEGATIVES, GroundingConfig, PlanarConfig
 from jaxemg.grounding.pose import REF_MAJOR, REF_MINOR, canonicalize_template, icp, kabsch, pca_frame
 from jaxemg.grounding.relevance import embed_phrases, relevance
@@ -518,11 +519,11 @@ def test_grow_connected_adds_only_linked_support():
     n = g.means.shape[0]  # padded: the padding rows are not ``remaining``
     remaining = g.valid
     members = jnp.arange(n) < 10
-    out = np.asarray(L._grow_connected(g, remaining, members, 0.02, 1024)[0])
+    out = np.asarray(grow_connected(g, remaining, members, 0.02, 1024)[0])
     assert out[:len(a) + len(chain)].all() and not out[len(a) + len(chain):].any()
     # a Gaussian outside ``remaining`` is never added
     cut = len(a) + 10
-    out2 = np.asarray(L._grow_connected(g, remaining.at[cut].set(False), members, 0.02, 1024)[0])
+    out2 = np.asarray(grow_connected(g, remaining.at[cut].set(False), members, 0.02, 1024)[0])
     assert not out2[cut] and out2[:cut].all()
 
 

@@ -21,7 +21,9 @@ Algorithm (:func:`component_keep`):
 4. component mass = sum of alpha over its Gaussians; a component is kept when its mass is at
    least ``min_fraction`` of the heaviest one's.
 
-``component_keep_reference`` is the same with a Python BFS, for tests.
+``component_keep_reference`` is the same with a Python BFS, for tests. :func:`grow_connected`
+grows a set of Gaussians by the components (of another set) that it touches (the clustering
+of :func:`jaxemg.grounding.localize.localize_candidates`).
 """
 from __future__ import annotations
 
@@ -29,6 +31,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 from flax import struct
+
+from jaxemg.splat.gaussians import Gaussians
 
 
 @struct.dataclass
@@ -184,4 +188,22 @@ def component_keep_reference(means, alpha, support, link, min_fraction, capacity
     return np.array([lb >= 0 and mass[lb] >= min_fraction * top for lb in label])
 
 
-__all__ = ("Components", "VOXEL_BITS", "voxel_first", "component_keep", "component_keep_reference")
+def grow_connected(g: Gaussians, remaining: jax.Array, members: jax.Array, link: float,
+                   capacity: int) -> tuple[jax.Array, jax.Array, jax.Array]:
+    """``members`` plus every Gaussian of ``remaining`` in a spatial component (link ``link``, m;
+    :func:`component_keep` labels over ``remaining``) that contains a member.
+
+    Returns:
+      (grown (N,) bool, label (N,) int32 component of each Gaussian of ``remaining``, -1 for the
+      rest, part_mass (K,) opacity mass of each component in ``grown``: the whole component's
+      mass when it holds a member, else 0)."""
+    comp = component_keep(g.means, g.opacity(), remaining, link, 0.0, capacity)
+    lab = comp.label
+    K = comp.mass.shape[0]
+    hit = jnp.zeros((K,), bool).at[jnp.where(members & (lab >= 0), lab, K)].set(True, mode="drop")
+    grown = members | (remaining & (lab >= 0) & hit[jnp.maximum(lab, 0)])
+    return grown, lab, jnp.where(hit, comp.mass, 0.0)
+
+
+__all__ = ("Components", "VOXEL_BITS", "voxel_first", "component_keep", "component_keep_reference",
+           "grow_connected")

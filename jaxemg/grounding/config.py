@@ -203,7 +203,7 @@ class GroundingConfig:
     (docs/results.md, "A smaller cluster radius")."""
     cluster_link: float | None = 0.03
     """If set, each candidate then grows by the support Gaussians connected to it (chains of
-    centres closer than this, m; :func:`jaxemg.grounding.localize._grow_connected`), so an
+    centres closer than this, m; :func:`jaxemg.grounding.components.grow_connected`), so an
     object larger than the ball (a basket up to 34 x 24 cm) is not cut into parts; a grown
     candidate skips the robust step (``outlier_radius`` would cut its corners; the view plan
     still uses it). None = ``cluster_radius`` balls only. Default 3 cm since 2026-12-20: on 22 saved

@@ -38,7 +38,7 @@ import jax.numpy as jnp
 import numpy as np
 from flax import struct
 
-from jaxemg.grounding.components import component_keep
+from jaxemg.grounding.components import component_keep, grow_connected
 from jaxemg.grounding.config import GroundingConfig
 from jaxemg.grounding.planar import PLANAR_REASONS, PlanarCheck, planar_check
 from jaxemg.grounding.pose import icp, pca_frame, weighted_quantile  # noqa: F401 (re-exported)
@@ -211,30 +211,13 @@ def _cluster(g: Gaussians, remaining: jax.Array, radius: float, steps: int = 3) 
     return remaining & (jnp.linalg.norm(g.means - centre, axis=-1) <= radius)
 
 
-def _grow_connected(g: Gaussians, remaining: jax.Array, members: jax.Array, link: float,
-                    capacity: int) -> tuple[jax.Array, jax.Array, jax.Array]:
-    """``members`` plus every Gaussian of ``remaining`` in a spatial component (link ``link``, m;
-    :func:`component_keep` labels over ``remaining``) that contains a member.
-
-    Returns:
-      (grown (N,) bool, label (N,) int32 component of each Gaussian of ``remaining``, -1 for the
-      rest, part_mass (K,) opacity mass of each component in ``grown``: the whole component's
-      mass when it holds a member, else 0)."""
-    comp = component_keep(g.means, g.opacity(), remaining, link, 0.0, capacity)
-    lab = comp.label
-    K = comp.mass.shape[0]
-    hit = jnp.zeros((K,), bool).at[jnp.where(members & (lab >= 0), lab, K)].set(True, mode="drop")
-    grown = members | (remaining & (lab >= 0) & hit[jnp.maximum(lab, 0)])
-    return grown, lab, jnp.where(hit, comp.mass, 0.0)
-
-
 def _split_parts(members: jax.Array, lab: jax.Array, part_mass: jax.Array, min_mass: float
                  ) -> tuple[jax.Array, jax.Array]:
     """The heaviest connected part of a grown candidate and whether another is worth a split.
 
     Args:
       members: (N,) bool grown candidate; lab, part_mass: as returned with it by
-        :func:`_grow_connected`; min_mass: a split needs a second part of at least this opacity
+        :func:`grow_connected`; min_mass: a split needs a second part of at least this opacity
         mass.
     Returns:
       (heaviest (N,) bool: the Gaussians of the part of largest opacity mass, split () bool: the
@@ -342,7 +325,7 @@ def localize_candidates(g: Gaussians, f_clip: jax.Array, e_pos: jax.Array, e_neg
 
     The support {valid, s_k > delta} is split greedily into ``cfg.num_candidates`` spatial
     clusters (:func:`_cluster`, radius ``cfg.cluster_radius``, grown by the support Gaussians
-    connected to it at ``cfg.cluster_link``: :func:`_grow_connected`; each taken out of the rest);
+    connected to it at ``cfg.cluster_link``: :func:`grow_connected`; each taken out of the rest);
     every cluster is localized on its own (:func:`localize_from_relevance` with s masked to the
     cluster: robust step (skipped for grown clusters, which are connected already), component
     filter, not-found and planar checks, confidence). The chosen result is the
@@ -372,7 +355,7 @@ def localize_candidates(g: Gaussians, f_clip: jax.Array, e_pos: jax.Array, e_neg
         members = _cluster(g, remaining, cfg.cluster_radius)
         if cfg.cluster_link is None:
             return remaining & ~members, localize_from_relevance(g, jnp.where(members, s, 0.0), cand_cfg, cameras)
-        members, lab, part_mass = _grow_connected(g, remaining, members, cfg.cluster_link, cfg.component_capacity)
+        members, lab, part_mass = grow_connected(g, remaining, members, cfg.cluster_link, cfg.component_capacity)
         res = localize_from_relevance(g, jnp.where(members, s, 0.0), cand_cfg, cameras)
         if cfg.split_rejected:
             part, several = _split_parts(members, lab, part_mass, cfg.split_mass)
