@@ -304,8 +304,8 @@ def test_mj_step_loop_fallback_matches_batch(setup, monkeypatch):
     qpos, qvel, ctrl0 = _start(info, model.nv, 3)
     ctrls = _ctrls(ctrl0, 10, 3)
     outs = []
-    for batch_module in (physics_c._mj_batch, None):
-        monkeypatch.setattr(physics_c, "_mj_batch", batch_module)
+    for batch_module in (physics_c.mj_batch, None):
+        monkeypatch.setattr(physics_c, "mj_batch", batch_module)
         ph = CMujocoPhysics(model, info)
         s = jax.jit(jax.vmap(ph.init, in_axes=(0, 0, 0, None)))(dr, qpos, qvel, ctrl0)
         outs.append((s.foot_pos, _scan_fn(ph)(dr, s, ctrls)[1]))

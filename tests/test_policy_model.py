@@ -30,9 +30,9 @@ def _inputs(batch=B, seed=0):
 
 def _xt():
     # normal(PRNGKey(4), (B, T, A)) drawn flat and reshaped: the same values, a cheaper compile
-    # (M._flat_draw)
+    # (M.flat_draw)
     shape = (B, CFG.expert.chunk, CFG.expert.action_dim)
-    return M._flat_draw(jax.random.normal, jax.random.PRNGKey(4), shape), jnp.array([95, 7])
+    return M.flat_draw(jax.random.normal, jax.random.PRNGKey(4), shape), jnp.array([95, 7])
 
 
 @pytest.fixture(scope="module")

@@ -147,7 +147,7 @@ def test_stage2_starts_equal_and_freezes_the_prior(stage1_run, episode):
     tmp = os.path.dirname(run1)
     # 0 steps is not a run; sample from init_stage2 directly for the step-0 equality
     cfg2 = _cfg(tmp, stage=2, init_from=run1, steps=10, log_every=5, checkpoint_every=10)
-    pcfg, p2_init, stats = TR._stage2_start(cfg2, jax.random.split(jax.random.PRNGKey(cfg2.seed))[0])
+    pcfg, p2_init, stats = TR.stage2_start(cfg2, jax.random.split(jax.random.PRNGKey(cfg2.seed))[0])
     # with the r_t normaliser of the stage-2 demos, as train() starts stage 2 (Proj is zero, so
     # the outputs still equal stage 1's), and committed like restored checkpoints:
     # offline_action_mse / cue_reliance below reuse these compiles

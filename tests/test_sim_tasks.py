@@ -90,7 +90,7 @@ def test_still_grasped_is_not_success():
     s, d = _scene("banana_to_bowl")
     c = s.container
     tcp = c.pos + [0, 0, 0.03]
-    R = E._down_rot(0.0)
+    R = E.top_down_rotation(0.0)
     ik = ak.solve_ik_multi_seed(tcp.astype(np.float32), ak.ik_seeds(), s.base_pos.astype(np.float32), None,
                                 R.astype(np.float32))
     assert bool(ik.feasible)

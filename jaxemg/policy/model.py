@@ -137,7 +137,7 @@ def dummy_inputs(cfg: PolicyConfig, batch: int = 1):
     return x, t, obs, cues
 
 
-def _flat_draw(draw, key: jax.Array, shape: tuple[int, ...], **kw) -> jax.Array:
+def flat_draw(draw, key: jax.Array, shape: tuple[int, ...], **kw) -> jax.Array:
     """``draw(key, shape, **kw)`` made as one rank-1 draw of prod(shape) values, reshaped: the
     same values (threefry's bits depend only on the flat index of an element, with or without
     ``jax_threefry_partitionable``, and uniform / normal map bits elementwise), but XLA compiles
@@ -150,8 +150,8 @@ def _flat_draw(draw, key: jax.Array, shape: tuple[int, ...], **kw) -> jax.Array:
 def _random_inputs(cfg: PolicyConfig, batch: int, key: jax.Array) -> tuple[Observation, Cues]:
     k = jax.random.split(key, 8)
     h, w = cfg.obs.image_size
-    u = functools.partial(_flat_draw, jax.random.uniform)
-    n = functools.partial(_flat_draw, jax.random.normal)
+    u = functools.partial(flat_draw, jax.random.uniform)
+    n = functools.partial(flat_draw, jax.random.normal)
     obs = Observation(images=u(k[0], (batch, cfg.obs.frames, h, w, 3)),
                       proprio=u(k[1], (batch, cfg.obs.proprio_dim), minval=-1.0, maxval=1.0),
                       instruction=n(k[2], (batch, cfg.obs.instruction_dim)))

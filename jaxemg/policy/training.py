@@ -195,7 +195,7 @@ def get_demos(cfg: PolicyTrainConfig, run_dir: str, progress: bool = True) -> li
     return load_demos(out, tuple(cfg.tasks), n)
 
 
-def _stage2_start(cfg: PolicyTrainConfig, key):
+def stage2_start(cfg: PolicyTrainConfig, key):
     """(policy config, params, stats) of stage 2 from the stage-1 checkpoint."""
     step = None if cfg.init_step < 0 else cfg.init_step
     cfg1, stage, params1, stats, _ = PC.restore(cfg.init_from, step)
@@ -276,7 +276,7 @@ def train(cfg: PolicyTrainConfig, run_dir: str | None = None, progress: bool = T
         cfg = dataclasses.replace(cfg, policy=pcfg)
         _truncate_metrics(run_dir, start)
     elif semantic:
-        pcfg, params, stats = _stage2_start(cfg, k_init)
+        pcfg, params, stats = stage2_start(cfg, k_init)
         cfg = dataclasses.replace(cfg, policy=pcfg)
     else:
         pcfg = cfg.policy.validate()

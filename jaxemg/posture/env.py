@@ -28,7 +28,8 @@ from jaxemg.posture.config import PostureEnvConfig
 from jaxemg.posture.model_info import ModelInfo, model_info
 from jaxemg.precision import highest_precision
 from jaxemg.rng import uniform_many
-from jaxemg.posture.physics import Readout, make_physics
+from jaxemg.posture.physics import make_physics
+from jaxemg.posture.readout import Readout
 from jaxemg.robot import builder
 from jaxemg.robot.transforms import quat_to_rot, rot_z, wrap_angle, yaw_of_quat, yaw_quat
 
@@ -186,12 +187,12 @@ class PostureEnv:
         return obs, priv, aux
 
     # ------------------------------------------------------------------ API
-    @highest_precision
     def derived_metrics(self, metrics) -> dict[str, float]:
         """Columns the trainer adds to an iteration's metrics row (rl.runner calls it when an env
         has it): ``episode_success`` when the row has ``env/success_end``."""
         return {"episode_success": episode_success(metrics)} if "env/success_end" in metrics else {}
 
+    @highest_precision
     def reset(self, key: jax.Array) -> EnvState:
         """Samples randomization, initial mode and pose, target plan; returns the first state."""
         cfg, i = self.cfg, self.info

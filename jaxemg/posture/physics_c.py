@@ -1,6 +1,6 @@
 """C-MuJoCo physics backend of the posture env, behind ``jax.pure_callback``.
 
-:class:`CMujocoPhysics` has the five methods of :class:`jaxemg.posture.physics.MjxPhysics`
+:class:`CMujocoPhysics` has the five methods of :class:`jaxemg.posture.physics_mjx.MjxPhysics`
 (see that module), so ``PostureEnv`` runs unchanged under ``jit``/``vmap``/``lax.scan``.
 Every method is written for one env; under ``vmap`` the callbacks use
 ``vmap_method="broadcast_all"``, so one host call sees the whole batch (any leading batch
@@ -55,13 +55,13 @@ import numpy as np
 from flax import struct
 
 from jaxemg.posture.model_info import ModelInfo
-from jaxemg.posture.physics import Readout
+from jaxemg.posture.readout import Readout
 from jaxemg.posture.randomization import DRParams
 
 try:  # mujoco >= 4.0: many simulations on one C thread pool
-    from mujoco import batch as _mj_batch
+    from mujoco import batch as mj_batch
 except ImportError:  # pragma: no cover - older mujoco: plain mj_step loop
-    _mj_batch = None
+    mj_batch = None
 
 _LEGS_DOF = slice(6, 18)
 _LEGS_QPOS = slice(7, 19)
@@ -156,8 +156,8 @@ class _Sims:
 
     def __init__(self, model: mujoco.MjModel, n: int, nthread: int, expand: tuple[str, ...]):
         self.n = n
-        if _mj_batch is not None:
-            b = _mj_batch.Batch(model, nsim=n, nthread=nthread)
+        if mj_batch is not None:
+            b = mj_batch.Batch(model, nsim=n, nthread=nthread)
             b.reset(stage=mujoco.mjtStage.mjSTAGE_NONE)
             self.batch = b
             self.state = {k: b.bind(k) for k in ("time", "qpos", "qvel", "act", "qacc_warmstart", "ctrl")}

@@ -124,7 +124,7 @@ class ExpertError(RuntimeError):
     """A waypoint has no IK-feasible solution."""
 
 
-def _down_rot(yaw: float) -> np.ndarray:
+def top_down_rotation(yaw: float) -> np.ndarray:
     """(3, 3) TCP-to-world rotation: TCP x down, TCP y (finger axis) at ``yaw`` in the xy plane."""
     x = np.array([0.0, 0.0, -1.0])
     y = np.array([-math.sin(yaw), math.cos(yaw), 0.0])
@@ -155,7 +155,7 @@ class ScriptedExpert:
         for y in (yaw, yaw + math.pi):
             seeds = jnp.asarray(np.concatenate([q_prev[None], self.seeds]), jnp.float32)
             r = ak.solve_ik_multi_seed(jnp.asarray(pos, jnp.float32), seeds, self.base_pos, self.base_quat,
-                                       jnp.asarray(_down_rot(y), jnp.float32), iterations=self.cfg.ik_iterations,
+                                       jnp.asarray(top_down_rotation(y), jnp.float32), iterations=self.cfg.ik_iterations,
                                        pos_tol=2e-3, rot_tol=2e-2)
             if bool(r.feasible):
                 q = np.asarray(r.q, np.float64)
