@@ -267,3 +267,15 @@ def test_cli_exports_and_errors_name_the_path(tiny, tmp_path, capsys):
     assert export_main([run.run_dir, "--checkpoint", "99", "--out", str(tmp_path / "z")]) == 2
     assert "no checkpoint 99" in capsys.readouterr().err
     assert not os.path.exists(tmp_path / "x") and not os.path.exists(tmp_path / "y")
+
+
+def test_missing_onnx_is_one_line(tmp_path):
+    """Without onnx importable, the export CLI names the missing module and the install in one
+    line (exit 2, no traceback)."""
+    code = ("import sys; sys.modules['onnx'] = None\n"
+            "from jaxemg.export.__main__ import main\n"
+            f"sys.exit(main([{str(tmp_path)!r}]))")
+    r = subprocess.run([sys.executable, "-c", code], cwd=ROOT, capture_output=True, text=True, timeout=300)
+    assert r.returncode == 2, r.stderr[-2000:]
+    assert "Traceback" not in r.stderr and "onnx" in r.stderr and "pip install -e ." in r.stderr
+    assert len(r.stderr.strip().splitlines()) == 1, r.stderr

@@ -23,8 +23,13 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--checkpoint", type=int, default=None, metavar="STEP", help="checkpoint step (default: latest)")
     args = p.parse_args(argv)
 
-    from jaxemg.export.exporter import ExportError, export_run
-    from jaxemg.export.manifest import ManifestError
+    try:
+        from jaxemg.export.exporter import ExportError, export_run
+        from jaxemg.export.manifest import ManifestError
+    except ModuleNotFoundError as e:  # onnx: part of jaxemg's install
+        print(f"python -m jaxemg.export: {e}; reinstall jaxemg with its dependencies: pip install -e .",
+              file=sys.stderr)
+        return 2
 
     try:
         export_run(args.run_dir, args.out, args.checkpoint)

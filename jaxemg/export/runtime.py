@@ -6,7 +6,7 @@ This module runs the policy from it and turns observations into leg joint target
 
 - :class:`PolicyWeights` -- the actor MLP with the observation normalizer, as numpy arrays
   (``policy_weights.npz``); calling it computes exactly what ``policy.onnx`` computes.
-- :class:`OnnxPolicy` -- the same through onnxruntime (optional dependency, ``.[export]``).
+- :class:`OnnxPolicy` -- the same through onnxruntime (part of jaxemg's install; not needed by the numpy runtime).
 - :class:`PostureController` -- keeps the stand/crouch blend and the previous action, builds
   the actor observation from measured quantities and turns the policy output into 12 leg
   servo targets in MuJoCo and Unitree SDK order, exactly as ``PostureEnv.step`` does on the
@@ -161,7 +161,7 @@ class OnnxPolicy:
         try:
             import onnxruntime as ort
         except ImportError as e:
-            raise ImportError("onnxruntime is not installed: pip install 'jaxemg[export]' "
+            raise ImportError("onnxruntime is not installed: pip install onnxruntime "
                               "(or use the numpy runtime)") from e
         opts = ort.SessionOptions()
         opts.intra_op_num_threads = threads

@@ -49,7 +49,7 @@ import numpy as np
 from jaxemg import gl
 from jaxemg.sim.render import OffscreenRenderer
 
-WRITER_HELP = "--video needs imageio and imageio-ffmpeg: pip install 'jaxemg[video]'"
+WRITER_HELP = "--video needs imageio and imageio-ffmpeg, part of jaxemg's install: pip install -e ."
 
 
 class VideoError(RuntimeError):
