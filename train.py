@@ -21,8 +21,10 @@ the run directory (resuming needs it readable by every host, e.g. a shared files
 
 Writes runs/<name>/ (config.json, metrics.csv, tb/, checkpoints/). ``--resume RUN_DIR``
 continues a run from its latest checkpoint with its saved config (``--set`` may still
-override, e.g. ``--set ppo.num_iterations=400`` to extend it). Exit status: 0 done,
-2 bad config or arguments, 3 training diverged (NaN/inf; the last good checkpoint is kept),
+override, e.g. ``--set ppo.num_iterations=400`` to extend it); damaged checkpoints are named
+and moved to RUN_DIR/checkpoints_damaged/ (kept), the run continues from the newest one that
+reads. Exit status: 0 done, 2 bad config or arguments or no checkpoint that reads,
+3 training diverged (NaN/inf; the last good checkpoint is kept),
 130 interrupted (resume with --resume).
 """
 from __future__ import annotations
@@ -118,10 +120,14 @@ def _guarded_train(train, run_dir: str | None, announce: bool = True) -> int:
     """Runs ``train() -> run directory`` with train.py's exit codes: 0 (prints the run directory
     when ``announce``), 2 config error, 3 diverged, 130 interrupted (with the resume command of
     ``run_dir``)."""
+    from jaxemg.rl import checkpoint as ckpt
     from jaxemg.rl import runner
 
     try:
         run_dir = train()
+    except ckpt.CheckpointError as e:  # e.g. --resume of a run none of whose checkpoints reads
+        print(f"train.py: {e}", file=sys.stderr)
+        return 2
     except (C.ConfigError, FileNotFoundError) as e:
         print(f"train.py: config error: {e}", file=sys.stderr)
         return 2

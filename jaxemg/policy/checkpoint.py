@@ -8,15 +8,14 @@ existed have no r_t normaliser) and anything the caller adds. Training checkpoin
 (:mod:`jaxemg.policy.training`) add ``train_state`` (optimizer state, rng: ``{"train": ...}``
 in the state, ``meta["train_state"] = True``); :func:`restore` reads params and stats of either
 kind (inference needs nothing else), :func:`restore_train_state` the rest given its structure.
+Both read through :mod:`jaxemg.rl.checkpoint` (one restore path: ``read_all`` + ``subtrees``),
+so damaged checkpoints are handled as there: without a named step they fall back to the
+newest checkpoint that reads, saying so in one line.
 """
 from __future__ import annotations
 
 import os
-
-import jax
-import jax.numpy as jnp
-import numpy as np
-import orbax.checkpoint as ocp
+from typing import Callable
 
 from jaxemg import config as C
 from jaxemg.policy import model as M
@@ -40,28 +39,17 @@ def save(run_dir: str | os.PathLike, step: int, cfg: PolicyConfig, stage: int, p
     return ckpt.save(run_dir, step, state, full, max_to_keep)
 
 
-def _restore_subset(run_dir, like: dict, step) -> dict:
-    """The subtrees ``like`` (a dict of top-level state entries) of a checkpoint holding more."""
-    step = ckpt.resolve_step(run_dir, step)
-    with ckpt.manager(run_dir, create=False) as mgr:
-        values = mgr.restore(step, args=ocp.args.Composite(state=ocp.args.StandardRestore()))["state"]
-    leaves, treedef = jax.tree_util.tree_flatten_with_path(like)
-    out = []
-    for path, leaf in leaves:
-        if np.size(leaf) == 0:
-            out.append(jnp.zeros(leaf.shape, leaf.dtype))
-            continue
-        k = ckpt.leaf_key(path)
-        if k not in values or tuple(np.shape(values[k])) != tuple(leaf.shape):
-            raise ValueError(f"checkpoint {step} of {os.fspath(run_dir)!r}: leaf {k!r} missing or of another "
-                             f"shape (expected {tuple(leaf.shape)})")
-        out.append(jnp.asarray(values[k], leaf.dtype))
-    return jax.tree_util.tree_unflatten(treedef, out)
+def restore_train_state(run_dir: str | os.PathLike, like, step: int | None = None,
+                        warn: Callable[[str], None] | None = ckpt.warn_stderr):
+    """The ``train_state`` saved with checkpoint ``step``; ``like`` gives its structure.
 
-
-def restore_train_state(run_dir: str | os.PathLike, like, step: int | None = None):
-    """The ``train_state`` saved with checkpoint ``step``; ``like`` gives its structure."""
-    return _restore_subset(run_dir, {"train": like}, step)["train"]
+    The resume reader: with ``step=None`` it reads the newest checkpoint that reads, as
+    :func:`restore` (called just before it, which reported the damaged ones and the fallback),
+    and moves the damaged newer ones to ``RUN_DIR/checkpoints_damaged/`` (kept; reported through
+    ``warn``), so that the continued run saves their steps afresh."""
+    (values, _), s, damaged = ckpt.newest_readable(run_dir, lambda s: ckpt.read_all(run_dir, s), step, warn=None)
+    ckpt.set_aside(run_dir, damaged, warn)
+    return ckpt.subtrees(values, {"train": like}, ("train",), f"checkpoint {s} of {os.fspath(run_dir)!r}")["train"]
 
 
 LEGACY_FIELDS: dict[tuple[str, str], object] = {("obs", "pool"): "mean", ("injector", "pool"): "mean"}
@@ -78,15 +66,14 @@ def with_legacy_fields(policy: dict) -> dict:
     return out
 
 
-def restore(run_dir: str | os.PathLike, step: int | None = None):
-    """(cfg, stage, params, stats, meta) of checkpoint ``step`` (default: latest)."""
-    meta = ckpt.restore_meta(run_dir, step)
+def restore(run_dir: str | os.PathLike, step: int | None = None,
+            warn: Callable[[str], None] | None = ckpt.warn_stderr):
+    """(cfg, stage, params, stats, meta) of checkpoint ``step`` (default: the newest that reads;
+    damaged newer ones and the fallback are reported through ``warn``, one line each)."""
+    (values, meta), s, _ = ckpt.newest_readable(run_dir, lambda s: ckpt.read_all(run_dir, s), step, warn)
     cfg = C.from_dict(PolicyConfig, with_legacy_fields(meta["config"]))
     stage = int(meta["stage"])
     # "pose_stats" absent (older checkpoints) or False: stats.pose is None (r_t used raw).
     like = {"params": M.param_shapes(cfg, stage == 2), "stats": M.identity_stats(cfg, bool(meta.get("pose_stats")))}
-    if meta.get("train_state"):
-        state = _restore_subset(run_dir, like, step)
-    else:
-        state, meta = ckpt.restore(run_dir, like, step)
+    state = ckpt.subtrees(values, like, ("params", "stats"), f"checkpoint {s} of {os.fspath(run_dir)!r}")
     return cfg, stage, state["params"], state["stats"], meta

@@ -5,10 +5,15 @@
   config.json        the resolved TrainConfig (jaxemg.config.save_json)
   metrics.csv        one row per PPO iteration (appended on resume)
   tb/                TensorBoard events (optional)
-  checkpoints/<it>/  orbax checkpoints: full TrainState + meta (config, iteration, env steps)
+  checkpoints/<it>/  orbax checkpoints: full TrainState + meta (config, iteration, env steps, actor)
+  checkpoints_damaged/<it>/  damaged checkpoints a resume moved aside (only if there were any)
 
 Each PPO iteration is one call of a jitted ``update``, so a run resumed from a checkpoint
 continues exactly as the uninterrupted run would have (same state, same rng stream).
+A resume continues from the newest checkpoint that reads: damaged newer ones are named in one
+line each and moved to ``checkpoints_damaged/`` (kept, never deleted), so that the run saves
+those steps afresh (:mod:`jaxemg.rl.checkpoint`); if none reads it stops with
+:class:`jaxemg.rl.checkpoint.NoReadableCheckpoint`.
 
 Several devices (``devices``, default all local ones): the update runs data-parallel over a
 device mesh (:mod:`jaxemg.rl.sharding`); the env batch is split, parameters are replicated.
@@ -34,7 +39,7 @@ import numpy as np
 
 from jaxemg import config as C
 from jaxemg.rl import checkpoint as ckpt
-from jaxemg.rl import sharding
+from jaxemg.rl import saved_actor, sharding
 from jaxemg.rl.ppo import make_train
 
 
@@ -137,8 +142,11 @@ def truncate_metrics(run_dir: str, iteration: int) -> None:
 
 
 def _meta(cfg, state, extra: dict) -> dict:
+    """A checkpoint's meta: the resolved config, counters, versions and the actor's network
+    (``actor``: :func:`jaxemg.rl.saved_actor.actor_meta`, read by ``restore_actor``)."""
     return {"config": C.to_dict(cfg), "config_type": f"{type(cfg).__module__}.{type(cfg).__qualname__}",
             "iteration": int(state.iteration), "env_steps": int(state.env_steps),
+            "actor": saved_actor.actor_meta(cfg.ppo, int(np.shape(state.obs_stats.mean)[-1])),
             "jax": jax.__version__, **extra}
 
 
@@ -206,7 +214,9 @@ def train(cfg, env, run_dir: str | None = None, resume: bool = False, stop_after
         # no init compiled and run before a resume.
         like = jax.tree.map(lambda x: jax.ShapeDtypeStruct(x.shape, x.dtype, weak_type=x.weak_type,
                                                            sharding=key.sharding), jax.eval_shape(init, key))
-        state, saved = ckpt.restore(run_dir, like)
+        # The newest checkpoint that reads: damaged newer ones are reported and moved aside (kept,
+        # by process 0), so that this run saves their steps afresh (rl.checkpoint's docstring).
+        state, saved = ckpt.restore(run_dir, like, warn=log, set_aside_damaged=primary)
         state = _empty_leaves_as_arrays(state)
         if primary:
             truncate_metrics(run_dir, int(state.iteration))
