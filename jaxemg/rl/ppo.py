@@ -68,9 +68,8 @@ normalizer statistic is not finite. Nothing raises inside jit; the caller stops 
 from __future__ import annotations
 
 import dataclasses
-import functools
 import math
-from typing import Any, Callable, Literal, NamedTuple
+from typing import Any, Callable, Literal
 
 import flax.struct
 import jax
@@ -80,8 +79,11 @@ import optax
 from jaxemg.config import require
 from jaxemg.rl import distributions as D
 from jaxemg.rl import normalizer as N
-from jaxemg.rl.gae import gae
+from jaxemg.rl.ppo_loss import make_sgd_step
+from jaxemg.rl.ppo_update import make_update
+from jaxemg.rl.rollout import Transition, make_rollout
 from jaxemg.rl.networks import ACTIVATIONS, LOG_STD_MAX, LOG_STD_MIN, Actor, Critic
+from jaxemg.rl.tree_util import strong
 
 
 @dataclasses.dataclass(frozen=True)
@@ -190,26 +192,6 @@ class TrainState:
     episode_length: jax.Array
 
 
-class Transition(NamedTuple):
-    """One rollout, time-major (T, B, ...)."""
-
-    obs: jax.Array
-    privileged_obs: jax.Array
-    raw_action: jax.Array
-    log_prob: jax.Array
-    reward: jax.Array
-    done: jax.Array
-    truncated: jax.Array
-    final_privileged_obs: jax.Array
-    """Privileged obs after the step, before any auto-reset (bootstraps truncations)."""
-    switch_prob: jax.Array
-    action_std: jax.Array
-    finished_return: jax.Array
-    """Return of the episode that ended at this step (0 where none ended)."""
-    finished_length: jax.Array
-    metrics: dict
-
-
 @dataclasses.dataclass(frozen=True)
 class Trainer:
     """The pure functions of one PPO setup (see :func:`make_train`). None of them is jitted here.
@@ -248,20 +230,6 @@ class Trainer:
     policy_fn: Callable[..., Callable]
 
 
-def _is_key(x) -> bool:
-    return jax.dtypes.issubdtype(x.dtype, jax.dtypes.prng_key)
-
-
-def _strong(tree):
-    """Same values, weak types removed: update's output avals then equal its input's (no retrace)."""
-    return jax.tree.map(lambda x: x if _is_key(x) else jnp.asarray(x, dtype=x.dtype), tree)
-
-
-def _like(tree, ref):
-    """``tree`` cast leaf by leaf to ``ref``'s dtypes (strong types)."""
-    return jax.tree.map(lambda x, r: x if _is_key(x) else jnp.asarray(x, dtype=r.dtype), tree, ref)
-
-
 def _env_sizes(env) -> tuple[int, int, int]:
     sizes = [getattr(env, n, None) for n in ("observation_size", "privileged_observation_size", "action_size")]
     if any(s is None for s in sizes):
@@ -269,29 +237,6 @@ def _env_sizes(env) -> tuple[int, int, int]:
         inferred = [shapes.obs.shape[-1], shapes.privileged_obs.shape[-1], D.ACTION_SIZE]
         sizes = [int(s) if s is not None else i for s, i in zip(sizes, inferred)]
     return int(sizes[0]), int(sizes[1]), int(sizes[2])
-
-
-def _mean(x: jax.Array, axis_name: str | None) -> jax.Array:
-    """Mean over all elements of ``x`` on every shard of ``axis_name`` (shards hold equal sizes)."""
-    m = jnp.mean(x)
-    return m if axis_name is None else jax.lax.pmean(m, axis_name)
-
-
-def _var(x: jax.Array, axis_name: str | None) -> jax.Array:
-    """Population variance over all shards (two-pass: global mean, then global mean square)."""
-    if axis_name is None:
-        return jnp.var(x)
-    return _mean(jnp.square(x - _mean(x, axis_name)), axis_name)
-
-
-def _explained_variance(pred: jax.Array, target: jax.Array, axis_name: str | None = None) -> jax.Array:
-    var = _var(target, axis_name)
-    return jnp.where(var > 0, 1.0 - _var(target - pred, axis_name) / jnp.where(var > 0, var, 1.0), jnp.nan)
-
-
-def _all_finite(tree) -> jax.Array:
-    leaves = [jnp.all(jnp.isfinite(x)) for x in jax.tree.leaves(tree) if jnp.issubdtype(x.dtype, jnp.inexact)]
-    return jnp.all(jnp.stack(leaves)) if leaves else jnp.bool_(True)
 
 
 def make_train(env, cfg: PPOConfig = PPOConfig()) -> Trainer:
@@ -330,157 +275,17 @@ def make_train(env, cfg: PPOConfig = PPOConfig()) -> Trainer:
             obs_stats=N.init(obs_size), priv_stats=N.init(priv_size), env_state=env_state, rng=rng,
             iteration=jnp.zeros((), jnp.int32), env_steps=jnp.zeros((), jnp.int32),
             episode_return=jnp.zeros((B,), jnp.float32), episode_length=jnp.zeros((B,), jnp.float32))
-        return _strong(state)
+        return strong(state)
 
-    # ------------------------------------------------------------------ rollout
-    def _auto_reset(nxt, key):
-        done = nxt.done > 0
-
-        def reset(_):
-            fresh = _like(v_reset(jax.random.split(key, done.shape[0])), nxt)
-
-            def pick(f, n):
-                mask = done.reshape(done.shape + (1,) * (n.ndim - 1))
-                return jnp.where(mask, f, n).astype(n.dtype)
-
-            return jax.tree.map(pick, fresh, nxt)
-
-        return jax.lax.cond(jnp.any(done), reset, lambda _: nxt, None)
-
-    def _rollout(state: TrainState, key: jax.Array) -> tuple[TrainState, Transition]:
-        def body(carry, k):
-            env_state, ep_ret, ep_len = carry
-            k_act, k_reset = jax.random.split(k)
-            obs, priv = env_state.obs, env_state.privileged_obs
-            dist = actor.apply(state.actor_params, norm_obs(state.obs_stats, obs))
-            action, raw = D.sample(dist, k_act)
-            logp = D.log_prob(dist, raw)
-            nxt = _strong(v_step(env_state, action))
-            reward = nxt.reward.astype(jnp.float32)
-            done = nxt.done.astype(jnp.float32)
-            ep_ret = ep_ret + reward
-            ep_len = ep_len + 1.0
-            tr = Transition(
-                obs=obs, privileged_obs=priv, raw_action=raw, log_prob=logp, reward=reward, done=done,
-                truncated=nxt.info.truncated.astype(jnp.float32), final_privileged_obs=nxt.privileged_obs,
-                switch_prob=D.switch_prob(dist), action_std=jnp.mean(dist.std, axis=-1),
-                finished_return=ep_ret * done, finished_length=ep_len * done,
-                metrics={k: v.astype(jnp.float32) for k, v in nxt.metrics.items()})
-            new_env = _auto_reset(nxt, k_reset)
-            return (new_env, ep_ret * (1.0 - done), ep_len * (1.0 - done)), tr
-
-        carry = (state.env_state, state.episode_return, state.episode_length)
-        (env_state, ep_ret, ep_len), traj = jax.lax.scan(body, carry, jax.random.split(key, T))
-        return state.replace(env_state=_like(env_state, state.env_state), episode_return=ep_ret,
-                             episode_length=ep_len), traj
+    # ------------------------------------------------------------------ rollout, loss, update
+    _rollout = make_rollout(v_reset, v_step, actor, norm_obs, T)
+    loss_fn, sgd_step = make_sgd_step(actor, critic, optimizer, cfg)
+    update = make_update(cfg, critic, _rollout, sgd_step, norm_obs, schedule)
 
     def rollout(state: TrainState) -> tuple[TrainState, Transition]:
         rng, k_roll, _ = jax.random.split(state.rng, 3)  # the same keys as update(state) uses (one device)
         new, traj = _rollout(state, k_roll)
         return new.replace(rng=rng), traj
-
-    # ------------------------------------------------------------------ loss
-    def loss_fn(params, mb, axis_name=None):
-        dist = actor.apply(params["actor"], mb["obs"])
-        logp = D.log_prob(dist, mb["raw"])
-        log_ratio = logp - mb["logp"]
-        ratio = jnp.exp(log_ratio)
-        adv = mb["adv"]
-        if cfg.normalize_advantage:
-            if axis_name is None:
-                adv = (adv - jnp.mean(adv)) / (jnp.std(adv) + 1e-8)
-            else:  # the global minibatch's statistics (constants: no gradient flows through them)
-                adv = (adv - _mean(adv, axis_name)) / (jnp.sqrt(_var(adv, axis_name)) + 1e-8)
-        pg = -jnp.mean(jnp.minimum(ratio * adv, jnp.clip(ratio, 1.0 - cfg.clip_eps, 1.0 + cfg.clip_eps) * adv))
-        value = critic.apply(params["critic"], mb["priv"])
-        v_err = jnp.square(value - mb["ret"])
-        if cfg.clip_value_loss:
-            v_clip = mb["value"] + jnp.clip(value - mb["value"], -cfg.clip_eps, cfg.clip_eps)
-            v_err = jnp.maximum(v_err, jnp.square(v_clip - mb["ret"]))
-        v_loss = 0.5 * jnp.mean(v_err)
-        ent = jnp.mean(D.entropy(dist))
-        total = pg + cfg.vf_coef * v_loss - cfg.ent_coef * ent
-        aux = {"policy_loss": pg, "value_loss": v_loss, "entropy": ent, "total_loss": total,
-               "approx_kl": jnp.mean((ratio - 1.0) - log_ratio),
-               "clip_fraction": jnp.mean((jnp.abs(ratio - 1.0) > cfg.clip_eps).astype(jnp.float32))}
-        return total, aux
-
-    def sgd_step(carry, mb, axis_name=None):
-        params, opt_state = carry
-        (_, aux), grads = jax.value_and_grad(loss_fn, has_aux=True)(params, mb, axis_name)
-        if axis_name is not None:
-            # Every shard's loss is the mean over its equal-sized slice: the gradient of the global
-            # minibatch loss is the mean of the shards' gradients (and likewise the aux means).
-            grads, aux = jax.lax.pmean((grads, aux), axis_name)
-        gnorm = optax.global_norm(grads)
-        updates, opt_state = optimizer.update(grads, opt_state, params)
-        params = optax.apply_updates(params, updates)
-        aux["grad_norm"] = gnorm
-        aux["finite"] = _all_finite(aux)
-        return (params, opt_state), aux
-
-    # ------------------------------------------------------------------ update
-    def update(state: TrainState, axis_name: str | None = None) -> tuple[TrainState, dict]:
-        rng, k_roll, k_perm = jax.random.split(state.rng, 3)
-        if axis_name is not None:  # each shard its own rollout and shuffle keys
-            shard = jax.lax.axis_index(axis_name)
-            k_roll, k_perm = jax.random.fold_in(k_roll, shard), jax.random.fold_in(k_perm, shard)
-        state, traj = _rollout(state, k_roll)
-        obs_stats = N.update(state.obs_stats, traj.obs, axis_name)
-        priv_stats = N.update(state.priv_stats, traj.privileged_obs, axis_name)
-
-        priv_n = norm_obs(priv_stats, traj.privileged_obs)
-        values = critic.apply(state.critic_params, priv_n)
-        next_values = critic.apply(state.critic_params, norm_obs(priv_stats, traj.final_privileged_obs))
-        adv, ret = gae(traj.reward, values, next_values, traj.done, traj.truncated, cfg.gamma, cfg.gae_lambda)
-
-        n = traj.reward.shape[0] * traj.reward.shape[1]  # this shard's samples
-        if n % cfg.num_minibatches:
-            raise ValueError(f"ppo.num_minibatches={cfg.num_minibatches} must divide the samples per shard "
-                             f"{traj.reward.shape[1]} envs x {T} steps = {n}")
-        flat = lambda x: x.reshape((n,) + x.shape[2:])  # noqa: E731
-        data = {"obs": flat(norm_obs(obs_stats, traj.obs)), "priv": flat(priv_n), "raw": flat(traj.raw_action),
-                "logp": flat(traj.log_prob), "adv": flat(adv), "ret": flat(ret), "value": flat(values)}
-
-        def epoch(carry, k):
-            perm = jax.random.permutation(k, n)
-            mbs = jax.tree.map(lambda x: x[perm].reshape((cfg.num_minibatches, -1) + x.shape[1:]), data)
-            return jax.lax.scan(functools.partial(sgd_step, axis_name=axis_name), carry, mbs)
-
-        params = {"actor": state.actor_params, "critic": state.critic_params}
-        (params, opt_state), losses = jax.lax.scan(epoch, (params, state.opt_state),
-                                                   jax.random.split(k_perm, cfg.update_epochs))
-        finite = jnp.all(losses.pop("finite")) & _all_finite(params) & _all_finite((obs_stats, priv_stats))
-        if axis_name is not None:
-            finite = jax.lax.pmin(finite.astype(jnp.int32), axis_name) > 0
-            n = n * jax.lax.axis_size(axis_name)
-
-        def total(x):
-            return jnp.sum(x) if axis_name is None else jax.lax.psum(jnp.sum(x), axis_name)
-
-        count = state.iteration * updates_per_iteration
-        episodes = total(traj.done)
-        metrics = {k: jnp.mean(v) for k, v in losses.items()}
-        metrics.update({
-            "reward": _mean(traj.reward, axis_name),
-            "episodes": episodes,
-            "episode_return": jnp.where(episodes > 0, total(traj.finished_return) / jnp.maximum(episodes, 1.0),
-                                        jnp.nan),
-            "episode_length": jnp.where(episodes > 0, total(traj.finished_length) / jnp.maximum(episodes, 1.0),
-                                        jnp.nan),
-            "switch_prob": _mean(traj.switch_prob, axis_name),
-            "action_std": _mean(traj.action_std, axis_name),
-            "value_mean": _mean(values, axis_name),
-            "explained_variance": _explained_variance(values, ret, axis_name),
-            "learning_rate": jnp.asarray(schedule(count), jnp.float32),
-            "nonfinite": ~finite,
-        })
-        metrics.update({f"env/{k}": _mean(v, axis_name) for k, v in traj.metrics.items()})
-        new = state.replace(
-            actor_params=params["actor"], critic_params=params["critic"], opt_state=opt_state,
-            obs_stats=obs_stats, priv_stats=priv_stats, rng=rng, iteration=state.iteration + 1,
-            env_steps=state.env_steps + jnp.int32(n))
-        return _strong(new), metrics
 
     def run(state: TrainState, num_iterations: int) -> tuple[TrainState, dict]:
         return jax.lax.scan(lambda s, _: update(s), state, None, length=int(num_iterations))
