@@ -199,10 +199,8 @@ def _nanstat(x, fn) -> float | None:
 
 
 # ---------------------------------------------------------------------------- rollout
-def run(export_dir: str, episodes: int | None = None, seed: int | None = None, runtime: str = "onnx",
-        method: str = "policy", window: float | None = None, shift_time: float | None = None,
-        initial_mode: str | None = None, log: Callable[[str], None] = print) -> dict:
-    """Runs the protocol on the export in ``export_dir``; returns the JSON-ready result."""
+def _load(export_dir: str, method: str, runtime: str, protocol_args: dict):
+    """(manifest, protocol, model, policy or None, layout) of the export in ``export_dir``."""
     if method not in METHODS:
         raise Sim2SimError(f"method must be one of {METHODS}, got {method!r}")
     if not os.path.isdir(export_dir):
@@ -211,10 +209,10 @@ def run(export_dir: str, episodes: int | None = None, seed: int | None = None, r
         m = Manifest.load(os.path.join(export_dir, FILENAME), verify_files=True)
     except ManifestError as e:
         raise Sim2SimError(str(e)) from e
-    p = Protocol.from_manifest(m, episodes=episodes, seed=seed, window=window, shift_time=shift_time,
+    initial_mode = protocol_args.pop("initial_mode")
+    p = Protocol.from_manifest(m, **protocol_args,
                                initial_mode=None if initial_mode is None else MODES.index(initial_mode))
     model = mujoco.MjModel.from_xml_path(os.path.join(export_dir, m.files["model_xml"]))
-    ctrl_dt, n_sub = float(m.control["ctrl_dt"]), int(m.control["n_substeps"])
     if abs(model.opt.timestep - float(m.control["timestep"])) > 1e-12:
         raise Sim2SimError(f"model.xml timestep {model.opt.timestep} != control.timestep {m.control['timestep']}")
     policy = R.load_policy(export_dir, runtime, m) if method == "policy" else None
@@ -223,11 +221,14 @@ def run(export_dir: str, episodes: int | None = None, seed: int | None = None, r
                            ("ctrl", layout.fingers_u, model.nu)):
         if sl.stop > size:
             raise Sim2SimError(f"manifest model.{name} ranges exceed model.xml's {name} size {size}")
-    shift, total = p.steps(ctrl_dt)
-    S, N = len(p.settings), p.episodes
-    B = S * N
+    return m, p, model, policy, layout
 
-    # episodes (shared by all settings): target xy and arm script
+
+def _episodes(p: Protocol, m: Manifest, total: int):
+    """Episodes shared by all settings: target offsets (N, 2) m, arm scripts (N, T, 6) rad, and per
+    batch row (B = settings x N) its episode, its setting and the target heights before / after
+    the shift (m above the floor)."""
+    S, N = len(p.settings), p.episodes
     seqs = np.random.SeedSequence(p.seed).spawn(N)
     rel, arms = np.zeros((N, 2)), []
     for i, sq in enumerate(seqs):
@@ -239,8 +240,16 @@ def run(export_dir: str, episodes: int | None = None, seed: int | None = None, r
     st = np.repeat(np.arange(S), N)                                # batch row -> setting
     z0 = np.array([s[1] for s in p.settings])[st] + p.object_height
     z1 = np.array([s[2] for s in p.settings])[st] + p.object_height
-    xy = rel[ep]                                                   # start pose = origin, yaw 0
-    goal = np.zeros((B, 3))
+    return rel, arm, ep, st, z0, z1
+
+
+def _simulate(model, m: Manifest, p: Protocol, policy, layout: Layout, method: str, plan, shift: int,
+              total: int) -> tuple[dict, float]:
+    """Steps every rollout in C MuJoCo; (per-step records (total, B), wall seconds)."""
+    rel, arm, ep, st, z0, z1 = plan
+    B = len(ep)
+    n_sub = int(m.control["n_substeps"])
+    xy, goal = rel[ep], np.zeros((B, 3))                           # start pose = origin, yaw 0
 
     def target_at(k: int) -> np.ndarray:
         return np.concatenate([xy, (z1 if k >= shift else z0)[:, None]], 1)
@@ -254,16 +263,8 @@ def run(export_dir: str, episodes: int | None = None, seed: int | None = None, r
         d.qpos[:] = q0
         d.qvel[:] = 0.0
         mujoco.mj_forward(model, d)
-
-    heights = np.asarray(m.modes["heights"], np.float64)
-    crouch_below = float(m.modes["crouch_below"])
-    offset = np.asarray(m.arm["shoulder_offset"], np.float64)
-    reach, min_reach = float(m.arm["reach"]), float(m.arm["min_reach"])
-    cos_tilt, min_h = math.cos(float(m.termination["max_tilt"])), float(m.termination["min_base_height"])
-    rec = {k: np.zeros((total, B), bool) for k in ("fallen", "reachable", "mode_ok")}
-    rec.update({k: np.zeros((total, B)) for k in ("height_err", "speed")})
-    rec["mode"] = np.zeros((total, B), np.int64)
-    fallen, alive = np.zeros(B, bool), np.ones(B, bool)
+    judge = _Judge(m, layout, total, B)
+    alive = np.ones(B, bool)
     qpos = np.stack([d.qpos for d in datas])
     qvel = np.stack([d.qvel for d in datas])
     t_start = time.perf_counter()
@@ -273,7 +274,7 @@ def run(export_dir: str, episodes: int | None = None, seed: int | None = None, r
             out = ctrl.act(observe(ctrl, layout, qpos, qvel, tgt, goal))
         else:  # zero residuals, the rule's switch for the current target
             a = np.zeros((B, 13), np.float32)
-            a[:, 12] = np.where(tgt[:, 2] < crouch_below, 1.0, -1.0)
+            a[:, 12] = np.where(tgt[:, 2] < judge.crouch_below, 1.0, -1.0)
             out = ctrl.apply(a)
         nxt = target_at(k + 1)
         for b, d in enumerate(datas):
@@ -289,21 +290,43 @@ def run(export_dir: str, episodes: int | None = None, seed: int | None = None, r
         bad = ~(np.all(np.isfinite(qpos), 1) & np.all(np.isfinite(qvel), 1))
         alive &= ~bad
         qpos[bad], qvel[bad] = 0.0, 0.0  # as the env's NaN guard: zeroed state, counted as a fall
+        judge.record(k, qpos, qvel, bad, nxt, out)
+    return judge.rec, time.perf_counter() - t_start
+
+
+class _Judge:
+    """Per-step records of the rollouts (fallen, reachable, mode_ok, height_err, speed, mode), from
+    the manifest's heights, switch rule, arm reach and termination limits."""
+
+    def __init__(self, m: Manifest, layout: Layout, total: int, B: int):
+        self.layout = layout
+        self.heights = np.asarray(m.modes["heights"], np.float64)
+        self.crouch_below = float(m.modes["crouch_below"])
+        self.offset = np.asarray(m.arm["shoulder_offset"], np.float64)
+        self.reach, self.min_reach = float(m.arm["reach"]), float(m.arm["min_reach"])
+        self.cos_tilt, self.min_h = math.cos(float(m.termination["max_tilt"])), float(m.termination["min_base_height"])
+        self.rec = {k: np.zeros((total, B), bool) for k in ("fallen", "reachable", "mode_ok")}
+        self.rec.update({k: np.zeros((total, B)) for k in ("height_err", "speed")})
+        self.rec["mode"] = np.zeros((total, B), np.int64)
+        self.fallen = np.zeros(B, bool)
+
+    def record(self, k: int, qpos, qvel, bad, nxt, out) -> None:
+        layout, rec = self.layout, self.rec
         Rm = R.quat_to_rot(np.where(bad[:, None], [1.0, 0, 0, 0], qpos[:, layout.quat]))
         pos = qpos[:, layout.pos]
-        fallen |= (Rm[:, 2, 2] < cos_tilt) | (pos[:, 2] < min_h) | bad
-        rule = (nxt[:, 2] < crouch_below).astype(np.int64)
-        shoulder = pos + np.einsum("bij,j->bi", Rm, offset)
+        self.fallen |= (Rm[:, 2, 2] < self.cos_tilt) | (pos[:, 2] < self.min_h) | bad
+        rule = (nxt[:, 2] < self.crouch_below).astype(np.int64)
+        shoulder = pos + np.einsum("bij,j->bi", Rm, self.offset)
         dist = np.linalg.norm(nxt - shoulder, axis=1)
-        rec["fallen"][k] = fallen
-        rec["reachable"][k] = np.minimum(reach - dist, dist - min_reach) > 0
+        rec["fallen"][k] = self.fallen
+        rec["reachable"][k] = np.minimum(self.reach - dist, dist - self.min_reach) > 0
         rec["mode_ok"][k] = (out.mode == rule) & (np.abs(out.blend - rule) < 1e-3)
-        rec["height_err"][k] = np.abs(pos[:, 2] - heights[rule])
+        rec["height_err"][k] = np.abs(pos[:, 2] - self.heights[rule])
         rec["speed"][k] = np.linalg.norm(qvel[:, layout.linvel], axis=1)
         rec["mode"][k] = out.mode
-    wall = time.perf_counter() - t_start
-    o = outcomes(rec, p, shift, ctrl_dt)
 
+
+def _setting_results(o: dict, p: Protocol, st: np.ndarray) -> dict:
     results = {}
     for si, (name, _, _) in enumerate(p.settings):
         sel = st == si
@@ -317,6 +340,21 @@ def run(export_dir: str, episodes: int | None = None, seed: int | None = None, r
                               "settled": int(np.isfinite(c["settle_time"]).sum())},
             "per_episode": {"success": c["success"].astype(int).tolist(), "fell": c["fell"].astype(int).tolist()},
         }
+    return results
+
+
+def run(export_dir: str, episodes: int | None = None, seed: int | None = None, runtime: str = "onnx",
+        method: str = "policy", window: float | None = None, shift_time: float | None = None,
+        initial_mode: str | None = None, log: Callable[[str], None] = print) -> dict:
+    """Runs the protocol on the export in ``export_dir``; returns the JSON-ready result."""
+    m, p, model, policy, layout = _load(export_dir, method, runtime, dict(
+        episodes=episodes, seed=seed, window=window, shift_time=shift_time, initial_mode=initial_mode))
+    ctrl_dt, n_sub = float(m.control["ctrl_dt"]), int(m.control["n_substeps"])
+    shift, total = p.steps(ctrl_dt)
+    plan = _episodes(p, m, total)
+    rec, wall = _simulate(model, m, p, policy, layout, method, plan, shift, total)
+    B = len(plan[2])
+    o = outcomes(rec, p, shift, ctrl_dt)
     blob = {
         "export_dir": os.path.abspath(export_dir),
         "source": {k: v for k, v in m.source.items() if k != "config"},
@@ -325,8 +363,8 @@ def run(export_dir: str, episodes: int | None = None, seed: int | None = None, r
                                              "rollout_steps": total, "ctrl_dt": ctrl_dt, "n_substeps": n_sub,
                                              "episode_seeding": "numpy SeedSequence(seed).spawn(episodes)"},
         "settings": [{"name": s[0], "platform0": s[1], "platform1": s[2]} for s in p.settings],
-        "results": results,
-        "target_xy": rel.tolist(),
+        "results": _setting_results(o, p, plan[3]),
+        "target_xy": plan[0].tolist(),
         "timing": {"wall_s": wall, "control_steps_per_s": total * B / max(wall, 1e-9)},
     }
     blob["markdown"] = markdown_table(blob)
