@@ -47,7 +47,8 @@ from jaxemg.grounding.active_views import camera_ik  # noqa: E402
 from jaxemg.grounding.localize import REJECTED_PLANAR  # noqa: E402
 from jaxemg.grounding.pipeline import PipelineConfig, ground, pipeline_for_size  # noqa: E402
 from jaxemg.robot import arm_kinematics as ak  # noqa: E402
-from jaxemg.sim import objects as O  # noqa: E402
+from jaxemg.sim.geometry_np import to_yaw_frame  # noqa: E402
+from jaxemg.sim.object_classes import CLASS_NAMES  # noqa: E402
 from jaxemg.sim import render as R  # noqa: E402
 from jaxemg.sim import scenes as S  # noqa: E402
 from jaxemg.splat.decoder import decode_gaussians  # noqa: E402
@@ -83,9 +84,7 @@ def on_object(q, obj, margin: float):
     """Whether world points ``q`` (..., 3) lie inside ``obj``'s bounds (ObjectInfo: centre, yaw,
     object-frame half sizes) grown by ``margin``, m: a bool for one point (3,), else a (...,)
     bool array."""
-    c, s = np.cos(obj.yaw), np.sin(obj.yaw)
-    d = np.asarray(q, np.float64) - np.asarray(obj.center, np.float64)
-    local = np.stack([c * d[..., 0] + s * d[..., 1], -s * d[..., 0] + c * d[..., 1], d[..., 2]], axis=-1)
+    local = to_yaw_frame(np.asarray(q, np.float64) - np.asarray(obj.center, np.float64), obj.yaw)
     inside = np.all(np.abs(local) <= np.asarray(obj.half_size) + margin, axis=-1)
     return bool(inside) if inside.ndim == 0 else inside
 
@@ -188,7 +187,7 @@ def run_trial(setting: str, seed: int, modes, args, cfg: PipelineConfig) -> list
             t0 = time.perf_counter()
             out = ground(f"pick up the {scene.target.class_name}", first, lambda T, q: r.render(np.asarray(T, np.float64)),
                          c, feature_source=oracle, encode_text=lambda s: text_embedding(s), q_current=q0,
-                         base_pos=base_pos, base_quat=base_quat, vocabulary=O.CLASS_NAMES[1:])
+                         base_pos=base_pos, base_quat=base_quat, vocabulary=CLASS_NAMES[1:])
             rec = trial_metrics(scene, out, setting, args.success_radius, out.fit.gaussians)
             rec.update(setting=setting, mode=mode, wall_s=time.perf_counter() - t0, notes=out.notes,
                        num_views=int(out.views.num_views), fit_overflow=fit_occupancy(out.fit))

@@ -10,13 +10,13 @@ sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 from jaxemg.features.oracle import OracleFeatures, text_embedding  # noqa: E402
 from jaxemg.grounding import pipeline as P  # noqa: E402
 from jaxemg.precision import record_matmuls  # noqa: E402
-from jaxemg.sim import objects as O  # noqa: E402
+from jaxemg.sim.object_classes import CLASS_NAMES, TARGET_CLASSES  # noqa: E402
 
 W, H = 64, 48
 
 
 def test_target_phrase():
-    voc = O.CLASS_NAMES[1:]
+    voc = CLASS_NAMES[1:]
     assert P.target_phrase("Put the banana in the bowl", voc) == "banana"
     assert P.target_phrase("put the bowl next to the banana", voc) == "bowl"
     assert P.target_phrase("grasp the plush toy", ("plush toy", "toy")) == "plush toy"
@@ -68,7 +68,7 @@ def test_ground_active_finds_the_target_and_plans_feasible_views(setup, tmp_path
     with record_matmuls() as dots:  # plan, camera IK, fit, localization, cues: full float32 precision
         out = P.ground(f"please pick up the {scene.target.class_name}", first, capture, _cfg("active"),
                        feature_source=orc, encode_text=text_embedding, q_current=q0, base_pos=bp, base_quat=bq,
-                       vocabulary=O.CLASS_NAMES[1:])
+                       vocabulary=CLASS_NAMES[1:])
     assert dots and not [d for d, full in dots if not full], sorted({d.where for d, full in dots if not full})
     assert out.phrase == scene.target.class_name and out.found, out.summary()
     err = np.linalg.norm(out.position_world - scene.target_pos)
@@ -102,9 +102,9 @@ def test_ground_active_finds_the_target_and_plans_feasible_views(setup, tmp_path
 @pytest.mark.slow
 def test_ground_single_view_and_absent_object(setup):
     scene, bp, bq, q0, first, r, orc = setup
-    absent = [c for c in O.TARGET_CLASSES if c not in {o.class_name for o in scene.objects}][0]
+    absent = [c for c in TARGET_CLASSES if c not in {o.class_name for o in scene.objects}][0]
     out = P.ground(f"pick up the {absent}", first, None, _cfg("single"), feature_source=orc,
-                   encode_text=text_embedding, q_current=q0, base_pos=bp, base_quat=bq, vocabulary=O.CLASS_NAMES[1:])
+                   encode_text=text_embedding, q_current=q0, base_pos=bp, base_quat=bq, vocabulary=CLASS_NAMES[1:])
     assert out.status == "not found" and out.plan is None, out.summary()
     with pytest.raises(ValueError, match="view_mode"):
         P.PipelineConfig(view_mode="best").validate()

@@ -1,4 +1,5 @@
-"""jaxemg/sim (objects, scenes, render): procedural tabletop scenes rendered to Views.
+"""jaxemg/sim (geometry_np, objects and their builders, scenes, render): procedural tabletop scenes
+rendered to Views.
 
 Scene checks use the compiled MjModel itself (MuJoCo's geom distances), not the builder's own
 bookkeeping: same seed -> same model; objects never overlap and rest on the support. Rendered
@@ -17,7 +18,10 @@ import numpy as np  # noqa: E402
 import pytest  # noqa: E402
 
 from jaxemg import views as V  # noqa: E402
-from jaxemg.sim import objects as O  # noqa: E402
+from jaxemg.sim import geometry_np as G  # noqa: E402
+from jaxemg.sim import meshes  # noqa: E402
+from jaxemg.sim import object_builders as OB  # noqa: E402
+from jaxemg.sim import object_classes as OC  # noqa: E402
 from jaxemg.sim import render as R  # noqa: E402
 from jaxemg.sim import scenes as S  # noqa: E402
 
@@ -30,6 +34,48 @@ def _model_arrays(m):
 
 
 # ----------------------------------------------------------------------------- scenes (no GL)
+
+
+def test_numpy_rotations_agree_with_each_other_and_the_jax_helpers():
+    """yaw_quat, yaw_rot and quat_to_rot describe the same rotation (float64), match the JAX
+    helpers of jaxemg.robot.transforms to float32 precision, and to_yaw_frame undoes yaw_rot."""
+    from jaxemg.robot import transforms as T
+
+    rng = np.random.default_rng(0)
+    for yaw in rng.uniform(-7, 7, 20):
+        R = G.yaw_rot(yaw)
+        assert R.dtype == np.float64
+        np.testing.assert_allclose(G.quat_to_rot(G.yaw_quat(yaw)), R, atol=1e-15)
+        np.testing.assert_allclose(G.quat_to_rot(3.0 * np.asarray(G.yaw_quat(yaw))), R, atol=1e-15)  # any norm
+        np.testing.assert_allclose(R[:2, :2], np.asarray(T.rot_z(yaw)), atol=1e-6)
+        np.testing.assert_allclose(G.yaw_quat(yaw), np.asarray(T.yaw_quat(yaw)), atol=1e-6)
+        v = rng.normal(size=(5, 3))
+        np.testing.assert_allclose(G.to_yaw_frame(v @ R.T, yaw), v, atol=1e-14)  # (..., 3): z kept
+        np.testing.assert_allclose(G.to_yaw_frame((v @ R.T)[0, :2], yaw), v[0, :2], atol=1e-14)  # (2,)
+    q = rng.normal(size=4)
+    np.testing.assert_allclose(G.quat_to_rot(q), np.asarray(T.quat_to_rot(q)), atol=1e-6)
+    for d in ([0.3, -0.2, 0.5], [0.0, 0.0, -1.0], [1.0, 0.0, 0.0]):
+        z = G.quat_to_rot(G.z_to_quat(d))[:, 2]
+        np.testing.assert_allclose(z, np.asarray(d) / np.linalg.norm(d), atol=1e-12)
+
+
+def test_revolved_shell_is_a_closed_outward_mesh():
+    """Every edge of the bowl-like shell is shared by exactly two faces in opposite directions
+    (closed, consistently wound), and the enclosed volume is positive (faces wind outward)."""
+    outer = np.array([[0.0, 0.0], [0.04, 0.0], [0.08, 0.05]])
+    inner = np.array([[0.075, 0.05], [0.035, 0.005], [0.0, 0.005]])
+    v, f = meshes.revolved_shell(outer, inner, segments=16)
+    assert v.dtype == np.float64 and f.dtype == np.int32 and v.shape[1] == 3 and f.shape[1] == 3
+    edges = {}
+    for a, b, c in f:
+        for e in ((a, b), (b, c), (c, a)):
+            edges[e] = edges.get(e, 0) + 1
+    assert all(n == 1 and edges.get((b, a)) == 1 for (a, b), n in edges.items())
+    volume = np.einsum("ij,ij->i", v[f[:, 0]], np.cross(v[f[:, 1]], v[f[:, 2]])).sum() / 6
+    assert volume > 0
+    with pytest.raises(ValueError, match="axis"):
+        meshes.revolved_shell(outer[1:], inner)
+
 
 
 def test_scene_is_reproducible_for_a_seed():
@@ -80,7 +126,7 @@ def test_objects_do_not_overlap_and_rest_on_the_support(support, height):
                 hi = np.asarray(cfg.support_center) + cfg.support_half
                 assert np.all(c[:2] - ext[:2] >= lo - 1e-6) and np.all(c[:2] + ext[:2] <= hi + 1e-6)
         assert sc.support_top == pytest.approx(height)
-        assert sc.target.is_target and sc.target.class_name in O.TARGET_CLASSES
+        assert sc.target.is_target and sc.target.class_name in OC.TARGET_CLASSES
 
 
 def test_object_builders_are_realistic_and_random():
@@ -89,12 +135,12 @@ def test_object_builders_are_realistic_and_random():
               "book": (0.14, 0.26), "plush_toy": (0.13, 0.23), "cube": (0.035, 0.07), "cylinder": (0.06, 0.13),
               "mug": (0.09, 0.14)}  # largest extent, metres
     for name, (lo, hi) in expect.items():
-        a, b = O.make_object(name, rng), O.make_object(name, rng)
-        assert a.class_name == name and O.CLASS_NAMES[O.class_index(name)] == name
+        a, b = OB.make_object(name, rng), OB.make_object(name, rng)
+        assert a.class_name == name and OC.CLASS_NAMES[OC.class_index(name)] == name
         assert lo <= 2 * a.half_size.max() <= hi, (name, a.half_size)
         assert abs(a.bounds()[0][2]) < 1e-9, name  # rests on z = 0
         assert a.parts[0].rgba != b.parts[0].rgba or a.half_size.tolist() != b.half_size.tolist()
-    assert O.banana(rng).main_rgba[0] > 0.85  # yellow
+    assert OB.banana(rng).main_rgba[0] > 0.85  # yellow
 
 
 def test_photo_display_pictures_the_target():
@@ -264,7 +310,7 @@ def test_masks_match_metadata_and_geometry(gl, seed):
     assert seen >= 4
 
 
-@pytest.mark.parametrize("cls", O.TARGET_CLASSES)
+@pytest.mark.parametrize("cls", OC.TARGET_CLASSES)
 def test_projected_target_lands_on_its_mask(gl, cls):
     """Projection of the target's anchor (inside its main part) with K and T_cw hits pixels that
     the segmentation labels as the target, from above and from two wrist-camera poses."""

@@ -48,6 +48,7 @@ import mujoco
 import numpy as np
 
 from jaxemg.sim import oracle_cues as SC
+from jaxemg.sim.geometry_np import yaw_rot
 from jaxemg.sim.render import OffscreenRenderer
 from jaxemg.sim import tasks as TK
 from jaxemg.sim import success as SU
@@ -127,7 +128,7 @@ class ExpertError(RuntimeError):
 def top_down_rotation(yaw: float) -> np.ndarray:
     """(3, 3) TCP-to-world rotation: TCP x down, TCP y (finger axis) at ``yaw`` in the xy plane."""
     x = np.array([0.0, 0.0, -1.0])
-    y = np.array([-math.sin(yaw), math.cos(yaw), 0.0])
+    y = yaw_rot(yaw)[:, 1]
     return np.stack([x, y, np.cross(x, y)], 1)
 
 

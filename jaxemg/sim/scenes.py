@@ -32,7 +32,12 @@ import math
 import mujoco
 import numpy as np
 
-from jaxemg.sim import objects as O
+from jaxemg.sim.geometry_np import yaw_quat, yaw_rot
+from jaxemg.sim.mjspec_objects import add_object, add_texture_material
+from jaxemg.sim.object_builders import BUILDERS, jitter, make_object
+from jaxemg.sim.object_classes import CLASS_NAMES, DISTRACTOR_CLASSES, TARGET_CLASSES, class_index
+from jaxemg.sim.objects import ObjectModel, Texture
+from jaxemg.sim.photo_display import photo_display
 
 VIEW_CAMERA = "jaxemg_view"
 SUPPORTS = ("table", "platform", "floor")
@@ -54,11 +59,11 @@ class SceneConfig:
     """(x, y) half-extents of the support top / placement area."""
     target_class: str | None = None
     """Class of the target object; None draws one from ``target_classes``."""
-    target_classes: tuple[str, ...] = O.TARGET_CLASSES
+    target_classes: tuple[str, ...] = TARGET_CLASSES
     """Classes the target is drawn from when ``target_class`` is None."""
     num_distractors: int = 4
     """Number of distractor objects requested (fewer if they do not fit; see ``Scene.num_dropped``)."""
-    distractor_classes: tuple[str, ...] = O.TARGET_CLASSES + O.DISTRACTOR_CLASSES
+    distractor_classes: tuple[str, ...] = TARGET_CLASSES + DISTRACTOR_CLASSES
     """Classes distractors are drawn from (uniformly, with replacement)."""
     same_class_distractors: bool = False
     """Allow distractors of the target's class (False removes it from ``distractor_classes``)."""
@@ -98,8 +103,8 @@ class SceneConfig:
             raise ValueError("target_classes: empty")
         for field, names in (("target_class(es)", classes), ("distractor_classes", self.distractor_classes)):
             for n in names:
-                if n not in O.BUILDERS:
-                    raise ValueError(f"{field}: unknown class {n!r}; known: {', '.join(O.BUILDERS)}")
+                if n not in BUILDERS:
+                    raise ValueError(f"{field}: unknown class {n!r}; known: {', '.join(BUILDERS)}")
         if self.num_distractors < 0:
             raise ValueError(f"num_distractors: must be >= 0, got {self.num_distractors}")
         if self.num_distractors and not self.distractor_classes:
@@ -123,7 +128,7 @@ class ObjectInfo:
 
     Attributes:
       instance_id: id in segmentation masks (>= 1).
-      class_name: entry of :data:`jaxemg.sim.objects.CLASS_NAMES`.
+      class_name: entry of :data:`jaxemg.sim.object_classes.CLASS_NAMES`.
       class_id: its index in ``CLASS_NAMES``.
       body: MuJoCo body name (``f"obj{instance_id}"``).
       geom_ids: MuJoCo geom ids of the object's parts (part order).
@@ -173,7 +178,7 @@ class Scene:
       support_top: z of the surface the objects stand on, metres.
       num_dropped: distractors requested but not placed.
       config: the config used; seed: the seed used.
-      class_names: class vocabulary (``objects.CLASS_NAMES``).
+      class_names: class vocabulary (``object_classes.CLASS_NAMES``).
       view_camera: id of the movable camera ``"jaxemg_view"``.
     """
 
@@ -213,42 +218,7 @@ class Scene:
         return self.objects[instance_id - 1]
 
 
-# ----------------------------------------------------------------------------- pieces
-
-
-def _rot_z(yaw: float) -> np.ndarray:
-    c, s = math.cos(yaw), math.sin(yaw)
-    return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
-
-
-def _photo_image(target: O.ObjectModel, size: int = 64) -> np.ndarray:
-    """(size, size, 3) uint8 picture: a blob of the target's main colour with a stripe of its
-    secondary colour on an off-white background."""
-    v, u = np.mgrid[0:size, 0:size] + 0.5
-    x, y = (u / size - 0.5) * 2, (v / size - 0.5) * 2
-    img = np.ones((size, size, 3)) * 0.95
-    blob = (x / 0.7) ** 2 + (y / 0.5) ** 2 <= 1.0
-    img[blob] = target.main_rgba[:3]
-    stripe = blob & (np.abs(y - 0.25) < 0.12)
-    img[stripe] = target.secondary_rgba[:3]
-    return (np.clip(img, 0, 1) * 255).round().astype(np.uint8)
-
-
-def photo_display(rng: np.random.Generator, target: O.ObjectModel) -> O.ObjectModel:
-    """Upright picture frame (12-18 cm wide, 10-15 cm tall picture) on a small foot; the picture
-    (part 0) faces -x of the object frame."""
-    w = rng.uniform(0.06, 0.09)          # half-width of the picture
-    h = rng.uniform(0.05, 0.075)         # half-height of the picture
-    t, foot, lift = 0.004, 0.02, 0.012
-    frame = (0.2, 0.2, 0.22, 1.0)
-    tex = O.Texture("data", image=_photo_image(target))
-    zc = lift + h + 0.01
-    parts = (
-        O.Part("box", (0.001, w, h), (-t - 0.001, 0, zc), rgba=(1, 1, 1, 1), texture=tex),  # picture
-        O.Part("box", (t, w + 0.01, h + 0.01), (0, 0, zc), rgba=frame),                     # frame board
-        O.Part("box", (foot, 0.6 * w, lift / 2), (0, 0, lift / 2), rgba=frame),             # foot
-    )
-    return O.ObjectModel("photo", parts, secondary_rgba=frame)
+# ----------------------------------------------------------------------------- support
 
 
 def _add_box(body, name, half, pos, rgba) -> None:
@@ -263,13 +233,13 @@ def _add_support(spec: mujoco.MjSpec, cfg: SceneConfig, rng: np.random.Generator
     floor = wb.add_geom()
     floor.name, floor.type = "floor", mujoco.mjtGeom.mjGEOM_PLANE
     floor.size = [5.0, 5.0, 0.1]
-    floor.material = O.add_texture_material(
-        spec, "floor", O.Texture("checker", (0.42, 0.42, 0.44), (0.36, 0.36, 0.38), size=128, repeat=(10, 10)))
+    floor.material = add_texture_material(
+        spec, "floor", Texture("checker", (0.42, 0.42, 0.44), (0.36, 0.36, 0.38), size=128, repeat=(10, 10)))
     names = ["floor"]
     (cx, cy), (hx, hy), h = cfg.support_center, cfg.support_half, cfg.support_height
     if cfg.support == "floor":
         return 0.0, names
-    wood = O.jitter(rng, (0.55, 0.4, 0.28), 0.08)
+    wood = jitter(rng, (0.55, 0.4, 0.28), 0.08)
     if cfg.support == "platform":
         _add_box(wb, "platform", (hx, hy, h / 2), (cx, cy, h / 2), wood)
         return float(h), names + ["platform"]
@@ -282,6 +252,9 @@ def _add_support(spec: mujoco.MjSpec, cfg: SceneConfig, rng: np.random.Generator
         _add_box(wb, f"table_leg{i}", (leg, leg, lh), (cx + sx * (hx - 0.05), cy + sy * (hy - 0.05), lh), wood)
         names.append(f"table_leg{i}")
     return float(h), names
+
+
+# ----------------------------------------------------------------------------- placement
 
 
 def _place(rng, r, others, lo, hi, cfg, within=None) -> np.ndarray | None:
@@ -299,18 +272,106 @@ def _place(rng, r, others, lo, hi, cfg, within=None) -> np.ndarray | None:
     return None
 
 
+@dataclasses.dataclass(frozen=True)
+class _Placed:
+    """An object drawn and placed on the support: footprint centre ``xy`` (2,), yaw radians."""
+
+    obj: ObjectModel
+    yaw: float
+    xy: np.ndarray
+    is_target: bool = False
+    depicts: str | None = None
+
+    @property
+    def circle(self) -> tuple[np.ndarray, float]:
+        """(centre (2,), radius) of the footprint circle."""
+        return self.xy, self.obj.footprint_radius
+
+
+def _place_target(rng, seed: int, cfg: SceneConfig, target: ObjectModel, circles, lo, hi) -> _Placed:
+    """The target at a free spot (clear of ``circles``) and a uniform yaw; RuntimeError if it does not fit."""
+    r = target.footprint_radius
+    xy = _place(rng, r, circles, lo, hi, cfg)
+    if xy is None:
+        raise RuntimeError(f"scene {seed}: the target {target.class_name} (radius {r:.3f} m) does not fit "
+                           f"the support (half-extents {cfg.support_half}, margin {cfg.edge_margin})")
+    return _Placed(target, float(rng.uniform(0, 2 * math.pi)), xy, is_target=True)
+
+
+def _place_near_target(rng, seed: int, cfg: SceneConfig, target: ObjectModel, r: float,
+                       lo, hi) -> tuple[_Placed, np.ndarray | None]:
+    """The target, then a centre for the display (radius ``r``) within ``photo_near_target`` of it
+    and no nearer the robot side (-x) than the target's centre minus 5 cm; where the target's
+    neighbourhood holds no display, the target is drawn again (20 tries). Returns (target,
+    display centre (2,) or None)."""
+    for _ in range(20):
+        t = _place_target(rng, seed, cfg, target, [], lo, hi)
+        t_xy, t_r = t.circle
+        reach = t_r + r + cfg.photo_near_target  # largest centre distance
+        # centres in [t - reach, t + reach] with x >= t_x - 0.05; _place keeps r inside its bounds
+        box_lo = t_xy - r + np.array([-0.05, -reach])
+        xy = _place(rng, r, [t.circle], np.maximum(lo, box_lo), np.minimum(hi, t_xy + reach + r), cfg,
+                    within=(t_xy, reach))
+        if xy is not None:
+            return t, xy
+    return t, None
+
+
+def _place_photo_and_target(rng, seed: int, cfg: SceneConfig, target: ObjectModel, lo, hi) -> list[_Placed]:
+    """[photo display, target]: the display along the back edge (+x) and then the target, or with
+    ``photo_near_target`` the target first and the display next to it; RuntimeError if either
+    does not fit."""
+    photo = photo_display(rng, target)
+    r = photo.footprint_radius
+    near = cfg.photo_near_target > 0
+    if near:
+        t, xy = _place_near_target(rng, seed, cfg, target, r, lo, hi)
+    else:
+        back_lo = np.array([hi[0] - 2 * r - 0.05, lo[1]])  # a strip along the back edge (+x)
+        xy = _place(rng, r, [], np.maximum(back_lo, lo), hi, cfg)
+    if xy is None:
+        where = f"within {cfg.photo_near_target} m of the target" if near else "along the back edge"
+        raise RuntimeError(f"scene {seed}: the photo display (radius {r:.3f} m) does not fit the support {where}")
+    yaw = float(rng.uniform(-0.3, 0.3))  # the picture (object -x) faces the robot side (-x)
+    shown = _Placed(photo, yaw, xy, depicts=target.class_name)
+    if not near:
+        t = _place_target(rng, seed, cfg, target, [shown.circle], lo, hi)
+    return [shown, t]
+
+
+def _place_objects(rng, seed: int, cfg: SceneConfig) -> tuple[list[_Placed], int]:
+    """Draws and places the scene's objects in instance order (photo display, target,
+    distractors); returns (placed, number of distractors dropped)."""
+    center, half = np.asarray(cfg.support_center, np.float64), np.asarray(cfg.support_half, np.float64)
+    lo, hi = center - half + cfg.edge_margin, center + half - cfg.edge_margin
+    target_class = cfg.target_class or cfg.target_classes[int(rng.integers(len(cfg.target_classes)))]
+    target = make_object(target_class, rng)
+    pool = [c for c in cfg.distractor_classes if cfg.same_class_distractors or c != target_class]
+    if cfg.num_distractors and not pool:
+        raise ValueError(f"distractor_classes: none left after removing the target class {target_class!r}")
+    if cfg.photo_display:
+        placed = _place_photo_and_target(rng, seed, cfg, target, lo, hi)
+    else:
+        placed = [_place_target(rng, seed, cfg, target, [], lo, hi)]
+    circles = [p.circle for p in placed]
+    dropped = 0
+    for _ in range(cfg.num_distractors):
+        obj = make_object(pool[int(rng.integers(len(pool)))], rng)
+        yaw = float(rng.uniform(0, 2 * math.pi))
+        xy = _place(rng, obj.footprint_radius, circles, lo, hi, cfg)
+        if xy is None:
+            dropped += 1
+            continue
+        placed.append(_Placed(obj, yaw, xy))
+        circles.append((xy, obj.footprint_radius))
+    return placed, dropped
+
+
 # ----------------------------------------------------------------------------- scene
 
 
-def make_tabletop_scene(seed: int, config: SceneConfig | None = None) -> Scene:
-    """Builds a random tabletop scene (module docstring); same seed and config, same scene.
-
-    Raises:
-      ValueError for a bad config (naming the field); RuntimeError if the target (or the photo
-      display) cannot be placed.
-    """
-    cfg = (config or SceneConfig()).validate()
-    rng = np.random.default_rng(seed)
+def _new_spec(seed: int, cfg: SceneConfig) -> mujoco.MjSpec:
+    """An empty spec with the scene's visual settings (framebuffer, headlight, shadows) and sun."""
     spec = mujoco.MjSpec()
     spec.modelname = f"tabletop_{seed}"
     vis = spec.visual
@@ -325,106 +386,77 @@ def make_tabletop_scene(seed: int, config: SceneConfig | None = None) -> Scene:
     light.pos, light.dir = [cfg.support_center[0] - 0.5, 0.3, 3.0], [0.25, -0.1, -1.0]
     light.diffuse, light.specular = [0.6, 0.6, 0.6], [0.1, 0.1, 0.1]
     light.castshadow = bool(cfg.shadows)
+    return spec
 
-    top, structure = _add_support(spec, cfg, rng)
-    center, half = np.asarray(cfg.support_center, np.float64), np.asarray(cfg.support_half, np.float64)
-    lo, hi = center - half + cfg.edge_margin, center + half - cfg.edge_margin
 
-    target_class = cfg.target_class or cfg.target_classes[int(rng.integers(len(cfg.target_classes)))]
-    target = O.make_object(target_class, rng)
-    pool = [c for c in cfg.distractor_classes if cfg.same_class_distractors or c != target_class]
-    if cfg.num_distractors and not pool:
-        raise ValueError(f"distractor_classes: none left after removing the target class {target_class!r}")
-
-    # (model, yaw, xy, is_target, depicts) in instance order
-    placed: list[tuple[O.ObjectModel, float, np.ndarray, bool, str | None]] = []
-    circles: list[tuple[np.ndarray, float]] = []
-
-    def place_target():
-        r = target.footprint_radius
-        xy = _place(rng, r, circles, lo, hi, cfg)
-        if xy is None:
-            raise RuntimeError(f"scene {seed}: the target {target_class} (radius {r:.3f} m) does not fit "
-                               f"the support (half-extents {cfg.support_half}, margin {cfg.edge_margin})")
-        placed.append((target, float(rng.uniform(0, 2 * math.pi)), xy, True, None))
-        circles.append((xy, r))
-
-    near = cfg.photo_display and cfg.photo_near_target > 0
-    if cfg.photo_display:
-        photo = photo_display(rng, target)
-        r = photo.footprint_radius
-        xy = None
-        if near:
-            # the target first; where its neighbourhood holds no display, the target moves (20 tries)
-            for _ in range(20):
-                place_target()
-                t_xy, t_r = circles[0]
-                reach = t_r + r + cfg.photo_near_target  # largest centre distance
-                # centres in [t - reach, t + reach] with x >= t_x - 0.05; _place keeps r inside its bounds
-                box_lo = t_xy - r + np.array([-0.05, -reach])
-                xy = _place(rng, r, circles, np.maximum(lo, box_lo), np.minimum(hi, t_xy + reach + r), cfg,
-                            within=(t_xy, reach))
-                if xy is not None:
-                    break
-                placed.pop()
-                circles.pop()
-        else:
-            back_lo = np.array([hi[0] - 2 * r - 0.05, lo[1]])  # a strip along the back edge (+x)
-            xy = _place(rng, r, circles, np.maximum(back_lo, lo), hi, cfg)
-        if xy is None:
-            where = f"within {cfg.photo_near_target} m of the target" if near else "along the back edge"
-            raise RuntimeError(f"scene {seed}: the photo display (radius {r:.3f} m) does not fit the support {where}")
-        yaw = float(rng.uniform(-0.3, 0.3))  # the picture (object -x) faces the robot side (-x)
-        placed.insert(0, (photo, yaw, xy, False, target_class))  # instance 1, before the target
-        circles.append((xy, r))
-    if not near:  # the target after the back-edge display (if any), as before photo_near_target
-        place_target()
-    dropped = 0
-    for _ in range(cfg.num_distractors):
-        obj = O.make_object(pool[int(rng.integers(len(pool)))], rng)
-        yaw = float(rng.uniform(0, 2 * math.pi))
-        xy = _place(rng, obj.footprint_radius, circles, lo, hi, cfg)
-        if xy is None:
-            dropped += 1
-            continue
-        placed.append((obj, yaw, xy, False, None))
-        circles.append((xy, obj.footprint_radius))
-
+def _add_placed(spec: mujoco.MjSpec, placed: list[_Placed], top: float) -> list[list[str]]:
+    """Static bodies ``obj1``, ``obj2``, ... (instance order) on the support top; their geom names."""
     geom_names = []
-    for k, (obj, yaw, xy, _, _) in enumerate(placed, start=1):
+    for k, p in enumerate(placed, start=1):
         body = spec.worldbody.add_body()
         body.name = f"obj{k}"
-        body.pos = [float(xy[0]), float(xy[1]), top]
-        body.quat = list(O.yaw_quat(yaw))
-        geom_names.append(O.add_object(spec, body, obj, f"obj{k}"))
+        body.pos = [float(p.xy[0]), float(p.xy[1]), top]
+        body.quat = list(yaw_quat(p.yaw))
+        geom_names.append(add_object(spec, body, p.obj, f"obj{k}"))
+    return geom_names
 
+
+def _compile(spec: mujoco.MjSpec, cfg: SceneConfig) -> mujoco.MjModel:
+    """Adds the movable view camera and compiles, with clipping planes at ``znear`` / ``zfar``."""
     cam = spec.worldbody.add_camera()
     cam.name, cam.fovy = VIEW_CAMERA, 45.0
     cam.pos = [0.0, 0.0, 1.0]
     model = spec.compile()
     model.vis.map.znear = cfg.znear / model.stat.extent
     model.vis.map.zfar = cfg.zfar / model.stat.extent
+    return model
 
+
+def _object_info(k: int, p: _Placed, geom_ids: tuple[int, ...], top: float) -> ObjectInfo:
+    """Ground truth of instance ``k`` (world frame) from its placement."""
+    base = np.array([p.xy[0], p.xy[1], top])
+    R = yaw_rot(p.yaw)
+    a_lo, a_hi = p.obj.parts[0].bounds()
+    return ObjectInfo(
+        instance_id=k, class_name=p.obj.class_name, class_id=class_index(p.obj.class_name),
+        body=f"obj{k}", geom_ids=geom_ids, base=base, yaw=float(p.yaw), center=base + R @ p.obj.center,
+        half_size=p.obj.half_size, radius=p.obj.footprint_radius, anchor=base + R @ (0.5 * (a_lo + a_hi)),
+        is_target=p.is_target, depicts=p.depicts)
+
+
+def _ground_truth(model: mujoco.MjModel, placed: list[_Placed], geom_names: list[list[str]],
+                  structure: list[str], top: float) -> tuple[np.ndarray, tuple[ObjectInfo, ...]]:
+    """(geom_instance (ngeom,) int32, ObjectInfo per instance); AssertionError if a geom has no instance."""
     gid = lambda n: mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_GEOM, n)  # noqa: E731
     geom_instance = np.full(model.ngeom, -1, np.int32)
     for n in structure:
         geom_instance[gid(n)] = 0
     infos = []
-    for k, ((obj, yaw, xy, is_target, depicts), names) in enumerate(zip(placed, geom_names), start=1):
+    for k, (p, names) in enumerate(zip(placed, geom_names), start=1):
         ids = tuple(gid(n) for n in names)
         geom_instance[list(ids)] = k
-        base = np.array([xy[0], xy[1], top])
-        R = _rot_z(yaw)
-        a_lo, a_hi = obj.parts[0].bounds()
-        infos.append(ObjectInfo(
-            instance_id=k, class_name=obj.class_name, class_id=O.class_index(obj.class_name),
-            body=f"obj{k}", geom_ids=ids, base=base, yaw=float(yaw), center=base + R @ obj.center,
-            half_size=obj.half_size, radius=obj.footprint_radius, anchor=base + R @ (0.5 * (a_lo + a_hi)),
-            is_target=is_target, depicts=depicts))
+        infos.append(_object_info(k, p, ids, top))
     if np.any(geom_instance < 0):
         raise AssertionError(f"geoms without an instance: {np.flatnonzero(geom_instance < 0)}")
+    return geom_instance, tuple(infos)
+
+
+def make_tabletop_scene(seed: int, config: SceneConfig | None = None) -> Scene:
+    """Builds a random tabletop scene (module docstring); same seed and config, same scene.
+
+    Raises:
+      ValueError for a bad config (naming the field); RuntimeError if the target (or the photo
+      display) cannot be placed.
+    """
+    cfg = (config or SceneConfig()).validate()
+    rng = np.random.default_rng(seed)
+    spec = _new_spec(seed, cfg)
+    top, structure = _add_support(spec, cfg, rng)
+    placed, dropped = _place_objects(rng, seed, cfg)
+    geom_names = _add_placed(spec, placed, top)
+    model = _compile(spec, cfg)
+    geom_instance, infos = _ground_truth(model, placed, geom_names, structure, top)
     target_id = next(o.instance_id for o in infos if o.is_target)
-    return Scene(model=model, objects=tuple(infos), target_id=target_id, geom_instance=geom_instance,
-                 support_top=top, num_dropped=dropped, config=cfg, seed=int(seed),
-                 class_names=O.CLASS_NAMES,
+    return Scene(model=model, objects=infos, target_id=target_id, geom_instance=geom_instance,
+                 support_top=top, num_dropped=dropped, config=cfg, seed=int(seed), class_names=CLASS_NAMES,
                  view_camera=mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_CAMERA, VIEW_CAMERA))

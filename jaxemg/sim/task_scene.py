@@ -10,7 +10,7 @@ Scene (:func:`build_task_scene`, one integer seed -> one scene, ``numpy.random.d
   base pose = :attr:`TaskScene.base_pos` / :attr:`TaskScene.base_quat`.
 * A table (box top, :attr:`TaskSceneConfig.table_height`, default 0.30 m = the paper's lowest
   height) whose near edge is ``table_gap`` in front of the trunk.
-* Objects from :mod:`jaxemg.sim.objects` (same procedural builders as the grounding scenes),
+* Objects from :mod:`jaxemg.sim.object_builders` (same procedural builders as the grounding scenes),
   scaled to gripper-sized versions (:data:`CLASS_SIZES`), as **free bodies** (graspable, with
   friction ``object_friction``, density per class :data:`DENSITY`). The pick objects and the
   container are placed in the arm's top-down workspace (:attr:`TaskSceneConfig.pick_region`,
@@ -47,7 +47,10 @@ import numpy as np
 
 from jaxemg.robot import builder, poses
 from jaxemg.robot.arm_params import ARM
-from jaxemg.sim import objects as O
+from jaxemg.sim.geometry_np import yaw_quat
+from jaxemg.sim.mjspec_objects import add_object
+from jaxemg.sim.object_builders import jitter, make_object
+from jaxemg.sim.objects import ObjectModel
 
 from jaxemg.sim.tasks import (FINGERS, HOME_Q, VIEW_CAMERA, Container, TaskObject, TaskScene, TaskSceneConfig,
                               TaskSpec, get_task)
@@ -80,7 +83,7 @@ DENSITY: dict[str, float] = {"banana": 900.0, "bottle": 300.0, "plush_toy": 150.
 # ----------------------------------------------------------------------------- objects
 
 
-def scale_object(obj: O.ObjectModel, s: float | tuple[float, float, float]) -> O.ObjectModel:
+def scale_object(obj: ObjectModel, s: float | tuple[float, float, float]) -> ObjectModel:
     """``obj`` scaled by ``s`` (part positions, sizes and mesh vertices).
 
     ``s`` is a scalar, or per-axis (sx, sy, sz) for objects made only of axis-aligned boxes
@@ -101,14 +104,14 @@ def scale_object(obj: O.ObjectModel, s: float | tuple[float, float, float]) -> O
     return dataclasses.replace(obj, parts=tuple(parts))
 
 
-def _banana_length(obj: O.ObjectModel) -> float:
+def _banana_length(obj: ObjectModel) -> float:
     lo, hi = obj.bounds()
     return float(hi[0] - lo[0])
 
 
-def make_task_object(class_name: str, rng: np.random.Generator, size: float | None = None) -> O.ObjectModel:
-    """A procedural object of :mod:`jaxemg.sim.objects` scaled to :data:`CLASS_SIZES` (or ``size``)."""
-    obj = O.make_object(class_name, rng)
+def make_task_object(class_name: str, rng: np.random.Generator, size: float | None = None) -> ObjectModel:
+    """A procedural object of :mod:`jaxemg.sim.object_builders` scaled to :data:`CLASS_SIZES` (or ``size``)."""
+    obj = make_object(class_name, rng)
     target = size if size is not None else CLASS_SIZES.get(class_name)
     if target is None:
         return obj
@@ -130,7 +133,7 @@ def make_task_object(class_name: str, rng: np.random.Generator, size: float | No
     return scale_object(obj, target / cur)
 
 
-def _grasp(class_name: str, obj: O.ObjectModel) -> tuple[np.ndarray, float]:
+def _grasp(class_name: str, obj: ObjectModel) -> tuple[np.ndarray, float]:
     """(object-frame TCP grasp point (3,), finger-axis yaw) of a top-down grasp."""
     lo, hi = obj.bounds()
     if class_name == "banana":
@@ -146,14 +149,14 @@ def _grasp(class_name: str, obj: O.ObjectModel) -> tuple[np.ndarray, float]:
     return np.array([0.0, 0.0, 0.6 * hi[2]]), 0.0
 
 
-def _add_free_object(spec, obj: O.ObjectModel, name: str, pos, yaw: float, cfg: TaskSceneConfig) -> list[str]:
+def _add_free_object(spec, obj: ObjectModel, name: str, pos, yaw: float, cfg: TaskSceneConfig) -> list[str]:
     body = spec.worldbody.add_body()
     body.name = name
     body.pos = [float(pos[0]), float(pos[1]), float(pos[2])]
-    body.quat = list(O.yaw_quat(yaw))
+    body.quat = list(yaw_quat(yaw))
     fj = body.add_freejoint()
     fj.name = f"{name}_free"
-    names = O.add_object(spec, body, obj, name)
+    names = add_object(spec, body, obj, name)
     for n in names:
         g = spec.geom(n)
         g.contype, g.conaffinity, g.condim = OBJ_CONTYPE, OBJ_CONAFFINITY, 4
@@ -174,12 +177,12 @@ def _add_free_object(spec, obj: O.ObjectModel, name: str, pos, yaw: float, cfg: 
     return names
 
 
-def _add_bowl(spec, obj: O.ObjectModel, name: str, pos, yaw: float) -> tuple[np.ndarray, float, float]:
+def _add_bowl(spec, obj: ObjectModel, name: str, pos, yaw: float) -> tuple[np.ndarray, float, float]:
     """Static bowl: visual mesh + collision floor and wall ring; returns (inner_half, floor, rim)."""
     body = spec.worldbody.add_body()
     body.name = name
-    body.pos, body.quat = [float(x) for x in pos], list(O.yaw_quat(yaw))
-    for n in O.add_object(spec, body, obj, name):
+    body.pos, body.quat = [float(x) for x in pos], list(yaw_quat(yaw))
+    for n in add_object(spec, body, obj, name):
         g = spec.geom(n)
         g.contype = g.conaffinity = 0
     R = float(obj.half_size[0])
@@ -197,7 +200,7 @@ def _add_bowl(spec, obj: O.ObjectModel, name: str, pos, yaw: float) -> tuple[np.
         w.name, w.type = f"{name}/wall{i}", mujoco.mjtGeom.mjGEOM_BOX
         w.size = [t / 2, half_w, h / 2]
         w.pos = [(r_wall + t / 2) * math.cos(a), (r_wall + t / 2) * math.sin(a), h / 2]
-        w.quat = list(O.yaw_quat(a))
+        w.quat = list(yaw_quat(a))
         walls.append(w)
     for w in walls:
         w.contype, w.conaffinity, w.group = builder.WORLD_CONTYPE, OBJ_CONAFFINITY, 3
@@ -205,11 +208,11 @@ def _add_bowl(spec, obj: O.ObjectModel, name: str, pos, yaw: float) -> tuple[np.
     return np.array([r_wall, r_wall]), t, h
 
 
-def _add_basket(spec, obj: O.ObjectModel, name: str, pos, yaw: float) -> tuple[np.ndarray, float, float]:
+def _add_basket(spec, obj: ObjectModel, name: str, pos, yaw: float) -> tuple[np.ndarray, float, float]:
     body = spec.worldbody.add_body()
     body.name = name
-    body.pos, body.quat = [float(x) for x in pos], list(O.yaw_quat(yaw))
-    for n in O.add_object(spec, body, obj, name):
+    body.pos, body.quat = [float(x) for x in pos], list(yaw_quat(yaw))
+    for n in add_object(spec, body, obj, name):
         g = spec.geom(n)
         g.contype, g.conaffinity = builder.WORLD_CONTYPE, OBJ_CONAFFINITY
     bottom = obj.parts[0]
@@ -295,7 +298,7 @@ def _add_table(spec, rng, cfg: TaskSceneConfig, base_pos) -> tuple[float, tuple[
     x0 = base_pos[0] + 0.1881 + cfg.table_gap
     hx, hy = cfg.table_half
     top = cfg.table_height
-    wood = O.jitter(rng, (0.55, 0.4, 0.28), 0.08)
+    wood = jitter(rng, (0.55, 0.4, 0.28), 0.08)
     t = spec.worldbody.add_geom()
     t.name, t.type = "table_top", mujoco.mjtGeom.mjGEOM_BOX
     t.size, t.pos, t.rgba = [hx, hy, 0.015], [x0 + hx, 0.0, top - 0.015], list(wood)

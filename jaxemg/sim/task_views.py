@@ -6,7 +6,7 @@
 
 * instances: ``scene.objects[k]`` (pick objects, then distractors) is instance ``k + 1``, the
   container is instance ``len(objects) + 1``; floor, table and robot are structure (0). Class
-  ids index :data:`jaxemg.sim.objects.CLASS_NAMES` (every task class is in it).
+  ids index :data:`jaxemg.sim.object_classes.CLASS_NAMES` (every task class is in it).
 * ``model`` is a render-only copy of the task model (the renderer moves its camera
   :data:`~jaxemg.sim.tasks.VIEW_CAMERA`; the physics model is never edited). By default
   the robot's geoms and every site are moved to the hidden group :data:`HIDDEN_GROUP` in it
@@ -27,7 +27,7 @@ import mujoco
 import numpy as np
 
 from jaxemg.sim import tasks as TK
-from jaxemg.sim import objects as O
+from jaxemg.sim.object_classes import CLASS_NAMES, class_index
 from jaxemg.sim.render import ViewRenderer
 
 HIDDEN_GROUP = 5
@@ -68,8 +68,8 @@ class TaskViewScene:
         for k, b in enumerate(owners, start=1):
             self.geom_instance[(root == b) | (m0.geom_bodyid == b)] = k
         names = [o.class_name for o in scene.objects] + [scene.container.class_name]
-        self.class_ids = np.asarray([0] + [O.class_index(n) for n in names], np.int32)
-        self.class_names = O.CLASS_NAMES
+        self.class_ids = np.asarray([0] + [class_index(n) for n in names], np.int32)
+        self.class_names = CLASS_NAMES
         base = mujoco.mj_name2id(m0, mujoco.mjtObj.mjOBJ_BODY, "base")
         self.robot_geoms = np.flatnonzero(root == base)
         if not config.show_robot:

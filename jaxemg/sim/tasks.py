@@ -18,6 +18,8 @@ import math
 import mujoco
 import numpy as np
 
+from jaxemg.sim.geometry_np import to_yaw_frame
+
 FINGERS = ("finger_left", "finger_right")
 VIEW_CAMERA = "jaxemg_view"
 """Name of the movable world camera of every task scene (grounding views, :mod:`jaxemg.sim.task_views`)."""
@@ -170,9 +172,7 @@ class Container:
 
     def contains(self, p: np.ndarray) -> bool:
         """Whether world point ``p`` (3,) lies inside the footprint and below the rim."""
-        d = np.asarray(p, np.float64)[:2] - self.pos[:2]
-        c, s = math.cos(self.yaw), math.sin(self.yaw)
-        local = np.array([c * d[0] + s * d[1], -s * d[0] + c * d[1]])
+        local = to_yaw_frame(np.asarray(p, np.float64)[:2] - self.pos[:2], self.yaw)
         if self.round:
             inside = float(np.hypot(*local)) < self.inner_half[0]
         else:
