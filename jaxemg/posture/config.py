@@ -126,15 +126,14 @@ class RewardScales:
     """1 when the active mode equals the paper's rule h* (crouch if z_obj < 0.30 m). Heavier than the
     transition costs of a switch (mode_height lags while the base moves) over the critic's horizon."""
     stance: float = 0.0
-    """exp(-|p_xy - p*_xy|^2 / stance_sigma^2) * exp(-dpsi^2 / yaw_sigma^2); the stance task turns it on."""
+    """exp(-|p_xy - p*_xy|^2 / stance_sigma^2) * exp(-dpsi^2 / yaw_sigma^2): the wide stance kernel
+    (0 here; the stance task's config, posture/task_configs.py, sets 2.0)."""
     stance_fine: float = 0.0
-    """exp(-|p_xy - p*_xy|^2 / stance_fine_sigma^2) * exp(-dpsi^2 / yaw_fine_sigma^2): a narrow
-    kernel at the stance. With ``stance`` alone (sigma 0.25 m: 0.85 at 10 cm, 0.96 at 5 cm) the
-    H100 stance run settled at 0.10 m mean distance = the success tolerance, ~55 % success
-    (docs/results.md); off by default until a GPU run shows what weight helps."""
+    """exp(-|p_xy - p*_xy|^2 / stance_fine_sigma^2) * exp(-dpsi^2 / yaw_fine_sigma^2): the narrow
+    stance kernel (0 here; the stance task: 2.0)."""
     settle: float = 0.0
-    """stance_fine's kernel x exp(-|v|^2 / settle_sigma^2): rewards standing still at the stance
-    (stance task; off by default until a GPU run shows what weight helps)."""
+    """stance_fine's kernel x exp(-|v|^2 / settle_sigma^2): standing still at the stance (0 here;
+    the stance task: 3.0)."""
     drift: float = -2.0
     """|p_xy - p_xy(start)|^2 (posture task: the base stays in place)."""
     upright: float = -5.0
