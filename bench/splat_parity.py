@@ -41,7 +41,8 @@ import numpy as np  # noqa: E402
 from bench._common import machine, table, write_json  # noqa: E402
 from bench.splat import probe, round_up, to_gaussians, workload  # noqa: E402
 from bench.splat_gsplat import available  # noqa: E402
-from jaxemg.splat.camera import look_at_pose, make_camera  # noqa: E402
+from jaxemg.splat.camera import make_camera  # noqa: E402
+from jaxemg.views import look_at as look_at_pose  # noqa: E402
 from jaxemg.splat.gaussians import Gaussians  # noqa: E402
 from jaxemg.splat.projection import project  # noqa: E402
 from jaxemg.splat.rasterize import RasterConfig, rasterize  # noqa: E402

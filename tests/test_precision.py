@@ -20,10 +20,11 @@ import pytest
 from scipy.spatial.transform import Rotation
 
 from jaxemg.precision import default_precision_dots, dot_sites, highest_precision
-from jaxemg.splat.camera import intrinsics, look_at_pose, make_camera
+from jaxemg.splat.camera import intrinsics, make_camera
 from jaxemg.splat.gaussians import covariance, make_gaussians
 from jaxemg.splat.projection import ALPHA_MIN, EXTENT_MAX, project
 from jaxemg.splat.rasterize import RasterConfig, rasterize
+from jaxemg.views import look_at
 
 W, H = 96, 72
 
@@ -38,7 +39,7 @@ def _scene(n=400, seed=0):
 
 def _camera():
     K = intrinsics(80.0, 75.0, W / 2 + 3.7, H / 2 - 2.1)
-    T = look_at_pose(np.array([0.35, -0.2, -0.1]), np.array([0.1, 0.0, 1.4]), up=(0.0, -1.0, 0.0))
+    T = look_at(np.array([0.35, -0.2, -0.1]), np.array([0.1, 0.0, 1.4]), up=(0.0, -1.0, 0.0))
     return make_camera(K, T, W, H), np.asarray(K, np.float64), T
 
 

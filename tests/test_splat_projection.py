@@ -234,3 +234,23 @@ def test_make_camera_rejects_bad_fields(field, kwargs):
     args.update(kwargs)
     with pytest.raises(ValueError, match=field):
         make_camera(**args)
+
+
+def test_quat_to_rot_modes_and_the_covariance():
+    """One quaternion -> matrix helper (robot.transforms.quat_to_rot): both normalizations give
+    scipy's rotation for non-zero quaternions; zero_safe (the Gaussians' covariance) turns a zero
+    quaternion (a padded row) into the identity with a finite gradient, the plain one gives NaN;
+    dtype=None keeps the input's dtype."""
+    from scipy.spatial.transform import Rotation
+
+    from jaxemg.robot.transforms import quat_to_rot
+    q = np.random.default_rng(7).normal(size=(16, 4)).astype(np.float32)
+    ref = Rotation.from_quat(q[:, [1, 2, 3, 0]].astype(np.float64)).as_matrix()
+    for safe in (False, True):
+        np.testing.assert_allclose(np.asarray(quat_to_rot(q, zero_safe=safe)), ref, atol=2e-6)
+    z = jnp.zeros((2, 4), jnp.float32)
+    np.testing.assert_array_equal(np.asarray(quat_to_rot(z, dtype=None, zero_safe=True)), np.broadcast_to(np.eye(3), (2, 3, 3)))
+    assert np.isnan(np.asarray(quat_to_rot(z))).all()
+    g = jax.grad(lambda x: jnp.sum(covariance(x, jnp.zeros((2, 3))) ** 2))(z)
+    assert np.isfinite(np.asarray(g)).all()
+    assert quat_to_rot(z.astype(jnp.bfloat16), dtype=None, zero_safe=True).dtype == jnp.bfloat16

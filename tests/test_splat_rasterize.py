@@ -25,12 +25,13 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from jaxemg.splat.camera import intrinsics, look_at_pose, make_camera, se3_perturb
+from jaxemg.splat.camera import intrinsics, make_camera, se3_perturb
 from jaxemg.splat.gaussians import PARAM_FIELDS, Gaussians, make_gaussians
 from jaxemg.splat.projection import project as _project_eager
 from jaxemg.splat.binning import tile_lists
 from jaxemg.splat.rasterize import RasterConfig, RasterOverflowError, check_overflow, rasterize
 from jaxemg.splat.reference import render_reference
+from jaxemg.views import look_at
 
 W, H = 61, 45  # not multiples of 16: 4 x 3 tiles, padded and cropped
 NCAP, F = 128, 8
@@ -38,7 +39,7 @@ BG = (0.1, 0.2, 0.3)
 CFG = RasterConfig(max_tiles_per_gaussian=12, max_per_tile=NCAP, tile_batch=4, far=6.0,
                    background=BG)
 K_SCENE = np.array(intrinsics(50.0, 50.0, 30.7, 22.2))
-T_SCENE = look_at_pose(eye=(0.5, -2.0, 0.9), target=(0.0, 0.0, 0.2))
+T_SCENE = look_at(eye=(0.5, -2.0, 0.9), target=(0.0, 0.0, 0.2))
 K_AXIS = np.array(intrinsics(50.0, 50.0, 32.5, 24.5))  # optical axis hits pixel (row 24, col 32)
 
 RGB_TOL, DEPTH_TOL = 1e-5, 1e-4

@@ -24,16 +24,10 @@ from flax import struct
 from jaxemg.precision import highest_precision
 from jaxemg.robot.arm_params import ARM, ArmParams
 from jaxemg.robot.poses import MODES
-from jaxemg.robot.transforms import quat_to_rot, rot_z, wrap_angle, yaw_of_quat
+from jaxemg.robot.transforms import quat_to_rot, rotate_z, wrap_angle, yaw_of_quat
 
 F32 = jnp.float32
 STAND, CROUCH = MODES.index("stand"), MODES.index("crouch")
-
-
-def _rot_z(yaw: jax.Array, v: jax.Array) -> jax.Array:
-    """(..., 3) points rotated about world z by ``yaw`` (...,) (z kept)."""
-    xy = jnp.einsum("...ij,...j->...i", rot_z(yaw), v[..., :2], precision=jax.lax.Precision.HIGHEST)
-    return jnp.concatenate([xy, v[..., 2:]], axis=-1)
 
 
 def world_to_footprint(p_world: jax.Array, base_pos: jax.Array, base_quat: jax.Array) -> jax.Array:
@@ -48,13 +42,13 @@ def world_to_footprint(p_world: jax.Array, base_pos: jax.Array, base_quat: jax.A
     """
     p_world, base_pos = jnp.asarray(p_world, F32), jnp.asarray(base_pos, F32)
     d = p_world - base_pos * jnp.asarray([1.0, 1.0, 0.0], F32)
-    return _rot_z(-yaw_of_quat(base_quat), d)
+    return rotate_z(-yaw_of_quat(base_quat), d)
 
 
 def footprint_to_world(p_fp: jax.Array, base_pos: jax.Array, base_quat: jax.Array) -> jax.Array:
     """Inverse of :func:`world_to_footprint`: (..., 3) footprint points to (..., 3) world points, metres."""
     p_fp, base_pos = jnp.asarray(p_fp, F32), jnp.asarray(base_pos, F32)
-    return _rot_z(yaw_of_quat(base_quat), p_fp) + base_pos * jnp.asarray([1.0, 1.0, 0.0], F32)
+    return rotate_z(yaw_of_quat(base_quat), p_fp) + base_pos * jnp.asarray([1.0, 1.0, 0.0], F32)
 
 
 @struct.dataclass

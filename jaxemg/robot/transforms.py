@@ -10,13 +10,32 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from jaxemg.precision import highest_precision
+
 F32 = jnp.float32
 
 
-def quat_to_rot(quat: jax.Array) -> jax.Array:
-    """(..., 4) quaternion wxyz (normalized here) -> (..., 3, 3) rotation matrix (body-to-world)."""
-    quat = jnp.asarray(quat, F32)
-    quat = quat / jnp.linalg.norm(quat, axis=-1, keepdims=True)
+def quat_to_rot(quat: jax.Array, dtype=F32, zero_safe: bool = False) -> jax.Array:
+    """(..., 4) quaternion wxyz (any norm, normalized here) -> (..., 3, 3) rotation matrix
+    (body-to-world; for the splat Gaussians local-to-world).
+
+    Args:
+      quat: (..., 4) wxyz.
+      dtype: the dtype it is computed in: float32 (default) or None to keep the input's (jax
+        arrays; the Gaussians' dtype).
+      zero_safe: False (the robot's kinematics and env): divide by ``jnp.linalg.norm`` (a zero
+        quaternion gives NaN). True (the Gaussians, whose padded rows of a fixed-capacity
+        buffer may be zero): divide by sqrt(max-guarded sum of squares), so a zero quaternion
+        gives the identity with a finite gradient. Both give the same rotation for a non-zero
+        quaternion up to float rounding (the two normalizations round differently, so each
+        caller keeps the one its results were produced with).
+    """
+    quat = jnp.asarray(quat, dtype)
+    if zero_safe:
+        n2 = jnp.sum(quat * quat, axis=-1, keepdims=True)
+        quat = quat / jnp.sqrt(jnp.where(n2 > 0, n2, 1.0))
+    else:
+        quat = quat / jnp.linalg.norm(quat, axis=-1, keepdims=True)
     w, x, y, z = quat[..., 0], quat[..., 1], quat[..., 2], quat[..., 3]
     rows = [
         [1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
@@ -69,9 +88,16 @@ def yaw_quat(yaw: jax.Array) -> jax.Array:
 
 
 def rot_z(yaw: jax.Array) -> jax.Array:
-    """(...,) yaw -> (..., 2, 2) planar rotation."""
+    """(...,) yaw, rad -> (..., 2, 2) planar rotation (:func:`rotate_z` applies it to 3D vectors)."""
     c, s = jnp.cos(yaw), jnp.sin(yaw)
     return jnp.stack([jnp.stack([c, -s], -1), jnp.stack([s, c], -1)], -2)
+
+
+@highest_precision
+def rotate_z(yaw: jax.Array, v: jax.Array) -> jax.Array:
+    """(..., 3) vectors rotated about world z by ``yaw`` (...,), rad (z kept)."""
+    xy = jnp.einsum("...ij,...j->...i", rot_z(yaw), v[..., :2], precision=jax.lax.Precision.HIGHEST)
+    return jnp.concatenate([xy, v[..., 2:]], axis=-1)
 
 
 def wrap_angle(a: jax.Array) -> jax.Array:

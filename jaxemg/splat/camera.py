@@ -11,6 +11,7 @@ import jax.numpy as jnp
 import numpy as np
 from flax import struct
 
+from jaxemg import views as V
 from jaxemg.precision import highest_precision
 
 
@@ -92,32 +93,10 @@ def make_camera(K, T_cw, width: int, height: int, *, dtype=jnp.float32) -> Camer
                   width=int(width), height=int(height))
 
 
-def look_at_pose(eye, target, up=(0.0, 0.0, 1.0)) -> np.ndarray:
-    """OpenCV world-to-camera (4, 4) float64 for a camera at ``eye`` looking at ``target``.
-
-    Camera z points at the target, x = z cross up (right), y = z cross x (down in the image
-    when ``up`` is the world up direction).
-    """
-    eye, target, up = (np.asarray(v, np.float64) for v in (eye, target, up))
-    z = target - eye
-    if np.linalg.norm(z) == 0:
-        raise ValueError("eye: coincides with target")
-    z = z / np.linalg.norm(z)
-    x = np.cross(z, up)
-    if np.linalg.norm(x) < 1e-9:
-        raise ValueError("up: parallel to the viewing direction")
-    x = x / np.linalg.norm(x)
-    y = np.cross(z, x)
-    R_cw = np.stack([x, y, z], axis=0)  # rows: camera axes in world coordinates
-    T = np.eye(4)
-    T[:3, :3] = R_cw
-    T[:3, 3] = -R_cw @ eye
-    return T
-
-
 def look_at(eye, target, up, K, width: int, height: int, *, dtype=jnp.float32) -> Camera:
-    """Camera at ``eye`` (m, world) looking at ``target`` with world ``up``; see look_at_pose."""
-    return make_camera(K, look_at_pose(eye, target, up), width, height, dtype=dtype)
+    """Camera at ``eye`` (m, world) looking at ``target`` with world ``up`` (pose:
+    :func:`jaxemg.views.look_at`), intrinsics K (3, 3), image width x height px."""
+    return make_camera(K, V.look_at(eye, target, up), width, height, dtype=dtype)
 
 
 def _hat(w: jax.Array) -> jax.Array:

@@ -12,8 +12,9 @@ import jax
 import jax.numpy as jnp
 
 from jaxemg.precision import highest_precision
+from jaxemg.robot.transforms import quat_to_rot
 from jaxemg.splat.fit_config import FitConfig
-from jaxemg.splat.gaussians import PARAM_FIELDS, quat_to_rotmat
+from jaxemg.splat.gaussians import PARAM_FIELDS
 
 
 @highest_precision
@@ -59,7 +60,7 @@ def densify(params: dict, valid, acc, cnt, extent, key, cfg: FitConfig):
     active = jnp.arange(n) < n_new
     scales = jnp.exp(params["log_scales"][src])
     split = active & (jnp.max(scales, axis=-1) > cfg.densify_percent_dense * extent)
-    R = quat_to_rotmat(params["quats"][src])
+    R = quat_to_rot(params["quats"][src], dtype=None, zero_safe=True)
     eps = jax.random.normal(key, (2, n, 3), scales.dtype)
     off = jnp.einsum("nij,knj->kni", R, scales[None] * eps)
     means_src = params["means"][src]

@@ -21,6 +21,7 @@ import numpy as np
 from flax import struct
 
 from jaxemg.precision import highest_precision
+from jaxemg.robot.transforms import quat_to_rot
 
 
 PARAM_FIELDS = ("means", "log_scales", "quats", "opacity_logits", "colors", "features")
@@ -80,23 +81,6 @@ class Gaussians:
         return covariance(self.quats, self.log_scales)
 
 
-def quat_to_rotmat(quats: jax.Array) -> jax.Array:
-    """(..., 4) wxyz quaternion (any norm) -> (..., 3, 3) rotation matrix. Keeps the dtype.
-
-    A zero quaternion gives the identity (finite value and gradient) instead of NaN, so padded
-    rows of a fixed-capacity buffer are harmless.
-    """
-    n2 = jnp.sum(quats * quats, axis=-1, keepdims=True)
-    q = quats / jnp.sqrt(jnp.where(n2 > 0, n2, 1.0))
-    w, x, y, z = q[..., 0], q[..., 1], q[..., 2], q[..., 3]
-    rows = [
-        [1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
-        [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
-        [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)],
-    ]
-    return jnp.stack([jnp.stack(r, axis=-1) for r in rows], axis=-2)
-
-
 @highest_precision
 def covariance(quats: jax.Array, log_scales: jax.Array) -> jax.Array:
     """Sigma = R S S^T R^T.
@@ -107,7 +91,7 @@ def covariance(quats: jax.Array, log_scales: jax.Array) -> jax.Array:
     Returns:
       (N, 3, 3) covariance, m^2 (symmetric positive semi-definite).
     """
-    M = quat_to_rotmat(quats) * jnp.exp(log_scales)[..., None, :]  # R S
+    M = quat_to_rot(quats, dtype=None, zero_safe=True) * jnp.exp(log_scales)[..., None, :]  # R S
     return M @ jnp.swapaxes(M, -1, -2)
 
 
