@@ -6,7 +6,8 @@
                      [--video out.mp4 [--video-episodes 1] [--video-methods policy,rule_switch]
                       [--fps 25] [--size 640x480]]
 
-Loads RUN_DIR/config.json and the latest (or --checkpoint) checkpoint, runs N fixed-seed
+Loads RUN_DIR/config.json and the latest (or --checkpoint) checkpoint (a damaged latest one is
+named in one line and the newest checkpoint that reads is used instead), runs N fixed-seed
 episodes per setting for the trained policy (deterministic), the rule switch (zero residuals,
 crouch iff the target is below 0.30 m above the floor) and no posture control (zero residuals,
 initial mode kept: w/o Base-RL), all on the same episodes, with the run's domain randomization.
@@ -29,8 +30,9 @@ the action MSE (raw units, real steps) of sampled chunks against the demo chunks
 steps of the held-out demos DIR/<task>/*.npz of the run's tasks (e.g. ``python -m
 jaxemg.sim.demos --seed 1000 --num 2 --height 24 --width 32 --cues --out DIR``; stage 2
 needs ``--cues``); writes OUT/offline.json (OUT defaults to RUN_DIR/eval).
-Exit status: 0 done, 2 bad run directory, checkpoint or arguments, or no video (missing OpenGL
-backend or writer; the evaluation's files are written before the video is rendered).
+Exit status: 0 done, 2 bad run directory, checkpoint (none that reads, or --checkpoint damaged)
+or arguments, or no video (missing OpenGL backend or writer; the evaluation's files are written
+before the video is rendered).
 """
 from __future__ import annotations
 
@@ -82,15 +84,17 @@ def main(argv: list[str] | None = None) -> int:
             print(f"evaluate.py: {e}", file=sys.stderr)
             return 2
 
+    from jaxemg.posture import eval_report as R
     from jaxemg.posture import evaluation as E
+    from jaxemg.posture import policy_loading as PL
 
     ecfg = E.EvalConfig(episodes=args.episodes, seed=args.seed,
                         initial_mode=E.MODE_NAMES.index(args.initial_mode),
                         **({} if args.window is None else {"window": args.window}))
     try:
-        blob = E.run_evaluation(args.run_dir, ecfg, checkpoint=args.checkpoint, out_dir=args.out,
+        blob = R.run_evaluation(args.run_dir, ecfg, checkpoint=args.checkpoint, out_dir=args.out,
                                 overrides=args.overrides, command=["evaluate.py", *argv])
-    except E.EvalError as e:
+    except PL.RunError as e:  # also EvalError; a damaged checkpoint, or none that reads
         print(f"evaluate.py: {e}", file=sys.stderr)
         return 2
     print(blob["markdown"])
@@ -98,9 +102,10 @@ def main(argv: list[str] | None = None) -> int:
           + (", learning_curve.png" if blob["files"]["learning_curve"] else " (no metrics.csv: no learning curve)"))
     if video is not None:
         try:
-            _, _, env, policy, _, _ = E.load_run(args.run_dir, args.checkpoint, args.overrides)
+            # the checkpoint the evaluation read (a fallback was reported once, by the evaluation)
+            _, _, env, policy, _, _ = PL.load_run(args.run_dir, blob["checkpoint"], args.overrides)
             info = V.make_video(env, policy, ecfg, video)
-        except (V.VideoError, E.EvalError) as e:
+        except (V.VideoError, PL.RunError) as e:
             print(f"evaluate.py: no video: {e} (the evaluation's files are written)", file=sys.stderr)
             return 2
         print(f"wrote {info['path']}: {info['frames']} frames, {info['fps']:g} fps, {info['width']}x{info['height']}")

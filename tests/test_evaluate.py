@@ -26,7 +26,9 @@ import numpy as np
 import pytest
 
 from jaxemg import config as C
+from jaxemg.posture import eval_report as R
 from jaxemg.posture import evaluation as E
+from jaxemg.posture import policy_loading as PL
 from jaxemg.posture import outcomes as O
 from jaxemg.stats import wilson
 from jaxemg.posture.env import PostureEnv
@@ -123,16 +125,16 @@ def test_cli_writes_reports_and_same_seed_same_numbers(tiny_run, tmp_path, capsy
     assert f"wrote {out}/eval.json" in printed.out
 
     # The same seed gives the very same numbers, from the executable the CLI compiled.
-    env = E.load_run(tiny_run, overrides=EVAL_SET)[2]
+    env = PL.load_run(tiny_run, overrides=EVAL_SET)[2]
     rollout = E.compiled_rollout(env, E.EvalConfig().steps(env.dt)[1])
     assert rollout._cache_size() == 1
-    again = E.run_evaluation(tiny_run, E.EvalConfig(episodes=EPISODES, seed=1), out_dir=str(tmp_path / "again"),
+    again = R.run_evaluation(tiny_run, E.EvalConfig(episodes=EPISODES, seed=1), out_dir=str(tmp_path / "again"),
                              overrides=EVAL_SET)
     assert rollout._cache_size() == 1  # no new compile
     assert again["results"] == res
     # Checkpoint 1 through the same executable: the policy's numbers change, the baselines' (same
     # episodes, no policy) do not.
-    first = E.run_evaluation(tiny_run, E.EvalConfig(episodes=EPISODES, seed=1), checkpoint=1,
+    first = R.run_evaluation(tiny_run, E.EvalConfig(episodes=EPISODES, seed=1), checkpoint=1,
                              out_dir=str(tmp_path / "first"), overrides=EVAL_SET)
     assert rollout._cache_size() == 1 and first["checkpoint"] == 1
     assert first["results"]["policy"] != res["policy"]

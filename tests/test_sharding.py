@@ -177,7 +177,7 @@ def test_train_cli_two_devices_checkpoint_once_resume_and_evaluate(tmp_path):
     # the restore needs only the state's structure: the update is compiled, init is not
     assert "compilation of jit(update)" in r.stderr and "compilation of jit(init)" not in r.stderr
     assert ckpt.restore_meta(run_dir)["devices"] == 1
-    from jaxemg.posture.evaluation import load_run
+    from jaxemg.posture.policy_loading import load_run
     _, _, env, policy, step, _ = load_run(run_dir)
     assert step == 3
     act = np.asarray(policy(np.zeros(env.observation_size, np.float32)))

@@ -16,7 +16,9 @@ import numpy as np
 import pytest
 
 from jaxemg import config as C
+from jaxemg.posture import eval_report as R
 from jaxemg.posture import evaluation as E
+from jaxemg.posture import policy_loading as PL
 from jaxemg.posture import video as V
 from jaxemg.posture.env import PostureEnv
 from jaxemg.posture.train_config import TrainConfig
@@ -208,10 +210,10 @@ def test_cli_video_runs_after_the_evaluation(env, rec, gl, tmp_path, monkeypatch
 
     def fake_eval(run_dir, ecfg, **kw):
         calls.append("evaluation")
-        return {"markdown": "| table |", "out_dir": str(tmp_path), "files": {"learning_curve": None}}
+        return {"markdown": "| table |", "out_dir": str(tmp_path), "files": {"learning_curve": None}, "checkpoint": 1}
 
-    monkeypatch.setattr(E, "run_evaluation", fake_eval)
-    monkeypatch.setattr(E, "load_run", lambda *a, **k: (None, None, env, _zero_policy, 1, {}))
+    monkeypatch.setattr(R, "run_evaluation", fake_eval)
+    monkeypatch.setattr(PL, "load_run", lambda *a, **k: (None, None, env, _zero_policy, 1, {}))
 
     def fake_record(env_, policy, ecfg, episodes, methods):  # test_recorder_... covers record()
         assert env_ is env and (ecfg.episodes, ecfg.window, episodes, methods) == (2, 0.2, 1, METHODS)

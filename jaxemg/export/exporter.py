@@ -80,18 +80,17 @@ def load_checkpoint(run_dir: str, checkpoint: int | None = None) -> LoadedRun:
     :class:`ExportError` naming the path when there is no run or no such checkpoint."""
     import jax
 
-    from jaxemg.posture import evaluation as E
+    from jaxemg.posture import policy_loading as PL
 
     try:
-        saved, step = E.read_run(run_dir, checkpoint)
-        trainer, state, meta = E.restore_policy(run_dir, saved, step)
-    except E.EvalError as e:
+        loaded = PL.load_policy(run_dir, checkpoint)
+    except PL.RunError as e:
         raise ExportError(str(e)) from e
-    env = trainer.env
-    actor_params, stats = state.actor_params, state.obs_stats
-    return LoadedRun(run_dir=run_dir, config=saved, env=env, actor_params=jax.device_get(actor_params),
+    stats = loaded.obs_stats
+    return LoadedRun(run_dir=run_dir, config=loaded.config, env=PL.env_for(loaded.config.env),
+                     actor_params=jax.device_get(loaded.actor_params),
                      obs_mean=np.asarray(stats.mean, np.float32), obs_var=np.asarray(stats.var, np.float32),
-                     obs_count=float(stats.count), step=int(step), meta=meta)
+                     obs_count=float(stats.count), step=loaded.step, meta=loaded.meta)
 
 
 def weights_from_flax(actor_params, obs_mean, obs_var, obs_clip: float, activation: str,

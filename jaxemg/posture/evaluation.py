@@ -1,5 +1,9 @@
 """Evaluation of a posture policy against the paper's height-shift settings and two baselines.
 
+This module holds the protocol, its episodes, the batched rollout and the per-episode numbers;
+the policy of a run directory comes from :mod:`jaxemg.posture.policy_loading`, the reports
+(eval.json, eval.md, plots) from :mod:`jaxemg.posture.eval_report`.
+
 Protocol (``python evaluate.py RUN_DIR``; every number is a field of :class:`EvalConfig`):
 
 * **Settings** (the paper's table): the target object starts on the floor (platform 0 cm) and
@@ -60,19 +64,16 @@ nominal robot (with a wider target box so that both sides of the reach boundary 
 """
 from __future__ import annotations
 
-import csv
 import dataclasses
 import functools
-import json
-import math
-import os
-from typing import Any, Callable, Sequence
+from typing import Any, Callable
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 
 from jaxemg.posture import outcomes as O, tasks
+from jaxemg.posture.policy_loading import RunError
 from jaxemg.precision import highest_precision
 from jaxemg.stats import rate
 from jaxemg.robot.stance import CROUCH, STAND
@@ -85,8 +86,9 @@ POLICY, RULE_SWITCH, NO_POSTURE_CONTROL = range(3)
 MODE_NAMES = ("stand", "crouch")
 
 
-class EvalError(RuntimeError):
-    """A problem with the run directory, checkpoint or arguments; the message names it."""
+class EvalError(RunError):
+    """A problem with the evaluation's arguments; the message names it. (Problems with the run
+    directory or its checkpoints are its base class, :class:`RunError`.)"""
 
 
 @dataclasses.dataclass(frozen=True)
@@ -164,26 +166,12 @@ _JIT_CACHE: dict[tuple[int, str], tuple[Any, Any]] = {}
 
 
 def _jitted(env, name: str, make: Callable[[], Any]) -> Any:
-    """One jitted function (or trainer) per (env, name), so repeated evaluations reuse their
-    executables."""
+    """One jitted function per (env, name), so repeated evaluations reuse their executables."""
     key = (id(env), name)
     hit = _JIT_CACHE.get(key)
     if hit is None or hit[0] is not env:
         hit = _JIT_CACHE[key] = (env, make())
     return hit[1]
-
-
-@functools.lru_cache(maxsize=8)
-def env_for(env_cfg):
-    """The ``PostureEnv`` of an env config, built once per process (the last 8 configs).
-
-    The env's methods are pure functions of its config, so sharing one object changes no
-    result; it lets a second evaluation of the same run and env config in one process (a
-    notebook, the tests) reuse the compiled reset, target placement and rollout (they are
-    cached per env object)."""
-    from jaxemg.posture.env import PostureEnv
-
-    return PostureEnv(env_cfg)
 
 
 def _concat(trees):
@@ -337,9 +325,10 @@ def make_rollout(env, policy: Callable[[jax.Array], jax.Array], n_steps: int, ec
     mode = rule mode, blend finished), ``height_err`` (|base z - rule mode height|, m),
     ``speed`` (|base linear velocity|, m/s), ``mode`` (commanded).
 
-    A ``policy`` that is a ``jax.tree_util.Partial`` (as :func:`load_run` returns) runs through
-    :func:`compiled_rollout`, compiled once per process; any other callable is traced into a
-    new jitted function (its closed-over arrays are constants of that program).
+    A ``policy`` that is a ``jax.tree_util.Partial`` (as
+    :func:`jaxemg.posture.policy_loading.load_run` returns) runs through :func:`compiled_rollout`,
+    compiled once per process; any other callable is traced into a new jitted function (its
+    closed-over arrays are constants of that program).
     """
     if isinstance(policy, jax.tree_util.Partial):
         return functools.partial(compiled_rollout(env, n_steps), policy)
@@ -409,312 +398,3 @@ def evaluate(env, policy: Callable, ecfg: EvalConfig) -> tuple[dict, dict]:
     out["start_pose"] = np.concatenate([np.asarray(states.info.start_xy),
                                         np.asarray(yaw_of_quat(jnp.asarray(states.physics.qpos[:, 3:7])))[:, None]], 1)
     return summarize(out, methods, settings, ecfg), out
-
-
-# ---------------------------------------------------------------------------- reports
-def _pct(r: dict) -> str:
-    return f"{100 * r['rate']:.1f} [{100 * r['lo']:.1f}, {100 * r['hi']:.1f}]"
-
-
-def _num(x: float, fmt: str) -> str:
-    return "n/a" if x is None or not math.isfinite(x) else format(x, fmt)
-
-
-def markdown_table(results: dict, ecfg: EvalConfig, key: str = "success") -> str:
-    """Rows = methods, columns = settings; cells 'rate % [lo, hi]' (95% Wilson)."""
-    names = [s.name for s in ecfg.settings]
-    lines = ["| method | " + " | ".join(f"{n} cm" for n in names) + " |",
-             "|---|" + "---|" * len(names)]
-    for m in ecfg.methods:
-        cells = []
-        for n in names:
-            c = results[m][n]
-            if key in ("success", "fall", "reachable_end", "mode_ok_end", "reachable_pre_shift"):
-                cells.append(_pct(c[key]))
-            elif key == "height_error":
-                cells.append(_num(100 * c["height_error_m"]["mean"], ".2f"))
-            elif key == "settle_time":
-                st = c["settle_time_s"]
-                cells.append(f"{_num(st['median'], '.2f')} ({st['settled']}/{c['episodes']})")
-            else:
-                raise KeyError(key)
-        lines.append(f"| {METHOD_LABELS[m]} | " + " | ".join(cells) + " |")
-    return "\n".join(lines)
-
-
-def markdown_report(results: dict, ecfg: EvalConfig, header: dict) -> str:
-    n = ecfg.episodes
-    init = MODE_NAMES[ecfg.initial_mode]
-    parts = [
-        f"# Posture evaluation: {header.get('run_dir', '')} (checkpoint {header.get('checkpoint')})", "",
-        f"{n} episodes per cell (same episodes for every method), seed {ecfg.seed}, initial mode {init}, "
-        f"target {ecfg.object_height:.2f} m above the platform, {ecfg.target_ahead:.2f} m ahead and "
-        f"{ecfg.target_lateral:.2f} m aside (+- {ecfg.target_jitter:.2f} m) of the start pose, shift at {ecfg.shift_time:g} s, judged "
-        f"{ecfg.window:g} s after the shift; domain randomization "
-        f"{'on' if header.get('randomization', True) else 'off'} (as configured).", "",
-        "## Success rate, % [95% Wilson interval]", "",
-        "Success: no fall; at the end of the window the target is reachable by the arm, the base is in the "
-        f"rule's mode (crouch iff the target is below {header.get('crouch_below', 0.30):.2f} m above the floor) "
-        f"with the switch finished, within {100 * ecfg.height_tol:g} cm of that mode's height and slower than "
-        f"{ecfg.speed_tol:g} m/s (both averaged over the last {ecfg.settle_window:g} s).", "",
-        markdown_table(results, ecfg, "success"), "",
-        "## Fall rate, % [95% Wilson interval]", "", markdown_table(results, ecfg, "fall"), "",
-        "## Target reachable at the end of the window, %", "", markdown_table(results, ecfg, "reachable_end"), "",
-        "## Target reachable just before the shift (0 cm target), %", "",
-        markdown_table(results, ecfg, "reachable_pre_shift"), "",
-        "## Height error at the end of the window (vs the rule mode's height), cm, mean over non-fallen", "",
-        markdown_table(results, ecfg, "height_error"), "",
-        "## Settle time after the shift, s: median over settled episodes (settled / episodes)", "",
-        markdown_table(results, ecfg, "settle_time"), "",
-    ]
-    return "\n".join(parts)
-
-
-def _jsonable(x):
-    if isinstance(x, dict):
-        return {str(k): _jsonable(v) for k, v in x.items()}
-    if isinstance(x, (list, tuple)):
-        return [_jsonable(v) for v in x]
-    if isinstance(x, (np.floating, float)):
-        return float(x) if math.isfinite(float(x)) else None
-    if isinstance(x, (np.integer,)):
-        return int(x)
-    if isinstance(x, np.bool_):
-        return bool(x)
-    return x
-
-
-def plot_learning_curve(metrics_csv: str, path: str) -> bool:
-    """Episode return and env/reachable vs env steps from a run's metrics.csv; False if absent."""
-    if not os.path.exists(metrics_csv):
-        return False
-    with open(metrics_csv) as f:
-        rows = list(csv.DictReader(f))
-    if not rows:
-        return False
-
-    def col(name):
-        return np.array([float(r[name]) if r.get(name) not in (None, "") else np.nan for r in rows])
-
-    import matplotlib
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    steps = col("env_steps")
-    fig, axes = plt.subplots(1, 2, figsize=(10, 3.6))
-    for ax, name, label in ((axes[0], "episode_return", "episode return"),
-                            (axes[1], "env/reachable", "target reachable (fraction of steps)")):
-        y = col(name) if name in rows[0] else np.full(len(rows), np.nan)
-        ok = np.isfinite(y)
-        ax.plot(steps[ok], y[ok], lw=1.2)
-        ax.set_xlabel("env steps")
-        ax.set_ylabel(label)
-        ax.grid(alpha=0.3)
-    if "env/reachable" in rows[0]:
-        axes[1].set_ylim(0, 1.02)
-    fig.suptitle(os.path.basename(os.path.dirname(os.path.abspath(metrics_csv))))
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return True
-
-
-def plot_success(results: dict, ecfg: EvalConfig, path: str) -> None:
-    """Grouped bars: success rate per setting and method, 95% Wilson error bars."""
-    import matplotlib
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    names = [s.name for s in ecfg.settings]
-    x = np.arange(len(names))
-    w = 0.8 / len(ecfg.methods)
-    fig, ax = plt.subplots(figsize=(7, 3.8))
-    for i, m in enumerate(ecfg.methods):
-        r = [results[m][n]["success"] for n in names]
-        y = np.array([c["rate"] for c in r])
-        err = np.array([[c["rate"] - c["lo"] for c in r], [c["hi"] - c["rate"] for c in r]])
-        ax.bar(x + (i - (len(ecfg.methods) - 1) / 2) * w, y, w, yerr=err, capsize=3, label=METHOD_LABELS[m])
-    ax.set_xticks(x, [f"{n} cm" for n in names])
-    ax.set_ylim(0, 1.22)
-    ax.set_yticks(np.linspace(0, 1, 6))
-    ax.set_ylabel("success rate")
-    ax.set_title(f"{ecfg.episodes} episodes per bar, 95% Wilson intervals")
-    ax.legend(fontsize=8, loc="upper center", ncol=len(ecfg.methods), frameon=False)
-    ax.grid(axis="y", alpha=0.3)
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-
-
-# ---------------------------------------------------------------------------- run directories
-def read_run(run_dir: str, checkpoint: int | None = None):
-    """(saved TrainConfig, checkpoint step) of a run directory (default: the latest checkpoint).
-
-    Raises :class:`EvalError` naming the path when it is no run directory, its config is
-    unreadable, it has no checkpoints, or not the requested one.
-    """
-    from jaxemg import config as C
-    from jaxemg.posture.train_config import TrainConfig
-    from jaxemg.rl import checkpoint as ckpt
-
-    if not os.path.isdir(run_dir):
-        raise EvalError(f"run directory {run_dir!r} does not exist")
-    path = os.path.join(run_dir, "config.json")
-    if not os.path.exists(path):
-        raise EvalError(f"{run_dir!r} is not a run directory (no config.json)")
-    try:
-        saved = C.load_json(TrainConfig, path)
-    except (C.ConfigError, ValueError, KeyError) as e:
-        raise EvalError(f"cannot read {path!r}: {e}") from e
-    available = ckpt.steps(run_dir)
-    if not available:
-        raise EvalError(f"run {run_dir!r} has no checkpoints (nothing under {os.path.join(run_dir, 'checkpoints')})")
-    if checkpoint is not None and checkpoint not in available:
-        raise EvalError(f"run {run_dir!r} has no checkpoint {checkpoint}; available: {available}")
-    return saved, available[-1] if checkpoint is None else checkpoint
-
-
-def restore_policy(run_dir: str, saved, step: int, env=None):
-    """(trainer, TrainState whose actor_params and obs_stats are the checkpoint's (the other
-    fields are shape placeholders), meta) for the saved config; ``env`` defaults to
-    ``PostureEnv(saved.env)`` (:func:`env_for`). Only the policy and its normalizer are read, so
-    a checkpoint stays usable when other parts of the state change between code versions. The
-    trainer is built once per (env, PPO config) in a process (its functions are pure)."""
-    from jaxemg.rl import checkpoint as ckpt
-    from jaxemg.rl.ppo import make_train
-
-    env = env if env is not None else env_for(saved.env)
-
-    def setup():
-        trainer = make_train(env, saved.ppo)
-        return trainer, jax.eval_shape(trainer.init, jax.random.PRNGKey(0))
-
-    # One trainer (and state structure) per (env, PPO config): load_run's policy is a function
-    # of the trainer, so the same trainer lets a second evaluation reuse the compiled rollout.
-    trainer, like = _jitted(env, f"trainer:{saved.ppo!r}", setup)
-    try:
-        fields, meta = ckpt.restore_fields(run_dir, like, ("actor_params", "obs_stats"), step)
-    except (ValueError, FileNotFoundError) as e:
-        raise EvalError(str(e)) from e
-    return trainer, like.replace(**fields), meta
-
-
-def load_run(run_dir: str, checkpoint: int | None = None, overrides: Sequence[str] = ()):
-    """(saved TrainConfig, eval TrainConfig, eval env, deterministic policy fn, checkpoint step, meta).
-
-    ``overrides`` (``env.*`` keys) change the evaluation env only; the checkpoint is restored
-    with the saved config. Raises :class:`EvalError` naming the problem. The policy,
-    ``policy(obs (58,)) -> action (13,)``, is a ``jax.tree_util.Partial`` holding the
-    checkpoint's actor parameters and normalizer (the trainer's deterministic ``policy_fn``), so
-    evaluations of any checkpoint of the run with the same env config share one compiled rollout
-    (:func:`compiled_rollout`). (As program inputs rather than folded constants, the parameters
-    can give actions that differ in the last float32 bit from a closure over them.)
-    """
-    from jaxemg import config as C
-
-    saved, step = read_run(run_dir, checkpoint)
-    bad = [o for o in overrides if not o.strip().startswith("env.")]
-    if bad:
-        raise EvalError(f"--set {bad[0]!r}: evaluate.py only overrides the env (keys env.*)")
-    try:
-        cfg = C.apply_overrides(saved, list(overrides))
-    except C.ConfigError as e:
-        raise EvalError(f"bad --set: {e}") from e
-    env = env_for(cfg.env)
-    trainer, state, meta = restore_policy(run_dir, saved, step, env if cfg.env == saved.env else None)
-    policy = jax.tree_util.Partial(_DeterministicPolicy(trainer), state.actor_params, state.obs_stats)
-    return saved, cfg, env, policy, step, meta
-
-
-class _DeterministicPolicy:
-    """``fn(actor_params, obs_stats, obs) -> action``: ``trainer.policy_fn(state,
-    deterministic=True)`` with the parameters as arguments. Equal (and hashing alike) for the
-    same trainer object, so a ``Partial`` of it is one cache key of :func:`compiled_rollout`."""
-
-    __slots__ = ("trainer",)
-
-    def __init__(self, trainer):
-        self.trainer = trainer
-
-    def __call__(self, actor_params, obs_stats, obs):
-        params = _PolicyParams(actor_params=actor_params, obs_stats=obs_stats)
-        return self.trainer.policy_fn(params, deterministic=True)(obs)
-
-    def __eq__(self, other):
-        return isinstance(other, _DeterministicPolicy) and other.trainer is self.trainer
-
-    def __hash__(self):
-        return hash(id(self.trainer))
-
-
-@dataclasses.dataclass(frozen=True)
-class _PolicyParams:
-    """The two TrainState fields that ``Trainer.policy_fn`` reads."""
-
-    actor_params: Any
-    obs_stats: Any
-
-
-def config_summary(cfg) -> dict:
-    e = cfg.env
-    return {"task": e.task, "backend": e.physics.backend, "episode_length": e.episode_length,
-            "ctrl_dt": e.physics.ctrl_dt, "randomization": e.randomization.enabled,
-            "push_velocity": list(e.randomization.push_velocity), "max_latency": e.randomization.max_latency,
-            "arm_motion": e.arm_motion.enabled, "crouch_below": e.crouch_below,
-            "residual_scale": e.action.residual_scale, "mode_transition_time": e.action.mode_transition_time,
-            "actor_hidden": list(cfg.ppo.actor_hidden), "num_envs": cfg.ppo.num_envs,
-            "num_iterations": cfg.ppo.num_iterations}
-
-
-def run_evaluation(run_dir: str, ecfg: EvalConfig, checkpoint: int | None = None, out_dir: str | None = None,
-                   overrides: Sequence[str] = (), command: Sequence[str] = ()) -> dict:
-    """Loads a run, evaluates it, writes OUT/eval.json, eval.md, learning_curve.png, success.png.
-
-    Returns the eval.json content (with ``markdown`` holding eval.md's text).
-    """
-    ecfg.validate()
-    saved, cfg, env, policy, step, meta = load_run(run_dir, checkpoint, overrides)
-    results, _ = evaluate(env, policy, ecfg)
-    out_dir = out_dir or os.path.join(run_dir, "eval")
-    os.makedirs(out_dir, exist_ok=True)
-    header = {"run_dir": run_dir, "checkpoint": step, "randomization": cfg.env.randomization.enabled,
-              "crouch_below": cfg.env.crouch_below}
-    md = markdown_report(results, ecfg, header)
-    curve = plot_learning_curve(os.path.join(run_dir, "metrics.csv"), os.path.join(out_dir, "learning_curve.png"))
-    plot_success(results, ecfg, os.path.join(out_dir, "success.png"))
-    shift, total = ecfg.steps(env.dt)
-    blob = {
-        "command": list(command), "run_dir": os.path.abspath(run_dir), "checkpoint": step,
-        "checkpoint_env_steps": meta.get("env_steps"), "overrides": list(overrides),
-        "config": config_summary(cfg),
-        "protocol": {
-            "episodes": ecfg.episodes, "seed": ecfg.seed, "shift_time_s": ecfg.shift_time,
-            "window_s": ecfg.window, "shift_step": shift, "rollout_steps": total,
-            "object_height_m": ecfg.object_height, "initial_mode": MODE_NAMES[ecfg.initial_mode],
-            "height_tol_m": ecfg.height_tol, "speed_tol_mps": ecfg.speed_tol, "settle_window_s": ecfg.settle_window,
-            "target_ahead_m": ecfg.target_ahead, "target_lateral_m": ecfg.target_lateral,
-            "target_jitter_m": ecfg.target_jitter,
-            "mode_heights_m": [float(h) for h in env.info.heights],
-            "success": ("no fall at any step; at the last step of the window: target reachable "
-                        "(0.10 m < |target - shoulder| < arm reach), commanded mode = rule mode "
-                        "(crouch iff target z < crouch_below) with the blend finished, |base z - mode height| < "
-                        "height_tol and |base linear velocity| < speed_tol, both as means over the last "
-                        "settle_window (not reaching back before the shift)"),
-            "settle_time": "first time after the shift from which the success conditions hold to the end; "
-                           "null if they do not hold at the end",
-            "intervals": "95% Wilson score",
-        },
-        "settings": [dataclasses.asdict(s) for s in ecfg.settings],
-        "methods": {m: METHOD_LABELS[m] for m in ecfg.methods},
-        "results": results,
-        "files": {"markdown": "eval.md", "success_plot": "success.png",
-                  "learning_curve": "learning_curve.png" if curve else None},
-    }
-    blob = _jsonable(blob)
-    with open(os.path.join(out_dir, "eval.json"), "w") as f:
-        json.dump(blob, f, indent=1, allow_nan=False)
-    with open(os.path.join(out_dir, "eval.md"), "w") as f:
-        f.write(md)
-    blob["markdown"] = md
-    blob["out_dir"] = out_dir
-    return blob
