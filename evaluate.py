@@ -65,11 +65,21 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--demos", default=None, metavar="DIR", help="policy runs: held-out demos for the offline metric")
     p.add_argument("--samples", type=int, default=64, help="policy runs: demo steps of the offline metric (default 64)")
     args = p.parse_args(argv)
-    from jaxemg.cli import is_policy_run
+    from jaxemg import config as C
+    from jaxemg.cli import run_kind
 
-    if is_policy_run(args.run_dir):
-        return _evaluate_policy(args)
+    try:
+        kind = run_kind(args.run_dir)
+    except FileNotFoundError:
+        kind = "posture"  # the posture evaluation names what is missing
+    except C.ConfigError as e:
+        print(f"evaluate.py: {e}", file=sys.stderr)
+        return 2
+    return EVALUATORS[kind](args, argv)
 
+
+def _evaluate_posture(args, argv: list[str]) -> int:
+    """The height-shift evaluation of a posture run (eval.json, eval.md, plots, --video)."""
     video = None
     if args.video is not None:  # before anything imports mujoco: it reads MUJOCO_GL on import
         from jaxemg.posture import video as V
@@ -116,7 +126,8 @@ def main(argv: list[str] | None = None) -> int:
     return 0
 
 
-def _evaluate_policy(args) -> int:
+def _evaluate_policy(args, argv: list[str]) -> int:
+    """The offline action MSE of a VLA policy run on held-out demos (offline.json)."""
     import json
     import os
 
@@ -148,6 +159,10 @@ def _evaluate_policy(args) -> int:
         print(f"cue reliance: diffusion loss {r['loss_own_cues']:.5f} with each step's own cues, "
               f"{r['loss_other_cues']:.5f} with another step's (ratio {r['ratio']:.3f}; 1 = cues ignored)")
     return 0
+
+
+EVALUATORS = {"posture": _evaluate_posture, "policy": _evaluate_policy}
+"""How each :data:`jaxemg.cli.RUN_KINDS` kind is evaluated."""
 
 
 if __name__ == "__main__":

@@ -34,7 +34,7 @@ import os
 import sys
 
 from jaxemg import config as C
-from jaxemg.cli import add_config_args, is_policy_run, resolve_config
+from jaxemg.cli import add_config_args, config_kind, load_run_config, resolve_config
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -60,26 +60,16 @@ def main(argv: list[str] | None = None) -> int:
     except C.ConfigError as e:
         print(f"train.py: {e}", file=sys.stderr)
         return 2
-    from jaxemg.posture.train_config import TrainConfig
-
     try:
-        if args.resume and is_policy_run(args.resume):
-            from jaxemg.policy import training as PT
-
-            cfg = C.apply_overrides(PT.load_run_config(args.resume), args.overrides)
-        elif args.resume:
-            path = os.path.join(args.resume, "config.json")
-            if not os.path.exists(path):
-                raise FileNotFoundError(f"{args.resume!r} is not a run directory (no config.json)")
-            cfg = C.apply_overrides(C.load_json(TrainConfig, path), args.overrides)
+        if args.resume:
+            kind, cfg = load_run_config(args.resume)
+            cfg = C.apply_overrides(cfg, args.overrides)
         else:
             cfg = resolve_config(args)
-        if not isinstance(cfg, TrainConfig):
-            from jaxemg.policy.training import PolicyTrainConfig
-
-            if not isinstance(cfg, PolicyTrainConfig):
-                raise C.ConfigError(f"{args.config!r} defines a {type(cfg).__name__}; "
-                                    "train.py needs a TrainConfig or a PolicyTrainConfig")
+            try:
+                kind = config_kind(cfg)
+            except C.ConfigError as e:
+                raise C.ConfigError(f"{args.config!r}: {e}") from None
     except (C.ConfigError, FileNotFoundError) as e:
         print(f"train.py: config error: {e}", file=sys.stderr)
         return 2
@@ -89,8 +79,14 @@ def main(argv: list[str] | None = None) -> int:
     if args.stop_after is not None and args.stop_after < 1:
         print("train.py: --stop-after must be >= 1", file=sys.stderr)
         return 2
-    if not isinstance(cfg, TrainConfig):
-        return _train_policy(cfg, args)
+    return TRAINERS[kind](cfg, args)
+
+
+def _train_posture(cfg, args) -> int:
+    """A posture PPO run of ``cfg`` (TrainConfig): new, or ``--resume``d; data-parallel over
+    ``--devices``."""
+    from jaxemg.rl import sharding
+
     try:
         devices = sharding.select_devices(args.devices)
         sharding.check_divisible(cfg.ppo.num_envs, len(devices))
@@ -112,7 +108,8 @@ def main(argv: list[str] | None = None) -> int:
               f"obs {env.observation_size}, critic obs {env.privileged_observation_size}, actions {env.action_size}")
     run_dir = args.resume or (runner.new_run_dir(cfg.run.runs_dir, cfg.run.name) if primary else None)
     return _guarded_train(lambda: runner.train(cfg, env, run_dir=run_dir, resume=bool(args.resume),
-                                               stop_after=args.stop_after, devices=args.devices)[1],
+                                               stop_after=args.stop_after, devices=args.devices,
+                                               kind="posture")[1],
                           run_dir, announce=primary)
 
 
@@ -152,12 +149,16 @@ def _train_policy(cfg, args) -> int:
     try:
         cfg.check_run()
         if run_dir is None:
-            run_dir = runner.new_run_dir(cfg.runs_dir, cfg.name)
+            run_dir = runner.new_run_dir(cfg.run.runs_dir, cfg.run.name)
     except (C.ConfigError, FileNotFoundError) as e:
         print(f"train.py: config error: {e}", file=sys.stderr)
         return 2
     return _guarded_train(lambda: PT.train(cfg, run_dir, resume=bool(args.resume), stop_after=args.stop_after)[1],
                           run_dir)
+
+
+TRAINERS = {"posture": _train_posture, "policy": _train_policy}
+"""How each :data:`jaxemg.cli.RUN_KINDS` kind trains."""
 
 
 if __name__ == "__main__":

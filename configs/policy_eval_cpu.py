@@ -9,7 +9,7 @@ stage-1 demos per task. Trains on 2 CPU cores in tens of minutes per stage. The 
   python train.py --config configs/policy_eval_cpu.py --set demos_dir=DEMOS
   for m in none last5 all; do
     python train.py --config configs/policy_eval_cpu.py --set demos_dir=DEMOS --set stage=2 \\
-        --set init_from=runs/policy_eval_cpu --set policy.injector.injected=$m --set name=s2_$m
+        --set init_from=runs/policy_eval_cpu --set policy.injector.injected=$m --set run.name=s2_$m
   done
   python bench/vla.py --method none=runs/s2_none --method last5=runs/s2_last5 --method all=runs/s2_all \\
       --trials 50 --json vla.json --plot vla.png
@@ -24,9 +24,10 @@ mean-pooled image readouts: ``--set stage1_demos=50 --set policy.obs.pool=mean
 """
 from jaxemg.policy.config import ExpertConfig, InjectorConfig, ObsEncoderConfig, PolicyConfig
 from jaxemg.policy.training import PolicyTrainConfig
+from jaxemg.rl.run_config import RunConfig
 
 CONFIG = PolicyTrainConfig(
-    name="policy_eval_cpu",
+    run=RunConfig(name="policy_eval_cpu", log_every=200, checkpoint_every=2000, tensorboard=False),
     stage=1,
     policy=PolicyConfig(
         expert=ExpertConfig(width=64, depth=12, heads=4, mlp_ratio=2.0, time_freq_dim=64),
@@ -39,6 +40,4 @@ CONFIG = PolicyTrainConfig(
     batch_size=64,
     learning_rate=1e-3,
     warmup_steps=500,
-    log_every=200,
-    checkpoint_every=2000,
 )

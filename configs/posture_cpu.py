@@ -5,7 +5,8 @@ Why these values: docs/decisions.md ("Posture CPU config").
 """
 from jaxemg.posture.config import PhysicsConfig
 from jaxemg.posture.task_configs import posture_task
-from jaxemg.posture.train_config import RunConfig, TrainConfig
+from jaxemg.posture.train_config import TrainConfig
+from jaxemg.rl.run_config import RunConfig
 from jaxemg.rl.ppo import PPOConfig
 
 CONFIG = TrainConfig(

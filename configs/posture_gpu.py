@@ -7,7 +7,8 @@ docs/results.md.
 """
 from jaxemg.posture.config import PhysicsConfig
 from jaxemg.posture.task_configs import stance_task
-from jaxemg.posture.train_config import RunConfig, TrainConfig
+from jaxemg.posture.train_config import TrainConfig
+from jaxemg.rl.run_config import RunConfig
 from jaxemg.rl.ppo import PPOConfig
 
 CONFIG = TrainConfig(

@@ -4,6 +4,8 @@ import os
 import subprocess
 import sys
 
+import pytest
+
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 
 
@@ -31,7 +33,7 @@ def test_train_rejects_non_train_config(tmp_path):
     path = tmp_path / "envonly.py"
     path.write_text("from jaxemg.posture.config import PostureEnvConfig\nCONFIG = PostureEnvConfig()\n")
     r = run("train.py", "--config", str(path))
-    assert r.returncode == 2 and "needs a TrainConfig" in r.stderr
+    assert r.returncode == 2 and "is not a run config (known: TrainConfig, PolicyTrainConfig)" in r.stderr
 
 
 def test_train_resume_needs_a_run_dir(tmp_path):
@@ -66,3 +68,31 @@ def test_importing_the_env_prints_nothing():
     lines = r.stdout.splitlines()
     assert len(lines) == 1 and lines[0].startswith("mjx said:"), r.stdout
     assert "Failed to import" not in r.stderr
+
+
+def test_run_kinds_dispatch_and_old_runs(tmp_path):
+    """train.py and evaluate.py handle every registered kind; config.json's kind decides (a run
+    written before kinds were recorded is a posture run); an unknown kind is a one-line error."""
+    import importlib.util
+    import json
+
+    from jaxemg import cli, config as C
+
+    for script, table in (("train.py", "TRAINERS"), ("evaluate.py", "EVALUATORS")):
+        spec = importlib.util.spec_from_file_location(script[:-3], os.path.join(ROOT, script))
+        mod = importlib.util.module_from_spec(spec)
+        spec.loader.exec_module(mod)
+        assert set(getattr(mod, table)) == set(cli.RUN_KINDS), script
+    for name, kind in cli.RUN_KINDS.items():
+        assert cli.config_kind(kind.config_type()()) == name
+    old = tmp_path / "old"
+    old.mkdir()
+    (old / "config.json").write_text(json.dumps({"type": "x", "config": {}}))
+    assert cli.run_kind(str(old)) == "posture"
+    bad = tmp_path / "bad"
+    bad.mkdir()
+    (bad / "config.json").write_text(json.dumps({"kind": "dance", "config": {}}))
+    with pytest.raises(C.ConfigError, match="unknown run kind 'dance'"):
+        cli.run_kind(str(bad))
+    r = run("evaluate.py", str(bad))
+    assert r.returncode == 2 and "unknown run kind 'dance'" in r.stderr and "Traceback" not in r.stderr

@@ -9,6 +9,7 @@ import numpy as np
 import pytest
 
 from jaxemg import config as C
+from jaxemg.rl.run_config import RunConfig
 from jaxemg.policy import checkpoint as PC
 from jaxemg.policy import dataset as DS
 from jaxemg.sim import demos as DM
@@ -32,9 +33,11 @@ def episode(episode_file):
     return DM.load_episode(episode_file)
 
 
-def _cfg(tmp, **kw):
-    base = dict(name="t", runs_dir=str(tmp), policy=TR.cpu_policy(), tasks=("banana_to_bowl",), stage1_demos=1,
-                stage2_demos=1, steps=30, batch_size=8, learning_rate=3e-3, log_every=10, checkpoint_every=30)
+def _cfg(tmp, log_every=10, checkpoint_every=30, **kw):
+    base = dict(run=RunConfig(name="t", runs_dir=str(tmp), log_every=log_every, checkpoint_every=checkpoint_every,
+                              tensorboard=False),
+                policy=TR.cpu_policy(), tasks=("banana_to_bowl",), stage1_demos=1,
+                stage2_demos=1, steps=30, batch_size=8, learning_rate=3e-3)
     return TR.PolicyTrainConfig(**{**base, **kw})
 
 
@@ -147,7 +150,7 @@ def test_stage2_starts_equal_and_freezes_the_prior(stage1_run, episode):
     tmp = os.path.dirname(run1)
     # 0 steps is not a run; sample from init_stage2 directly for the step-0 equality
     cfg2 = _cfg(tmp, stage=2, init_from=run1, steps=10, log_every=5, checkpoint_every=10)
-    pcfg, p2_init, stats = TR.stage2_start(cfg2, jax.random.split(jax.random.PRNGKey(cfg2.seed))[0])
+    pcfg, p2_init, stats = TR.stage2_start(cfg2, jax.random.split(jax.random.PRNGKey(cfg2.run.seed))[0])
     # with the r_t normaliser of the stage-2 demos, as train() starts stage 2 (Proj is zero, so
     # the outputs still equal stage 1's), and committed like restored checkpoints:
     # offline_action_mse / cue_reliance below reuse these compiles
@@ -221,3 +224,16 @@ def test_train_cli_detects_policy_configs(capsys, monkeypatch):
     assert train.main(["--config", cfg, "--set", "stage=2"]) == 2          # no init_from
     assert "init_from" in capsys.readouterr().err
     assert train.main(["--config", cfg, "--set", "stage=3"]) == 2
+
+
+def test_runs_saved_with_flat_run_fields_still_load(tmp_path):
+    """Policy runs saved before the shared RunConfig (name, runs_dir, seed, log_every,
+    checkpoint_every, max_to_keep at the top level) load into ``run``."""
+    cfg = _cfg(tmp_path, log_every=7, checkpoint_every=21)
+    blob = C.to_dict(cfg)
+    run = blob.pop("run")
+    blob.update(name=run["name"], runs_dir=run["runs_dir"], seed=run["seed"], log_every=7, checkpoint_every=21,
+                max_to_keep=run["keep_checkpoints"])
+    (tmp_path / "config.json").write_text(json.dumps({"type": "x", "kind": "policy", "config": blob}))
+    loaded = TR.load_run_config(str(tmp_path))
+    assert loaded == cfg and loaded.run.log_every == 7 and loaded.run.checkpoint_every == 21

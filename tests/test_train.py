@@ -95,3 +95,17 @@ def test_divergence_stops_and_keeps_last_good_checkpoint(tiny, tmp_path):
         np.testing.assert_array_equal(np.asarray(a), b)
     assert all(np.all(np.isfinite(np.asarray(x))) for x in jax.tree.leaves(restored.actor_params))
     assert len(_rows(run_dir)) == 2  # no row for the diverged iteration
+
+
+def test_log_every_and_the_run_kind(tiny, tmp_path):
+    """run.log_every thins metrics.csv (the last iteration always logged); config.json names the
+    kind train.py passes."""
+    import json
+
+    cfg, env = tiny
+    cfg = C.apply_overrides(cfg, ["run.log_every=3"])
+    _, run_dir = runner.train(cfg, env, run_dir=str(tmp_path / "r"), log=lambda *_: None, kind="posture")
+    assert [r["iteration"] for r in _rows(run_dir)] == ["3.0", "4.0"]
+    with open(os.path.join(run_dir, "config.json")) as f:
+        saved = json.load(f)
+    assert saved["kind"] == "posture" and saved["config"]["run"]["log_every"] == 3

@@ -25,7 +25,7 @@ drawn with ``(seed, step)`` (dataset.py) and key ``fold_in(train_key, step)``.
 ``RUN_DIR`` layout (as the posture runs, jaxemg/rl/runner.py)::
 
   config.json        the resolved PolicyTrainConfig
-  metrics.csv        step, loss, grad_norm, samples_per_s, seconds (every ``log_every`` steps)
+  metrics.csv        step, loss, grad_norm, samples_per_s, seconds (every ``run.log_every`` steps)
   demos/             generated demos (when demos_dir is empty) + summary.json
   checkpoints/<s>/   params, normaliser stats, optimizer state, rng; meta: config (policy),
                      stage, step, train_config (jaxemg.policy.checkpoint)
@@ -56,6 +56,7 @@ from jaxemg.policy.dataset import DemoDataset, fit_pose_stats, fit_stats, load_d
 from jaxemg.sim.expert import ScriptedExpertConfig
 from jaxemg.policy.train import diffusion_loss, make_train_step
 from jaxemg.rl import runner
+from jaxemg.rl.run_config import RunConfig
 
 
 def cpu_policy() -> PolicyConfig:
@@ -72,10 +73,9 @@ def cpu_policy() -> PolicyConfig:
 class PolicyTrainConfig:
     """A policy training run (module docstring)."""
 
-    name: str = "policy"
-    """Run directory name under runs_dir (a timestamp is appended if it exists)."""
-    runs_dir: str = "runs"
-    """Parent directory of run directories."""
+    run: RunConfig = RunConfig(name="policy", log_every=10, checkpoint_every=1000, tensorboard=False)
+    """Run directory, seed (parameter init, batch order, diffusion noise), logging (metrics.csv
+    rows every ``log_every`` steps) and checkpoint cadence (every ``checkpoint_every`` steps)."""
     stage: int = 1
     """1: pretrain encoder + expert (no semantic token); 2: train the injector on a frozen stage 1."""
     init_from: str = ""
@@ -110,22 +110,14 @@ class PolicyTrainConfig:
     """AdamW weight decay."""
     grad_clip: float = 1.0
     """Global gradient-norm clip (0 = none)."""
-    seed: int = 0
-    """Parameter init, batch order and diffusion noise seed."""
-    log_every: int = 10
-    """metrics.csv row and progress line every this many steps (and at the last)."""
-    checkpoint_every: int = 1000
-    """Checkpoint every this many steps (and at the last)."""
-    max_to_keep: int = 3
-    """Checkpoints kept."""
 
     def validate(self) -> "PolicyTrainConfig":
         require(self.stage in (1, 2), f"stage must be 1 or 2, got {self.stage}")
         for t in self.tasks:
             TK.get_task(t)
         require(len(self.tasks) >= 1, "tasks: at least one task")
-        for n in ("stage1_demos", "stage2_demos", "steps", "batch_size", "log_every", "checkpoint_every",
-                  "max_to_keep"):
+        self.run.validate()
+        for n in ("stage1_demos", "stage2_demos", "steps", "batch_size"):
             require(getattr(self, n) >= 1, f"{n} must be >= 1, got {getattr(self, n)}")
         require(self.learning_rate > 0, f"learning_rate must be > 0, got {self.learning_rate}")
         require(self.warmup_steps >= 0 and self.weight_decay >= 0 and self.grad_clip >= 0,
@@ -222,10 +214,26 @@ def load_run_config(run_dir: str) -> PolicyTrainConfig:
         blob = json.load(f)
     if blob.get("kind") != "policy":
         raise C.ConfigError(f"{path} is not a policy run's config")
-    run = dict(blob["config"])
+    run = with_legacy_run_fields(dict(blob["config"]))
     if isinstance(run.get("policy"), dict):
         run["policy"] = PC.with_legacy_fields(run["policy"])
     return C.from_dict(PolicyTrainConfig, run)
+
+
+LEGACY_RUN_FIELDS = {"name": "name", "runs_dir": "runs_dir", "seed": "seed", "log_every": "log_every",
+                     "checkpoint_every": "checkpoint_every", "max_to_keep": "keep_checkpoints"}
+"""Top-level fields of PolicyTrainConfig before the shared RunConfig -> their ``run`` field."""
+
+
+def with_legacy_run_fields(config: dict) -> dict:
+    """A saved PolicyTrainConfig dict with the flat run fields of older runs (name, runs_dir, seed,
+    log_every, checkpoint_every, max_to_keep) moved into ``run``, so old runs still load."""
+    old = {k: config.pop(k) for k in list(config) if k in LEGACY_RUN_FIELDS}
+    if old:
+        run = dict(config.get("run") or C.to_dict(PolicyTrainConfig().run))
+        run.update({LEGACY_RUN_FIELDS[k]: v for k, v in old.items()})
+        config["run"] = run
+    return config
 
 
 def _truncate_metrics(run_dir: str, step: int) -> None:
@@ -262,9 +270,9 @@ def train(cfg: PolicyTrainConfig, run_dir: str | None = None, progress: bool = T
         raise ValueError("resume needs run_dir")
     if stop_after is not None and stop_after < 1:
         raise ValueError(f"stop_after must be >= 1, got {stop_after}")
-    run_dir = run_dir or runner.new_run_dir(cfg.runs_dir, cfg.name)
+    run_dir = run_dir or runner.new_run_dir(cfg.run.runs_dir, cfg.run.name)
     os.makedirs(run_dir, exist_ok=True)
-    key = jax.random.PRNGKey(cfg.seed)
+    key = jax.random.PRNGKey(cfg.run.seed)
     k_init, k_train = jax.random.split(key)
     semantic = cfg.stage == 2
     start = 0
@@ -305,11 +313,11 @@ def train(cfg: PolicyTrainConfig, run_dir: str | None = None, progress: bool = T
         print(f"stage {cfg.stage}: {len(episodes)} episodes ({len(cfg.tasks)} tasks), {len(ds)} samples, "
               f"{M.count_params(params):,} parameters, {cfg.steps} steps x {cfg.batch_size}; run {run_dir}",
               file=sys.stderr)
-    log = runner.MetricsLog(run_dir, tensorboard=False)
+    log = runner.MetricsLog(run_dir, tensorboard=cfg.run.tensorboard)
     meta = {"train_config": C.to_dict(cfg)}
 
     def save(step):
-        PC.save(run_dir, step, pcfg, cfg.stage, params, stats, {**meta, "step": step}, cfg.max_to_keep,
+        PC.save(run_dir, step, pcfg, cfg.stage, params, stats, {**meta, "step": step}, cfg.run.keep_checkpoints,
                 train_state={"opt_state": opt_state, "rng": k_train})
 
     t0 = time.time()
@@ -318,10 +326,10 @@ def train(cfg: PolicyTrainConfig, run_dir: str | None = None, progress: bool = T
     done = start
     try:
         for s in range(start, end):
-            batch = ds.batch(cfg.batch_size, cfg.seed, s)
+            batch = ds.batch(cfg.batch_size, cfg.run.seed, s)
             params, opt_state, m = step_fn(params, opt_state, stats, batch, jax.random.fold_in(k_train, s))
             done = s + 1
-            if done % cfg.log_every == 0 or done in (cfg.steps, end):
+            if done % cfg.run.log_every == 0 or done in (cfg.steps, end):
                 loss, gn = float(m["loss"]), float(m["grad_norm"])
                 if not (math.isfinite(loss) and math.isfinite(gn)):
                     raise runner.TrainingDiverged(f"step {done}: loss {loss}, grad_norm {gn}")
@@ -332,7 +340,7 @@ def train(cfg: PolicyTrainConfig, run_dir: str | None = None, progress: bool = T
                            "seconds": now - t0})
                 if progress:
                     _progress(done, cfg.steps, loss, rate, t0)
-            if done % cfg.checkpoint_every == 0 or done in (cfg.steps, end):
+            if done % cfg.run.checkpoint_every == 0 or done in (cfg.steps, end):
                 save(done)
     finally:
         log.close()

@@ -182,13 +182,14 @@ def compiled_steps(env, ppo_cfg, mesh) -> tuple[Any, Callable, Callable]:
 
 
 def train(cfg, env, run_dir: str | None = None, resume: bool = False, stop_after: int | None = None,
-          meta: dict | None = None, log: Callable[[str], None] = print, devices: str | int | None = "all"
-          ) -> tuple[Any, str]:
+          meta: dict | None = None, log: Callable[[str], None] = print, devices: str | int | None = "all",
+          kind: str | None = None) -> tuple[Any, str]:
     """Trains ``env`` with PPO for ``cfg.ppo.num_iterations`` iterations (minus those already
     done when ``resume``), writing into ``run_dir``. ``stop_after`` ends this call after that
     many new iterations (a checkpoint is written). ``devices``: "all" (default) or N local
     devices per process (:func:`jaxemg.rl.sharding.select_devices`). Returns (final TrainState,
-    run_dir); with several devices the state's env fields are sharded over the mesh.
+    run_dir); with several devices the state's env fields are sharded over the mesh. ``kind``:
+    the run type written into config.json (train.py passes its :data:`jaxemg.cli.RUN_KINDS` key).
 
     Raises :class:`TrainingDiverged` on non-finite loss/gradients/parameters (nothing is
     saved for the bad iteration; the previous checkpoint stays the latest), ConfigError when
@@ -206,7 +207,8 @@ def train(cfg, env, run_dir: str | None = None, resume: bool = False, stop_after
                                                                                            cfg.run.name)
     if primary:
         os.makedirs(run_dir, exist_ok=True)
-        C.save_json(cfg, os.path.join(run_dir, "config.json"), extra={"launch": launch})
+        extra = {"launch": launch} if kind is None else {"kind": kind, "launch": launch}
+        C.save_json(cfg, os.path.join(run_dir, "config.json"), extra=extra)
     _, init, update = compiled_steps(env, cfg.ppo, mesh)
     key = jax.random.PRNGKey(cfg.run.seed)
     if resume:
@@ -263,7 +265,8 @@ def train(cfg, env, run_dir: str | None = None, resume: bool = False, stop_after
             row.update(derived(row))
             ret = row.get("episode_return", float("nan"))
             if primary:
-                metrics_log.write(row)
+                if it % cfg.run.log_every == 0 or it == end:
+                    metrics_log.write(row)
                 progress.update(it, int(state.env_steps), batch / dt, ret, row.get("episode_success", float("nan")),
                                 force=it == end)
             if it % cfg.run.checkpoint_every == 0 or it == end:
