@@ -20,6 +20,7 @@ from jaxemg.posture import eval_report as R
 from jaxemg.posture import evaluation as E
 from jaxemg.posture import policy_loading as PL
 from jaxemg.posture import video as V
+from jaxemg.posture import video_recording as VR
 from jaxemg.posture.env import PostureEnv
 from jaxemg.posture.train_config import TrainConfig
 
@@ -40,7 +41,7 @@ def env():
 
 @pytest.fixture(scope="module")
 def rec(env):
-    return V.record(env, _zero_policy, ECFG, episodes=1, methods=METHODS)
+    return VR.record(env, _zero_policy, ECFG, episodes=1, methods=METHODS)
 
 
 @pytest.fixture(scope="module")
@@ -219,7 +220,7 @@ def test_cli_video_runs_after_the_evaluation(env, rec, gl, tmp_path, monkeypatch
         assert env_ is env and (ecfg.episodes, ecfg.window, episodes, methods) == (2, 0.2, 1, METHODS)
         return rec
 
-    monkeypatch.setattr(V, "record", fake_record)
+    monkeypatch.setattr(VR, "record", fake_record)
     path = tmp_path / "cli.mp4"
     argv = [str(tmp_path), "--episodes", "2", "--window", "0.2", "--video", str(path), "--size", "64x48",
             "--fps", "10", "--video-methods", "policy,rule_switch"]

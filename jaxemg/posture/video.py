@@ -2,7 +2,7 @@
 
 Pipeline:
 
-1. :func:`record`: the exact episodes of the evaluation (:func:`jaxemg.posture.evaluation.episode_batch`
+1. :func:`jaxemg.posture.video_recording.record`: the exact episodes of the evaluation (:func:`jaxemg.posture.evaluation.episode_batch`
    with the same :class:`~jaxemg.posture.evaluation.EvalConfig`; by default episode 0 of every
    height-shift setting) are rolled out again with a jitted, vmapped ``lax.scan`` over
    ``env.step``: the trained policy acts as in the evaluation (``policy(obs)``), the baselines
@@ -35,10 +35,8 @@ still fails later raises :class:`VideoError` after the evaluation's files are wr
 """
 from __future__ import annotations
 
-import dataclasses
 import importlib
 import math
-import os
 import sys
 import time
 import warnings
@@ -49,88 +47,12 @@ import numpy as np
 from jaxemg import gl
 from jaxemg.sim.render import OffscreenRenderer
 
-WRITER_HELP = "--video needs imageio and imageio-ffmpeg, part of jaxemg's install: pip install -e ."
+from jaxemg.posture import video_recording as VR
+from jaxemg.posture.video_config import WRITER_HELP, VideoConfig, VideoError, parse_methods, parse_size
+from jaxemg.posture.video_recording import Recording
 
-
-class VideoError(RuntimeError):
-    """A problem with the video options, the OpenGL backend or the writer; the message names it."""
-
-
-# ---------------------------------------------------------------------------- options
-@dataclasses.dataclass(frozen=True)
-class VideoConfig:
-    """What to film and how."""
-
-    path: str
-    """Output file, .mp4 (H.264 via imageio-ffmpeg) or .gif (Pillow merges identical consecutive
-    frames of a GIF into one longer frame)."""
-    episodes: int = 1
-    """The first ``episodes`` evaluation episodes of every setting are filmed."""
-    methods: tuple[str, ...] = ("policy",)
-    """Methods filmed (names of ``evaluation.METHODS``), one after the other."""
-    fps: float = 25.0
-    """Frames per second of the video (the env runs at 1 / ctrl_dt = 50 Hz; a frame shows the
-    nearest control step)."""
-    width: int = 640
-    height: int = 480
-    distance: float = 1.5
-    """Camera distance from its look-at point, m."""
-    elevation: float = -15.0
-    """Camera elevation, degrees (negative looks down)."""
-    azimuth: float = 60.0
-    """Camera bearing from the robot's start heading, degrees, toward the side away from the target
-    (0 = in front of the robot, 90 = beside it); fixed for an episode."""
-    hold: float = 0.5
-    """The last frame of each episode is shown this long, s."""
-    overlay: bool = True
-    """Text overlay (method, setting, time, mode, target, success conditions)."""
-    platform_half: float = 0.06
-    """Half-extent of the drawn platform box around the target, m."""
-    shadows: bool = True
-    """Shadows (about 3x the render time with Mesa's software EGL on a CPU)."""
-
-    def validate(self, eval_episodes: int | None = None) -> None:
-        """Raises :class:`VideoError` for a bad option (cheap: run it before a long evaluation)."""
-        ext = os.path.splitext(self.path)[1].lower()
-        if ext not in (".mp4", ".gif"):
-            raise VideoError(f"--video {self.path!r}: the file must end in .mp4 or .gif")
-        folder = os.path.dirname(os.path.abspath(self.path))
-        if not os.path.isdir(folder):
-            raise VideoError(f"--video {self.path!r}: directory {folder!r} does not exist")
-        if os.path.isdir(self.path):
-            raise VideoError(f"--video {self.path!r} is a directory")
-        if not isinstance(self.episodes, int) or self.episodes < 1:
-            raise VideoError(f"--video-episodes must be >= 1, got {self.episodes}")
-        if eval_episodes is not None and self.episodes > eval_episodes:
-            raise VideoError(f"--video-episodes {self.episodes} > --episodes {eval_episodes} "
-                             "(the video films evaluation episodes)")
-        from jaxemg.posture.evaluation import METHODS
-        if not self.methods:
-            raise VideoError("--video-methods is empty")
-        bad = [m for m in self.methods if m not in METHODS]
-        if bad:
-            raise VideoError(f"--video-methods: unknown methods {bad}; known: {','.join(METHODS)}")
-        if not (0 < self.fps <= 120) or not math.isfinite(self.fps):
-            raise VideoError(f"--fps must be in (0, 120], got {self.fps}")
-        for name, v in (("width", self.width), ("height", self.height)):
-            if not 16 <= v <= 4096 or v % 2:
-                raise VideoError(f"--size: {name} must be an even number of pixels in [16, 4096], got {v}")
-        if self.distance <= 0 or self.hold < 0 or self.platform_half <= 0:
-            raise VideoError("distance and platform_half must be > 0 and hold >= 0")
-
-
-def parse_size(text: str) -> tuple[int, int]:
-    """'640x480' -> (640, 480)."""
-    try:
-        w, h = (int(v) for v in text.lower().split("x"))
-    except ValueError:
-        raise VideoError(f"--size {text!r}: expected WIDTHxHEIGHT, e.g. 640x480") from None
-    return w, h
-
-
-def parse_methods(text: str) -> tuple[str, ...]:
-    """'policy, rule_switch' -> ('policy', 'rule_switch')."""
-    return tuple(m.strip() for m in text.split(",") if m.strip())
+__all__ = ("VideoConfig", "VideoError", "parse_methods", "parse_size", "prepare_gl", "check_writer", "SceneRenderer",
+           "draw_text", "overlay_lines", "frame_plan", "render_video", "make_video")
 
 
 # ---------------------------------------------------------------------------- OpenGL + writer
@@ -163,143 +85,6 @@ def _open_writer(path: str, fps: float):
         warnings.filterwarnings("ignore", message=r"os\.fork\(\) was called", category=RuntimeWarning)
         return iio.get_writer(path, format="FFMPEG", mode="I", fps=fps, codec="libx264", pixelformat="yuv420p",
                               quality=7, macro_block_size=2, ffmpeg_log_level="error")
-
-
-# ---------------------------------------------------------------------------- recording
-@dataclasses.dataclass
-class Recording:
-    """Host arrays of filmed rollouts; B episodes, T control steps (T + 1 states with the reset one).
-
-    Attributes:
-      qpos: (B, T + 1, nq) robot qpos after 0..T steps (NaN rows where the physics blew up).
-      target: (B, T + 1, 3) target position, m.  platform: (B, T + 1) platform height, m.
-      mode: (B, T + 1) commanded mode (0 stand, 1 crouch).  blend: (B, T + 1).
-      records: ``evaluation.make_rollout``'s records {name: (T, B)} (record t = after t + 1 steps)
-        plus ``ok`` (``evaluation.step_ok``: every success condition holds).
-      outcomes: ``evaluation.episode_outcomes`` of ``records`` {name: (B,)} (success, settle_time, ...).
-      method, setting: (B,) names.  episode: (B,) episode index within its setting.
-      joint_offset: (B, 12) randomized leg encoder offsets (render model qpos0).
-      start_yaw: (B,) rad.  dt: control step, s.  shift_step: control step of the shift.
-    """
-
-    qpos: np.ndarray
-    target: np.ndarray
-    platform: np.ndarray
-    mode: np.ndarray
-    blend: np.ndarray
-    records: dict
-    outcomes: dict
-    method: list
-    setting: list
-    episode: np.ndarray
-    joint_offset: np.ndarray
-    start_yaw: np.ndarray
-    dt: float
-    shift_step: int
-
-    @property
-    def steps(self) -> int:
-        return self.qpos.shape[1] - 1
-
-
-def make_recorder(env, policy: Callable | None, n_steps: int, ecfg) -> Callable:
-    """Jitted ``recorder(states (B, ...), methods (B,)) -> (snapshots {name: (T + 1, B, ...)},
-    records {name: (T, B)})``: ``evaluation.make_rollout``'s rollout (same actions, the same
-    records, which the evaluation's host functions judge) that also records qpos, target,
-    platform, mode and blend of the reset state and after every step."""
-    import jax
-    import jax.numpy as jnp
-
-    from jaxemg.posture import evaluation as E
-
-
-    def snapshot(s):
-        step = s.info.step
-        return dict(qpos=env.physics.readout(s.physics).qpos, target=s.info.target.position(step),
-                    platform=s.info.target.platform(step), mode=s.info.mode, blend=s.info.blend)
-
-    def one(state, fallen, method, initial_mode):
-        base = E.baseline_action(env, state, method, initial_mode)
-        if policy is None:
-            action = base
-        else:
-            action = jnp.where(method == E.POLICY, jnp.asarray(policy(state.obs), jnp.float32), base)
-        nxt, fallen, rec = E.step_and_record(env, state, fallen, action)
-        return nxt, fallen, snapshot(nxt), rec
-
-    @jax.jit
-    def recorder(states, methods):
-        initial_mode = states.info.mode
-
-        def body(carry, _):
-            s, fallen = carry
-            s, fallen, snap, rec = jax.vmap(one)(s, fallen, methods, initial_mode)
-            return (s, fallen), (snap, rec)
-
-        first = jax.vmap(snapshot)(states)
-        fallen0 = jnp.zeros(methods.shape, bool)
-        _, (snaps, recs) = jax.lax.scan(body, (states, fallen0), None, length=n_steps)
-        snaps = jax.tree.map(lambda a, b: jnp.concatenate([a[None], b], 0), first, snaps)
-        return snaps, recs
-
-    return recorder
-
-
-def select_episodes(env, ecfg, episodes: int = 1, methods: Sequence[str] = ("policy",)):
-    """The evaluation's own episode states for the first ``episodes`` episodes of every setting and
-    the given methods: (states (B, ...), method ids, setting ids, episode ids), ordered (method,
-    setting, episode) like ``evaluation.episode_batch`` (which builds them, with ``ecfg``'s
-    episode count, so episode i is the evaluation's episode i)."""
-    import jax
-
-    from jaxemg.posture import evaluation as E
-
-    if not 1 <= episodes <= ecfg.episodes:
-        raise VideoError(f"video episodes must be in [1, {ecfg.episodes}] (the evaluation's episodes), got {episodes}")
-    bad = [m for m in methods if m not in E.METHODS]
-    if bad or not methods:
-        raise VideoError(f"video methods {list(methods)}: unknown {bad}; known: {list(E.METHODS)}")
-    ev = dataclasses.replace(ecfg, methods=tuple(methods))
-    states, m_ids, s_ids, e_ids = E.episode_batch(env, ev)
-    idx = np.nonzero(e_ids < episodes)[0]
-    states = jax.tree.map(lambda x: np.asarray(x)[idx], jax.device_get(states))
-    return states, m_ids[idx], s_ids[idx], e_ids[idx]
-
-
-def record(env, policy: Callable | None, ecfg, episodes: int = 1, methods: Sequence[str] = ("policy",),
-           recorder: Callable | None = None) -> Recording:
-    """Rolls out the chosen evaluation episodes (:func:`select_episodes`) and records them.
-
-    ``policy(obs (58,)) -> action (13,)``, as for ``evaluation.evaluate`` (may be None when no
-    ``policy`` episode is filmed). ``recorder``: a :func:`make_recorder` result to reuse.
-    """
-    import jax
-    import jax.numpy as jnp
-
-    from jaxemg.posture import evaluation as E
-    from jaxemg.robot.transforms import yaw_of_quat
-
-    ecfg.validate()
-    if "policy" in methods and policy is None:
-        raise VideoError("filming the 'policy' method needs a policy function")
-    states, m_ids, s_ids, e_ids = select_episodes(env, ecfg, episodes, methods)
-    shift, total = ecfg.steps(env.dt)
-    recorder = recorder or make_recorder(env, policy, total, ecfg)
-    snaps, recs = jax.device_get(recorder(states, jnp.asarray(m_ids)))
-    snaps = {k: np.swapaxes(np.asarray(v), 0, 1) for k, v in snaps.items()}  # (B, T + 1, ...)
-    recs = {k: np.asarray(v) for k, v in recs.items()}
-    outcomes = E.episode_outcomes(recs, shift, env.dt, ecfg)
-    # every success condition at record t, judged as episode_outcomes judges them (trailing means
-    # not reaching back across the shift)
-    recs["ok"] = E.step_ok(recs, ecfg, env.dt, start=max(shift - 1, 0))
-    qpos0 = np.asarray(states.physics.qpos)[:, 3:7]
-    return Recording(
-        qpos=snaps["qpos"].astype(np.float64), target=snaps["target"].astype(np.float64),
-        platform=snaps["platform"].astype(np.float64), mode=snaps["mode"], blend=snaps["blend"],
-        records=recs, outcomes=outcomes,
-        method=[E.METHODS[i] for i in m_ids], setting=[ecfg.settings[i].name for i in s_ids],
-        episode=np.asarray(e_ids), joint_offset=np.asarray(states.info.dr.joint_offset, np.float64),
-        start_yaw=np.asarray(yaw_of_quat(jnp.asarray(qpos0)), np.float64), dt=float(env.dt), shift_step=shift)
 
 
 # ---------------------------------------------------------------------------- rendering
@@ -508,5 +293,5 @@ def render_video(rec: Recording, mj_model, vcfg: VideoConfig, progress: bool | o
 def make_video(env, policy: Callable | None, ecfg, vcfg: VideoConfig, progress: bool | object = True) -> dict:
     """:func:`record` the chosen evaluation episodes, then :func:`render_video` them."""
     vcfg.validate(ecfg.episodes)
-    rec = record(env, policy, ecfg, vcfg.episodes, vcfg.methods)
+    rec = VR.record(env, policy, ecfg, vcfg.episodes, vcfg.methods)
     return render_video(rec, env.mj_model, vcfg, progress)
