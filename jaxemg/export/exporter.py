@@ -186,113 +186,153 @@ def _floats(x) -> list:
 
 def build_manifest(run: LoadedRun, weights: PolicyWeights, files: dict[str, str]) -> M.Manifest:
     """The manifest of ``run`` (``files``: name -> path of the written policy/model files)."""
-    import jaxemg
-    from jaxemg import config as C
     from jaxemg.posture import observations as obs_layout
-    from jaxemg.robot import builder, joint_order
 
-    cfg, env = run.config, run.env
-    ecfg, info, mj = cfg.env, env.info, env.mj_model
+    ecfg, info, mj = run.config.env, run.env.info, run.env.mj_model
     missing = [n for n, _ in obs_layout.ACTOR_LAYOUT if n not in OBS_FIELDS]
     if missing:
         raise ExportError(f"observation fields {missing} have no units/frame entry in exporter.OBS_FIELDS")
+    d = {
+        "format": M.FORMAT, "format_version": M.FORMAT_VERSION,
+        "source": _source_section(run),
+        "files": {k: os.path.basename(v) for k, v in files.items()}
+        | {f"{k}_sha256": M.sha256(v) for k, v in files.items()},
+        "policy": _policy_section(run, weights),
+        "model": _model_section(),
+        "control": {"ctrl_dt": float(ecfg.physics.ctrl_dt), "timestep": float(ecfg.physics.timestep),
+                    "n_substeps": int(ecfg.physics.n_substeps), "rate_hz": 1.0 / float(ecfg.physics.ctrl_dt)},
+        "observation": _observation_section(ecfg),
+        "action": _action_section(ecfg),
+        "joints": _joints_section(info, mj),
+        "modes": _modes_section(info, ecfg),
+        "servos": _servos_section(info, mj),
+        "arm": _arm_section(info, ecfg),
+        "termination": {"max_tilt": float(ecfg.termination.max_tilt),
+                        "min_base_height": float(ecfg.termination.min_base_height)},
+        "eval_protocol": _eval_protocol(ecfg),
+    }
+    return M.Manifest.from_dict(d, "deploy.json (being exported)")
+
+
+def _source_section(run: LoadedRun) -> dict:
+    import jaxemg
+    from jaxemg import config as C
+
+    return {
+        "run_dir": os.path.abspath(run.run_dir), "checkpoint": run.step,
+        "iteration": run.meta.get("iteration"), "env_steps": run.meta.get("env_steps"),
+        "exported_at": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"),
+        "jaxemg_version": getattr(jaxemg, "__version__", None) or _package_version(),
+        "jax_version_at_training": run.meta.get("jax"),
+        "config": C.to_dict(run.config),
+    }
+
+
+def _policy_section(run: LoadedRun, weights: PolicyWeights) -> dict:
+    return {
+        "hidden": weights.hidden_sizes, "activation": weights.activation, "onnx_opset": onnx_graph.OPSET,
+        "input": onnx_graph.INPUT, "outputs": ["residuals", "switch_prob", "switch_logit"],
+        "deterministic": "residuals = clip(mean, -1, 1); crouch iff switch_logit > 0 (switch_prob > 0.5)",
+        "normalizer": {"mean": _floats(weights.obs_mean), "std": _floats(weights.obs_std),
+                       "clip": float(weights.obs_clip), "eps": 1e-8, "count": run.obs_count,
+                       "formula": "z = clip((obs - mean) / std, -clip, clip), std = sqrt(var + eps); "
+                                  "inside policy.onnx and policy_weights.npz (feed the raw observation)"},
+        "residual_log_std": _floats(weights.log_std),
+    }
+
+
+def _model_section() -> dict:
+    from jaxemg.robot import builder
+
+    return {
+        "base_body": "base", "target_body": "target",
+        "qpos": {"base_pos": [0, 3], "base_quat_wxyz": [3, 7], "legs": list(_span(builder.LEG_QPOS)),
+                 "arm": list(_span(builder.ARM_QPOS)), "fingers": list(_span(builder.FINGER_QPOS))},
+        "qvel": {"base_linvel_world": [0, 3], "base_angvel_body": [3, 6], "legs": list(_span(builder.LEG_QVEL)),
+                 "arm": list(_span(builder.ARM_QVEL))},
+        "ctrl": {"legs": list(_span(builder.LEG_CTRL)), "arm": list(_span(builder.ARM_CTRL)),
+                 "fingers": list(_span(builder.FINGER_CTRL))},
+        "about": "index ranges [start, stop) into model.xml's qpos / qvel / ctrl",
+    }
+
+
+def _observation_section(ecfg) -> dict:
+    from jaxemg import config as C
+    from jaxemg.posture import observations as obs_layout
+
     fields, offset = [], 0
     for name, size in obs_layout.ACTOR_LAYOUT:
         units, frame, desc = OBS_FIELDS[name]
         fields.append({"name": name, "size": size, "offset": offset, "units": units, "frame": frame,
                        "description": desc})
         offset += size
-    arm_names = [mj.joint(i).name for i in range(13, 19)]
-    nominal = {mode: _pair(info.nominal[i]) for i, mode in enumerate(M.MODES)}
-    targets = {mode: _pair(info.targets[i]) for i, mode in enumerate(M.MODES)}
-    d = {
-        "format": M.FORMAT, "format_version": M.FORMAT_VERSION,
-        "source": {
-            "run_dir": os.path.abspath(run.run_dir), "checkpoint": run.step,
-            "iteration": run.meta.get("iteration"), "env_steps": run.meta.get("env_steps"),
-            "exported_at": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"),
-            "jaxemg_version": getattr(jaxemg, "__version__", None) or _package_version(),
-            "jax_version_at_training": run.meta.get("jax"),
-            "config": C.to_dict(cfg),
-        },
-        "files": {k: os.path.basename(v) for k, v in files.items()}
-        | {f"{k}_sha256": M.sha256(v) for k, v in files.items()},
-        "policy": {
-            "hidden": weights.hidden_sizes, "activation": weights.activation, "onnx_opset": onnx_graph.OPSET,
-            "input": onnx_graph.INPUT, "outputs": ["residuals", "switch_prob", "switch_logit"],
-            "deterministic": "residuals = clip(mean, -1, 1); crouch iff switch_logit > 0 (switch_prob > 0.5)",
-            "normalizer": {"mean": _floats(weights.obs_mean), "std": _floats(weights.obs_std),
-                           "clip": float(weights.obs_clip), "eps": 1e-8, "count": run.obs_count,
-                           "formula": "z = clip((obs - mean) / std, -clip, clip), std = sqrt(var + eps); "
-                                      "inside policy.onnx and policy_weights.npz (feed the raw observation)"},
-            "residual_log_std": _floats(weights.log_std),
-        },
-        "model": {
-            "base_body": "base", "target_body": "target",
-            "qpos": {"base_pos": [0, 3], "base_quat_wxyz": [3, 7], "legs": list(_span(builder.LEG_QPOS)),
-                     "arm": list(_span(builder.ARM_QPOS)), "fingers": list(_span(builder.FINGER_QPOS))},
-            "qvel": {"base_linvel_world": [0, 3], "base_angvel_body": [3, 6], "legs": list(_span(builder.LEG_QVEL)),
-                     "arm": list(_span(builder.ARM_QVEL))},
-            "ctrl": {"legs": list(_span(builder.LEG_CTRL)), "arm": list(_span(builder.ARM_CTRL)),
-                     "fingers": list(_span(builder.FINGER_CTRL))},
-            "about": "index ranges [start, stop) into model.xml's qpos / qvel / ctrl",
-        },
-        "control": {"ctrl_dt": float(ecfg.physics.ctrl_dt), "timestep": float(ecfg.physics.timestep),
-                    "n_substeps": int(ecfg.physics.n_substeps), "rate_hz": 1.0 / float(ecfg.physics.ctrl_dt)},
-        "observation": {
-            "size": obs_layout.ACTOR_SIZE, "dtype": "float32", "fields": fields,
-            "scales": "none: every field is in the SI units listed, unscaled (state so); the normalizer inside "
-                      "the policy standardizes them",
-            "noise_at_training": C.to_dict(ecfg.randomization.obs_noise) if ecfg.randomization.enabled else None,
-        },
-        "action": {
-            "size": 13, "residual_scale": float(ecfg.action.residual_scale), "residual_clip": 1.0,
-            "switch_threshold": float(ecfg.action.switch_threshold),
-            "switch_meaning": ("channel 12 > switch_threshold commands crouch (mode 1), otherwise stand (mode 0); "
-                               "the deterministic policy sends +1 iff switch_logit > 0, else -1"),
-            "mode_transition_time": float(ecfg.action.mode_transition_time),
-            "blend_rule": "blend += clip(mode - blend, -ctrl_dt / mode_transition_time, ctrl_dt / mode_transition_time)",
-            "target_rule": ("leg target = clip((1 - blend) modes.targets.stand + blend modes.targets.crouch + "
-                            "residual_scale clip(residual, -1, 1), joints.leg_range)"),
-            "training_latency_steps": [0, int(ecfg.randomization.max_latency) if ecfg.randomization.enabled else 0],
-        },
-        "joints": {
-            "mujoco_order": list(joint_order.MUJOCO_JOINT_NAMES), "sdk_order": list(joint_order.SDK_JOINT_NAMES),
-            "mujoco_to_sdk": [int(i) for i in joint_order.MUJOCO_TO_SDK],
-            "sdk_to_mujoco": [int(i) for i in joint_order.SDK_TO_MUJOCO],
-            "convention": "sdk = mujoco[mujoco_to_sdk]; mujoco = sdk[sdk_to_mujoco]",
-            "leg_range": _pair(info.leg_range),
-            "arm_names": arm_names, "arm_range": _floats(info.arm_range),
-        },
-        "modes": {
-            "names": list(M.MODES), "heights": _floats(info.heights), "crouch_below": float(ecfg.crouch_below),
-            "nominal": nominal, "targets": targets,
-            "about": ("nominal: kinematic leg pose of each mode (the leg_pos observation's reference); targets: "
-                      "trimmed PD targets that hold that pose under gravity on the nominal robot (the servo "
-                      "targets at zero residual); heights: base height of each mode with the feet on the floor, m"),
-        },
-        "servos": {
-            "leg_kp": float(info.leg_kp), "leg_kd": float(info.leg_kd),
-            "torque_limit": _pair(info.torque_limit),
-            "arm_kp": [float(mj.actuator_gainprm[i, 0]) for i in range(12, 18)],
-            "arm_kd": [float(-mj.actuator_biasprm[i, 2]) for i in range(12, 18)],
-            "arm_torque_limit": [float(mj.actuator_forcerange[i, 1]) for i in range(12, 18)],
-            "law": "tau = clip(kp (target - q) - kd dq, -torque_limit, torque_limit)",
-        },
-        "arm": {
-            "stow": _floats(info.arm_stow), "ready": _floats(info.arm_ready),
-            "shoulder_offset": _floats(info.shoulder_offset), "reach": float(info.arm_reach), "min_reach": 0.10,
-            "motion": {"enabled": bool(ecfg.arm_motion.enabled), "move_time": list(ecfg.arm_motion.move_time),
-                       "amplitude": list(ecfg.arm_motion.amplitude),
-                       "about": "scripted payload motion of training/evaluation: smoothstep moves from the stow "
-                                "pose to random goals ready + U(-amplitude, amplitude) (clipped to the joint "
-                                "range), each lasting U(move_time) s"},
-        },
-        "termination": {"max_tilt": float(ecfg.termination.max_tilt),
-                        "min_base_height": float(ecfg.termination.min_base_height)},
-        "eval_protocol": _eval_protocol(ecfg),
+    return {
+        "size": obs_layout.ACTOR_SIZE, "dtype": "float32", "fields": fields,
+        "scales": "none: every field is in the SI units listed, unscaled (state so); the normalizer inside "
+                  "the policy standardizes them",
+        "noise_at_training": C.to_dict(ecfg.randomization.obs_noise) if ecfg.randomization.enabled else None,
     }
-    return M.Manifest.from_dict(d, "deploy.json (being exported)")
+
+
+def _action_section(ecfg) -> dict:
+    return {
+        "size": 13, "residual_scale": float(ecfg.action.residual_scale), "residual_clip": 1.0,
+        "switch_threshold": float(ecfg.action.switch_threshold),
+        "switch_meaning": ("channel 12 > switch_threshold commands crouch (mode 1), otherwise stand (mode 0); "
+                           "the deterministic policy sends +1 iff switch_logit > 0, else -1"),
+        "mode_transition_time": float(ecfg.action.mode_transition_time),
+        "blend_rule": "blend += clip(mode - blend, -ctrl_dt / mode_transition_time, ctrl_dt / mode_transition_time)",
+        "target_rule": ("leg target = clip((1 - blend) modes.targets.stand + blend modes.targets.crouch + "
+                        "residual_scale clip(residual, -1, 1), joints.leg_range)"),
+        "training_latency_steps": [0, int(ecfg.randomization.max_latency) if ecfg.randomization.enabled else 0],
+    }
+
+
+def _joints_section(info, mj) -> dict:
+    from jaxemg.robot import joint_order
+
+    return {
+        "mujoco_order": list(joint_order.MUJOCO_JOINT_NAMES), "sdk_order": list(joint_order.SDK_JOINT_NAMES),
+        "mujoco_to_sdk": [int(i) for i in joint_order.MUJOCO_TO_SDK],
+        "sdk_to_mujoco": [int(i) for i in joint_order.SDK_TO_MUJOCO],
+        "convention": "sdk = mujoco[mujoco_to_sdk]; mujoco = sdk[sdk_to_mujoco]",
+        "leg_range": _pair(info.leg_range),
+        "arm_names": [mj.joint(i).name for i in range(13, 19)], "arm_range": _floats(info.arm_range),
+    }
+
+
+def _modes_section(info, ecfg) -> dict:
+    return {
+        "names": list(M.MODES), "heights": _floats(info.heights), "crouch_below": float(ecfg.crouch_below),
+        "nominal": {mode: _pair(info.nominal[i]) for i, mode in enumerate(M.MODES)},
+        "targets": {mode: _pair(info.targets[i]) for i, mode in enumerate(M.MODES)},
+        "about": ("nominal: kinematic leg pose of each mode (the leg_pos observation's reference); targets: "
+                  "trimmed PD targets that hold that pose under gravity on the nominal robot (the servo "
+                  "targets at zero residual); heights: base height of each mode with the feet on the floor, m"),
+    }
+
+
+def _servos_section(info, mj) -> dict:
+    return {
+        "leg_kp": float(info.leg_kp), "leg_kd": float(info.leg_kd),
+        "torque_limit": _pair(info.torque_limit),
+        "arm_kp": [float(mj.actuator_gainprm[i, 0]) for i in range(12, 18)],
+        "arm_kd": [float(-mj.actuator_biasprm[i, 2]) for i in range(12, 18)],
+        "arm_torque_limit": [float(mj.actuator_forcerange[i, 1]) for i in range(12, 18)],
+        "law": "tau = clip(kp (target - q) - kd dq, -torque_limit, torque_limit)",
+    }
+
+
+def _arm_section(info, ecfg) -> dict:
+    return {
+        "stow": _floats(info.arm_stow), "ready": _floats(info.arm_ready),
+        "shoulder_offset": _floats(info.shoulder_offset), "reach": float(info.arm_reach), "min_reach": 0.10,
+        "motion": {"enabled": bool(ecfg.arm_motion.enabled), "move_time": list(ecfg.arm_motion.move_time),
+                   "amplitude": list(ecfg.arm_motion.amplitude),
+                   "about": "scripted payload motion of training/evaluation: smoothstep moves from the stow "
+                            "pose to random goals ready + U(-amplitude, amplitude) (clipped to the joint "
+                            "range), each lasting U(move_time) s"},
+    }
 
 
 def _package_version() -> str | None:
