@@ -67,7 +67,7 @@ def size_violations(path: pathlib.Path) -> list[str]:
 
 
 def main(argv: list[str]) -> int:
-    private = [v for d in ("jaxemg", "tests", "bench") for f in sorted(pathlib.Path(d).rglob("*.py"))
+    private = [v for d in ("jaxemg", "tests", "bench", "studies") for f in sorted(pathlib.Path(d).rglob("*.py"))
                for v in violations(f)]
     sizes = [v for f in sorted(pathlib.Path("jaxemg").rglob("*.py")) for v in size_violations(f)]
     for v in private + sizes:

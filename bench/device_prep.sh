@@ -27,7 +27,7 @@ for p in $parts; do
             trimesh==5.2.5 glfw==2.11.1 pyopengl==4.0.0 zipp==4.1.2"
       [ "${GSPLAT:-1}" = 1 ] && pkgs="$pkgs gsplat==1.5.3"
       # LEAN=1: leave out orbax and its big dependencies (tensorstore 21 MB, uvloop; the image has
-      # its own orbax): enough for every bench/ script (none writes checkpoints), ~30 MB with
+      # its own orbax): enough for every bench/ and studies/ script (none writes checkpoints), ~30 MB with
       # gsplat, so .gl fits beside it. Used for the 2026-12-21 H100 calls.
       if [ "${LEAN:-0}" = 1 ]; then
         pkgs=$(echo $pkgs | tr ' ' '\n' | grep -v -E '^(orbax-checkpoint|tensorstore|uvloop|aiofiles|prometheus-client|humanize|simplejson)==' | tr '\n' ' ')
@@ -37,8 +37,10 @@ for p in $parts; do
         $plat -d .whl $pkgs 2>&1 | grep -v '^WARNING: Location' || true
       du -sh .whl ;;
     gl)
-      mkdir -p .gl /tmp/amd64/partial
-      o='-oAPT::Architecture=amd64 -oAPT::Architectures=amd64 -oDir::State::Lists=/tmp/amd64'
+      lists=$(mktemp -d)  # apt's package lists for the download: scratch, removed at the end
+      trap 'rm -rf "$lists"' EXIT
+      mkdir -p .gl "$lists/partial"
+      o="-oAPT::Architecture=amd64 -oAPT::Architectures=amd64 -oDir::State::Lists=$lists"
       # shellcheck disable=SC2086
       apt-get $o update -qq
       # shellcheck disable=SC2086

@@ -1,7 +1,8 @@
 """Speed of the pure-JAX tiled rasterizer (jaxemg.splat.rasterize) on gsplat's anchor workload.
 
-Workload = /work/shared/research/gsplat_workload.py (the gsplat 1.5.3 H100 anchor recorded in
-/work/shared/research/splatting.md, "Measured anchor"), generated with seeded numpy: N random
+Workload = the project's gsplat anchor script, gsplat_workload.py of the shared research notes
+(the gsplat 1.5.3 H100 anchor of their splatting.md, "Measured anchor"; outside this repository:
+its numbers are ANCHOR_H100 below and docs/benchmarks.md), generated with seeded numpy: N random
 Gaussians in front of an identity camera, means x ~ U(-1, 1), y ~ U(-0.75, 0.75), z ~ U(1, 3) m,
 random unit quaternions (normalised normal draws), log-uniform scales 5-30 mm, opacity
 U(0.1, 0.9), channels ~ U(0, 1); 640x480, fx = fy = 500, principal point at the centre.

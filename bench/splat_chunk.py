@@ -1,9 +1,9 @@
 """Dense vs chunked compositing (RasterConfig.slot_chunk) on small fitting views, same process.
 
-For ``--scenes`` generated tabletop scenes (bench/splat_fit.py's 4 fitting views, rendered or
-read from ``--cache``), the Gaussians initialised from the views (bench/splat_fit's capacity,
-0.1 per pixel of the 4 views) are rendered in all 4 views at once as in the fit
-(jaxemg.splat.fit.render_views) with two rasterizer settings:
+For ``--scenes`` generated tabletop scenes (studies/splat_fit.py's 4 fitting views, rendered or
+read from ``--cache``: bench/_fit_views.py, shared with the study), the Gaussians initialised from
+the views (studies/splat_fit's capacity, 0.1 per pixel of the 4 views) are rendered in all 4
+views at once as in the fit (jaxemg.splat.fit.render_views) with two rasterizer settings:
 
   dense    raster_for_size's tiles and capacities (K = 1024 since issue 29, 448 before), every
            tile in one batch, no remat (the small-image setting used up to 2026-12-18);
@@ -20,7 +20,7 @@ call by ~1 ulp, which can swap Gaussians of near-equal depth (init from point ma
 and change a pixel's colour by up to a few 1e-2; the chunked setting's lax.map over views runs
 the single-view computation.) Prints a table with the ratios dense / chunked; ``--json`` writes the records.
 
-  MUJOCO_GL=egl PYTHONPATH=. python bench/splat_chunk.py --scenes 3 --cache /tmp/splatcache
+  MUJOCO_GL=egl PYTHONPATH=. python bench/splat_chunk.py --scenes 3 --cache runs/splatcache
 """
 from __future__ import annotations
 
@@ -39,7 +39,7 @@ import jax.numpy as jnp  # noqa: E402
 import numpy as np  # noqa: E402
 
 from bench._common import machine, machine_line, table  # noqa: E402
-from bench.splat_fit import default_config, scene_views  # noqa: E402
+from bench._fit_views import default_config, scene_views  # noqa: E402
 from jaxemg.splat.fit import fit, raster_for_size  # noqa: E402
 from jaxemg.splat.multiview import batched_cameras, render_views  # noqa: E402
 from jaxemg.splat.init import init_from_views  # noqa: E402
@@ -108,7 +108,7 @@ def main(argv=None) -> dict:
     ap.add_argument("--seed0", type=int, default=0)
     ap.add_argument("--repeats", type=int, default=5)
     ap.add_argument("--fit-iterations", type=int, default=20, help="0 skips the fits")
-    ap.add_argument("--cache", default=None, help="folder of cached views (bench/splat_fit.py's)")
+    ap.add_argument("--cache", default=None, help="folder of cached views (studies/splat_fit.py's --cache)")
     ap.add_argument("--json", default=None)
     args = ap.parse_args(argv)
     if args.width * args.height > 320 * 240:

@@ -1,11 +1,11 @@
 """The torch side of bench/splat.py: the same workload through ``gsplat.rasterization`` on CUDA.
 
-Mirrors /work/shared/research/gsplat_workload.py (the recorded H100 anchor) except that the
-Gaussians come from bench/splat.py's seeded numpy arrays, so both renderers see the very same
-scene: render_mode "RGB+ED", packed=False, 640x480 identity camera, colours of 3 + F channels;
-forward under torch.no_grad(); forward + backward of render_colors.sum() + render_alphas.sum()
-with gradients for means, quats, scales, opacities and colours; median of ``repeats`` CUDA-event
-timings after ``warmup`` calls.
+Mirrors gsplat_workload.py of the shared research notes (the recorded H100 anchor; not in this
+repository) except that the Gaussians come from bench/splat.py's seeded numpy arrays, so both
+renderers see the very same scene: render_mode "RGB+ED", packed=False, 640x480 identity camera,
+colours of 3 + F channels; forward under torch.no_grad(); forward + backward of
+render_colors.sum() + render_alphas.sum() with gradients for means, quats, scales, opacities and
+colours; median of ``repeats`` CUDA-event timings after ``warmup`` calls.
 
 Imported lazily by bench/splat.py (``--gsplat``); ``available()`` says why it cannot run.
 """

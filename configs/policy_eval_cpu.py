@@ -1,4 +1,4 @@
-"""CPU config of the closed-loop injection comparison (bench/vla.py; docs/results.md).
+"""CPU config of the closed-loop injection comparison (studies/vla.py; docs/results.md).
 
 A 12-block expert (so that "last5" = blocks 7..11 and "all" = 0..11 differ, unlike the 6-block
 test size), 24x32 wrist images with spatial-softmax readouts (ObsEncoderConfig.pool), 100
@@ -11,7 +11,7 @@ stage-1 demos per task. Trains on 2 CPU cores in tens of minutes per stage. The 
     python train.py --config configs/policy_eval_cpu.py --set demos_dir=DEMOS --set stage=2 \\
         --set init_from=runs/policy_eval_cpu --set policy.injector.injected=$m --set run.name=s2_$m
   done
-  python bench/vla.py --method none=runs/s2_none --method last5=runs/s2_last5 --method all=runs/s2_all \\
+  python studies/vla.py --method none=runs/s2_none --method last5=runs/s2_last5 --method all=runs/s2_all \\
       --trials 50 --json vla.json --plot vla.png
 
 Stage 2 (10 demos per task, as in the paper) trains only the injector and the action head

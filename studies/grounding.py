@@ -22,8 +22,8 @@ rule, within 5 cm of the display's centre); photo seen (the fit holds >= ``PHOTO
 Gaussians on the display: a display outside or hidden in every view cannot fool the
 localization, and the table also reports the rejection rate over the trials that saw it).
 
-  MUJOCO_GL=egl PYTHONPATH=. python bench/grounding.py --scenes 3 --width 64 --height 48   # CPU check
-  PYTHONPATH=. python bench/grounding.py --scenes 50 --width 640 --height 480 --json out.json   # GPU
+  MUJOCO_GL=egl PYTHONPATH=. python studies/grounding.py --scenes 3 --width 64 --height 48   # CPU check
+  PYTHONPATH=. python studies/grounding.py --scenes 50 --width 640 --height 480 --json out.json   # GPU
 """
 from __future__ import annotations
 
@@ -232,7 +232,7 @@ def occupancy_line(recs: list[dict]) -> str:
 
 
 def save_fit(path: str, out, setting: str, seed: int, mode: str) -> None:
-    """Writes what :mod:`bench.grounding_offline` needs to localize again without refitting:
+    """Writes what :mod:`studies.grounding_offline` needs to localize again without refitting:
     the fitted Gaussians (fields as named), their decoded CLIP vectors ``f_clip`` (N, Dc)
     float16, the fitted views' camera centres ``cameras`` (V, 3) world m, and the trial's
     setting / seed / mode / phrase (the scene is rebuilt from setting and seed; ``scene``: the
@@ -342,7 +342,7 @@ def main(argv=None) -> dict:
     ap.add_argument("--plot", default=None, help="write a box plot of the errors here (.png)")
     ap.add_argument("--jsonl", default=None, help="append each trial's records here as it finishes (partial runs keep them)")
     ap.add_argument("--save-fits", default=None, metavar="DIR",
-                    help="save each trial's fit to DIR/<setting>_<seed>_<mode>.npz (bench/grounding_offline.py localizes them again)")
+                    help="save each trial's fit to DIR/<setting>_<seed>_<mode>.npz (studies/grounding_offline.py localizes them again)")
     args = ap.parse_args(argv)
     settings = [s for s in args.settings.split(",") if s]
     modes = [m for m in args.modes.split(",") if m]

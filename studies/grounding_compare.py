@@ -1,4 +1,4 @@
-"""Paired comparison of grounding runs (records of bench/grounding.py or grounding_offline.py).
+"""Paired comparison of grounding runs (records of studies/grounding.py or grounding_offline.py).
 
 Each ``RUN`` is ``NAME=FILE.jsonl[@MODE]``: the records of FILE (one JSON object per line, as
 ``--jsonl`` writes them) whose ``mode`` is MODE (all modes if omitted) and whose ``setting`` is
@@ -16,7 +16,7 @@ interval. Per other run, over the seeds both runs hold (paired by seed):
 
 A negative difference means the reference has the smaller error. Example (views, clutter):
 
-  python bench/grounding_compare.py active=runs/g.jsonl@active random=runs/g.jsonl@random \\
+  python studies/grounding_compare.py active=runs/g.jsonl@active random=runs/g.jsonl@random \\
       single=docs/data/grounding_cpu_offline_modes_d552ead.jsonl@single --setting clutter
 """
 from __future__ import annotations

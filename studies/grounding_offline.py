@@ -1,15 +1,15 @@
-"""Localize again on fits saved by ``bench/grounding.py --save-fits DIR``, with other settings.
+"""Localize again on fits saved by ``studies/grounding.py --save-fits DIR``, with other settings.
 
 The fit dominates a grounding trial (~20-40 s on 2 CPU cores at 128 x 96); the localization
 takes well under a second. This script loads every ``DIR/*.npz`` (Gaussians, decoded CLIP
 vectors, camera centres, setting, seed, mode), rebuilds the scene from setting and seed, runs
 :func:`jaxemg.grounding.localize.localize_candidates` with the ``--set`` overrides of the
-pipeline's ``grounding`` config and scores it as ``bench/grounding.py`` does (same metrics,
+pipeline's ``grounding`` config and scores it as ``studies/grounding.py`` does (same metrics,
 same table, with the localization's wall time). The views stay those of the saved run: only overrides that do not change the
 view plan are exact (the plan reads tau, delta, relevance_mode, outlier_radius and
 cluster_radius; the script says so when one of those is overridden).
 
-  PYTHONPATH=. python bench/grounding_offline.py --fits /tmp/fits --set grounding.cluster_link=0.03
+  PYTHONPATH=. python studies/grounding_offline.py --fits runs/fits --set grounding.cluster_link=0.03
 """
 from __future__ import annotations
 
@@ -29,7 +29,7 @@ import jax.numpy as jnp  # noqa: E402
 import numpy as np  # noqa: E402
 
 from bench._common import machine, machine_line  # noqa: E402
-from bench.grounding import GAUSSIAN_FIELDS, scene_config, summarize, summary_table, trial_metrics  # noqa: E402
+from studies.grounding import GAUSSIAN_FIELDS, scene_config, summarize, summary_table, trial_metrics  # noqa: E402
 from jaxemg import config as C  # noqa: E402
 from jaxemg.features.oracle import text_embedding  # noqa: E402
 from jaxemg.grounding.localize import STATUS_NAMES, localize_candidates  # noqa: E402
@@ -42,7 +42,7 @@ PLAN_KEYS = ("tau", "delta", "relevance_mode", "outlier_radius", "cluster_radius
 
 
 def load_fit(path: str) -> dict:
-    """The arrays and trial keys of one saved fit (``bench.grounding.save_fit``)."""
+    """The arrays and trial keys of one saved fit (``studies.grounding.save_fit``)."""
     with np.load(path) as z:
         d = {k: z[k] for k in z.files}
     for k in ("setting", "mode", "phrase", "scene"):  # "scene": fits saved since 128de68
@@ -81,7 +81,7 @@ def relocalize(d: dict, cfg: PipelineConfig, radius: float = 0.05) -> dict:
 
 def main(argv=None) -> list[dict]:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--fits", required=True, help="folder of .npz fits from bench/grounding.py --save-fits")
+    ap.add_argument("--fits", required=True, help="folder of .npz fits from studies/grounding.py --save-fits")
     ap.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="PipelineConfig override")
     ap.add_argument("--success-radius", type=float, default=0.05)
     ap.add_argument("--jsonl", default=None, help="write the records here")

@@ -19,10 +19,10 @@ other; expected depth, alpha and features max |diff|; and for the loss
 L = sum(W_c * colours) + sum(W_d * depth) + sum(W_a * alpha) (W ~ U(-1, 1), seeded, fixed) the
 gradient's relative L2 error ||g - g_gsplat|| / ||g_gsplat|| and cosine for means, log-scales,
 quats, opacity logits, colours and features. jaxemg's geometry asks for HIGHEST precision
-itself (issue 29); run this script on an older tree (bench/gpu_numerics.sh ``OLD=``) for the
+itself (issue 29); run this script on an older tree (studies/gpu_numerics.sh ``OLD=``) for the
 numbers before.
 
-  python bench/splat_parity.py --n 10000,100000 --json parity.json        # GPU + gsplat
+  python studies/splat_parity.py --n 10000,100000 --json parity.json        # GPU + gsplat
 Without torch + CUDA + gsplat it prints why and exits 0.
 """
 from __future__ import annotations

@@ -1,9 +1,9 @@
 """How much of the true target surface the wrist views see: active vs random views, per grid.
 
 A cheap check of the view planner that needs no fit: for each clutter scene of
-``bench/grounding.py`` (same base, same first view, same oracle CLIP map), the planned views
+``studies/grounding.py`` (same base, same first view, same oracle CLIP map), the planned views
 (``plan_views``, "active") and ``views.num_views`` random IK-feasible candidates of the same
-plan ("random", the pipeline's ``random_plan`` with the scene seed, as ``bench/grounding.py``
+plan ("random", the pipeline's ``random_plan`` with the scene seed, as ``studies/grounding.py``
 draws them) are rendered; coverage = the fraction of the *reachable* target surface that the
 first view and the chosen views see together.
 
@@ -14,12 +14,12 @@ distance 0.15-0.35 m step 0.05, about the true target centre), so that 1.0 means
 the arm could show". Grids: ``--grid NAME=JSON`` with ViewPlanConfig fields (azimuths_deg,
 elevations_deg, distances, lambdas, ...); "default" = ViewPlanConfig().
 
-  MUJOCO_GL=egl PYTHONPATH=. python bench/view_coverage.py --scenes 30 \
+  MUJOCO_GL=egl PYTHONPATH=. python studies/view_coverage.py --scenes 30 \
       --grid 'el15={"azimuths_deg": [-40,-30,-20,-10,0,10,20,30,40], "elevations_deg": [15,20,25,30], "distances": [0.15,0.25,0.35]}'
 
 Prints one line per scene (feasible candidates and coverage per grid and mode) and a table:
 mean coverage, and in how many scenes active sees more / less than random. Coverage is a
-proxy: what the acceptance asks is localization error (``bench/grounding.py``).
+proxy: what the acceptance asks is localization error (``studies/grounding.py``).
 """
 from __future__ import annotations
 
@@ -35,7 +35,7 @@ import jax.numpy as jnp  # noqa: E402
 import numpy as np  # noqa: E402
 
 from bench._common import machine, machine_line, table, write_json  # noqa: E402
-from bench.grounding import BASE_BACK, oracle_config, robot_setup, scene_config  # noqa: E402
+from studies.grounding import BASE_BACK, oracle_config, robot_setup, scene_config  # noqa: E402
 from jaxemg import config as C  # noqa: E402
 from jaxemg.features.oracle import OracleFeatures, text_embedding  # noqa: E402
 from jaxemg.grounding import active_views as AV  # noqa: E402
@@ -120,7 +120,7 @@ def main(argv=None) -> dict:
     ap.add_argument("--height", type=int, default=96)
     ap.add_argument("--voxel", type=float, default=0.005, help="surface voxel edge, m")
     ap.add_argument("--base-back", type=float, default=BASE_BACK,
-                    help="base stand-off behind the target along world x, m (bench.grounding.robot_setup)")
+                    help="base stand-off behind the target along world x, m (studies.grounding.robot_setup)")
     ap.add_argument("--json", default=None)
     args = ap.parse_args(argv)
     if args.scenes < 1:

@@ -8,7 +8,7 @@ time to success, chunk latency; definitions in jaxemg/trials/rollout.py) and wri
 ``--json`` (trials + summary), ``--jsonl`` (one line per trial as it finishes; rerunning with
 the same file resumes) and ``--plot`` (success bars with error bars).
 
-  PYTHONPATH=. MUJOCO_GL=egl python bench/vla.py \\
+  PYTHONPATH=. MUJOCO_GL=egl python studies/vla.py \\
       --method none=runs/s2_none --method last5=runs/s2_last5 --method all=runs/s2_all \\
       --tasks cluttered_banana_to_bowl --trials 50 --json vla.json --plot vla.png
 
@@ -23,7 +23,7 @@ the start of each trial from the first wrist view + 3 active views, the paper's)
 overrides ``--cues`` with ``LABEL=RUN_DIR@CUES``, e.g. the paper's "late five" with full and
 with single-view semantics on one table:
 
-  PYTHONPATH=. MUJOCO_GL=egl python bench/vla.py --cues gaussians \\
+  PYTHONPATH=. MUJOCO_GL=egl python studies/vla.py --cues gaussians \\
       --method last5=runs/s2_last5 --method last5_single=runs/s2_last5@gaussians_single ...
 
 Each trial records its cue source (``cues``) and grounding wall time (``ground_s``).

@@ -4,8 +4,8 @@ Writes ``OUT/<task>/ep<k>_seed<s>.npz`` (successful episodes only: 30 Hz joint t
 gripper, wrist RGB, proprioception, instruction embedding) and ``OUT/summary.json`` (expert
 success rate per task, failed seeds, mean episode length). CPU only (C MuJoCo, EGL rendering).
 
-  MUJOCO_GL=egl PYTHONPATH=. python bench/vla_demos.py --num 50 --out demos           # all tasks
-  MUJOCO_GL=egl PYTHONPATH=. python bench/vla_demos.py --tasks banana_to_bowl --num 5 --height 0
+  MUJOCO_GL=egl PYTHONPATH=. python studies/vla_demos.py --num 50 --out demos           # all tasks
+  MUJOCO_GL=egl PYTHONPATH=. python studies/vla_demos.py --tasks banana_to_bowl --num 5 --height 0
 """
 from __future__ import annotations
 

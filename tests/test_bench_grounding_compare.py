@@ -1,11 +1,11 @@
-"""bench/grounding_compare.py: pairing by seed, failures, sign / McNemar tests, bootstrap."""
+"""studies/grounding_compare.py: pairing by seed, failures, sign / McNemar tests, bootstrap."""
 import json
 
 import numpy as np
 import pytest
 from scipy import stats
 
-from bench import grounding_compare as GC
+from studies import grounding_compare as GC
 
 
 def _write(path, recs):

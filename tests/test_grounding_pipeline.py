@@ -27,7 +27,7 @@ def test_target_phrase():
 
 @pytest.fixture(scope="module")
 def setup(gl):
-    from bench import grounding as B
+    from studies import grounding as B
     from jaxemg.sim import render as R
     from jaxemg.sim import scenes as S
     scene = S.make_tabletop_scene(0, B.scene_config("single", 0))
@@ -83,10 +83,10 @@ def test_ground_active_finds_the_target_and_plans_feasible_views(setup, tmp_path
     assert int(out.stance.mode) == int(out.position_world[2] < 0.30)
     # footprint frame: x, y from the base (yaw 0 here), z = height above the floor
     np.testing.assert_allclose(out.position_base, out.position_world - bp * [1, 1, 0], atol=1e-5)
-    # bench/grounding.py --save-fits + bench/grounding_offline.py: the saved fit localizes again
+    # studies/grounding.py --save-fits + studies/grounding_offline.py: the saved fit localizes again
     # to the same result (CLIP vectors stored as float16)
-    from bench import grounding as B
-    from bench import grounding_offline as BO
+    from studies import grounding as B
+    from studies import grounding_offline as BO
     path = str(tmp_path / "single_000_active.npz")
     B.save_fit(path, out, "single", 0, "active")
     rec = BO.relocalize(BO.load_fit(path), _cfg("active"))
@@ -111,10 +111,10 @@ def test_ground_single_view_and_absent_object(setup):
 
 
 def test_bench_on_object_uses_the_object_frame():
-    """bench/grounding.py's photo rule: a point counts as on the display when inside its yawed
+    """studies/grounding.py's photo rule: a point counts as on the display when inside its yawed
     bounds plus the margin."""
     import types
-    from bench import grounding as B
+    from studies import grounding as B
     obj = types.SimpleNamespace(center=np.array([1.0, 0.0, 0.8]), yaw=np.pi / 2, half_size=np.array([0.02, 0.08, 0.08]))
     # yaw 90 deg: the 8 cm half width lies along world x, the 2 cm thickness along world y
     assert B.on_object([1.07, 0.0, 0.8], obj, 0.0) and not B.on_object([1.0, 0.05, 0.8], obj, 0.0)
@@ -127,10 +127,10 @@ def test_bench_on_object_uses_the_object_frame():
 
 
 def test_bench_view_coverage_grids_and_surface_voxels():
-    """bench/view_coverage.py: --grid specs become validated ViewPlanConfigs (bad fields named);
+    """studies/view_coverage.py: --grid specs become validated ViewPlanConfigs (bad fields named);
     the surface is the set of voxels of the instance's pixels over all views, each counted once."""
     import types
-    from bench import view_coverage as VC
+    from studies import view_coverage as VC
     name, cfg = VC.parse_grid('high={"elevations_deg": [15, 30], "distances": [0.2]}')
     assert name == "high" and cfg.elevations_deg == (15, 30) and cfg.distances == (0.2,)
     assert VC.parse_grid("default=")[1] == VC.ViewPlanConfig()

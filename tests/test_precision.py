@@ -9,7 +9,7 @@ fault here. Two checks instead:
     gradients, the fit's render, localization, PCA / ICP, view planning and camera IK, arm
     kinematics, the posture env's reset and step) hold no float32 matmul at default precision,
     which is what TF32 hardware would run in TF32. The GPU parity with gsplat is
-    bench/splat_parity.py (docs/benchmarks.md).
+    studies/splat_parity.py (docs/benchmarks.md).
 """
 from __future__ import annotations
 

@@ -33,7 +33,7 @@ class PlanarConfig:
     """Flat if std_3 / std_2 < flat_ratio (principal standard deviations of the support means,
     std_1 >= std_2 >= std_3). A picture's Gaussians lie on a plane up to fitting noise; a banana
     or bottle on a table has std_3 / std_2 of 0.3-1 (it has height). Fitted photo displays
-    (bench/grounding.py, 128 x 96, the picture 2 mm in front of its frame, both matching the
+    (studies/grounding.py, 128 x 96, the picture 2 mm in front of its frame, both matching the
     phrase) measured 0.07-0.21, real targets 0.42-0.71."""
     max_thickness: float = 0.008
     """... and std_3 < max_thickness, m. Fitted photo displays measured std_3 = 3.1-4.7 mm (the
@@ -322,11 +322,11 @@ class ViewPlanConfig:
     """Candidate azimuths about world z through the support centroid, degrees, relative to the
     direction from the centroid towards the robot base (0 = the robot side; the 0.51 m arm cannot
     reach behind the object from a stance 0.35 m behind it, and nothing beyond +-40 deg was
-    IK-feasible in bench/view_coverage.py's clutter scenes)."""
+    IK-feasible in studies/view_coverage.py's clutter scenes)."""
     elevations_deg: tuple[float, ...] = (15.0, 20.0, 25.0, 30.0)
     """Candidate elevations above the horizontal plane through the centroid, degrees.
     The "el15" grid (9 x 4 x 3 = 108 poses; default since 2026-12-23). Measured in
-    bench/view_coverage.py's clutter scenes (docs/results.md, 2026-12-21): with the base
+    studies/view_coverage.py's clutter scenes (docs/results.md, 2026-12-21): with the base
     0.35-0.45 m behind a target on the table, feasible poses lie at 5-30 deg; the earlier grid
     (7 azimuths -75..75 x 25/45/65 deg x 0.25/0.35 m) had a median of 0 feasible poses of 42 per
     scene, so its plan had no choice, while el15 leaves 6-81. El15's low views see only a

@@ -60,7 +60,7 @@ class PipelineConfig:
     views are the first image plus 3 planned ones (``views.num_views=3``)."""
     fit: FitConfig = FitConfig(capacity=20_000, overflow="warn", background="learn")
     """Semantic Gaussian fit of the captured views. The background is learned here, unlike
-    FitConfig's fixed mean (better novel-view PSNR): on bench/grounding.py's 20 active-view
+    FitConfig's fixed mean (better novel-view PSNR): on studies/grounding.py's 20 active-view
     trials (128 x 96, 2026-12-18) the fixed mean raised the median localization error per
     setting from 0.52 / 1.07 / 0.94 / 0.80 cm to 0.98 / 1.22 / 1.39 / 0.90 cm (success 100 %
     either way)."""

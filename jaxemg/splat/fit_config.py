@@ -22,11 +22,11 @@ class FitConfig:
     """Settings of :func:`fit` (hashable: the compiled loop is cached per config and shapes)."""
 
     iterations: int = 150
-    """Optimisation steps (one lax.scan). bench/splat_fit.py at 96 x 72 (CPU, 5 scenes, 3000
+    """Optimisation steps (one lax.scan). studies/splat_fit.py at 96 x 72 (CPU, 5 scenes, 3000
     Gaussians, background "mean"): held-out PSNR 25.8 dB on scenes 0-4 and 24.4 dB on scenes
     5-9 (views between the fitting views), CLIP cosine 0.96-0.97; few-view recipes use 1k-10k
     (InstantSplat 1000). 640 x 480 on an H100 with the Pallas compositor: 2.39 s per 4-view fit
-    (27.26 dB held-out); 100 iterations (bench/splat_fit.py's default at that size) 1.70 s, 26.99 dB."""
+    (27.26 dB held-out); 100 iterations (studies/splat_fit.py's default at that size) 1.70 s, 26.99 dB."""
     capacity: int = 50_000
     """Rows N of the Gaussian buffer (static). 4 views of 640 x 480: 50k Gaussians (0.04 per
     pixel) give at most ~450 per 16 px tile at init; 100k give ~700."""
@@ -111,7 +111,7 @@ class FitConfig:
     PSNR: black costs several dB. A learned colour drifts to the colour of the holes of the
     training views (the table's orange-brown; the grey floor of the novel views' periphery is
     then wrong): the fixed mean measured +1.14 dB held-out PSNR on scenes 0-4 and +0.87 dB on
-    scenes 5-9 (bench/splat_fit.py at 96 x 72; every scene improved; docs/results.md). The mean
+    scenes 5-9 (studies/splat_fit.py at 96 x 72; every scene improved; docs/results.md). The mean
     colour of the outer frame of the training images (mostly table) measured 2.7 dB worse than
     the mean of all pixels on scenes 0 and 1."""
     overflow: str = "raise"
