@@ -1,4 +1,5 @@
-"""CPU config of the closed-loop injection comparison (studies/vla.py; docs/results.md).
+"""CPU config of the closed-loop injection comparison (studies/vla.py; docs/history/results_notebook.md,
+section "VLA policy: closed-loop injection comparison").
 
 A 12-block expert (so that "last5" = blocks 7..11 and "all" = 0..11 differ, unlike the 6-block
 test size), 24x32 wrist images with spatial-softmax readouts (ObsEncoderConfig.pool), 100
@@ -16,10 +17,10 @@ stage-1 demos per task. Trains on 2 CPU cores in tens of minutes per stage. The 
 
 Stage 2 (10 demos per task, as in the paper) trains only the injector and the action head
 (``none``: the action head alone, the DexVLA-like baseline fine-tuned on the same demos); pass
-``--set steps=5000`` for the 5k steps of docs/results.md.
+``--set steps=5000`` for the 5k steps of docs/results.md ("VLA policy").
 
-docs/results.md's first comparison (commit cb51b45) used this config with 50 demos per task and
-mean-pooled image readouts: ``--set stage1_demos=50 --set policy.obs.pool=mean
+The first comparison (docs/history/results_notebook.md, section "VLA policy: closed-loop
+injection comparison") used this config with 50 demos per task and mean-pooled image readouts: ``--set stage1_demos=50 --set policy.obs.pool=mean
 --set policy.injector.pool=mean``.
 """
 from jaxemg.policy.config import ExpertConfig, InjectorConfig, ObsEncoderConfig, PolicyConfig

@@ -1,9 +1,8 @@
 """Float32 matmul precision: the decorator every geometric JAX function uses, and its audit.
 
 On Hopper (and Ampere) GPUs JAX's default float32 matmul precision is TF32: products keep a
-10-bit mantissa, about 1e-3 relative error. That is visible in geometry: the splat projection
-drifted 0.2-0.3 px from gsplat's and its gradients 1-8 % on an H100 (issue 29), MJX rollouts
-drift 5e-4 m in a second. On the CPU every float32 matmul is full precision already, so the
+10-bit mantissa, about 1e-3 relative error, which is visible in geometry (measurements:
+docs/decisions.md, "Full float32 precision for geometry"). On the CPU every float32 matmul is full precision already, so the
 difference only shows on a GPU.
 
 ``highest_precision`` traces a function with ``jax.default_matmul_precision("highest")``: every

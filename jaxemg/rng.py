@@ -1,8 +1,8 @@
 """Batched uniform draws: several ``jax.random.uniform`` calls, each from its own key, as one.
 
 XLA compiles every ``jax.random`` call as its own threefry block, and on CPU that dominates the
-compile time of code that makes many small draws: the posture env's reset made ~30 of them and
-compiled in 8.8 s, 2.8 s with the draws stubbed out (2-core CPU, C MuJoCo backend, 2026-12-22).
+compile time of code that makes many small draws (the posture env's reset makes ~30; docs/decisions.md,
+"Batched uniform draws").
 
 :func:`uniform_many` vmaps one draw over the stacked keys, so XLA sees a single threefry block, and
 returns **bitwise the numbers of the separate calls** when the bounds are constants (as in the

@@ -15,7 +15,7 @@ import pytest
 from jaxemg.features.oracle import text_embedding
 from jaxemg.grounding import localize as L
 from jaxemg.grounding.components import grow_connected
-from jaxemg.grounding.config import DEFAULT_NEGATIVES, GroundingConfig, PlanarConfig
+from jaxemg.grounding.config import DEFAULT_NEGATIVES, ExperimentalConfig, GroundingConfig, PlanarConfig
 from jaxemg.grounding.pose import REF_MAJOR, REF_MINOR, canonicalize_template, icp, kabsch, pca_frame
 from jaxemg.grounding.relevance import embed_phrases, relevance
 from jaxemg.splat.gaussians import make_gaussians
@@ -26,7 +26,7 @@ TABLE_Z = 0.75
 PAD = 512
 """Scenes are padded to a multiple of this many Gaussians (invalid rows), see _scene."""
 
-MEAN = GroundingConfig(position="mean")
+MEAN = GroundingConfig(experimental=ExperimentalConfig(position="mean"))
 """The paper's weighted-centroid estimator (the default is the support's box centre)."""
 
 
@@ -191,7 +191,7 @@ def test_robust_step_drops_stray_gaussians():
     assert np.linalg.norm(np.asarray(res.position) - _weighted_centroid(g, blob)) < 1e-3
     # Without the robust step (and without the planar check, which strays 70 cm off make a
     # flat-looking support for: they inflate std_2) the strays pull the centroid off.
-    naive_cfg = GroundingConfig(outlier_radius=None, component_link=None, position="mean",
+    naive_cfg = GroundingConfig(outlier_radius=None, component_link=None, experimental=ExperimentalConfig(position="mean"),
                                 planar=PlanarConfig(enabled=False))
     naive = L.localize(g, f, _query("banana"), jnp.asarray(E_NEG), naive_cfg)
     assert int(naive.status) == L.FOUND
@@ -281,9 +281,9 @@ def test_planar_rejects_display_and_accepts_real_object():
     g2, f2, _ = _scene(_display_scene(rng, with_panel=False), rng)
     r2 = L.localize(g2, f2, q, neg)
     assert int(r2.status) == L.REJECTED_PLANAR and int(r2.planar.reason) == 3, L.describe(r2)
-    r2p = L.localize(g2, f2, q, neg, GroundingConfig(planar=PlanarConfig(require_panel=True)))
+    r2p = L.localize(g2, f2, q, neg, GroundingConfig(experimental=ExperimentalConfig(require_panel=True)))
     assert int(r2p.status) == L.FOUND and int(r2p.planar.reason) == 2, L.describe(r2p)
-    rp = L.localize(g, f, q, neg, GroundingConfig(planar=PlanarConfig(require_panel=True)))
+    rp = L.localize(g, f, q, neg, GroundingConfig(experimental=ExperimentalConfig(require_panel=True)))
     assert int(rp.status) == L.REJECTED_PLANAR
     # A picture lying on the table: coplanar with the table, but horizontal (default: accept).
     g3, f3, _ = _scene(_display_scene(rng, with_panel=False, vertical=False), rng)
@@ -387,10 +387,8 @@ def test_symmetric_completion_recovers_the_centre_of_a_one_sided_support():
     parts = [(front, "plush toy", 0.9, 0.004), (_table(rng), "table", 0.9, 0.004)]
     g, f, labels = _scene(parts, rng)
     q = _query("plush toy")
-    plain = L.localize(g, f, q, jnp.asarray(E_NEG), GroundingConfig(completion="none"), jnp.asarray(cams))
+    plain = L.localize(g, f, q, jnp.asarray(E_NEG))                  # no cameras: no completion
     done = L.localize(g, f, q, jnp.asarray(E_NEG), GroundingConfig(), jnp.asarray(cams))
-    no_cams = L.localize(g, f, q, jnp.asarray(E_NEG))
-    np.testing.assert_allclose(np.asarray(no_cams.position), np.asarray(plain.position), atol=1e-6)
     err_plain = np.linalg.norm(np.asarray(plain.position) - centre)
     err_done = np.linalg.norm(np.asarray(done.position) - centre)
     assert 0.02 < err_plain < 0.03          # half the radius short, towards the cameras
@@ -407,12 +405,12 @@ def test_symmetric_completion_recovers_the_centre_of_a_one_sided_support():
     # a support seen from all around does not move; neither does a flat lying object
     full = _surface(rng, 400, centre, 0.05, [0.0, 0.0, 1.0])  # upper half: full depth visible
     g2, f2, _ = _scene([(full, "plush toy", 0.9, 0.004), (_table(rng), "table", 0.9, 0.004)], rng)
-    a = L.localize(g2, f2, q, jnp.asarray(E_NEG), GroundingConfig(completion="none"), jnp.asarray(cams))
+    a = L.localize(g2, f2, q, jnp.asarray(E_NEG))
     b = L.localize(g2, f2, q, jnp.asarray(E_NEG), GroundingConfig(), jnp.asarray(cams))
     np.testing.assert_allclose(np.asarray(b.position), np.asarray(a.position), atol=1e-6)
     flat = np.stack([rng.uniform(0.58, 0.62, 300), rng.uniform(-0.1, 0.1, 300), TABLE_Z + rng.uniform(0, 0.01, 300)], 1)
     g3, f3, _ = _scene([(flat, "book", 0.9, 0.004), (_table(rng), "table", 0.9, 0.004)], rng)
-    a = L.localize(g3, f3, _query("book"), jnp.asarray(E_NEG), GroundingConfig(completion="none"), jnp.asarray(cams))
+    a = L.localize(g3, f3, _query("book"), jnp.asarray(E_NEG))
     b = L.localize(g3, f3, _query("book"), jnp.asarray(E_NEG), GroundingConfig(), jnp.asarray(cams))
     assert np.linalg.norm(np.asarray(b.position) - np.asarray(a.position)) < 0.006   # <= half its 1 cm height
 
@@ -550,7 +548,7 @@ def test_completion_leaves_a_rejected_display_on_its_plane():
     cams = jnp.asarray([[0.2, -0.15, 1.05], [0.2, 0.15, 1.05], [0.25, 0.0, 1.1]])   # in front (-x)
     q, neg = _query("banana"), jnp.asarray(E_NEG)
     res = L.localize(g, f, q, neg, GroundingConfig(), cams)
-    plain = L.localize(g, f, q, neg, GroundingConfig(completion="none"), cams)
+    plain = L.localize(g, f, q, neg)                                  # no cameras: no completion
     assert int(res.status) == L.REJECTED_PLANAR
     np.testing.assert_allclose(np.asarray(res.position), np.asarray(plain.position), atol=1e-6)
     # the same support not rejected (planar check off) is completed: it moves away from the cameras
@@ -560,29 +558,24 @@ def test_completion_leaves_a_rejected_display_on_its_plane():
     assert float(moved.position[0]) - float(plain.position[0]) > 0.01
 
 
-def test_planar_refit_option_and_depth_guard():
-    """PlanarConfig.refit: a display whose board edges (4 cm deep) also match the phrase is
-    rejected on its refitted front face; an upright wall whose rim reaches 15 cm behind it (a
-    basket seen from its side) is not, because of max_depth (it is without the depth guard)."""
+def test_planar_depth_guard():
+    """max_depth: an upright flat face is rejected as a display, but not when a rim reaches 15 cm
+    behind it (a basket seen from its side); without the depth guard it is."""
     from jaxemg.grounding.planar import planar_check
     rng = np.random.default_rng(12)
     yy, zz = np.meshgrid(np.linspace(-0.09, 0.09, 19), np.linspace(-0.07, 0.07, 15))
     face = np.stack([0.0005 * rng.standard_normal(yy.size), yy.ravel(), zz.ravel()], 1)
-    ex, ey = np.meshgrid(np.linspace(0.005, 0.04, 8), np.linspace(-0.09, 0.09, 8))
-    edges = np.stack([ex.ravel(), ey.ravel(), np.full(ex.size, 0.07)], 1)            # the top edge
     wall_rim = np.stack([np.linspace(0.01, 0.15, 16), np.zeros(16), np.full(16, 0.07)], 1)
-    refit = PlanarConfig(refit=True)
 
     def check(parts, cfg):
         m = jnp.asarray(np.concatenate(parts) + [0.6, 0.0, 0.85], jnp.float32)
         a = jnp.full((m.shape[0],), 0.9)
         return planar_check(m, a, jnp.ones(m.shape[0], bool), jnp.ones(m.shape[0], bool), a, cfg)
 
-    disp = check([face, edges], refit)
-    assert bool(disp.reject) and float(disp.inlier_fraction) > 0.8 and float(disp.depth) < 0.05, disp
-    wall = check([face, wall_rim], refit)
+    assert bool(check([face], PlanarConfig()).reject)
+    wall = check([face, wall_rim], PlanarConfig())
     assert not bool(wall.reject) and float(wall.depth) > 0.08, wall
-    assert bool(check([face, wall_rim], PlanarConfig(refit=True, max_depth=1.0)).reject)
+    assert bool(check([face, wall_rim], PlanarConfig(max_depth=1.0)).reject)
 
 
 def _trimmed_plane_reference(x, w, keep, iterations):
@@ -730,15 +723,15 @@ def test_merge_behind_leaves_a_display_with_a_table_scrap_behind_it_rejected():
     assert display_status(GroundingConfig(merge_behind=True, merge_top_band=0.5)) == (L.FOUND, 5)
 
 
-def test_pick_evidence_chooses_the_candidate_of_largest_relevance_mass():
-    """Two found objects of the phrase whose confidences both saturate: "evidence" picks the one
+def test_candidates_choose_the_one_of_largest_relevance_mass():
+    """Two found objects of the phrase whose confidences both saturate: the chosen one is the one
     of largest sum(s_k alpha_k) over its support (numpy reference from the candidates)."""
     rng = np.random.default_rng(23)
     q, neg = _query("banana"), jnp.asarray(E_NEG)
     big = _ellipsoid(rng, 400, (0.45, -0.15, TABLE_Z + 0.04), (0.06, 0.04, 0.03))
     small = _ellipsoid(rng, 80, (0.70, 0.20, TABLE_Z + 0.03), (0.04, 0.02, 0.02))
     g, f, _ = _scene([(small, "banana", 0.6, 0.004), (big, "banana", 0.9, 0.004), (_table(rng), "table", 0.9, 0.01)], rng)
-    chosen, cands = L.localize_candidates(g, f, q, neg, GroundingConfig(pick="evidence"))
+    chosen, cands = L.localize_candidates(g, f, q, neg, GroundingConfig())
     st = np.asarray(cands.status)
     assert (st == L.FOUND).sum() == 2, st
     s = np.asarray(chosen.relevance)
@@ -746,5 +739,5 @@ def test_pick_evidence_chooses_the_candidate_of_largest_relevance_mass():
     ev = np.where(st == L.FOUND, (np.asarray(cands.support) * (s * alpha)[None]).sum(1), -1)
     np.testing.assert_array_equal(np.asarray(chosen.support), np.asarray(cands.support)[int(np.argmax(ev))])
     assert np.linalg.norm(np.asarray(chosen.position)[:2] - [0.45, -0.15]) < 0.02
-    with pytest.raises(ValueError, match="pick"):
-        GroundingConfig(pick="mass").validate()
+    with pytest.raises(ValueError, match="experimental.position"):
+        GroundingConfig(experimental=ExperimentalConfig(position="median")).validate()

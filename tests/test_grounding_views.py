@@ -372,37 +372,3 @@ def test_plan_falls_back_to_the_nearest_reachable_cluster():
     for i in np.flatnonzero(plan.ok):  # each planned camera looks at the near cluster
         c = np.asarray(V.project(pts[near].mean(0)[None], K, plan.T_cw[i])[0])[0]
         assert 0 <= c[0] < W and 0 <= c[1] < H
-
-
-def test_min_height_above_top_drops_low_candidates_and_falls_back_when_none_is_high():
-    """ViewPlanConfig.min_height_above_top: feasible candidates whose achieved camera centre is
-    below the coarse support's top + margin are dropped from ``candidates.feasible`` (which the
-    plan and the "random" mode draw from); a margin no candidate meets keeps them all."""
-    import dataclasses
-    on = np.zeros((12, 16), bool)
-    on[4:8, 6:10] = True
-    view, clip, e_pos, e_neg, q0, base_pos, pts, _ = _synthetic_first_view(
-        lambda near_d: np.full((12, 16), near_d), on, 40.0, seed=2)
-    cfg = dataclasses.replace(CFG, azimuths_deg=(-30.0, 0.0, 30.0), elevations_deg=(5.0, 15.0, 25.0, 35.0),
-                              distances=(0.2, 0.3))
-    plain = A.plan_views(view, clip, e_pos, e_neg, q0, base_pos, BASE_QUAT, cfg)
-    feas = np.asarray(plain.candidates.feasible)
-    top = pts[on][:, 2].max()
-    z = np.asarray(V.invert_rigid(plain.candidates.T_cw))[:, 2, 3]
-    margin = float(np.median(z[feas]) - top)        # drops about half of the feasible ones
-    high = feas & (z >= top + margin)
-    assert 0 < high.sum() < feas.sum()
-    plan = A.plan_views(view, clip, e_pos, e_neg, q0, base_pos, BASE_QUAT,
-                        dataclasses.replace(cfg, min_height_above_top=margin))
-    np.testing.assert_array_equal(np.asarray(plan.candidates.feasible), high)
-    assert plan.ok.any() and high[plan.index[plan.ok]].all()
-    for i in np.flatnonzero(plan.ok):
-        assert V.invert_rigid(plan.T_cw[i])[2, 3] >= top + margin - 1e-6
-    # a margin no candidate reaches: the filter steps aside
-    none = A.plan_views(view, clip, e_pos, e_neg, q0, base_pos, BASE_QUAT,
-                        dataclasses.replace(cfg, min_height_above_top=5.0))
-    np.testing.assert_array_equal(np.asarray(none.candidates.feasible), feas)
-    np.testing.assert_array_equal(none.index, plain.index)
-    from jaxemg.config import ConfigError
-    with pytest.raises(ConfigError, match="min_height_above_top"):
-        dataclasses.replace(cfg, min_height_above_top=float("nan")).validate()

@@ -7,8 +7,7 @@ From the first wrist view, :func:`plan_views` picks K (= 4) IK-feasible wrist-ca
 2. :func:`candidate_poses` (here): look-at camera poses on rings (azimuth x elevation x
    distance) around the support centroid; :func:`camera_ik` (camera_ik.py): IK of each camera
    pose with the base fixed; the *achieved* pose (FK of the solution) is what gets scored and
-   returned. With ``min_height_above_top`` set, feasible candidates whose camera centre is
-   below the coarse support's top + that margin are dropped (kept all if none is that high);
+   returned;
 3. :func:`support_visibility` (view_visibility.py): which support points each candidate sees,
    against a coarse z-buffer of the occluders;
 4. :func:`greedy_select` (view_selection.py): K greedy argmax steps of
@@ -146,12 +145,6 @@ def plan_views(first_view: V.Views, clip_map, e_pos, e_neg, q_current, base_pos=
                 break
     K = jnp.asarray(first_view.K[0], F32)
     T_wc = V.invert_rigid(ik.T_cw)
-    if cfg.min_height_above_top is not None and not bool(sup.empty):
-        # views from at or below the support's top see a container's near wall only (config)
-        top = float(np.max(np.asarray(sup.points)[np.asarray(sup.valid), 2]))
-        high = np.asarray(ik.feasible) & (np.asarray(T_wc[:, 2, 3]) >= top + cfg.min_height_above_top)
-        if high.any():
-            ik = ik.replace(feasible=jnp.asarray(high))
     vis = candidate_visibility(sup, ik.T_cw, K, first_view.width, first_view.height, cfg)
     sel = greedy_select(vis, sup.valid, T_wc[:, :3, 3], ik.q, ik.feasible, jnp.asarray(q_current, F32),
                         jnp.asarray(c1, F32), jnp.asarray(centroid, F32), cfg)

@@ -15,9 +15,9 @@ Steps of :func:`localize` (thresholds: :class:`GroundingConfig`; world frame, me
    the same weights (:func:`jaxemg.grounding.pose.pca_frame`, its sign convention); extent =
    max - min of the support means along each principal axis (full side lengths of the oriented
    box of the centres, m; it excludes the Gaussians' own spread); the position is that box's
-   centre (``cfg.position="box"``, the default) or the centroid (``"mean"``; see the config);
-   given the fitted views' camera centres, ``cfg.completion="symmetric"`` then moves it away
-   from the cameras by the depth the one-sided support misses (:func:`completion_shift`),
+   centre (the default) or the centroid (``cfg.experimental.position="mean"``; see the
+   config); given the fitted views' camera centres, it then moves away from the cameras by the
+   depth the one-sided support misses (symmetric completion, :func:`completion_shift`),
    except for a support the planar check (6) rejects (a picture has no hidden depth);
 5. "not found" if |K| < min_support_count or sum_K alpha < min_support_mass;
 6. planar check (:mod:`jaxemg.grounding.planar`; its PCA weighs by ``cfg.planar.weights``,
@@ -98,7 +98,7 @@ def weighted_median(x: jax.Array, w: jax.Array) -> jax.Array:
 
 @highest_precision
 def completion_shift(means: jax.Array, support: jax.Array, centre: jax.Array, cameras: jax.Array) -> jax.Array:
-    """Symmetric amodal completion of a support seen from one side (``cfg.completion``).
+    """Symmetric amodal completion of a support seen from one side (applied whenever camera centres are given).
 
     Wrist views all come from the robot side, so the support covers an object's near surface
     only and its box centre lies in front of the true centre (a sphere of radius r seen from the
@@ -134,7 +134,7 @@ def completion_shift(means: jax.Array, support: jax.Array, centre: jax.Array, ca
 def localize_from_relevance(g: Gaussians, s: jax.Array, cfg: GroundingConfig = GroundingConfig(),
                             cameras: jax.Array | None = None) -> GroundingResult:
     """Steps 2-7 of the module docstring for given relevance s (N,) (not jitted by itself);
-    ``cameras`` (V, 3) world camera centres enable ``cfg.completion`` (:func:`completion_shift`)."""
+    ``cameras`` (V, 3) world camera centres enable the symmetric completion (:func:`completion_shift`)."""
     w_all = gaussian_weights(g, cfg.trace_eps)
     support = g.valid & (s > cfg.delta)
     if cfg.outlier_radius is not None:
@@ -154,11 +154,11 @@ def localize_from_relevance(g: Gaussians, s: jax.Array, cfg: GroundingConfig = G
     mass = jnp.sum(jnp.where(support, alpha, 0.0))
     any_support = count > 0
     extent = jnp.where(any_support, hi - lo, 0.0)
-    if cfg.position == "box":
+    if cfg.experimental.position == "box":
         c = c + R @ jnp.where(any_support, 0.5 * (hi + lo), 0.0)
     planar = planar_check(g.means, alpha, g.valid, support, alpha if cfg.planar.weights == "alpha" else w_all,
-                          cfg.planar)
-    if cameras is not None and cfg.completion == "symmetric":
+                          cfg.planar, cfg.experimental.require_panel)
+    if cameras is not None:
         c = c + completion_shift(g.means, support, c, jnp.asarray(cameras, c.dtype))
     # A support rejected as a flat display has no hidden depth and is reported where its picture
     # is: the trimmed plane's centre, never completed (completing moved rejected pictures 4-5 cm
@@ -189,7 +189,7 @@ def localize(g: Gaussians, f_clip: jax.Array, e_pos: jax.Array, e_neg: jax.Array
         (e.g. ``decode_gaussians(params, g)[0]``); e_pos: (D,) target phrase embedding; e_neg:
         (M, D) negative phrase embeddings (``cfg.negatives`` through the same encoder);
       cfg: static GroundingConfig; cameras: (V, 3) world centres of the cameras the Gaussians
-        were fitted from (enables ``cfg.completion``; None = no completion).
+        were fitted from (enables the symmetric completion; None = no completion).
     Batch over queries with ``jax.vmap(localize, in_axes=(None, None, 0, None))`` or over
     scenes (same N) with ``in_axes=(0, 0, None, None)``.
     """
@@ -328,8 +328,9 @@ def localize_candidates(g: Gaussians, f_clip: jax.Array, e_pos: jax.Array, e_neg
     connected to it at ``cfg.cluster_link``: :func:`grow_connected`; each taken out of the rest);
     every cluster is localized on its own (:func:`localize_from_relevance` with s masked to the
     cluster: robust step (skipped for grown clusters, which are connected already), component
-    filter, not-found and planar checks, confidence). The chosen result is the
-    most confident candidate with status found; if none is found, the first rejected one (the
+    filter, not-found and planar checks, confidence). The chosen result is the found
+    candidate with the most evidence (sum of s_k alpha_k over its support; the confidence
+    saturates, so it cannot rank two large candidates); if none is found, the first rejected one (the
     display that fooled the phrase) or else the first candidate (not found).
 
     Returns:
@@ -374,10 +375,8 @@ def localize_candidates(g: Gaussians, f_clip: jax.Array, e_pos: jax.Array, e_neg
         cands, absorbed = merge_behind(g, s, cands, jnp.asarray(cameras, g.means.dtype), cand_cfg)
     found = (cands.status == FOUND) & ~absorbed
     rejected = (cands.status == REJECTED_PLANAR) & ~absorbed
-    if cfg.pick == "evidence":       # relevance-weighted opacity mass of each candidate's support
-        value = jnp.sum(jnp.where(cands.support, (s * g.opacity())[None, :], 0.0), axis=1)
-    else:
-        value = cands.confidence
+    # relevance-weighted opacity mass of each candidate's support (not the confidence, which saturates)
+    value = jnp.sum(jnp.where(cands.support, (s * g.opacity())[None, :], 0.0), axis=1)
     score = jnp.where(found, value, -1.0)
     pick = jnp.where(jnp.any(found), jnp.argmax(score),
                      jnp.where(jnp.any(rejected), jnp.argmax(rejected), 0))

@@ -59,11 +59,9 @@ class PipelineConfig:
     """Fit the first view together with the planned ones ("active" / "random"): the paper's 4
     views are the first image plus 3 planned ones (``views.num_views=3``)."""
     fit: FitConfig = FitConfig(capacity=20_000, overflow="warn", background="learn")
-    """Semantic Gaussian fit of the captured views. The background is learned here, unlike
-    FitConfig's fixed mean (better novel-view PSNR): on studies/grounding.py's 20 active-view
-    trials (128 x 96, 2026-12-18) the fixed mean raised the median localization error per
-    setting from 0.52 / 1.07 / 0.94 / 0.80 cm to 0.98 / 1.22 / 1.39 / 0.90 cm (success 100 %
-    either way)."""
+    """Semantic Gaussian fit of the captured views. Default: FitConfig with capacity 20000,
+    overflow "warn" and a learned background (FitConfig's own default is the fixed mean;
+    docs/decisions.md, "Grounding: learned fit background")."""
     fit_downsample: int = 1
     """Fit the captured views at 1/this resolution (Views.downsampled: box-averaged images,
     centre-sampled depth and points); the plan, the feature maps and localization are
@@ -98,9 +96,8 @@ def pipeline_for_size(width: int, height: int, fit_downsample: int = 1, iteratio
     The fit's capacity follows the fitted pixel count (0.08 Gaussians per pixel of the 4 fitted
     views, rounded to 500, within [1000, 50000]) and its rasterizer settings
     :func:`jaxemg.splat.fit.raster_for_size` of the fitted size; ``iterations`` / ``capacity``
-    override the fit's; other keyword arguments set PipelineConfig fields. Measured (H200,
-    2026-12-22, docs/benchmarks.md): 640 x 480 views fitted at 128 x 96 (fit_downsample=5,
-    60 iterations, Pallas compositor) ground in 0.58 s (fit + localize)."""
+    override the fit's; other keyword arguments set PipelineConfig fields. Grounding time of
+    640 x 480 views fitted at 128 x 96 (fit_downsample=5): docs/results.md, "Grounding accuracy"."""
     if fit_downsample < 1 or width // fit_downsample < 8 or height // fit_downsample < 8:
         raise ValueError(f"fit_downsample={fit_downsample!r} leaves no image of {width} x {height} px "
                          f"(a positive int with >= 8 px per side)")

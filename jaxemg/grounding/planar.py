@@ -1,8 +1,8 @@
 """Planar-distractor rejection: a target support that is a picture on a display (paper, "Photo
 deception": a photo-realistic banana on a tablet must not be grasped).
 
-The support is rejected iff 1 and 2 hold, and 3 if ``require_panel`` (thresholds:
-:class:`PlanarConfig`):
+The support is rejected iff 1 and 2 hold, and 3 if ``require_panel`` is passed (the
+experimental ``GroundingConfig.experimental.require_panel``; thresholds: :class:`PlanarConfig`):
 
 1. flat: a trimmed weighted PCA of the support means (std1 >= std2 >= std3; the support's
    ``trim_keep`` share of mass nearest the plane, fitted again ``trim_iterations`` times, so
@@ -12,10 +12,7 @@ The support is rejected iff 1 and 2 hold, and 3 if ``require_panel`` (thresholds
    height, so std3 is a sizeable fraction of std2 even when seen only from above; the depth
    keeps a box seen only from its side (its near wall holds 95 % of the mass, its rim and side
    walls reach 13-17 cm behind it; a 4 cm display board's edges reach 5 cm) from passing as a
-   display. With ``refit`` (opt-in) the plane and stds come from a second PCA of the support
-   within ``inlier_band`` of the first plane (the dominant face: a display stays flat when its
-   board's edges match the phrase too), and flat also needs those inliers to carry
-   ``min_inlier_fraction`` of the support's opacity mass (no face of an open basket does).
+   display.
 2. display-like orientation: the plane (normal n = e3) is tilted from horizontal by at least
    min_tilt, i.e. |n_z| <= cos(min_tilt) (upright or propped screens and frames).
 3. coplanar panel: among the *non-support* valid Gaussians near the support -- in-plane
@@ -52,10 +49,9 @@ class PlanarCheck:
     """Outcome and diagnostics of :func:`planar_check` (all 0-d arrays).
 
     reject: bool, the support is a planar display distractor; reason: int32 index into
-    PLANAR_REASONS; thickness: std3 (of the refitted face with ``refit``), m; flatness: std3 / std2;
+    PLANAR_REASONS; thickness: std3, m; flatness: std3 / std2;
     tilt: plane tilt from horizontal, rad; coplanar_fraction: coplanar share of the context
     opacity mass; coplanar_mass: sum of alpha of the coplanar context Gaussians;
-    inlier_fraction: share of the support's opacity mass within inlier_band of the plane;
     depth: depth_quantile of the support's |distance| to the plane (opacity-weighted), m;
     centre: (3,) centroid of the (trimmed) plane fit, world, m (where a rejected display is);
     normal: (3,) unit plane normal (e3 of the fit, sign as the PCA gives it), world;
@@ -68,7 +64,6 @@ class PlanarCheck:
     tilt: jax.Array
     coplanar_fraction: jax.Array
     coplanar_mass: jax.Array
-    inlier_fraction: jax.Array
     depth: jax.Array
     centre: jax.Array
     normal: jax.Array
@@ -97,36 +92,31 @@ def trimmed_plane(means: jax.Array, w: jax.Array, keep: float, iterations: int
 
 @highest_precision
 def planar_check(means: jax.Array, opacity: jax.Array, valid: jax.Array, support: jax.Array,
-                 weights: jax.Array, cfg: PlanarConfig = PlanarConfig()) -> PlanarCheck:
+                 weights: jax.Array, cfg: PlanarConfig = PlanarConfig(), require_panel: bool = False
+                 ) -> PlanarCheck:
     """Planar-distractor test of one support (module docstring).
 
     Args:
       means: (N, 3) Gaussian centres, world, m; opacity: (N,) alpha in (0, 1); valid: (N,) bool;
       support: (N,) bool target support; weights: (N,) PCA weights (e.g. alpha / trace Sigma;
-        only support rows are used); cfg: static thresholds.
+        only support rows are used); cfg: static thresholds; require_panel: static, reject only
+        inside a coplanar panel (condition 3; experimental, ``GroundingConfig.experimental``).
     """
     dt = means.dtype
     if not cfg.enabled:
         z = jnp.zeros((), dt)
-        return PlanarCheck(jnp.zeros((), bool), jnp.asarray(4, jnp.int32), z, z, z, z, z, z, z, jnp.zeros((3,), dt),
+        return PlanarCheck(jnp.zeros((), bool), jnp.asarray(4, jnp.int32), z, z, z, z, z, z, jnp.zeros((3,), dt),
                            jnp.array([0.0, 0.0, 1.0], dt), z)
     w = jnp.where(support, weights, 0.0)
     c, R, std = trimmed_plane(means, w, cfg.trim_keep, cfg.trim_iterations)
-    if cfg.refit:
-        inl0 = support & (jnp.abs((means - c) @ R[:, 2]) <= cfg.inlier_band)
-        w1 = jnp.where(inl0, weights, 0.0)
-        c, R, std = pca_frame(means, jnp.where(jnp.sum(w1) > 0, w1, w))      # the dominant face
     n = R[:, 2]
     d = means - c
     dn = d @ n
     a_sup = jnp.where(support, opacity, 0.0)
-    inlier_fraction = jnp.sum(jnp.where(jnp.abs(dn) <= cfg.inlier_band, a_sup, 0.0)) / jnp.maximum(jnp.sum(a_sup), 1e-12)
     depth = weighted_quantile(jnp.abs(dn), a_sup, cfg.depth_quantile)
     thickness = std[2]
     flatness = std[2] / jnp.maximum(std[1], 1e-12)
     flat = (flatness < cfg.flat_ratio) & (thickness < cfg.max_thickness) & (depth < cfg.max_depth)
-    if cfg.refit:
-        flat = flat & (inlier_fraction >= cfg.min_inlier_fraction)
     tilt = jnp.arccos(jnp.clip(jnp.abs(n[2]), 0.0, 1.0))
     tilted = tilt >= cfg.min_tilt
 
@@ -140,6 +130,6 @@ def planar_check(means: jax.Array, opacity: jax.Array, valid: jax.Array, support
     frac = m_cop / jnp.maximum(m_ctx, 1e-12)
     panel = (frac >= cfg.min_coplanar_fraction) & (m_cop >= cfg.min_coplanar_mass)
 
-    reject = flat & tilted & (panel | (not cfg.require_panel))
+    reject = flat & tilted & (panel | (not require_panel))
     reason = jnp.where(~flat, 0, jnp.where(~tilted, 1, jnp.where(reject, 3, 2))).astype(jnp.int32)
-    return PlanarCheck(reject, reason, thickness, flatness, tilt, frac, m_cop, inlier_fraction, depth, c, n, r_support)
+    return PlanarCheck(reject, reason, thickness, flatness, tilt, frac, m_cop, depth, c, n, r_support)

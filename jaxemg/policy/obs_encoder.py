@@ -31,7 +31,8 @@ Readouts (:data:`POOLS`, ``ObsEncoderConfig.pool`` / ``InjectorConfig.pool``):
   with the mean-pooled features: (N, 3K). Where a thing is in the image survives the readout.
 * "mean": global average pooling only (N, K). It keeps what is in the image but throws away
   where (only padding effects leak position). Runs saved before the readout existed use it.
-  docs/results.md compares the two in closed loop.
+  The closed-loop comparison: docs/history/results_notebook.md, "VLA policy: closed-loop
+  injection comparison" (second comparison).
 """
 from __future__ import annotations
 

@@ -82,7 +82,7 @@ def stance_fine(c: RewardContext, cfg: RewardConfig) -> jax.Array:
 
 def settle(c: RewardContext, cfg: RewardConfig) -> jax.Array:
     """stance_fine's kernel times exp(-|v|^2 / settle_sigma^2): standing still at the stance
-    (the success condition "base speed < speed_tol" fails most at time-out, docs/results.md)."""
+    (docs/decisions.md, "Stance task reward")."""
     return stance_fine(c, cfg) * jnp.exp(-jnp.sum(jnp.square(c.lin_vel)) / cfg.settle_sigma**2)
 
 

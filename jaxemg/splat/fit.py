@@ -39,15 +39,8 @@
    ``FitResult.overflow`` and, with ``overflow="raise"`` (default), any dropped Gaussian raises
    RasterOverflowError naming the RasterConfig field to raise.
 
-Rendering features in the same pass at full resolution (chosen) vs a second low-resolution
-camera (K scaled): a low-resolution pass needs the same number of Gaussians per tile in a
-fraction of the tiles (the 0.3 px^2 dilation keeps every splat >= ~5 x 5 feature pixels), so at
-a 64 x 48 map every tile held 3000-4000 of 20k Gaussians and overflowed at max_per_tile=256,
-plus a second projection + sort of all Gaussians. Measured on a 2-core CPU (160 x 120, 4 views,
-20k Gaussians, fwd + bwd, XLA rasterizer): RGB only 3.6 s, RGB + 16 latent channels in one pass
-6.5 s, a separate 64 x 48 feature pass 0.7 s but with every tile overflowing (dropping
-Gaussians). The latent costs channels in the compositing matmul only; on a GPU that part is
-cheap (gsplat: 3 -> 19 channels +0.3 ms forward at 100k Gaussians).
+Features are rendered in the same pass as RGB at full resolution, not in a second
+low-resolution pass (why: docs/decisions.md, "Splat fit: features in the RGB pass").
 
 Where each part lives: settings (fit_config.py), feature targets and the latent decode
 (feature_targets.py), rendering V views (multiview.py), the optimisation loop (fit_loop.py),

@@ -22,14 +22,9 @@ class FitConfig:
     """Settings of :func:`fit` (hashable: the compiled loop is cached per config and shapes)."""
 
     iterations: int = 150
-    """Optimisation steps (one lax.scan). studies/splat_fit.py at 96 x 72 (CPU, 5 scenes, 3000
-    Gaussians, background "mean"): held-out PSNR 25.8 dB on scenes 0-4 and 24.4 dB on scenes
-    5-9 (views between the fitting views), CLIP cosine 0.96-0.97; few-view recipes use 1k-10k
-    (InstantSplat 1000). 640 x 480 on an H100 with the Pallas compositor: 2.39 s per 4-view fit
-    (27.26 dB held-out); 100 iterations (studies/splat_fit.py's default at that size) 1.70 s, 26.99 dB."""
+    """Optimisation steps (one lax.scan). Default 150 (docs/decisions.md, "Splat fit defaults")."""
     capacity: int = 50_000
-    """Rows N of the Gaussian buffer (static). 4 views of 640 x 480: 50k Gaussians (0.04 per
-    pixel) give at most ~450 per 16 px tile at init; 100k give ~700."""
+    """Rows N of the Gaussian buffer (static). Default 50000 (sized for 4 views of 640 x 480)."""
     mode: str = "fixed"
     """"fixed": no densification (few-view default, as InstantSplat); "densify": clone/split/prune
     inside the fixed capacity."""
@@ -67,8 +62,7 @@ class FitConfig:
     """Weight of the whole feature loss against the photometric loss (Feature Splatting Inria: 0.1)."""
     depth_weight: float = 0.1
     """Weight of a depth term mean(|z_hat - z| / z) over pixels with a confident depth (z_hat: the
-    rendered expected depth). The views' depth (VGGT / simulation) keeps few-view Gaussians on
-    the surfaces (measured +1.0 dB held-out PSNR at 96 x 72, 2 scenes); 0 disables it."""
+    rendered expected depth; the views' depth from VGGT / simulation). Default 0.1; 0 disables it."""
     latent_dim: int = 16
     """Width F of the rendered per-Gaussian latent (overrides init.num_features)."""
     decoder_hidden: int = 64
@@ -78,16 +72,12 @@ class FitConfig:
     feature_map_size: tuple[int, int] | None = None
     """(h, w) the feature targets are resampled to; None keeps the FeatureMaps' resolution."""
     raster: RasterConfig = RasterConfig(max_per_tile=768, max_tiles_per_gaussian=64, tile_batch=32, kernel="auto")
-    """Rasterizer capacities (max_per_tile, max_tiles_per_gaussian), tile batch and remat
-    (sized for 50k Gaussians in 640 x 480 views: ~450 per tile seen at init); kernel "auto":
-    the Pallas compositor on a GPU (fit of 4 views at 640 x 480 on an H100: 2.4 s with 150
-    iterations, 1.7 s with 100, vs 14.5 s on the XLA path), XLA elsewhere."""
+    """Rasterizer capacities (max_per_tile, max_tiles_per_gaussian), tile batch and remat.
+    Default max_per_tile 768, max_tiles_per_gaussian 64, tile_batch 32 (sized for 50k Gaussians
+    in 640 x 480 views), kernel "auto": the Pallas compositor on a GPU, XLA elsewhere."""
     init: InitConfig = InitConfig(opacity=0.5, scale_multiplier=0.7)
-    """Point filter, subsample seed, kNN scale rule, initial opacity. Opacity 0.5 (3DGS: 0.1;
-    gsplat's MCMC preset: 0.5) and 0.7 x the kNN scale: a better start for short schedules
-    (96 x 72, scene 0: train / held-out PSNR of the init 25.2 / 22.8 dB vs 23.1 / 21.5 with 0.1
-    and 1.0) and ~13 % shorter per-tile lists (286 vs 329 per 8 px tile); after 150 steps the two
-    ended within 0.2 dB (held-out mean of 2 scenes 25.07 vs 24.90 dB)."""
+    """Point filter, subsample seed, kNN scale rule, initial opacity. Default opacity 0.5 and
+    0.7 x the kNN scale."""
     densify_from: int = 100
     """First iteration of densification (mode "densify")."""
     densify_until: int | None = None
@@ -103,17 +93,9 @@ class FitConfig:
     densify_init_fraction: float = 0.5
     """Mode "densify": fraction of the capacity filled at init (the rest is room to grow)."""
     background: Any = "mean"
-    """Colour behind the Gaussians (where alpha < 1): "mean" (fixed at the training images' mean
-    colour), "learn" (an RGB parameter, lr_colors, initialised at that mean) or an (r, g, b)
-    tuple. Composited as rgb + (1 - alpha) bg; raster.background is not used. Few views leave
-    the periphery of a novel view unobserved (4-30 % of the pixels of views between 4 wrist
-    views: floor, table edge and legs), and what is rendered there dominates the held-out
-    PSNR: black costs several dB. A learned colour drifts to the colour of the holes of the
-    training views (the table's orange-brown; the grey floor of the novel views' periphery is
-    then wrong): the fixed mean measured +1.14 dB held-out PSNR on scenes 0-4 and +0.87 dB on
-    scenes 5-9 (studies/splat_fit.py at 96 x 72; every scene improved; docs/results.md). The mean
-    colour of the outer frame of the training images (mostly table) measured 2.7 dB worse than
-    the mean of all pixels on scenes 0 and 1."""
+    """Colour behind the Gaussians (where alpha < 1): "mean" (default; fixed at the training
+    images' mean colour), "learn" (an RGB parameter, lr_colors, initialised at that mean) or an
+    (r, g, b) tuple. Composited as rgb + (1 - alpha) bg; raster.background is not used."""
     overflow: str = "raise"
     """Final render overflow: "raise" (RasterOverflowError), "warn" or "ignore" (always recorded)."""
     seed: int = 0

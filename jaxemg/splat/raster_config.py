@@ -55,9 +55,7 @@ class RasterConfig:
         rasterize raises). "pallas_interpret": the same kernels in Pallas interpret mode, any
         backend (slow: for tests on CPU). "auto": "pallas" for float32 Gaussians when JAX's
         default backend is a GPU (and tile_size^2 is a power of two), "xla" otherwise
-        (FitConfig's default). On an H100 (640 x 480,
-        RGB + 16 features, docs/benchmarks.md) the Pallas forward + backward took 1.1x gsplat's
-        time at 100k and 300k Gaussians where the XLA path took 7.6x and 17x.
+        (FitConfig's default; why: docs/decisions.md, "Splat fit defaults").
       pallas_chunk: entries composited between two early-exit checks of the Pallas kernels.
     """
     tile_size: int = 16
