@@ -1,6 +1,7 @@
 """Structure checks of .ci/run (the import layers are import-linter's: pyproject.toml).
 
-1. No private names across modules, tests and bench included: ``from jaxemg.x import _name``
+1. No private names across modules, tests, bench and studies included: ``from jaxemg.x import _name``
+   (or from a sibling test module / bench or studies script)
    and ``alias._name`` where ``alias`` is a jaxemg module imported in the file (``from jaxemg.x
    import y as alias`` / ``import jaxemg.x as alias``). A helper used by two modules is public.
 2. Sizes in jaxemg/: no module over MAX_MODULE lines, no function over MAX_FUNCTION lines.
@@ -26,6 +27,14 @@ def _private(name: str) -> bool:
     return name.startswith("_") and not (name.startswith("__") and name.endswith("__"))
 
 
+LOCAL_MODULES = {p.stem for d in ("tests", "bench", "studies") for p in pathlib.Path(d).glob("*.py")}
+"""Test helpers and scripts imported by their siblings (``from test_ppo import PointGoalEnv``)."""
+
+
+def _first_party(module: str) -> bool:
+    return module.split(".")[0] in ("jaxemg", "bench", "studies") or module in LOCAL_MODULES
+
+
 def violations(path: pathlib.Path) -> list[str]:
     tree = ast.parse(path.read_text(), str(path))
     aliases: dict[str, str] = {}
@@ -35,7 +44,7 @@ def violations(path: pathlib.Path) -> list[str]:
             for a in node.names:
                 if a.name.startswith("jaxemg") and a.asname:
                     aliases[a.asname] = a.name
-        elif isinstance(node, ast.ImportFrom) and node.module and node.module.startswith("jaxemg"):
+        elif isinstance(node, ast.ImportFrom) and node.module and _first_party(node.module):
             for a in node.names:
                 full = f"{node.module}.{a.name}"
                 if _private(a.name):

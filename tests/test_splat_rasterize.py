@@ -48,7 +48,7 @@ project = jax.jit(_project_eager)  # eager op-by-op is slow on CPU; near/far/eps
 
 # ------------------------------------------------------------------------------------------------
 # scene helpers
-def _blank(n=NCAP):
+def blank_scene(n=NCAP):
     """Arrays of an all-invalid scene (zeros, zero quaternions)."""
     return dict(means=np.zeros((n, 3)), log_scales=np.zeros((n, 3)), quats=np.zeros((n, 4)),
                 opacity_logits=np.zeros(n), colors=np.zeros((n, 3)), features=np.zeros((n, F)),
@@ -68,14 +68,14 @@ def _put(scene, i, p_c, log_scales, opacity, color, T=np.eye(4), quat=(1.0, 0, 0
     scene["valid"][i] = True
 
 
-def _random_scene(seed):
+def random_scene(seed):
     """100 Gaussians in view (camera T_SCENE) + rows that must be culled + invalid padding.
 
     Rows 0-2: opacity < 1/255; 100-102: behind the camera (big, opaque); 103-104: beyond far
     (6 m), on the axis; 105: z = 0.005 m (< near); 106: z = 0 exactly; 107-127: invalid, zeros.
     """
     rng = np.random.default_rng(seed)
-    s = _blank()
+    s = blank_scene()
     n = 100
     z = rng.uniform(1.0, 3.5, n)
     p_c = np.stack([z * rng.uniform(-0.7, 0.7, n), z * rng.uniform(-0.55, 0.55, n), z], 1)
@@ -104,33 +104,33 @@ def _random_scene(seed):
     return s
 
 
-def _gaussians(scene, dtype=jnp.float32) -> Gaussians:
+def gaussians_of(scene, dtype=jnp.float32) -> Gaussians:
     return make_gaussians(dtype=dtype, **scene)
 
 
-def _scene_cam(dtype=jnp.float32, w=W, h=H):
+def scene_cam(dtype=jnp.float32, w=W, h=H):
     return make_camera(K_SCENE, T_SCENE, w, h, dtype=dtype)
 
 
-def _axis_cam(dtype=jnp.float32):
+def axis_cam(dtype=jnp.float32):
     return make_camera(K_AXIS, np.eye(4), W, H, dtype=dtype)
 
 
-def _max_diff(a, b, mask=None):
+def max_diff(a, b, mask=None):
     d = np.abs(np.asarray(a, np.float64) - np.asarray(b, np.float64))
     if mask is not None:
         d = np.where(mask, d, 0.0)
     return float(d.max())
 
 
-def _assert_close_to_reference(out, ref):
-    assert _max_diff(out.rgb, ref.rgb) <= RGB_TOL
-    assert _max_diff(out.alpha, ref.alpha) <= RGB_TOL
-    assert _max_diff(out.features, ref.features) <= RGB_TOL
-    assert _max_diff(out.depth, ref.depth, np.asarray(ref.alpha) > 0.01) <= DEPTH_TOL
+def assert_close_to_reference(out, ref):
+    assert max_diff(out.rgb, ref.rgb) <= RGB_TOL
+    assert max_diff(out.alpha, ref.alpha) <= RGB_TOL
+    assert max_diff(out.features, ref.features) <= RGB_TOL
+    assert max_diff(out.depth, ref.depth, np.asarray(ref.alpha) > 0.01) <= DEPTH_TOL
 
 
-def _stop_rule_margin(g, cam, w=W, h=H):
+def stop_rule_margin(g, cam, w=W, h=H):
     """Smallest |ln(T (1 - alpha)) - ln(1e-4)| over the stop-rule decisions of the reference
     (every considered Gaussian-pixel pair up to the pixel's stop), in float64. The fast path
     (log-space transmittance, parallel scan) and the reference (sequential float32 products)
@@ -163,8 +163,8 @@ STOP_MARGIN = 1e-3
 # forward
 @pytest.mark.parametrize("seed", [0, 1])
 def test_fast_matches_reference_random_scenes(seed):
-    g, cam = _gaussians(_random_scene(seed)), _scene_cam()
-    assert _stop_rule_margin(g, cam) > STOP_MARGIN  # [seed 0: 0.075, seed 1: 1.3e-3]
+    g, cam = gaussians_of(random_scene(seed)), scene_cam()
+    assert stop_rule_margin(g, cam) > STOP_MARGIN  # [seed 0: 0.075, seed 1: 1.3e-3]
     out, ref = rasterize(g, cam, CFG), render_reference(g, cam, CFG)
     assert out.rgb.shape == (H, W, 3) and out.features.shape == (H, W, F)
     assert out.depth.shape == (H, W) and out.alpha.shape == (H, W)
@@ -176,16 +176,16 @@ def test_fast_matches_reference_random_scenes(seed):
     assert 1 - alpha.max() < 1e-3
     # (0.998: float32 spacing of alpha near 1 is 6e-8, i.e. 6e-4 of T = 1e-4.)
     assert 1 - alpha.max() > 0.998e-4 and 1 - np.asarray(out.alpha).max() > 0.998e-4
-    _assert_close_to_reference(out, ref)
+    assert_close_to_reference(out, ref)
 
 
 def test_image_size_multiple_of_tile():
     # (Seed 8: stop-rule margin 4e-3; seed 2, used before, had 1.1e-4.)
-    g, cam = _gaussians(_random_scene(8)), _scene_cam(w=64, h=48)
-    assert _stop_rule_margin(g, cam, 64, 48) > STOP_MARGIN
+    g, cam = gaussians_of(random_scene(8)), scene_cam(w=64, h=48)
+    assert stop_rule_margin(g, cam, 64, 48) > STOP_MARGIN
     out, ref = rasterize(g, cam, CFG), render_reference(g, cam, CFG)
     assert out.rgb.shape == (48, 64, 3)
-    _assert_close_to_reference(out, ref)
+    assert_close_to_reference(out, ref)
 
 
 @pytest.mark.parametrize("o", [0.8, 0.9999])
@@ -194,9 +194,9 @@ def test_single_gaussian_analytic_peak(o):
     alpha = min(0.999, o exp(-d^2 / (2 Sigma_2))) at pixel offset d, and 0 where that is < 1/255."""
     s, z = 0.02, 2.0
     color = np.array([0.9, 0.5, 0.2])
-    scene = _blank()
+    scene = blank_scene()
     _put(scene, 7, (0.0, 0.0, z), np.log([s, s, s]), o, color, quat=(0.3, -0.5, 0.7, 0.1))
-    g, cam = _gaussians(scene), _axis_cam()
+    g, cam = gaussians_of(scene), axis_cam()
     o32 = float(g.opacity()[7])
     var = (50.0 * s / z) ** 2 + 0.3
     bg = np.array(BG)
@@ -218,10 +218,10 @@ def test_transmittance_stop_rule_analytic():
     are not composited (gsplat's exclusive stop), so alpha = 1 - 1.25e-4 exactly."""
     depths = [2.5, 1.0, 3.0, 1.5, 2.0]
     colors = np.array([[1, 0, 0], [0, 1, 0], [0, 0, 1], [1, 1, 0], [0, 1, 1]], float)
-    scene = _blank()
+    scene = blank_scene()
     for k, (z, c) in enumerate(zip(depths, colors)):
         _put(scene, 10 + 3 * k, (0.0, 0.0, z), np.log([1e-5] * 3), 0.95, c)
-    g, cam = _gaussians(scene), _axis_cam()
+    g, cam = gaussians_of(scene), axis_cam()
     o = float(g.opacity()[10])
     order = np.argsort(depths)
     w = np.array([o, o * (1 - o), o * (1 - o) ** 2])  # the three front-most
@@ -237,14 +237,14 @@ def test_transmittance_stop_rule_analytic():
 
 def test_culled_rows_do_not_render():
     """Gaussians behind the camera, closer than near or beyond far render exactly as if absent."""
-    scene = _random_scene(3)
-    g, cam = _gaussians(scene), _scene_cam()
+    scene = random_scene(3)
+    g, cam = gaussians_of(scene), scene_cam()
     pruned = dict(scene, valid=scene["valid"].copy())
     pruned["valid"][100:107] = False
-    out, out_pruned = rasterize(g, cam, CFG), rasterize(_gaussians(pruned), cam, CFG)
-    assert _max_diff(out.rgb, out_pruned.rgb) == 0.0
-    assert _max_diff(out.alpha, out_pruned.alpha) == 0.0
-    assert _max_diff(out.features, out_pruned.features) == 0.0
+    out, out_pruned = rasterize(g, cam, CFG), rasterize(gaussians_of(pruned), cam, CFG)
+    assert max_diff(out.rgb, out_pruned.rgb) == 0.0
+    assert max_diff(out.alpha, out_pruned.alpha) == 0.0
+    assert max_diff(out.features, out_pruned.features) == 0.0
     vis = np.asarray(project(g, cam, CFG.near, CFG.far, CFG.eps2d).visible)
     assert not vis[100:107].any() and not vis[:3].any() and not vis[107:].any()
     # Not vacuous: with a larger far plane the two far rows (on the axis) would be drawn.
@@ -252,12 +252,12 @@ def test_culled_rows_do_not_render():
 
 
 def test_empty_tiles_are_background():
-    scene = _blank()
+    scene = blank_scene()
     # Small Gaussian centred on pixel (6, 6): its box (radius 2 px) stays in tile (0, 0).
     z = 2.0
     _put(scene, 0, ((6.5 - 32.5) / 50 * z, (6.5 - 24.5) / 50 * z, z), np.log([0.01] * 3), 0.9,
          (1.0, 1.0, 1.0), feature=np.ones(F))
-    g, cam = _gaussians(scene), _axis_cam()
+    g, cam = gaussians_of(scene), axis_cam()
     out = rasterize(g, cam, CFG)
     outside = np.ones((H, W), bool)
     outside[:16, :16] = False
@@ -271,7 +271,7 @@ def test_empty_tiles_are_background():
 
 def test_rigid_motion_of_scene_and_camera():
     """Moving the world (scene by G, camera T_cw -> T_cw G^-1) leaves the image unchanged."""
-    scene = _random_scene(4)
+    scene = random_scene(4)
     rng = np.random.default_rng(40)
     q = rng.normal(size=4)
     q /= np.linalg.norm(q)
@@ -290,13 +290,13 @@ def test_rigid_motion_of_scene_and_camera():
                                a0 * b2 - a1 * b3 + a2 * b0 + a3 * b1,
                                a0 * b3 + a1 * b2 - a2 * b1 + a3 * b0], 1)
     cam2 = make_camera(K_SCENE, T_SCENE @ np.linalg.inv(G), W, H)
-    out = rasterize(_gaussians(scene), _scene_cam(), CFG)
-    out2 = rasterize(_gaussians(moved), cam2, CFG)
+    out = rasterize(gaussians_of(scene), scene_cam(), CFG)
+    out2 = rasterize(gaussians_of(moved), cam2, CFG)
     assert float(np.asarray(out.alpha).mean()) > 0.3
-    assert _max_diff(out.rgb, out2.rgb) <= 3e-5
-    assert _max_diff(out.alpha, out2.alpha) <= 3e-5
-    assert _max_diff(out.features, out2.features) <= 3e-5
-    assert _max_diff(out.depth, out2.depth, np.asarray(out.alpha) > 0.01) <= 1e-4
+    assert max_diff(out.rgb, out2.rgb) <= 3e-5
+    assert max_diff(out.alpha, out2.alpha) <= 3e-5
+    assert max_diff(out.features, out2.features) <= 3e-5
+    assert max_diff(out.depth, out2.depth, np.asarray(out.alpha) > 0.01) <= 1e-4
 
 
 # ------------------------------------------------------------------------------------------------
@@ -308,18 +308,18 @@ OVF_CFG = RasterConfig(max_tiles_per_gaussian=4, max_per_tile=8, tile_batch=4, f
 def _crowded_scene(with_big):
     """20 small Gaussians inside tile (0, 0), and optionally one big one covering all 12 tiles."""
     rng = np.random.default_rng(5)
-    scene = _blank()
+    scene = blank_scene()
     for i in range(20):
         u, v, z = rng.uniform(4, 12), rng.uniform(4, 12), rng.uniform(1, 3)
         _put(scene, i, ((u - 32.5) / 50 * z, (v - 24.5) / 50 * z, z), np.log([0.01] * 3), 0.5,
              rng.uniform(0, 1, 3))
     if with_big:
         _put(scene, 20, (0.0, 0.0, 2.0), np.log([0.5] * 3), 0.9, (0.5, 0.5, 0.5))
-    return _gaussians(scene)
+    return gaussians_of(scene)
 
 
 def test_overflow_max_per_tile_reported():
-    g, cam = _crowded_scene(with_big=False), _axis_cam()
+    g, cam = _crowded_scene(with_big=False), axis_cam()
     out = rasterize(g, cam, OVF_CFG)
     assert int(out.overflow.tiles_over_capacity) == 1  # half-transparent: the loss is visible
     assert int(out.overflow.tiles_truncated) == 1
@@ -330,14 +330,14 @@ def test_overflow_max_per_tile_reported():
     assert "max_tiles_per_gaussian" not in str(err.value)
     # Dropping changed the image (it is not silently equal), and enough capacity fixes it.
     ref = render_reference(g, cam, CFG)
-    assert _max_diff(out.rgb, ref.rgb) > 1e-3
+    assert max_diff(out.rgb, ref.rgb) > 1e-3
     ok = rasterize(g, cam, CFG)
     assert check_overflow(ok, CFG) is ok
-    _assert_close_to_reference(ok, ref)
+    assert_close_to_reference(ok, ref)
 
 
 def test_overflow_max_tiles_per_gaussian_reported():
-    g, cam = _crowded_scene(with_big=True), _axis_cam()
+    g, cam = _crowded_scene(with_big=True), axis_cam()
     out = rasterize(g, cam, OVF_CFG)
     assert int(out.overflow.gaussians_over_tile_capacity) == 1
     assert int(out.overflow.max_per_tile_seen) == 21
@@ -351,11 +351,11 @@ STACK_CFG = RasterConfig(max_tiles_per_gaussian=12, max_per_tile=8, tile_batch=4
                          background=BG)
 
 
-def _stacked_scene(opacity, n_big, with_small):
+def stacked_scene(opacity, n_big, with_small):
     """n_big wide Gaussians (250 px std, covering all 12 tiles) stacked on the axis at z = 1,
     1.05, ..., and optionally the 20 small ones of _crowded_scene in tile (0, 0) behind them."""
     rng = np.random.default_rng(7)
-    scene = _blank()
+    scene = blank_scene()
     for i in range(n_big):
         _put(scene, 30 + i, (0.0, 0.0, 1.0 + 0.05 * i), np.log([5.0] * 3), opacity,
              rng.uniform(0, 1, 3), feature=rng.normal(size=F))
@@ -364,14 +364,14 @@ def _stacked_scene(opacity, n_big, with_small):
             u, v, z = rng.uniform(4, 12), rng.uniform(4, 12), rng.uniform(2, 3)
             _put(scene, i, ((u - 32.5) / 50 * z, (v - 24.5) / 50 * z, z), np.log([0.01] * 3),
                  0.5, rng.uniform(0, 1, 3), feature=rng.normal(size=F))
-    return _gaussians(scene)
+    return gaussians_of(scene)
 
 
 def test_truncation_behind_opaque_layers_is_not_overflow():
     """Four opaque (0.98) layers cover the image; every pixel stops at the third (T: 1, ~0.03,
     ~1e-3, then <= 1e-4), so the 20 small Gaussians behind them in tile (0, 0) (24 listed > K = 8)
     are invisible: tile (0, 0) is truncated, yet nothing visible is lost."""
-    g, cam = _stacked_scene(0.98, 4, with_small=True), _axis_cam()
+    g, cam = stacked_scene(0.98, 4, with_small=True), axis_cam()
     out = rasterize(g, cam, STACK_CFG)
     o = out.overflow
     assert int(o.tiles_truncated) == 1 and int(o.max_per_tile_seen) == 24
@@ -379,20 +379,20 @@ def test_truncation_behind_opaque_layers_is_not_overflow():
     assert check_overflow(out, STACK_CFG) is out
     ref = render_reference(g, cam, CFG)
     assert 1 - float(np.asarray(ref.alpha).min()) < 2e-3  # saturated everywhere
-    _assert_close_to_reference(out, ref)
+    assert_close_to_reference(out, ref)
 
 
 def test_truncated_faint_layers_overflow():
     """Thirty faint (0.05) layers: T ~ 0.95^8 after K = 8 slots, so all 12 tiles lose visible
     Gaussians."""
-    g, cam = _stacked_scene(0.05, 30, with_small=False), _axis_cam()
+    g, cam = stacked_scene(0.05, 30, with_small=False), axis_cam()
     out = rasterize(g, cam, STACK_CFG)
     o = out.overflow
     assert int(o.tiles_over_capacity) == 12 and int(o.tiles_truncated) == 12
     assert int(o.max_per_tile_seen) == 30
     with pytest.raises(RasterOverflowError, match="max_per_tile"):
         check_overflow(out, STACK_CFG)
-    assert _max_diff(out.alpha, render_reference(g, cam, CFG).alpha) > 0.1
+    assert max_diff(out.alpha, render_reference(g, cam, CFG).alpha) > 0.1
 
 
 # ------------------------------------------------------------------------------------------------
@@ -432,7 +432,7 @@ def test_tile_lists_packed_key_must_fit_int32():
 
 # ------------------------------------------------------------------------------------------------
 # gradients
-def _loss_terms(render, g, cam, seed=0):
+def loss_terms(render, g, cam, seed=0):
     """Scalar loss using every output channel with fixed random weights, as f(params, xi)."""
     rng = np.random.default_rng(seed)
     dt = g.means.dtype
@@ -462,7 +462,7 @@ def _value_and_grad(render):
     """jit(value_and_grad) of the loss at (params, xi), with the scene and camera as arguments
     (one compile per renderer and dtype for the whole file)."""
     def loss(params, xi, g, cam):
-        return _loss_terms(render, g, cam)(params, xi)
+        return loss_terms(render, g, cam)(params, xi)
     return jax.jit(jax.value_and_grad(loss, argnums=(0, 1)))
 
 
@@ -480,7 +480,7 @@ def _vg(render, g, cam, params=None, xi=None):
 
 def test_gradients_float64_match_reference_and_finite_differences():
     with jax.enable_x64(True):
-        g, cam = _gaussians(_random_scene(6), jnp.float64), _scene_cam(jnp.float64)
+        g, cam = gaussians_of(random_scene(6), jnp.float64), scene_cam(jnp.float64)
         # Central differences only make sense away from the 1/255 skip threshold; with
         # eps = 1e-8 a pair moves by < 1e-6 in ln(alpha), so require 1e-5 of margin.
         assert _near_alpha_threshold(g, cam) > 1e-5
@@ -513,10 +513,10 @@ def test_gradients_float64_match_reference_and_finite_differences():
 
 def test_gradients_float32_match_float64():
     """The float32 gradient against the float64 one checked above (reference + differences)."""
-    scene = _random_scene(6)
-    _, g32 = _vg(rasterize, _gaussians(scene), _scene_cam())
+    scene = random_scene(6)
+    _, g32 = _vg(rasterize, gaussians_of(scene), scene_cam())
     with jax.enable_x64(True):
-        _, g64 = _vg(rasterize, _gaussians(scene, jnp.float64), _scene_cam(jnp.float64))
+        _, g64 = _vg(rasterize, gaussians_of(scene, jnp.float64), scene_cam(jnp.float64))
         g64 = jax.tree_util.tree_map(np.asarray, g64)
     for a, b in zip(jax.tree_util.tree_leaves(g32), jax.tree_util.tree_leaves(g64)):
         a = np.asarray(a, np.float64)
@@ -526,14 +526,14 @@ def test_gradients_float32_match_float64():
 
 @pytest.mark.parametrize("case", ["all_invalid", "all_behind_camera"])
 def test_empty_scene_is_background_with_finite_gradients(case):
-    scene = _blank()
+    scene = blank_scene()
     if case == "all_behind_camera":
         rng = np.random.default_rng(8)
         for i in range(NCAP):
             _put(scene, i, (rng.uniform(-1, 1), rng.uniform(-1, 1), rng.uniform(-3, 0.0)),
                  np.log([0.3] * 3), 0.9, rng.uniform(0, 1, 3), T=T_SCENE,
                  quat=rng.normal(size=4))
-    g, cam = _gaussians(scene), _scene_cam()
+    g, cam = gaussians_of(scene), scene_cam()
     for render in (rasterize, render_reference):
         out = render(g, cam, CFG)
         assert (np.asarray(out.rgb) == np.array(BG, np.float32)).all()
@@ -548,20 +548,20 @@ def test_empty_scene_is_background_with_finite_gradients(case):
 def test_degenerate_scales_are_finite():
     """Zero-ish scales (exp(-80)^2 underflows to 0 in float32) and flat discs: eps2d keeps
     Sigma_2 invertible; images and gradients stay finite and equal to the reference."""
-    scene = _random_scene(9)
+    scene = random_scene(9)
     scene["log_scales"][3:40] = -30.0
     scene["log_scales"][40:60] = -80.0
     scene["log_scales"][60:80, 0] = -80.0
-    g, cam = _gaussians(scene), _scene_cam()
+    g, cam = gaussians_of(scene), scene_cam()
     p = project(g, cam, CFG.near, CFG.far, CFG.eps2d)
     assert np.isfinite(np.asarray(p.conics)).all()
     assert np.asarray(p.visible)[40:60].any()
     assert np.asarray(p.conics)[40:60, 0].max() <= 1 / 0.3 + 1e-4  # Sigma_2 >= eps2d I
-    assert _stop_rule_margin(g, cam) > STOP_MARGIN  # [0.077]
+    assert stop_rule_margin(g, cam) > STOP_MARGIN  # [0.077]
     out, ref = rasterize(g, cam, CFG), render_reference(g, cam, CFG)
     for x in (out.rgb, out.depth, out.alpha, out.features):
         assert np.isfinite(np.asarray(x)).all()
-    _assert_close_to_reference(out, ref)
+    assert_close_to_reference(out, ref)
     value, grads = _vg(rasterize, g, cam)
     assert np.isfinite(float(value))
     for leaf in jax.tree_util.tree_leaves(grads):

@@ -20,9 +20,9 @@ from jaxemg.splat.multiview import render_views
 from jaxemg.splat.gaussians import PARAM_FIELDS
 from jaxemg.splat.rasterize import RasterConfig, check_overflow, rasterize
 from jaxemg.splat.reference import render_reference
-from test_splat_rasterize import (CFG, STACK_CFG, STOP_MARGIN, _assert_close_to_reference, _axis_cam,
-                                  _gaussians, _loss_terms, _max_diff, _random_scene, _scene_cam,
-                                  _stacked_scene, _stop_rule_margin)
+from test_splat_rasterize import (CFG, STACK_CFG, STOP_MARGIN, assert_close_to_reference, axis_cam,
+                                  gaussians_of, loss_terms, max_diff, random_scene, scene_cam,
+                                  stacked_scene, stop_rule_margin)
 
 # (slot_chunk, tile_batch, remat); the 4 x 3 grid has 12 tiles: tile_batch 5 pads the last batch,
 # slot_chunk 128 = K is one chunk, 8 is 16 chunks.
@@ -35,8 +35,8 @@ def _chunked(cfg, chunk, batch, remat):
 
 def _assert_same_render(a, b, tol=1e-6):
     for x, y in ((a.rgb, b.rgb), (a.alpha, b.alpha), (a.features, b.features)):
-        assert _max_diff(x, y) <= tol
-    assert _max_diff(a.depth, b.depth, np.asarray(b.alpha) > 0.01) <= 1e-5
+        assert max_diff(x, y) <= tol
+    assert max_diff(a.depth, b.depth, np.asarray(b.alpha) > 0.01) <= 1e-5
     for f in ("tiles_over_capacity", "max_per_tile_seen", "gaussians_over_tile_capacity", "tiles_truncated"):
         assert int(getattr(a.overflow, f)) == int(getattr(b.overflow, f)), f
 
@@ -44,12 +44,12 @@ def _assert_same_render(a, b, tol=1e-6):
 @pytest.mark.parametrize("chunk, batch, remat", CHUNKED)
 @pytest.mark.parametrize("seed", [0, 1])
 def test_chunked_matches_reference_and_dense(seed, chunk, batch, remat):
-    g, cam = _gaussians(_random_scene(seed)), _scene_cam()
-    assert _stop_rule_margin(g, cam) > STOP_MARGIN
+    g, cam = gaussians_of(random_scene(seed)), scene_cam()
+    assert stop_rule_margin(g, cam) > STOP_MARGIN
     cfg = _chunked(CFG, chunk, batch, remat)
     out = rasterize(g, cam, cfg)
     check_overflow(out, cfg)
-    _assert_close_to_reference(out, render_reference(g, cam, CFG))
+    assert_close_to_reference(out, render_reference(g, cam, CFG))
     _assert_same_render(out, rasterize(g, cam, CFG))
 
 
@@ -58,25 +58,25 @@ def test_chunked_skips_behind_opaque_layers_exactly(chunk):
     """Four opaque layers stop every pixel by the third slot; with K = 8 the later chunks of
     every batch are skipped (all pixels stopped), the 24-long tile (0, 0) is truncated but
     invisible, and the image equals the dense one and the reference."""
-    g, cam = _stacked_scene(0.98, 4, with_small=True), _axis_cam()
+    g, cam = stacked_scene(0.98, 4, with_small=True), axis_cam()
     cfg = _chunked(STACK_CFG, chunk, 3, True)
     out = rasterize(g, cam, cfg)
     assert int(out.overflow.tiles_truncated) == 1 and int(out.overflow.tiles_over_capacity) == 0
     _assert_same_render(out, rasterize(g, cam, STACK_CFG))
-    _assert_close_to_reference(out, render_reference(g, cam, CFG))
+    assert_close_to_reference(out, render_reference(g, cam, CFG))
 
 
 def test_chunked_reports_visible_truncation():
     """Thirty faint layers: every tile still transparent after K = 8 slots is over capacity,
     exactly as on the dense path (the live flag survives the chunk carry)."""
-    g, cam = _stacked_scene(0.05, 30, with_small=False), _axis_cam()
+    g, cam = stacked_scene(0.05, 30, with_small=False), axis_cam()
     out = rasterize(g, cam, _chunked(STACK_CFG, 4, 5, False))
     assert int(out.overflow.tiles_over_capacity) == 12 and int(out.overflow.max_per_tile_seen) == 30
     _assert_same_render(out, rasterize(g, cam, STACK_CFG))
 
 
 def _grad(cfg, g, cam):
-    loss = _loss_terms(lambda gg, cc, _: rasterize(gg, cc, cfg), g, cam)
+    loss = loss_terms(lambda gg, cc, _: rasterize(gg, cc, cfg), g, cam)
     return jax.jit(jax.value_and_grad(loss, argnums=(0, 1)))(g.params(), jnp.zeros(6, g.means.dtype))
 
 
@@ -86,7 +86,7 @@ def test_chunked_gradients_float64_match_dense(remat):
     """Dense float64 gradients are checked against the reference and finite differences in
     test_splat_rasterize; the chunked ones (skipped chunks included) must equal them."""
     with jax.enable_x64(True):
-        g, cam = _gaussians(_random_scene(6), jnp.float64), _scene_cam(jnp.float64)
+        g, cam = gaussians_of(random_scene(6), jnp.float64), scene_cam(jnp.float64)
         v_d, (gp_d, gx_d) = _grad(CFG, g, cam)
         v_c, (gp_c, gx_c) = _grad(_chunked(CFG, 16, 5, remat), g, cam)
         assert abs(float(v_c) - float(v_d)) <= 1e-9 * abs(float(v_d))
@@ -101,9 +101,9 @@ def test_chunked_gradients_float64_match_dense(remat):
 def test_chunked_under_vmap_and_the_fits_view_loop():
     """Batched over cameras (vmap: the chunk skips become selects; the fit's lax.map over views)
     both give the dense images, and the fit's loop gives the dense gradients."""
-    scene = _random_scene(0)
-    g = _gaussians(scene)
-    cams = [_scene_cam(), _axis_cam()]
+    scene = random_scene(0)
+    g = gaussians_of(scene)
+    cams = [scene_cam(), axis_cam()]
     Ks = jnp.stack([c.K for c in cams])
     Ts = jnp.stack([c.T_cw for c in cams])
     cfg = _chunked(CFG, 16, 4, True)

@@ -23,9 +23,9 @@ from jaxemg.splat.gaussians import PARAM_FIELDS
 from jaxemg.splat.rasterize import RasterConfig, check_overflow, rasterize
 from jaxemg.splat.reference import render_reference
 from test_splat_rasterize_chunked import assert_view_loop_grads_match
-from test_splat_rasterize import (CFG, STACK_CFG, STOP_MARGIN, _assert_close_to_reference, _axis_cam,
-                                  _gaussians, _loss_terms, _max_diff, _random_scene, _scene_cam,
-                                  _stacked_scene, _stop_rule_margin)
+from test_splat_rasterize import (CFG, STACK_CFG, STOP_MARGIN, assert_close_to_reference, axis_cam,
+                                  gaussians_of, loss_terms, max_diff, random_scene, scene_cam,
+                                  stacked_scene, stop_rule_margin)
 
 PCFG = dataclasses.replace(CFG, kernel="pallas_interpret", pallas_chunk=8)
 render_p = jax.jit(lambda g, cam: rasterize(g, cam, PCFG))
@@ -33,11 +33,11 @@ render_p = jax.jit(lambda g, cam: rasterize(g, cam, PCFG))
 
 @pytest.mark.parametrize("seed", [0, 1])
 def test_pallas_matches_reference(seed):
-    g, cam = _gaussians(_random_scene(seed)), _scene_cam()
-    assert _stop_rule_margin(g, cam) > STOP_MARGIN
+    g, cam = gaussians_of(random_scene(seed)), scene_cam()
+    assert stop_rule_margin(g, cam) > STOP_MARGIN
     out = render_p(g, cam)
     check_overflow(out, PCFG)
-    _assert_close_to_reference(out, render_reference(g, cam, CFG))
+    assert_close_to_reference(out, render_reference(g, cam, CFG))
     ref_fast = rasterize(g, cam, CFG)
     assert int(out.overflow.max_per_tile_seen) == int(ref_fast.overflow.max_per_tile_seen)
     assert int(out.overflow.tiles_over_capacity) == 0 and int(out.overflow.tiles_truncated) == 0
@@ -45,41 +45,41 @@ def test_pallas_matches_reference(seed):
 
 def test_pallas_with_8px_tiles_matches_reference():
     """P = 64 pixels per program (the small-image tile of fit.raster_for_size)."""
-    g, cam = _gaussians(_random_scene(0)), _scene_cam()
+    g, cam = gaussians_of(random_scene(0)), scene_cam()
     cfg = dataclasses.replace(PCFG, tile_size=8, max_tiles_per_gaussian=48)
     out = rasterize(g, cam, cfg)
     check_overflow(out, cfg)
-    _assert_close_to_reference(out, render_reference(g, cam, CFG))
+    assert_close_to_reference(out, render_reference(g, cam, CFG))
 
 
 def test_pallas_has_no_per_tile_capacity():
     """Thirty faint layers: the XLA path with K = 8 reports every tile over capacity; the Pallas
     kernels composite all 30 entries of every list and match the reference."""
-    g, cam = _stacked_scene(0.05, 30, with_small=False), _axis_cam()
+    g, cam = stacked_scene(0.05, 30, with_small=False), axis_cam()
     assert int(rasterize(g, cam, STACK_CFG).overflow.tiles_over_capacity) == 12
     cfg = dataclasses.replace(STACK_CFG, kernel="pallas_interpret", pallas_chunk=4)
     out = rasterize(g, cam, cfg)
     assert int(out.overflow.tiles_over_capacity) == 0 and int(out.overflow.max_per_tile_seen) == 30
-    _assert_close_to_reference(out, render_reference(g, cam, CFG))
+    assert_close_to_reference(out, render_reference(g, cam, CFG))
 
 
 def test_pallas_early_exit_behind_opaque_layers():
     """Four opaque layers stop every pixel by the third entry: the kernels leave the loop after
     the first chunk of 2, and the 20 Gaussians behind (tile (0, 0)) change nothing."""
-    g, cam = _stacked_scene(0.98, 4, with_small=True), _axis_cam()
+    g, cam = stacked_scene(0.98, 4, with_small=True), axis_cam()
     out = rasterize(g, cam, dataclasses.replace(STACK_CFG, kernel="pallas_interpret", pallas_chunk=2))
-    _assert_close_to_reference(out, render_reference(g, cam, CFG))
+    assert_close_to_reference(out, render_reference(g, cam, CFG))
     assert float(jnp.max(1.0 - out.alpha)) < 2e-3  # saturated everywhere
 
 
 def test_pallas_gradients_match_float64_xla():
-    scene = _random_scene(6)
-    g, cam = _gaussians(scene), _scene_cam()
-    loss = _loss_terms(lambda gg, cc, _: rasterize(gg, cc, PCFG), g, cam)
+    scene = random_scene(6)
+    g, cam = gaussians_of(scene), scene_cam()
+    loss = loss_terms(lambda gg, cc, _: rasterize(gg, cc, PCFG), g, cam)
     v32, (gp, gx) = jax.jit(jax.value_and_grad(loss, argnums=(0, 1)))(g.params(), jnp.zeros(6))
     with jax.enable_x64(True):
-        g64, cam64 = _gaussians(scene, jnp.float64), _scene_cam(jnp.float64)
-        loss64 = _loss_terms(lambda gg, cc, _: rasterize(gg, cc, CFG), g64, cam64)
+        g64, cam64 = gaussians_of(scene, jnp.float64), scene_cam(jnp.float64)
+        loss64 = loss_terms(lambda gg, cc, _: rasterize(gg, cc, CFG), g64, cam64)
         v64, (gp64, gx64) = jax.jit(jax.value_and_grad(loss64, argnums=(0, 1)))(
             g64.params(), jnp.zeros(6, jnp.float64))
         gp64 = jax.tree_util.tree_map(np.asarray, gp64)
@@ -97,8 +97,8 @@ def test_pallas_gradients_match_float64_xla():
 def test_pallas_in_the_fits_view_loop_and_under_vmap():
     """Two cameras through the fit's lax.map loop and through jax.vmap (Pallas adds a grid axis
     for the batch) give the single-view images; the loop's gradients match the XLA path's."""
-    g = _gaussians(_random_scene(0))
-    cams = [_scene_cam(), _axis_cam()]
+    g = gaussians_of(random_scene(0))
+    cams = [scene_cam(), axis_cam()]
     Ks, Ts = jnp.stack([c.K for c in cams]), jnp.stack([c.T_cw for c in cams])
     w, h = cams[0].width, cams[0].height
     mapped = jax.jit(lambda gg: render_views(gg, Ks, Ts, w, h, PCFG))(g)
@@ -108,14 +108,14 @@ def test_pallas_in_the_fits_view_loop_and_under_vmap():
         for batch in (mapped, vm):
             one = jax.tree_util.tree_map(lambda x: x[i], batch)
             for x, y in ((one.rgb, single.rgb), (one.alpha, single.alpha), (one.features, single.features)):
-                assert _max_diff(x, y) <= 1e-5
+                assert max_diff(x, y) <= 1e-5
 
     assert_view_loop_grads_match(g, Ks, Ts, w, h, PCFG)
 
 
 def test_empty_scene_pallas_is_background_with_zero_gradients():
-    from test_splat_rasterize import _blank
-    g, cam = _gaussians(_blank()), _scene_cam()
+    from test_splat_rasterize import blank_scene
+    g, cam = gaussians_of(blank_scene()), scene_cam()
     out = render_p(g, cam)
     assert np.allclose(np.asarray(out.rgb), np.asarray(CFG.background)) and float(out.alpha.max()) == 0
     grads = jax.jit(jax.grad(lambda p: jnp.sum(rasterize(g.replace(**p), cam, PCFG).rgb)))(g.params())
@@ -142,7 +142,7 @@ def test_pallas_kernel_config_errors():
     with pytest.raises(ValueError, match="tile_size"):
         RasterConfig(kernel="pallas", tile_size=12)
     if jax.default_backend() != "gpu":
-        g, cam = _gaussians(_random_scene(0)), _scene_cam()
+        g, cam = gaussians_of(random_scene(0)), scene_cam()
         with pytest.raises(ValueError, match="GPU only"):
             rasterize(g, cam, dataclasses.replace(CFG, kernel="pallas"))
 
@@ -150,7 +150,7 @@ def test_pallas_kernel_config_errors():
 def test_pallas_kernels_lower_to_triton_for_cuda(monkeypatch):
     """Forward and backward lower for a CUDA GPU (Pallas' Triton lowering runs here, the PTX
     compile does not): an operation the Triton lowering lacks fails this test on the CPU."""
-    g, cam = _gaussians(_random_scene(0)), _scene_cam()
+    g, cam = gaussians_of(random_scene(0)), scene_cam()
     cfg = dataclasses.replace(CFG, kernel="pallas")
     import jaxemg.splat.rasterize as R
 
