@@ -42,6 +42,8 @@ class TaskSpec:
       container: class of the container ("bowl" or "basket").
       distractors: classes of the distractor objects (free bodies, never picked).
       ordered: success needs the placements in ``picks`` order.
+      time_budget: default length of a closed-loop trial, s (about 2.5x the scripted expert's
+        mean episode: ~5.8 s per single pick, ~17 s for the ordered task).
     """
 
     name: str
@@ -50,6 +52,7 @@ class TaskSpec:
     container: str
     distractors: tuple[str, ...] = ()
     ordered: bool = False
+    time_budget: float = 15.0
 
 
 TASKS: dict[str, TaskSpec] = {
@@ -57,7 +60,7 @@ TASKS: dict[str, TaskSpec] = {
     "bottle_to_basket": TaskSpec("bottle_to_basket", "put the bottle in the basket", ("bottle",), "basket"),
     "ordered_into_bowl": TaskSpec("ordered_into_bowl",
                                   "put the toy, then the banana, then the bottle in the bowl",
-                                  ("plush_toy", "banana", "bottle"), "bowl", ordered=True),
+                                  ("plush_toy", "banana", "bottle"), "bowl", ordered=True, time_budget=45.0),
     "cluttered_banana_to_bowl": TaskSpec("cluttered_banana_to_bowl", "put the banana in the bowl",
                                          ("banana",), "bowl", ("cube", "cylinder", "mug", "cube")),
 }

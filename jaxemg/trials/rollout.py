@@ -24,7 +24,7 @@ and at every control step (30 Hz), exactly as the demo recorder does:
 
 The trial ends at success (the task's detector, :class:`~jaxemg.sim.tasks.SuccessTracker`:
 every pick object inside the container and released, in order for the ordered task) or at the
-time budget (:data:`TIME_BUDGETS`, about 2.5x the scripted expert's mean episode).
+time budget (the task's :attr:`~jaxemg.sim.tasks.TaskSpec.time_budget`).
 
 Monitors (:class:`TrialMonitor`), per control step:
 
@@ -77,10 +77,6 @@ def check_cues(name: str) -> str:
     return name
 
 
-TIME_BUDGETS: dict[str, float] = {"banana_to_bowl": 15.0, "bottle_to_basket": 15.0,
-                                  "ordered_into_bowl": 45.0, "cluttered_banana_to_bowl": 15.0}
-"""Default trial length per task, s (scripted expert: ~5.8 s per single pick, ~17 s ordered)."""
-
 ARM_BODIES = ("arm_yaw", "arm_shoulder", "arm_elbow", "arm_forearm_roll", "arm_wrist_pitch",
               "arm_wrist_roll", "finger_left", "finger_right")
 """Bodies whose geoms are checked for collisions (the arm from the yaw link to the fingers)."""
@@ -94,7 +90,7 @@ class RolloutConfig:
     """Actions of each sampled chunk executed before the next chunk is sampled (Diffusion
     Policy executes 8 of 16); at most the chunk length."""
     time_budget: float = 0.0
-    """Trial length limit, s; 0 = :data:`TIME_BUDGETS` of the task."""
+    """Trial length limit, s; 0 = the task's ``TaskSpec.time_budget``."""
     penetration: float = 0.003
     """An arm link deeper than this inside the table, container or an object is a collision."""
     knock_distance: float = 0.03
@@ -406,7 +402,7 @@ def run_trial(actor, task: str, seed: int, cfg: RolloutConfig = RolloutConfig(),
     monitor = TrialMonitor(scene, d, cfg)
     fmax = ARM.finger_range[1]
     nsub = scene.config.substeps
-    budget = cfg.time_budget or TIME_BUDGETS[spec.name]
+    budget = cfg.time_budget or spec.time_budget
     max_steps = int(round(budget * scene.config.fps))
     history, queue = [], []
     act_times, chunks, steps = [], 0, 0
