@@ -94,6 +94,7 @@ def test_evaluate_stops_cleanly_when_none_reads(tiny, tmp_path, capsys):
     assert not (tmp_path / "out").exists()
 
 
+@pytest.mark.slow
 def test_resume_falls_back_sets_aside_and_continues_exactly(tiny, tmp_path):
     cfg, env, run_dir, final = tiny
     bad = _copy(run_dir, tmp_path / "run")
@@ -117,6 +118,7 @@ def test_resume_falls_back_sets_aside_and_continues_exactly(tiny, tmp_path):
         assert [r["iteration"] for r in csv.DictReader(f)] == ["1.0", "2.0", "3.0"]
 
 
+@pytest.mark.slow
 def test_train_cli_resume_stops_cleanly_when_none_reads(tiny, tmp_path):
     bad = _copy(tiny[2], tmp_path / "run", damage=(1, 2, 3))
     r = subprocess.run([sys.executable, "train.py", "--resume", bad], cwd=ROOT, capture_output=True, text=True,
@@ -171,6 +173,7 @@ def test_runs_without_the_actor_entry_load_or_name_what_is_missing(tiny, tmp_pat
 
 
 # ---------------------------------------------------------------------------- VLA policy checkpoints
+@pytest.mark.slow
 def test_policy_checkpoints_fall_back_and_resume_sets_aside(tmp_path):
     from jaxemg.policy import checkpoint as PC
     from jaxemg.policy import model as M
