@@ -61,6 +61,7 @@ def _cli():
     return mod.main
 
 
+@pytest.mark.slow
 def test_evaluate_falls_back_to_the_newest_readable(tiny, tmp_path, capsys):
     _, _, run_dir, _ = tiny
     bad = _copy(run_dir, tmp_path / "run")

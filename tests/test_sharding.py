@@ -207,6 +207,7 @@ print("done", pid, int(state.iteration))
 """
 
 
+@pytest.mark.slow
 def test_two_process_distributed_cpu(tmp_path):
     with socket.socket() as s:
         s.bind(("localhost", 0))

@@ -58,6 +58,7 @@ def test_resume_equals_uninterrupted(tiny, tmp_path):
     assert meta["config"]["ppo"]["num_envs"] == 4
 
 
+@pytest.mark.slow
 def test_divergence_stops_and_keeps_last_good_checkpoint(tiny, tmp_path):
     """A run whose next update turns non-finite stops with TrainingDiverged naming the iteration,
     keeps its last good checkpoint as the latest and writes no metrics row for the bad iteration.

@@ -127,6 +127,7 @@ def test_gaussian_trial_records_the_grounding(trial):
         np.testing.assert_allclose(rec["cues"][k][0], v, atol=1e-6)
 
 
+@pytest.mark.slow
 def test_cue_fields_have_the_oracle_layout(trial):
     _, rec = trial
     f = {k: v[0] for k, v in rec["cues"].items()}
@@ -139,6 +140,7 @@ def test_cue_fields_have_the_oracle_layout(trial):
     assert 0 <= f["alpha"].min() and f["alpha"].max() <= 1 + 1e-5 and f["alpha"].mean() > 0.5
 
 
+@pytest.mark.slow
 def test_heatmap_overlaps_the_true_target_mask(trial):
     _, rec = trial
     src = rec["cue_source"]
