@@ -212,3 +212,24 @@ def test_expert_solves_every_task_physics_only(task):
     assert len(fp) == len(TK.TASKS[task].picks) and min(fp) > 0
     if TK.TASKS[task].ordered:
         assert list(fp) == sorted(fp)
+
+
+def test_episodes_record_the_privileged_object_poses(tmp_path):
+    """object_poses (T, K, 7): every task object's world pose then the container's, before each
+    step's action; step 0 is the reset state, the picked object moves, the static container does
+    not; saved and loaded with the demo."""
+    ep = E.run_episode("bottle_to_basket", 2, E.ScriptedExpertConfig(image_size=(0, 0)), max_steps=120)
+    s = TS.build_task_scene("bottle_to_basket", 2)
+    d = mujoco.MjData(s.model)
+    s.reset(d)
+    T, K = ep.actions.shape[0], len(s.objects) + 1
+    assert ep.object_poses.shape == (T, K, 7) and ep.object_poses.dtype == np.float32
+    for k, o in enumerate(s.objects):
+        np.testing.assert_allclose(ep.object_poses[0, k], d.qpos[o.qpos_adr:o.qpos_adr + 7], atol=1e-6)
+    np.testing.assert_allclose(ep.object_poses[:, -1], np.broadcast_to(ep.object_poses[0, -1], (T, 7)))
+    np.testing.assert_allclose(ep.object_poses[:, -1, :3], np.broadcast_to(s.container.pos, (T, 3)), atol=1e-6)
+    np.testing.assert_allclose(np.linalg.norm(ep.object_poses[..., 3:], axis=-1), 1.0, atol=1e-5)
+    pick = next(k for k, o in enumerate(s.objects) if o.role == "pick")
+    assert np.ptp(ep.object_poses[:, pick, 2]) > 0.02      # lifted within 120 steps (4 s)
+    loaded = D.load_episode(D.save_episode(tmp_path / "ep000_seed2.npz", ep))
+    np.testing.assert_array_equal(loaded["object_poses"], ep.object_poses)

@@ -8,6 +8,9 @@ File layout (:func:`save_episode` / :func:`load_episode`), T steps at ``fps`` (3
   gripper      (T, 1)  float32      measured gripper opening in [0, 1] (1 = fully open)
   proprio      (T, 7)  float32      [qpos, gripper] (``ObsEncoderConfig.proprio_dim``)
   actions      (T, 7)  float32      [6 arm joint targets (rad), gripper command in [0, 1]]
+  object_poses (T, K, 7) float32    privileged state: world pose of every task object (the
+                                    scene's objects in order, then the container): position (m)
+                                    + quaternion wxyz, at step t (before its action)
   instruction_embedding (E,) float32  ``jaxemg.features.oracle.text_embedding(instruction)``
                                     (E = 512; the offline stand-in for CLIP's text tower)
   first_placed (P,)    int32        control step of each pick object's first placement
@@ -44,7 +47,7 @@ from jaxemg.sim import expert as E
 from jaxemg.sim import tasks as TK
 
 FORMAT_VERSION = 1
-ARRAYS = ("images", "qpos", "qvel", "gripper", "proprio", "actions")
+ARRAYS = ("images", "qpos", "qvel", "gripper", "proprio", "actions", "object_poses")
 
 
 def instruction_embedding(instruction: str, dim: int = 512) -> np.ndarray:

@@ -108,6 +108,8 @@ class Episode:
     gripper: np.ndarray
     proprio: np.ndarray
     actions: np.ndarray
+    object_poses: np.ndarray | None = None
+    """(T, K, 7) float32 privileged state (:func:`object_poses` at every step)."""
     first_placed: tuple[int, ...] = ()
     cues: dict | None = None
     """With ``ScriptedExpertConfig.record_cues``: target_mask, object_mask, class_map, target_pose."""
@@ -115,6 +117,13 @@ class Episode:
     @property
     def length(self) -> int:
         return int(self.actions.shape[0])
+
+
+def object_poses(scene: TK.TaskScene, data: mujoco.MjData) -> np.ndarray:
+    """(K, 7) float32 world poses of the task objects (``scene.objects`` in order, then the
+    container): body position, m, and quaternion wxyz; the privileged state of a demo step."""
+    ids = [o.body_id for o in scene.objects] + [scene.container.body_id]
+    return np.concatenate([data.xpos[ids], data.xquat[ids]], 1).astype(np.float32)
 
 
 FINGER_REACH = 0.025
@@ -269,7 +278,7 @@ def run_episode(task: str, seed: int, cfg: ScriptedExpertConfig = ScriptedExpert
     renderer = OffscreenRenderer(m, W, H, cfg.shadows) if H > 0 and W > 0 else None
     fmax = ARM.finger_range[1]
     nsub = scene.config.substeps
-    rec = {k: [] for k in ("images", "qpos", "qvel", "gripper", "actions", "target_mask", "object_mask",
+    rec = {k: [] for k in ("images", "qpos", "qvel", "gripper", "actions", "object_poses", "target_mask", "object_mask",
                            "class_map", "target_xyz")}
     seg = None
     current = [next(k for k, o in enumerate(scene.objects) if o.role == "pick")]
@@ -296,6 +305,7 @@ def run_episode(task: str, seed: int, cfg: ScriptedExpertConfig = ScriptedExpert
             record_cues()
         rec["qpos"].append(d.qpos[scene.arm_qpos].astype(np.float32))
         rec["qvel"].append(d.qvel[scene.arm_qvel].astype(np.float32))
+        rec["object_poses"].append(object_poses(scene, d))
         rec["gripper"].append(np.float32([np.mean(d.qpos[scene.finger_qpos]) / fmax]))
         rec["actions"].append(np.r_[q_t, g_t].astype(np.float32))
         d.ctrl[scene.arm_ctrl] = q_t
@@ -339,7 +349,7 @@ def run_episode(task: str, seed: int, cfg: ScriptedExpertConfig = ScriptedExpert
     qpos, gripper = np.stack(rec["qpos"]), np.stack(rec["gripper"])
     return Episode(task=scene.task.name, instruction=scene.task.instruction, seed=int(seed),
                    fps=scene.config.fps, success=bool(success), images=images, qpos=qpos,
-                   qvel=np.stack(rec["qvel"]), gripper=gripper,
+                   qvel=np.stack(rec["qvel"]), gripper=gripper, object_poses=np.stack(rec["object_poses"]),
                    proprio=np.concatenate([qpos, gripper], 1).astype(np.float32),
                    actions=np.stack(rec["actions"]), first_placed=tuple(tracker.first_placed),
                    cues=_cue_arrays(rec, scene) if seg is not None else None)
