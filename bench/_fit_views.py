@@ -19,7 +19,8 @@ from jaxemg.splat.fit import FitConfig, raster_for_size
 LARGE_IMAGE_ITERATIONS = 100
 """Iterations above 320 x 240 unless --iterations is given: at 640 x 480 on an H100, 100 steps
 fit 4 views in 1.70 s (held-out PSNR 26.99 dB, CLIP cos 0.943) and FitConfig's 150 in 2.39 s
-(27.26 dB, 0.944) (docs/results.md); the issue's goal is <= 2 s."""
+(27.26 dB, 0.944) (docs/history/results_notebook.md, "640 x 480 on an H100 with the Pallas
+compositor"); the issue's goal is <= 2 s."""
 
 
 def default_config(width: int, height: int, iterations: int | None, capacity: int | None) -> FitConfig:

@@ -19,7 +19,8 @@ CFG = ViewPlanConfig()
 # on it, with the base at 0.35 m and a 0.45 m table, where most of its poses are reachable. On
 # the default el15 grid the same scene gives planned 0.69 vs random 0.64-0.73: the plan's
 # objective (coverage of the coarse support) and the test's reference views (40 deg all around)
-# differ more for low views; docs/results.md compares the grids on fitted scenes.
+# differ more for low views; docs/history/results_notebook.md ("A higher grid, el25", "El15 with
+# views kept above the support's top") compares the grids on fitted scenes.
 OLD_GRID = ViewPlanConfig(azimuths_deg=(-75.0, -50.0, -25.0, 0.0, 25.0, 50.0, 75.0), elevations_deg=(25.0, 45.0, 65.0),
                       distances=(0.25, 0.35))
 BASE_QUAT = np.array([1.0, 0.0, 0.0, 0.0])
