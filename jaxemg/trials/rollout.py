@@ -5,7 +5,9 @@ the demos' scene generator; evaluation seeds should not overlap the training dem
 and at every control step (30 Hz), exactly as the demo recorder does:
 
   1. observe: wrist RGB at the policy's image size (the ``frames`` most recent, the first one
-     repeated at the start), proprio [arm qpos (6, rad), gripper opening in [0, 1]], and, for
+     repeated at the start; none rendered for an image size (0, 0)), proprio [arm qpos (6, rad),
+     gripper opening in [0, 1]], the privileged ``object_poses`` (K, 7) (:func:`jaxemg.sim.expert.object_poses`:
+     for state policies, :mod:`jaxemg.policy.state_policy`), and, for
      an actor that wants them, the cues of the current pick object from the cue source
      :attr:`RolloutConfig.cues` (the actor's own ``cues`` attribute, when set, overrides it):
 
@@ -59,6 +61,7 @@ import mujoco
 import numpy as np
 
 from jaxemg.sim import oracle_cues as SC
+from jaxemg.sim.expert import object_poses
 from jaxemg.sim.render import OffscreenRenderer
 from jaxemg.sim import tasks as TK
 from jaxemg.sim import success as SU
@@ -393,7 +396,7 @@ def run_trial(actor, task: str, seed: int, cfg: RolloutConfig = RolloutConfig(),
     if hasattr(actor, "seed"):
         actor.seed = int(seed)
     actor.reset(scene)
-    renderer = OffscreenRenderer(m, W, H, cfg.shadows)
+    renderer = OffscreenRenderer(m, W, H, cfg.shadows) if H > 0 and W > 0 else None  # (0, 0): state actors
     source = check_cues(getattr(actor, "cues", None) or cfg.cues) if actor.needs_cues else ""
     t_start = time.perf_counter()
     seg, gauss = _open_cue_source(source, scene, d, (H, W), cfg)
@@ -410,13 +413,13 @@ def run_trial(actor, task: str, seed: int, cfg: RolloutConfig = RolloutConfig(),
     cue_rec = []
     try:
         for step in range(max_steps):
-            img = renderer.render(d, scene.wrist_camera)
+            img = renderer.render(d, scene.wrist_camera) if renderer is not None else np.zeros((H, W, 3), np.uint8)
             history = (history or [img] * F)[1:] + [img]
             proprio = np.r_[d.qpos[scene.arm_qpos], np.mean(d.qpos[scene.finger_qpos]) / fmax].astype(np.float32)
             current = SC.current_pick(scene, tracker.first_placed)
             if not queue:
                 obs = {"images": np.stack(history), "proprio": proprio, "step": step,
-                       **_cue_observation(seg, gauss, scene, d, current)}
+                       "object_poses": object_poses(scene, d), **_cue_observation(seg, gauss, scene, d, current)}
                 if gauss is not None and rec is not None:
                     cue_rec.append(obs["cues"])
                 t0 = time.perf_counter()
@@ -442,7 +445,8 @@ def run_trial(actor, task: str, seed: int, cfg: RolloutConfig = RolloutConfig(),
             if ok and cfg.stop_on_success:
                 break
     finally:
-        renderer.close()
+        if renderer is not None:
+            renderer.close()
         if seg is not None:
             seg.close()
     fps = scene.config.fps

@@ -1,0 +1,164 @@
+"""Privileged-state diffusion policy: the VLA's ScaleDP action expert (:class:`jaxemg.policy.dit.ActionExpert`)
+conditioned on proprioception and the task objects' poses instead of images (the first rung of
+issue 31: if this policy cannot do the task, the fault is not in what the images show).
+
+Inputs per step (raw; min-max normalised inside, :mod:`jaxemg.policy.normalizer`):
+  proprio (B, 7)   6 arm joint positions (rad) + gripper opening in [0, 1]
+  state   (B, S)   the task objects' world poses, flattened: ``sim.expert.object_poses`` (K, 7)
+                   (position m + quaternion wxyz, the scene's objects then the container), S = 7K
+Output: an action chunk (B, chunk, 7) of absolute arm joint targets (rad) + gripper command, as
+the VLA's. Training: epsilon-MSE of the DDIM schedule (:mod:`jaxemg.policy.diffusion`), chunks of
+the demo's actions from step t (the last action repeated past the episode's end).
+"""
+from __future__ import annotations
+
+import dataclasses
+
+import flax.linen as nn
+import jax
+import jax.numpy as jnp
+import numpy as np
+import optax
+from flax import struct
+
+from jaxemg.policy import diffusion as D
+from jaxemg.policy import normalizer as N
+from jaxemg.policy.config import EXPERT_PRESETS, DiffusionConfig, ExpertConfig
+from jaxemg.policy.dit import ActionExpert
+
+
+@dataclasses.dataclass(frozen=True)
+class StatePolicyConfig:
+    """The privileged-state policy (module docstring)."""
+
+    expert: ExpertConfig = EXPERT_PRESETS["test"]
+    """Action expert (chunk length and action size included)."""
+    diffusion: DiffusionConfig = DiffusionConfig()
+    """DDIM recipe."""
+    hidden: int = 128
+    """Width of the state encoder's hidden layer."""
+    cond_dim: int = 64
+    """Condition vector size fed to the expert."""
+
+
+@struct.dataclass
+class StateStats:
+    """Min-max statistics of the policy's inputs and actions."""
+
+    proprio: N.MinMaxStats
+    state: N.MinMaxStats
+    action: N.MinMaxStats
+
+
+class StatePolicy(nn.Module):
+    """eps (B, chunk, 7) from noisy normalised actions x, diffusion steps t (B,) and the
+    normalised proprio (B, 7) and state (B, S)."""
+
+    cfg: StatePolicyConfig
+
+    def setup(self):
+        self.enc_hidden = nn.Dense(self.cfg.hidden)
+        self.enc_out = nn.Dense(self.cfg.cond_dim)
+        self.enc_norm = nn.LayerNorm()
+        self.expert = ActionExpert(self.cfg.expert)
+
+    def cond(self, proprio: jax.Array, state: jax.Array) -> jax.Array:
+        h = nn.gelu(self.enc_hidden(jnp.concatenate([proprio, state], -1)))
+        return self.enc_norm(self.enc_out(h))
+
+    def __call__(self, x: jax.Array, t: jax.Array, proprio: jax.Array, state: jax.Array) -> jax.Array:
+        return self.expert(x, t, self.cond(proprio, state))
+
+
+def samples(episodes: list, chunk: int) -> dict[str, np.ndarray]:
+    """Training samples of demo episodes (each with ``proprio`` (T, 7), ``object_poses`` (T, K, 7),
+    ``actions`` (T, 7)): one per step, {"proprio" (N, 7), "state" (N, 7K), "actions" (N, chunk, 7)}."""
+    out = {"proprio": [], "state": [], "actions": []}
+    for ep in episodes:
+        a = np.asarray(ep["actions"], np.float32)
+        T = len(a)
+        idx = np.minimum(np.arange(T)[:, None] + np.arange(chunk)[None], T - 1)
+        out["proprio"].append(np.asarray(ep["proprio"], np.float32))
+        out["state"].append(np.asarray(ep["object_poses"], np.float32).reshape(T, -1))
+        out["actions"].append(a[idx])
+    sizes = {s.shape[1] for s in out["state"]}
+    if len(sizes) != 1:
+        raise ValueError(f"episodes with different object counts (state sizes {sorted(sizes)}): one task at a time")
+    return {k: np.concatenate(v) for k, v in out.items()}
+
+
+def fit_stats(data: dict[str, np.ndarray]) -> StateStats:
+    return StateStats(proprio=N.fit(jnp.asarray(data["proprio"])), state=N.fit(jnp.asarray(data["state"])),
+                      action=N.fit(jnp.asarray(data["actions"]).reshape(-1, data["actions"].shape[-1])))
+
+
+def init(cfg: StatePolicyConfig, state_dim: int, key: jax.Array) -> dict:
+    e = cfg.expert
+    return StatePolicy(cfg).init(key, jnp.zeros((1, e.chunk, e.action_dim)), jnp.zeros((1,), jnp.int32),
+                                 jnp.zeros((1, 7)), jnp.zeros((1, state_dim)))
+
+
+def make_train_step(cfg: StatePolicyConfig, tx: optax.GradientTransformation):
+    """``step(params, opt_state, stats, batch, key) -> (params, opt_state, loss)``, jitted: one
+    Adam step on the epsilon-MSE of a batch {"proprio", "state", "actions"} (raw)."""
+    model = StatePolicy(cfg)
+    acp = jnp.asarray(D.alphas_cumprod(D.betas_squaredcos_cap_v2(cfg.diffusion.train_steps)), jnp.float32)
+
+    def loss_fn(params, stats, batch, key):
+        k_t, k_n = jax.random.split(key)
+        x0 = N.normalize(stats.action, batch["actions"])
+        t = jax.random.randint(k_t, (x0.shape[0],), 0, cfg.diffusion.train_steps)
+        noise = jax.random.normal(k_n, x0.shape)
+        eps = model.apply(params, D.add_noise(acp, x0, noise, t), t, N.normalize(stats.proprio, batch["proprio"]),
+                          N.normalize(stats.state, batch["state"]))
+        return jnp.mean(jnp.square(eps - noise))
+
+    @jax.jit
+    def step(params, opt_state, stats, batch, key):
+        loss, grads = jax.value_and_grad(loss_fn)(params, stats, batch, key)
+        updates, opt_state = tx.update(grads, opt_state, params)
+        return optax.apply_updates(params, updates), opt_state, loss
+
+    return step
+
+
+def make_sampler(cfg: StatePolicyConfig):
+    """``sample(params, stats, proprio (B, 7), state (B, S), key) -> (B, chunk, 7)`` raw actions
+    (DDIM, jitted)."""
+    model = StatePolicy(cfg)
+    e = cfg.expert
+
+    @jax.jit
+    def sample(params, stats, proprio, state, key):
+        p, s = N.normalize(stats.proprio, proprio), N.normalize(stats.state, state)
+
+        def eps_fn(x, t):
+            return model.apply(params, x, t, p, s)
+
+        x = D.sample(eps_fn, key, (proprio.shape[0], e.chunk, e.action_dim), cfg.diffusion)
+        return N.denormalize(stats.action, x)
+
+    return sample
+
+
+class StateActor:
+    """A trial actor (:func:`jaxemg.trials.rollout.run_trial`) of a trained state policy: acts on
+    the observation's ``proprio`` and ``object_poses``; renders no images."""
+
+    needs_cues = False
+    image_size = (0, 0)
+    frames = 1
+
+    def __init__(self, cfg: StatePolicyConfig, params, stats: StateStats, seed: int = 0, label: str = "state"):
+        self.cfg, self.params, self.stats, self.seed, self.label = cfg, params, stats, seed, label
+        self.sample = make_sampler(cfg)
+
+    def reset(self, scene) -> None:
+        self.key, self.k = jax.random.PRNGKey(self.seed), 0
+
+    def act(self, obs: dict) -> np.ndarray:
+        out = self.sample(self.params, self.stats, jnp.asarray(obs["proprio"][None], jnp.float32),
+                          jnp.asarray(np.asarray(obs["object_poses"], np.float32).reshape(1, -1)),
+                          jax.random.fold_in(self.key, self.k))
+        self.k += 1
+        return np.asarray(out[0])

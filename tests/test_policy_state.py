@@ -1,0 +1,61 @@
+"""The privileged-state diffusion policy (issue 31's first rung): samples from demos, training
+learns a constant chunk, and a trial actor that acts on proprio + object poses without images."""
+import numpy as np
+import jax
+import optax
+
+from jaxemg.policy import state_policy as SP
+from jaxemg.sim import expert as E
+from jaxemg.trials import rollout as R
+
+CFG = SP.StatePolicyConfig()
+
+
+def _episodes(n=2, T=20, K=2, seed=0):
+    rng = np.random.default_rng(seed)
+    return [{"proprio": rng.uniform(-1, 1, (T, 7)).astype(np.float32),
+             "object_poses": rng.uniform(-1, 1, (T, K, 7)).astype(np.float32),
+             "actions": rng.uniform(-1, 1, (T, 7)).astype(np.float32)} for _ in range(n)]
+
+
+def test_samples_chunk_the_actions_and_repeat_the_last():
+    eps = _episodes()
+    d = SP.samples(eps, CFG.expert.chunk)
+    assert d["proprio"].shape == (40, 7) and d["state"].shape == (40, 14)
+    assert d["actions"].shape == (40, CFG.expert.chunk, 7)
+    a = eps[0]["actions"]
+    np.testing.assert_array_equal(d["actions"][3, :5], a[3:8])
+    np.testing.assert_array_equal(d["actions"][19], np.broadcast_to(a[-1], (CFG.expert.chunk, 7)))
+    np.testing.assert_array_equal(d["state"][20], eps[1]["object_poses"][0].reshape(-1))
+
+
+def test_training_learns_a_constant_chunk():
+    """Every sample's chunk is the same action c: after training, sampled chunks are near c."""
+    d = SP.samples(_episodes(T=30), CFG.expert.chunk)
+    c = np.linspace(-0.5, 0.5, 7).astype(np.float32)
+    d["actions"][:] = c
+    d["actions"][0, 0] = c + 0.5          # a range for the min-max normaliser
+    stats = SP.fit_stats(d)
+    params = SP.init(CFG, d["state"].shape[1], jax.random.PRNGKey(0))
+    tx = optax.adam(3e-3)
+    opt, step = tx.init(params), SP.make_train_step(CFG, tx)
+    losses = []
+    for s in range(300):
+        b = {k: v[(np.arange(32) + 7 * s) % len(v)] for k, v in d.items()}
+        params, opt, loss = step(params, opt, stats, b, jax.random.PRNGKey(s))
+        losses.append(float(loss))
+    assert np.mean(losses[-20:]) < 0.3 * np.mean(losses[:20])
+    out = SP.make_sampler(CFG)(params, stats, d["proprio"][:4], d["state"][:4], jax.random.PRNGKey(9))
+    assert out.shape == (4, CFG.expert.chunk, 7)
+    assert float(np.median(np.abs(np.asarray(out) - c))) < 0.1
+
+
+def test_state_actor_runs_a_trial_without_images():
+    ep = E.run_episode("banana_to_bowl", 0, E.ScriptedExpertConfig(image_size=(0, 0)), max_steps=40)
+    d = SP.samples([{"proprio": ep.proprio, "object_poses": ep.object_poses, "actions": ep.actions}],
+                   CFG.expert.chunk)
+    stats = SP.fit_stats(d)
+    actor = SP.StateActor(CFG, SP.init(CFG, d["state"].shape[1], jax.random.PRNGKey(1)), stats)
+    res, rec = R.run_trial(actor, "banana_to_bowl", 3, R.RolloutConfig(time_budget=0.5), record=True)
+    assert res.steps == 15 and res.chunks == 2 and not res.success
+    assert rec["images"].shape == (15, 0, 0, 3) and np.all(np.isfinite(rec["actions"]))
