@@ -1,8 +1,9 @@
 """The privileged-state diffusion policy (issue 31's first rung): samples from demos, training
 learns a constant chunk, and a trial actor that acts on proprio + object poses without images."""
-import numpy as np
 import jax
+import numpy as np
 import optax
+import pytest
 
 from jaxemg.policy import state_policy as SP
 from jaxemg.sim import expert as E
@@ -29,6 +30,7 @@ def test_samples_chunk_the_actions_and_repeat_the_last():
     np.testing.assert_array_equal(d["state"][20], eps[1]["object_poses"][0].reshape(-1))
 
 
+@pytest.mark.slow
 def test_training_learns_a_constant_chunk():
     """Every sample's chunk is the same action c: after training, sampled chunks are near c."""
     d = SP.samples(_episodes(T=30), CFG.expert.chunk)
