@@ -199,8 +199,9 @@ def _nanstat(x, fn) -> float | None:
 
 
 # ---------------------------------------------------------------------------- rollout
-def _load(export_dir: str, method: str, runtime: str, protocol_args: dict):
-    """(manifest, protocol, model, policy or None, layout) of the export in ``export_dir``."""
+def _load(export_dir: str, method: str, runtime: str, initial_mode: str | None, **protocol_args):
+    """(manifest, protocol, model, policy or None, layout) of the export in ``export_dir``;
+    ``protocol_args``: the Protocol overrides (episodes, seed, window, shift_time)."""
     if method not in METHODS:
         raise Sim2SimError(f"method must be one of {METHODS}, got {method!r}")
     if not os.path.isdir(export_dir):
@@ -209,7 +210,6 @@ def _load(export_dir: str, method: str, runtime: str, protocol_args: dict):
         m = Manifest.load(os.path.join(export_dir, FILENAME), verify_files=True)
     except ManifestError as e:
         raise Sim2SimError(str(e)) from e
-    initial_mode = protocol_args.pop("initial_mode")
     p = Protocol.from_manifest(m, **protocol_args,
                                initial_mode=None if initial_mode is None else MODES.index(initial_mode))
     model = mujoco.MjModel.from_xml_path(os.path.join(export_dir, m.files["model_xml"]))
@@ -347,8 +347,8 @@ def run(export_dir: str, episodes: int | None = None, seed: int | None = None, r
         method: str = "policy", window: float | None = None, shift_time: float | None = None,
         initial_mode: str | None = None, log: Callable[[str], None] = print) -> dict:
     """Runs the protocol on the export in ``export_dir``; returns the JSON-ready result."""
-    m, p, model, policy, layout = _load(export_dir, method, runtime, dict(
-        episodes=episodes, seed=seed, window=window, shift_time=shift_time, initial_mode=initial_mode))
+    m, p, model, policy, layout = _load(export_dir, method, runtime, initial_mode, episodes=episodes, seed=seed,
+                                        window=window, shift_time=shift_time)
     ctrl_dt, n_sub = float(m.control["ctrl_dt"]), int(m.control["n_substeps"])
     shift, total = p.steps(ctrl_dt)
     plan = _episodes(p, m, total)

@@ -102,7 +102,7 @@ def make_train_step(cfg: StatePolicyConfig, tx: optax.GradientTransformation):
     """``step(params, opt_state, stats, batch, key) -> (params, opt_state, loss)``, jitted: one
     Adam step on the epsilon-MSE of a batch {"proprio", "state", "actions"} (raw)."""
     model = StatePolicy(cfg)
-    acp = jnp.asarray(D.alphas_cumprod(D.betas_squaredcos_cap_v2(cfg.diffusion.train_steps)), jnp.float32)
+    acp = D.make_schedule(cfg.diffusion).alphas_cumprod
 
     def loss_fn(params, stats, batch, key):
         k_t, k_n = jax.random.split(key)
