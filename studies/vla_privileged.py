@@ -1,18 +1,26 @@
 """The privileged-state rung of issue 31: the VLA's diffusion expert on proprioception + object
 poses (no images), trained on scripted demos of one task and run closed loop.
 
-  python studies/vla_privileged.py --task banana_to_bowl --demos 50 --steps 3000 --trials 50 \
+  python studies/vla_privileged.py --task banana_to_bowl --demos 50 --steps 3000 --trials 50 \\
       --seed0 500 --json runs/vla_privileged.json
 
 Demos: seeds ``--demo-seed`` upward (only successful expert episodes kept; no images, so they are
-fast); trials: scene seeds ``--seed0`` upward (keep them clear of the demo seeds; tuning seeds
-< 10000, report on >= 10000). Prints the trial table (success, collisions, false / missed grasps
-with Wilson intervals) and writes the trial records, losses and config to ``--json``.
+fast; ``--workers`` processes; ``--demo-cache FILE.npz`` keeps them for the next run); training:
+``--steps`` Adam steps in jitted ``lax.scan`` blocks on the default JAX device (a GPU runs the
+policy's matmuls at JAX's default precision, TF32 on Hopper: a network, not geometry), with an
+optional warm-up + cosine schedule and EMA weights; trials: at every ``--eval-at`` step, each
+``--modes`` entry ("execK": receding horizon, K actions per chunk; "ens": temporal ensembling,
+:mod:`jaxemg.trials.ensemble`) on scene seeds ``--seed0`` upward (keep them clear of the demo
+seeds; tuning seeds < 10000, report on >= 10000), run by ``--workers`` CPU processes. Prints
+one table per evaluation and writes every trial, the losses and the config to ``--json``.
 """
 from __future__ import annotations
 
 import argparse
+import concurrent.futures as cf
+import dataclasses
 import json
+import multiprocessing as mp
 import os
 import sys
 import time
@@ -20,80 +28,184 @@ import time
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
 import jax  # noqa: E402
+import jax.numpy as jnp  # noqa: E402
 import numpy as np  # noqa: E402
 import optax  # noqa: E402
 
 from jaxemg import config as C  # noqa: E402
 from jaxemg.policy import state_policy as SP  # noqa: E402
+from jaxemg.policy.config import EXPERT_PRESETS, ExpertConfig  # noqa: E402
 from jaxemg.sim import expert as E  # noqa: E402
+from jaxemg.trials import ensemble as TE  # noqa: E402
 from jaxemg.trials import rollout as R  # noqa: E402
 from jaxemg.trials import summary as S  # noqa: E402
 
 
-def demos(task: str, n: int, seed0: int) -> list[dict]:
-    """``n`` successful expert episodes of ``task`` from seed ``seed0`` upward (no images)."""
-    cfg, out, seed = E.ScriptedExpertConfig(image_size=(0, 0)), [], seed0
-    while len(out) < n:
-        ep = E.run_episode(task, seed, cfg)
-        seed += 1
-        if ep.success:
-            out.append({"proprio": ep.proprio, "object_poses": ep.object_poses, "actions": ep.actions})
-        if seed - seed0 > 3 * n:
-            raise RuntimeError(f"the expert succeeded in only {len(out)} of {seed - seed0} {task} episodes")
+def cpu_worker() -> None:
+    """Process-pool initializer: workers run JAX on the CPU (the parent may hold the GPU)."""
+    jax.config.update("jax_platforms", "cpu")
+
+
+def demo_episode(task: str, seed: int):
+    ep = E.run_episode(task, seed, E.ScriptedExpertConfig(image_size=(0, 0)))
+    if not ep.success:
+        return None
+    return {"proprio": ep.proprio, "object_poses": ep.object_poses, "actions": ep.actions, "seed": seed}
+
+
+def pool(workers: int):
+    return cf.ProcessPoolExecutor(workers, mp_context=mp.get_context("spawn"), initializer=cpu_worker)
+
+
+def demos(task: str, n: int, seed0: int, workers: int = 1) -> list[dict]:
+    """``n`` successful expert episodes of ``task``: the first ``n`` successes of seeds
+    ``seed0, seed0 + 1, ...`` (no images)."""
+    out, seed = [], seed0
+    with pool(workers) as ex:
+        while len(out) < n:
+            batch = list(range(seed, seed + max(workers, int(1.2 * (n - len(out))) + 1)))
+            out += [e for e in ex.map(demo_episode, [task] * len(batch), batch) if e is not None]
+            seed = batch[-1] + 1
+            if seed - seed0 > 3 * n:
+                raise RuntimeError(f"the expert succeeded in only {len(out)} of {seed - seed0} {task} episodes")
+    return sorted(out, key=lambda e: e["seed"])[:n]
+
+
+def cached_demos(args) -> list[dict]:
+    key = f"{args.task}_{args.demos}_{args.demo_seed}"
+    if args.demo_cache and os.path.exists(args.demo_cache):
+        z = np.load(args.demo_cache, allow_pickle=False)
+        if str(z["key"]) == key:
+            return [{k: z[f"{k}_{i}"] for k in ("proprio", "object_poses", "actions")} for i in range(int(z["n"]))]
+        print(f"{args.demo_cache} holds {z['key']}, not {key}: regenerating", file=sys.stderr)
+    eps = demos(args.task, args.demos, args.demo_seed, args.workers)
+    if args.demo_cache:
+        arrays = {f"{k}_{i}": e[k] for i, e in enumerate(eps) for k in ("proprio", "object_poses", "actions")}
+        np.savez(args.demo_cache, key=key, n=len(eps), **arrays)
+    return eps
+
+
+def expert_config(spec: str) -> ExpertConfig:
+    """A preset name (``EXPERT_PRESETS``) or ``width,depth,heads`` (mlp ratio 4, 256 time features)."""
+    if spec in EXPERT_PRESETS:
+        return EXPERT_PRESETS[spec]
+    try:
+        w, d, h = (int(v) for v in spec.split(","))
+    except ValueError:
+        raise SystemExit(f"--expert: a preset {sorted(EXPERT_PRESETS)} or 'width,depth,heads', got {spec!r}")
+    return ExpertConfig(width=w, depth=d, heads=h).validate()
+
+
+def optimizer(args) -> optax.GradientTransformation:
+    lr = args.lr
+    if args.cosine:
+        lr = optax.warmup_cosine_decay_schedule(0.0, args.lr, args.warmup, args.steps, end_value=0.0)
+    return optax.adamw(lr, weight_decay=args.weight_decay)
+
+
+def trial_job(cfg, params, stats, mode: str, task: str, seeds: list[int], seed: int) -> list[dict]:
+    actor = SP.StateActor(cfg, params, stats, seed=seed)
+    rc = R.RolloutConfig(execute=1 if mode == "ens" else int(mode[4:]))
+    if mode == "ens":
+        actor = TE.TemporalEnsemble(actor)
+    return [R.run_trial(actor, task, s, rc)[0].to_dict() for s in seeds]
+
+
+def run_trials(ex, cfg, params, stats, args, label: str) -> list[dict]:
+    """Every mode's trials, split over the pool; method label ``{label}_{mode}``."""
+    params, stats = jax.device_get(params), jax.device_get(stats)
+    seeds = list(range(args.seed0, args.seed0 + args.trials))
+    parts = np.array_split(seeds, max(1, args.workers))
+    futs = {(m, i): ex.submit(trial_job, cfg, params, stats, m, args.task, [int(s) for s in p], args.seed)
+            for m in args.modes.split(",") for i, p in enumerate(parts) if len(p)}
+    out = []
+    for (m, _), f in futs.items():
+        for t in f.result():
+            t["method"] = f"{label}_{m}"
+            out.append(t)
     return out
 
 
-def train(cfg: SP.StatePolicyConfig, data: dict, steps: int, batch: int, lr: float, seed: int):
-    """(params, stats, losses every 100 steps) after ``steps`` Adam steps on ``data``."""
+def save(args, cfg, data, losses, trials, t0) -> None:
+    """Writes ``--json`` (after every evaluation, so a killed run keeps what it measured)."""
+    if not args.json:
+        return
+    os.makedirs(os.path.dirname(os.path.abspath(args.json)), exist_ok=True)
+    with open(args.json, "w") as f:
+        json.dump({"args": vars(args), "config": C.to_dict(cfg), "demo_samples": len(data["proprio"]),
+                   "device": jax.devices()[0].device_kind, "losses": losses, "summary": S.summarize(trials),
+                   "trials": trials, "wall_s": time.time() - t0}, f, indent=1, default=str)
+
+
+def train_and_evaluate(args, cfg, data, t_start: float) -> tuple[list, list]:
     stats = SP.fit_stats(data)
-    key = jax.random.PRNGKey(seed)
-    params = SP.init(cfg, data["state"].shape[1], jax.random.fold_in(key, 0))
-    tx = optax.adamw(lr, weight_decay=1e-6)
-    opt_state, step = tx.init(params), SP.make_train_step(cfg, tx)
-    rng, n, losses = np.random.default_rng(seed), len(data["proprio"]), []
-    for s in range(steps):
-        idx = rng.integers(0, n, batch)
-        b = {k: v[idx] for k, v in data.items()}
-        params, opt_state, loss = step(params, opt_state, stats, b, jax.random.fold_in(key, s + 1))
-        if (s + 1) % 100 == 0 or s + 1 == steps:
-            losses.append((s + 1, float(loss)))
-            print(f"\rstep {s + 1}/{steps} loss {float(loss):.4f}", end="", file=sys.stderr, flush=True)
-    print(file=sys.stderr)
-    return params, stats, losses
+    key = jax.random.PRNGKey(args.seed)
+    tx = optimizer(args)
+    ts = SP.init_train_state(SP.init(cfg, data["state"].shape[1], jax.random.fold_in(key, 0)), tx)
+    dev = {k: jnp.asarray(v) for k, v in data.items()}
+    block = min(args.block, args.steps)
+    loop = SP.make_train_loop(cfg, tx, args.batch, block, args.ema)
+    evals = sorted({int(s) for s in args.eval_at.split(",") if s} | {args.steps})
+    losses, trials, done, t0 = [], [], 0, time.time()
+    with pool(args.workers) as ex:
+        while done < args.steps:
+            ts, ls = loop(ts, stats, dev, jax.random.fold_in(key, done + 1))
+            done += block
+            losses.append((done, float(jnp.mean(ls))))
+            print(f"\rstep {done}/{args.steps} loss {losses[-1][1]:.4f} ({time.time() - t0:.0f} s)",
+                  end="", file=sys.stderr, flush=True)
+            if any(done >= e > done - block for e in evals):
+                print(file=sys.stderr)
+                t1 = time.time()
+                new = run_trials(ex, cfg, ts.ema if args.ema else ts.params, stats, args, f"step{done}")
+                print(S.markdown(S.summarize(new)) + f"\n({time.time() - t1:.0f} s of trials)", flush=True)
+                trials += new
+                save(args, cfg, data, losses, trials, t_start)
+    return losses, trials
 
 
-def main(argv=None) -> int:
+def parse(argv):
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--task", default="banana_to_bowl")
     ap.add_argument("--demos", type=int, default=50, help="successful expert demos")
     ap.add_argument("--demo-seed", type=int, default=0)
+    ap.add_argument("--demo-cache", default=None, help=".npz file to reuse demos across runs")
+    ap.add_argument("--expert", default="test", help="expert preset or 'width,depth,heads'")
+    ap.add_argument("--hidden", type=int, default=SP.StatePolicyConfig.hidden)
+    ap.add_argument("--cond-dim", type=int, default=SP.StatePolicyConfig.cond_dim)
     ap.add_argument("--steps", type=int, default=3000)
+    ap.add_argument("--block", type=int, default=500, help="training steps per jitted scan")
     ap.add_argument("--batch", type=int, default=64)
     ap.add_argument("--lr", type=float, default=1e-3)
+    ap.add_argument("--cosine", action="store_true", help="linear warm-up then cosine decay to 0")
+    ap.add_argument("--warmup", type=int, default=500)
+    ap.add_argument("--weight-decay", type=float, default=1e-6)
+    ap.add_argument("--ema", type=float, default=0.0, help="EMA decay of the evaluated weights (0 = none)")
     ap.add_argument("--seed", type=int, default=0, help="training seed")
     ap.add_argument("--trials", type=int, default=50)
     ap.add_argument("--seed0", type=int, default=500, help="first trial scene seed")
-    ap.add_argument("--execute", type=int, default=R.RolloutConfig().execute, help="actions executed per chunk")
+    ap.add_argument("--modes", default=f"exec{R.RolloutConfig().execute}",
+                    help="comma list of execK (K actions per chunk) and ens (temporal ensembling)")
+    ap.add_argument("--eval-at", default="", help="comma list of training steps with trials (and the last)")
+    ap.add_argument("--workers", type=int, default=max(1, (os.cpu_count() or 2) - 1))
     ap.add_argument("--json", default=None)
     args = ap.parse_args(argv)
-    cfg = SP.StatePolicyConfig()
+    for m in args.modes.split(","):
+        if m != "ens" and not (m.startswith("exec") and m[4:].isdigit() and int(m[4:]) >= 1):
+            ap.error(f"--modes: {m!r} is neither execK nor ens")
+    return args
+
+
+def main(argv=None) -> int:
+    args = parse(argv)
+    cfg = SP.StatePolicyConfig(expert=dataclasses.replace(expert_config(args.expert), chunk=15, action_dim=7),
+                               hidden=args.hidden, cond_dim=args.cond_dim)
     t0 = time.time()
-    eps = demos(args.task, args.demos, args.demo_seed)
+    eps = cached_demos(args)
     data = SP.samples(eps, cfg.expert.chunk)
     print(f"{len(eps)} demos, {len(data['proprio'])} samples, state size {data['state'].shape[1]} "
-          f"({time.time() - t0:.0f} s)", file=sys.stderr)
-    params, stats, losses = train(cfg, data, args.steps, args.batch, args.lr, args.seed)
-    actor = SP.StateActor(cfg, params, stats, seed=args.seed)
-    trials = S.evaluate_methods({"state": actor}, [args.task], args.trials, args.seed0,
-                                R.RolloutConfig(execute=args.execute))
-    rows = S.summarize(trials)
-    print(S.markdown(rows))
-    if args.json:
-        os.makedirs(os.path.dirname(os.path.abspath(args.json)), exist_ok=True)
-        with open(args.json, "w") as f:
-            json.dump({"args": vars(args), "config": C.to_dict(cfg), "demo_samples": len(data["proprio"]),
-                       "losses": losses, "summary": rows, "trials": trials,
-                       "wall_s": time.time() - t0}, f, indent=1, default=str)
+          f"({time.time() - t0:.0f} s); device {jax.devices()[0].device_kind}", file=sys.stderr)
+    train_and_evaluate(args, cfg, data, t0)
     return 0
 
 

@@ -98,9 +98,9 @@ def init(cfg: StatePolicyConfig, state_dim: int, key: jax.Array) -> dict:
                                  jnp.zeros((1, 7)), jnp.zeros((1, state_dim)))
 
 
-def make_train_step(cfg: StatePolicyConfig, tx: optax.GradientTransformation):
-    """``step(params, opt_state, stats, batch, key) -> (params, opt_state, loss)``, jitted: one
-    Adam step on the epsilon-MSE of a batch {"proprio", "state", "actions"} (raw)."""
+def make_loss(cfg: StatePolicyConfig):
+    """``loss(params, stats, batch, key) -> ()``: the epsilon-MSE of a batch {"proprio", "state",
+    "actions"} (raw) at uniformly drawn diffusion steps."""
     model = StatePolicy(cfg)
     acp = D.make_schedule(cfg.diffusion).alphas_cumprod
 
@@ -113,6 +113,14 @@ def make_train_step(cfg: StatePolicyConfig, tx: optax.GradientTransformation):
                           N.normalize(stats.state, batch["state"]))
         return jnp.mean(jnp.square(eps - noise))
 
+    return loss_fn
+
+
+def make_train_step(cfg: StatePolicyConfig, tx: optax.GradientTransformation):
+    """``step(params, opt_state, stats, batch, key) -> (params, opt_state, loss)``, jitted: one
+    Adam step on the epsilon-MSE of a batch {"proprio", "state", "actions"} (raw)."""
+    loss_fn = make_loss(cfg)
+
     @jax.jit
     def step(params, opt_state, stats, batch, key):
         loss, grads = jax.value_and_grad(loss_fn)(params, stats, batch, key)
@@ -120,6 +128,49 @@ def make_train_step(cfg: StatePolicyConfig, tx: optax.GradientTransformation):
         return optax.apply_updates(params, updates), opt_state, loss
 
     return step
+
+
+@struct.dataclass
+class TrainState:
+    """Parameters, optimizer state and their exponential moving average (EMA; Diffusion Policy
+    evaluates EMA weights), plus the step count."""
+
+    params: dict
+    opt_state: optax.OptState
+    ema: dict
+    step: jax.Array
+
+
+def init_train_state(params: dict, tx: optax.GradientTransformation) -> TrainState:
+    return TrainState(params=params, opt_state=tx.init(params), ema=params, step=jnp.zeros((), jnp.int32))
+
+
+def make_train_loop(cfg: StatePolicyConfig, tx: optax.GradientTransformation, batch: int, steps: int,
+                    ema_decay: float = 0.0):
+    """``loop(ts, stats, data, key) -> (ts, losses (steps,))``, jitted: ``steps`` Adam steps in one
+    ``lax.scan``, each on ``batch`` samples drawn uniformly (with replacement) from ``data`` (the
+    dict of :func:`samples`, as device arrays), so the whole loop stays on the device. The EMA
+    follows ``ema = d * ema + (1 - d) * params`` with ``d = min(ema_decay, (1 + k) / (10 + k))``
+    at step k (the usual warm-up; ``ema_decay`` 0 keeps ``ema == params``)."""
+    loss_fn = make_loss(cfg)
+
+    def one(ts, key, stats, data):
+        k_i, k_l = jax.random.split(key)
+        idx = jax.random.randint(k_i, (batch,), 0, data["proprio"].shape[0])
+        b = jax.tree.map(lambda v: v[idx], data)
+        loss, grads = jax.value_and_grad(loss_fn)(ts.params, stats, b, k_l)
+        updates, opt_state = tx.update(grads, ts.opt_state, ts.params)
+        params = optax.apply_updates(ts.params, updates)
+        k = ts.step.astype(jnp.float32)
+        d = jnp.minimum(ema_decay, (1.0 + k) / (10.0 + k))
+        ema = jax.tree.map(lambda e, p: d * e + (1.0 - d) * p, ts.ema, params)
+        return TrainState(params=params, opt_state=opt_state, ema=ema, step=ts.step + 1), loss
+
+    @jax.jit
+    def loop(ts, stats, data, key):
+        return jax.lax.scan(lambda c, k: one(c, k, stats, data), ts, jax.random.split(key, steps))
+
+    return loop
 
 
 def make_sampler(cfg: StatePolicyConfig):
