@@ -173,6 +173,7 @@ def parse(argv):
     ap.add_argument("--expert", default="test", help="expert preset or 'width,depth,heads'")
     ap.add_argument("--hidden", type=int, default=SP.StatePolicyConfig.hidden)
     ap.add_argument("--cond-dim", type=int, default=SP.StatePolicyConfig.cond_dim)
+    ap.add_argument("--actions", default="absolute", choices=SP.ACTION_MODES, help="arm target representation")
     ap.add_argument("--steps", type=int, default=3000)
     ap.add_argument("--block", type=int, default=500, help="training steps per jitted scan")
     ap.add_argument("--batch", type=int, default=64)
@@ -199,10 +200,10 @@ def parse(argv):
 def main(argv=None) -> int:
     args = parse(argv)
     cfg = SP.StatePolicyConfig(expert=dataclasses.replace(expert_config(args.expert), chunk=15, action_dim=7),
-                               hidden=args.hidden, cond_dim=args.cond_dim)
+                               hidden=args.hidden, cond_dim=args.cond_dim, actions=args.actions).validate()
     t0 = time.time()
     eps = cached_demos(args)
-    data = SP.samples(eps, cfg.expert.chunk)
+    data = SP.samples(eps, cfg.expert.chunk, cfg.actions)
     print(f"{len(eps)} demos, {len(data['proprio'])} samples, state size {data['state'].shape[1]} "
           f"({time.time() - t0:.0f} s); device {jax.devices()[0].device_kind}", file=sys.stderr)
     train_and_evaluate(args, cfg, data, t0)

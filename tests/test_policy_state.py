@@ -61,3 +61,38 @@ def test_state_actor_runs_a_trial_without_images():
     res, rec = R.run_trial(actor, "banana_to_bowl", 3, R.RolloutConfig(time_budget=0.5), record=True)
     assert res.steps == 15 and res.chunks == 2 and not res.success
     assert rec["images"].shape == (15, 0, 0, 3) and np.all(np.isfinite(rec["actions"]))
+
+
+def test_relative_actions_are_offsets_from_the_chunk_start_and_the_sampler_adds_them_back():
+    eps = _episodes()
+    a, r = SP.samples(eps, CFG.expert.chunk), SP.samples(eps, CFG.expert.chunk, "relative")
+    np.testing.assert_allclose(r["actions"][..., :6], a["actions"][..., :6] - a["proprio"][:, None, :6], atol=1e-6)
+    np.testing.assert_array_equal(r["actions"][..., 6], a["actions"][..., 6])
+    cfg = SP.StatePolicyConfig(actions="relative").validate()
+    stats = SP.fit_stats(r)
+    params = SP.init(cfg, r["state"].shape[1], jax.random.PRNGKey(0))
+    key = jax.random.PRNGKey(4)
+    p = r["proprio"][:3]
+    out_rel = np.asarray(SP.make_sampler(cfg)(params, stats, p, r["state"][:3], key))
+    out_abs = np.asarray(SP.make_sampler(CFG)(params, stats, p, r["state"][:3], key))
+    np.testing.assert_allclose(out_rel[..., :6], out_abs[..., :6] + p[:, None, :6], atol=1e-5)
+    np.testing.assert_allclose(out_rel[..., 6], out_abs[..., 6], atol=1e-6)
+    with pytest.raises(ValueError, match="actions"):
+        SP.StatePolicyConfig(actions="delta").validate()
+
+
+def test_train_loop_runs_on_device_and_ema_lags_the_params():
+    """The scanned loop's EMA with decay 0 equals the params; with decay it differs from them."""
+    d = SP.samples(_episodes(T=30), CFG.expert.chunk)
+    stats = SP.fit_stats(d)
+    tx = optax.adam(1e-3)
+    dev = {k: jax.numpy.asarray(v) for k, v in d.items()}
+    p0 = SP.init(CFG, d["state"].shape[1], jax.random.PRNGKey(0))
+    ts0, losses0 = SP.make_train_loop(CFG, tx, 16, 5, 0.0)(SP.init_train_state(p0, tx), stats, dev, jax.random.PRNGKey(1))
+    ts1, losses1 = SP.make_train_loop(CFG, tx, 16, 5, 0.99)(SP.init_train_state(p0, tx), stats, dev, jax.random.PRNGKey(1))
+    assert losses0.shape == (5,) and np.all(np.isfinite(losses0)) and int(ts0.step) == 5
+    np.testing.assert_array_equal(losses0, losses1)                      # EMA does not touch training
+    same = jax.tree.map(lambda a, b: bool(np.array_equal(a, b)), ts0.ema, ts0.params)
+    assert all(jax.tree.leaves(same))
+    diff = jax.tree.map(lambda a, b, c: float(np.max(np.abs(a - b))), ts1.ema, ts1.params, p0)
+    assert max(jax.tree.leaves(diff)) > 0

@@ -39,6 +39,19 @@ class StatePolicyConfig:
     """Width of the state encoder's hidden layer."""
     cond_dim: int = 64
     """Condition vector size fed to the expert."""
+    actions: str = "absolute"
+    """Arm targets the expert models: "absolute" (joint targets, rad, as the VLA) or "relative"
+    (targets minus the joint positions at the chunk's first step; the gripper command stays
+    absolute). The sampler returns absolute targets either way."""
+
+    def validate(self) -> "StatePolicyConfig":
+        if self.actions not in ACTION_MODES:
+            raise ValueError(f"actions: expected one of {ACTION_MODES}, got {self.actions!r}")
+        self.expert.validate()
+        return self
+
+
+ACTION_MODES = ("absolute", "relative")
 
 
 @struct.dataclass
@@ -70,9 +83,11 @@ class StatePolicy(nn.Module):
         return self.expert(x, t, self.cond(proprio, state))
 
 
-def samples(episodes: list, chunk: int) -> dict[str, np.ndarray]:
+def samples(episodes: list, chunk: int, actions: str = "absolute") -> dict[str, np.ndarray]:
     """Training samples of demo episodes (each with ``proprio`` (T, 7), ``object_poses`` (T, K, 7),
-    ``actions`` (T, 7)): one per step, {"proprio" (N, 7), "state" (N, 7K), "actions" (N, chunk, 7)}."""
+    ``actions`` (T, 7)): one per step, {"proprio" (N, 7), "state" (N, 7K), "actions" (N, chunk, 7)};
+    ``actions`` "relative" subtracts each sample's arm joint positions from its chunk's arm targets
+    (:attr:`StatePolicyConfig.actions`)."""
     out = {"proprio": [], "state": [], "actions": []}
     for ep in episodes:
         a = np.asarray(ep["actions"], np.float32)
@@ -80,7 +95,10 @@ def samples(episodes: list, chunk: int) -> dict[str, np.ndarray]:
         idx = np.minimum(np.arange(T)[:, None] + np.arange(chunk)[None], T - 1)
         out["proprio"].append(np.asarray(ep["proprio"], np.float32))
         out["state"].append(np.asarray(ep["object_poses"], np.float32).reshape(T, -1))
-        out["actions"].append(a[idx])
+        chunk_a = a[idx]
+        if actions == "relative":
+            chunk_a[..., :6] -= np.asarray(ep["proprio"], np.float32)[:, None, :6]
+        out["actions"].append(chunk_a)
     sizes = {s.shape[1] for s in out["state"]}
     if len(sizes) != 1:
         raise ValueError(f"episodes with different object counts (state sizes {sorted(sizes)}): one task at a time")
@@ -187,7 +205,10 @@ def make_sampler(cfg: StatePolicyConfig):
             return model.apply(params, x, t, p, s)
 
         x = D.sample(eps_fn, key, (proprio.shape[0], e.chunk, e.action_dim), cfg.diffusion)
-        return N.denormalize(stats.action, x)
+        a = N.denormalize(stats.action, x)
+        if cfg.actions == "relative":
+            a = a.at[..., :6].add(proprio[:, None, :6])
+        return a
 
     return sample
 
