@@ -31,6 +31,7 @@ import jax  # noqa: E402
 import jax.numpy as jnp  # noqa: E402
 import numpy as np  # noqa: E402
 import optax  # noqa: E402
+from flax import serialization  # noqa: E402
 
 from jaxemg import config as C  # noqa: E402
 from jaxemg.policy import state_policy as SP  # noqa: E402
@@ -46,25 +47,26 @@ def cpu_worker() -> None:
     jax.config.update("jax_platforms", "cpu")
 
 
-def demo_episode(task: str, seed: int):
-    ep = E.run_episode(task, seed, E.ScriptedExpertConfig(image_size=(0, 0)))
+def demo_episode(task: str, seed: int, settle: float = 0.0):
+    ep = E.run_episode(task, seed, E.ScriptedExpertConfig(image_size=(0, 0), gripper_settle=settle))
     if not ep.success:
         return None
-    return {"proprio": ep.proprio, "object_poses": ep.object_poses, "actions": ep.actions, "seed": seed}
+    return {"proprio": ep.proprio, "object_poses": ep.object_poses, "pad_pos": ep.pad_pos, "actions": ep.actions,
+            "seed": seed}
 
 
 def pool(workers: int):
     return cf.ProcessPoolExecutor(workers, mp_context=mp.get_context("spawn"), initializer=cpu_worker)
 
 
-def demos(task: str, n: int, seed0: int, workers: int = 1) -> list[dict]:
+def demos(task: str, n: int, seed0: int, workers: int = 1, settle: float = 0.0) -> list[dict]:
     """``n`` successful expert episodes of ``task``: the first ``n`` successes of seeds
     ``seed0, seed0 + 1, ...`` (no images)."""
     out, seed = [], seed0
     with pool(workers) as ex:
         while len(out) < n:
             batch = list(range(seed, seed + max(workers, int(1.2 * (n - len(out))) + 1)))
-            out += [e for e in ex.map(demo_episode, [task] * len(batch), batch) if e is not None]
+            out += [e for e in ex.map(demo_episode, [task] * len(batch), batch, [settle] * len(batch)) if e is not None]
             seed = batch[-1] + 1
             if seed - seed0 > 3 * n:
                 raise RuntimeError(f"the expert succeeded in only {len(out)} of {seed - seed0} {task} episodes")
@@ -72,15 +74,15 @@ def demos(task: str, n: int, seed0: int, workers: int = 1) -> list[dict]:
 
 
 def cached_demos(args) -> list[dict]:
-    key = f"{args.task}_{args.demos}_{args.demo_seed}"
+    key = f"{args.task}_{args.demos}_{args.demo_seed}_settle{args.gripper_settle}_v2"
     if args.demo_cache and os.path.exists(args.demo_cache):
         z = np.load(args.demo_cache, allow_pickle=False)
         if str(z["key"]) == key:
-            return [{k: z[f"{k}_{i}"] for k in ("proprio", "object_poses", "actions")} for i in range(int(z["n"]))]
+            return [{k: z[f"{k}_{i}"] for k in ("proprio", "object_poses", "pad_pos", "actions")} for i in range(int(z["n"]))]
         print(f"{args.demo_cache} holds {z['key']}, not {key}: regenerating", file=sys.stderr)
-    eps = demos(args.task, args.demos, args.demo_seed, args.workers)
+    eps = demos(args.task, args.demos, args.demo_seed, args.workers, args.gripper_settle)
     if args.demo_cache:
-        arrays = {f"{k}_{i}": e[k] for i, e in enumerate(eps) for k in ("proprio", "object_poses", "actions")}
+        arrays = {f"{k}_{i}": e[k] for i, e in enumerate(eps) for k in ("proprio", "object_poses", "pad_pos", "actions")}
         np.savez(args.demo_cache, key=key, n=len(eps), **arrays)
     return eps
 
@@ -161,7 +163,20 @@ def train_and_evaluate(args, cfg, data, t_start: float) -> tuple[list, list]:
                 print(S.markdown(S.summarize(new)) + f"\n({time.time() - t1:.0f} s of trials)", flush=True)
                 trials += new
                 save(args, cfg, data, losses, trials, t_start)
+    if args.save_params:
+        with open(args.save_params, "wb") as f:
+            f.write(serialization.msgpack_serialize(jax.device_get(
+                {"params": ts.ema if args.ema else ts.params, "stats": serialization.to_state_dict(stats)})))
     return losses, trials
+
+
+def load_params(path: str) -> tuple[dict, SP.StateStats]:
+    """(params, stats) of a ``--save-params`` file."""
+    with open(path, "rb") as f:
+        d = serialization.msgpack_restore(f.read())
+    return d["params"], serialization.from_state_dict(SP.fit_stats({k: np.zeros((2, 15, 7) if k == "actions" else (2, 7))
+                                                                    for k in ("proprio", "state", "actions")}),
+                                                      d["stats"])
 
 
 def parse(argv):
@@ -169,11 +184,14 @@ def parse(argv):
     ap.add_argument("--task", default="banana_to_bowl")
     ap.add_argument("--demos", type=int, default=50, help="successful expert demos")
     ap.add_argument("--demo-seed", type=int, default=0)
+    ap.add_argument("--gripper-settle", type=float, default=E.ScriptedExpertConfig.gripper_settle,
+                    help="expert's hold before the gripper closes / opens, s")
     ap.add_argument("--demo-cache", default=None, help=".npz file to reuse demos across runs")
     ap.add_argument("--expert", default="test", help="expert preset or 'width,depth,heads'")
     ap.add_argument("--hidden", type=int, default=SP.StatePolicyConfig.hidden)
     ap.add_argument("--cond-dim", type=int, default=SP.StatePolicyConfig.cond_dim)
     ap.add_argument("--actions", default="absolute", choices=SP.ACTION_MODES, help="arm target representation")
+    ap.add_argument("--state", default="world", choices=SP.STATE_MODES, help="state encoder input")
     ap.add_argument("--steps", type=int, default=3000)
     ap.add_argument("--block", type=int, default=500, help="training steps per jitted scan")
     ap.add_argument("--batch", type=int, default=64)
@@ -190,6 +208,7 @@ def parse(argv):
     ap.add_argument("--eval-at", default="", help="comma list of training steps with trials (and the last)")
     ap.add_argument("--workers", type=int, default=max(1, (os.cpu_count() or 2) - 1))
     ap.add_argument("--json", default=None)
+    ap.add_argument("--save-params", default=None, help="write the evaluated weights + stats here (msgpack)")
     args = ap.parse_args(argv)
     for m in args.modes.split(","):
         if m != "ens" and not (m.startswith("exec") and m[4:].isdigit() and int(m[4:]) >= 1):
@@ -200,10 +219,11 @@ def parse(argv):
 def main(argv=None) -> int:
     args = parse(argv)
     cfg = SP.StatePolicyConfig(expert=dataclasses.replace(expert_config(args.expert), chunk=15, action_dim=7),
-                               hidden=args.hidden, cond_dim=args.cond_dim, actions=args.actions).validate()
+                               hidden=args.hidden, cond_dim=args.cond_dim, actions=args.actions,
+                               state=args.state).validate()
     t0 = time.time()
     eps = cached_demos(args)
-    data = SP.samples(eps, cfg.expert.chunk, cfg.actions)
+    data = SP.samples(eps, cfg.expert.chunk, cfg.actions, cfg.state)
     print(f"{len(eps)} demos, {len(data['proprio'])} samples, state size {data['state'].shape[1]} "
           f"({time.time() - t0:.0f} s); device {jax.devices()[0].device_kind}", file=sys.stderr)
     train_and_evaluate(args, cfg, data, t0)

@@ -96,3 +96,19 @@ def test_train_loop_runs_on_device_and_ema_lags_the_params():
     assert all(jax.tree.leaves(same))
     diff = jax.tree.map(lambda a, b, c: float(np.max(np.abs(a - b))), ts1.ema, ts1.params, p0)
     assert max(jax.tree.leaves(diff)) > 0
+
+
+def test_gripper_state_adds_the_pad_midpoint_and_object_offsets_from_it():
+    rng = np.random.default_rng(3)
+    poses, pad = rng.normal(size=(5, 2, 7)), rng.normal(size=(5, 3))
+    w, g = SP.state_vector(poses, None, "world"), SP.state_vector(poses, pad, "gripper")
+    assert w.shape == (5, 14) and g.shape == (5, 14 + 3 + 6)
+    np.testing.assert_allclose(g[:, :14], w)
+    np.testing.assert_allclose(g[:, 14:17], pad, rtol=1e-6)
+    np.testing.assert_allclose(g[:, 20:23], poses[:, 1, :3] - pad, rtol=1e-5, atol=1e-6)
+    eps = _episodes()
+    for e in eps:
+        e["pad_pos"] = np.zeros((len(e["actions"]), 3), np.float32)
+    assert SP.samples(eps, CFG.expert.chunk, state="gripper")["state"].shape == (40, 23)
+    with pytest.raises(ValueError, match="state"):
+        SP.StatePolicyConfig(state="tcp").validate()

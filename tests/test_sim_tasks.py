@@ -233,3 +233,23 @@ def test_episodes_record_the_privileged_object_poses(tmp_path):
     assert np.ptp(ep.object_poses[:, pick, 2]) > 0.02      # lifted within 120 steps (4 s)
     loaded = D.load_episode(D.save_episode(tmp_path / "ep000_seed2.npz", ep))
     np.testing.assert_array_equal(loaded["object_poses"], ep.object_poses)
+
+
+def test_episodes_record_the_pad_midpoint_and_the_grasp_closes_on_the_object(tmp_path):
+    """pad_pos (T, 3): the finger pads' midpoint before each step; at the reset it is the pads'
+    mean position in a fresh forward pass, and when the expert's close command crosses 0.5 the
+    pads are within 5 cm of the pick object's body origin (its lowest point; 25 cm away at the
+    reset); saved and loaded with the demo."""
+    ep = E.run_episode("banana_to_bowl", 4, E.ScriptedExpertConfig(image_size=(0, 0)), max_steps=80)
+    s = TS.build_task_scene("banana_to_bowl", 4)
+    d = mujoco.MjData(s.model)
+    s.reset(d)
+    mujoco.mj_forward(s.model, d)
+    assert ep.pad_pos.shape == (ep.length, 3) and ep.pad_pos.dtype == np.float32
+    np.testing.assert_allclose(ep.pad_pos[0], np.mean(d.geom_xpos[list(s.finger_geoms)], 0), atol=1e-5)
+    t = int(np.argmax(ep.actions[:, 6] < 0.5))
+    assert t > 0
+    pick = next(k for k, o in enumerate(s.objects) if o.role == "pick")
+    assert np.linalg.norm(ep.pad_pos[t] - ep.object_poses[t, pick, :3]) < 0.05
+    loaded = D.load_episode(D.save_episode(tmp_path / "ep000_seed4.npz", ep))
+    np.testing.assert_array_equal(loaded["pad_pos"], ep.pad_pos)

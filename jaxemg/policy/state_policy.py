@@ -5,7 +5,9 @@ issue 31: if this policy cannot do the task, the fault is not in what the images
 Inputs per step (raw; min-max normalised inside, :mod:`jaxemg.policy.normalizer`):
   proprio (B, 7)   6 arm joint positions (rad) + gripper opening in [0, 1]
   state   (B, S)   the task objects' world poses, flattened: ``sim.expert.object_poses`` (K, 7)
-                   (position m + quaternion wxyz, the scene's objects then the container), S = 7K
+                   (position m + quaternion wxyz, the scene's objects then the container), S = 7K;
+                   with ``StatePolicyConfig.state`` "gripper" also the finger pads' midpoint and
+                   the objects' positions relative to it (:func:`state_vector`)
 Output: an action chunk (B, chunk, 7) of absolute arm joint targets (rad) + gripper command, as
 the VLA's. Training: epsilon-MSE of the DDIM schedule (:mod:`jaxemg.policy.diffusion`), chunks of
 the demo's actions from step t (the last action repeated past the episode's end).
@@ -44,7 +46,14 @@ class StatePolicyConfig:
     (targets minus the joint positions at the chunk's first step; the gripper command stays
     absolute). The sampler returns absolute targets either way."""
 
+    state: str = "world"
+    """What the state encoder sees (:func:`state_vector`): "world" (the objects' world poses) or
+    "gripper" (those plus the finger pads' midpoint and every object's position relative to it,
+    the frame the wrist camera sees the scene in)."""
+
     def validate(self) -> "StatePolicyConfig":
+        if self.state not in STATE_MODES:
+            raise ValueError(f"state: expected one of {STATE_MODES}, got {self.state!r}")
         if self.actions not in ACTION_MODES:
             raise ValueError(f"actions: expected one of {ACTION_MODES}, got {self.actions!r}")
         self.expert.validate()
@@ -52,6 +61,20 @@ class StatePolicyConfig:
 
 
 ACTION_MODES = ("absolute", "relative")
+STATE_MODES = ("world", "gripper")
+
+
+def state_vector(object_poses: np.ndarray, pad_pos: np.ndarray | None = None, mode: str = "world") -> np.ndarray:
+    """(..., S) float32 state of (..., K, 7) object poses (m, wxyz; world) and the (..., 3) pad
+    midpoint (m, world; needed only for "gripper"): "world" S = 7K (the poses flattened); "gripper" S = 7K + 3 + 3K (then the
+    pad midpoint and each object's position minus it)."""
+    poses = np.asarray(object_poses, np.float32)
+    flat = poses.reshape(poses.shape[:-2] + (-1,))
+    if mode == "world":
+        return flat
+    pad = np.asarray(pad_pos, np.float32)
+    rel = (poses[..., :3] - pad[..., None, :]).reshape(flat.shape[:-1] + (-1,))
+    return np.concatenate([flat, pad, rel], -1)
 
 
 @struct.dataclass
@@ -83,9 +106,10 @@ class StatePolicy(nn.Module):
         return self.expert(x, t, self.cond(proprio, state))
 
 
-def samples(episodes: list, chunk: int, actions: str = "absolute") -> dict[str, np.ndarray]:
+def samples(episodes: list, chunk: int, actions: str = "absolute", state: str = "world") -> dict[str, np.ndarray]:
     """Training samples of demo episodes (each with ``proprio`` (T, 7), ``object_poses`` (T, K, 7),
-    ``actions`` (T, 7)): one per step, {"proprio" (N, 7), "state" (N, 7K), "actions" (N, chunk, 7)};
+    ``actions`` (T, 7), and ``pad_pos`` (T, 3) for ``state`` "gripper"): one per step,
+    {"proprio" (N, 7), "state" (N, S) (:func:`state_vector`), "actions" (N, chunk, 7)};
     ``actions`` "relative" subtracts each sample's arm joint positions from its chunk's arm targets
     (:attr:`StatePolicyConfig.actions`)."""
     out = {"proprio": [], "state": [], "actions": []}
@@ -94,7 +118,7 @@ def samples(episodes: list, chunk: int, actions: str = "absolute") -> dict[str, 
         T = len(a)
         idx = np.minimum(np.arange(T)[:, None] + np.arange(chunk)[None], T - 1)
         out["proprio"].append(np.asarray(ep["proprio"], np.float32))
-        out["state"].append(np.asarray(ep["object_poses"], np.float32).reshape(T, -1))
+        out["state"].append(state_vector(ep["object_poses"], ep.get("pad_pos"), state))
         chunk_a = a[idx]
         if actions == "relative":
             chunk_a[..., :6] -= np.asarray(ep["proprio"], np.float32)[:, None, :6]
@@ -230,7 +254,7 @@ class StateActor:
 
     def act(self, obs: dict) -> np.ndarray:
         out = self.sample(self.params, self.stats, jnp.asarray(obs["proprio"][None], jnp.float32),
-                          jnp.asarray(np.asarray(obs["object_poses"], np.float32).reshape(1, -1)),
+                          jnp.asarray(state_vector(obs["object_poses"], obs.get("pad_pos"), self.cfg.state)[None]),
                           jax.random.fold_in(self.key, self.k))
         self.k += 1
         return np.asarray(out[0])

@@ -11,6 +11,7 @@ File layout (:func:`save_episode` / :func:`load_episode`), T steps at ``fps`` (3
   object_poses (T, K, 7) float32    privileged state: world pose of every task object (the
                                     scene's objects in order, then the container): position (m)
                                     + quaternion wxyz, at step t (before its action)
+  pad_pos      (T, 3)  float32      midpoint of the finger pads, m, world frame (expert.pad_position)
   instruction_embedding (E,) float32  ``jaxemg.features.oracle.text_embedding(instruction)``
                                     (E = 512; the offline stand-in for CLIP's text tower)
   first_placed (P,)    int32        control step of each pick object's first placement
@@ -47,7 +48,7 @@ from jaxemg.sim import expert as E
 from jaxemg.sim import tasks as TK
 
 FORMAT_VERSION = 1
-ARRAYS = ("images", "qpos", "qvel", "gripper", "proprio", "actions", "object_poses")
+ARRAYS = ("images", "qpos", "qvel", "gripper", "proprio", "actions", "object_poses", "pad_pos")
 
 
 def instruction_embedding(instruction: str, dim: int = 512) -> np.ndarray:

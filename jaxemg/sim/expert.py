@@ -80,6 +80,10 @@ class ScriptedExpertConfig:
     """Duration of a gripper close/open ramp; the arm then holds another ``grip_time / 2``."""
     settle_time: float = 0.5
     """Hold at the end (success is judged on the last step)."""
+    gripper_settle: float = 0.0
+    """Hold at the grasp and the place pose, gripper unchanged, before the gripper closes /
+    opens, s: the arm lags its targets, so without a hold the close starts ~2-3 cm above the
+    grasp point while the arm is still descending (issue 31's missed grasps)."""
     noise: float = 0.004
     """Uniform xy jitter of the grasp and drop points, metres (0 = none)."""
     ik_iterations: int = 80
@@ -110,6 +114,8 @@ class Episode:
     actions: np.ndarray
     object_poses: np.ndarray | None = None
     """(T, K, 7) float32 privileged state (:func:`object_poses` at every step)."""
+    pad_pos: np.ndarray | None = None
+    """(T, 3) float32 midpoint of the finger pads (:func:`pad_position` at every step), m, world."""
     first_placed: tuple[int, ...] = ()
     cues: dict | None = None
     """With ``ScriptedExpertConfig.record_cues``: target_mask, object_mask, class_map, target_pose."""
@@ -124,6 +130,11 @@ def object_poses(scene: TK.TaskScene, data: mujoco.MjData) -> np.ndarray:
     container): body position, m, and quaternion wxyz; the privileged state of a demo step."""
     ids = [o.body_id for o in scene.objects] + [scene.container.body_id]
     return np.concatenate([data.xpos[ids], data.xquat[ids]], 1).astype(np.float32)
+
+
+def pad_position(scene: TK.TaskScene, data: mujoco.MjData) -> np.ndarray:
+    """(3,) float32 midpoint of the two finger pads, m, world frame (where a grasp closes)."""
+    return np.mean(data.geom_xpos[list(scene.finger_geoms)], axis=0).astype(np.float32)
 
 
 FINGER_REACH = 0.025
@@ -278,7 +289,7 @@ def run_episode(task: str, seed: int, cfg: ScriptedExpertConfig = ScriptedExpert
     renderer = OffscreenRenderer(m, W, H, cfg.shadows) if H > 0 and W > 0 else None
     fmax = ARM.finger_range[1]
     nsub = scene.config.substeps
-    rec = {k: [] for k in ("images", "qpos", "qvel", "gripper", "actions", "object_poses", "target_mask", "object_mask",
+    rec = {k: [] for k in ("images", "qpos", "qvel", "gripper", "actions", "object_poses", "pad_pos", "target_mask", "object_mask",
                            "class_map", "target_xyz")}
     seg = None
     current = [next(k for k, o in enumerate(scene.objects) if o.role == "pick")]
@@ -303,10 +314,7 @@ def run_episode(task: str, seed: int, cfg: ScriptedExpertConfig = ScriptedExpert
             rec["images"].append(renderer.render(d, scene.wrist_camera))
         if seg is not None:
             record_cues()
-        rec["qpos"].append(d.qpos[scene.arm_qpos].astype(np.float32))
-        rec["qvel"].append(d.qvel[scene.arm_qvel].astype(np.float32))
-        rec["object_poses"].append(object_poses(scene, d))
-        rec["gripper"].append(np.float32([np.mean(d.qpos[scene.finger_qpos]) / fmax]))
+        _record_state(rec, scene, d)
         rec["actions"].append(np.r_[q_t, g_t].astype(np.float32))
         d.ctrl[scene.arm_ctrl] = q_t
         d.ctrl[scene.finger_ctrl] = g_t * fmax
@@ -324,8 +332,9 @@ def run_episode(task: str, seed: int, cfg: ScriptedExpertConfig = ScriptedExpert
             if not running:
                 break
             current[0] = k
-            for q, g, _ in expert.plan_pick_place(d, k, drop, q_cmd):
-                for q_t, g_t in expert.segment(q_cmd, g_cmd, q, g):
+            for q, g, label in expert.plan_pick_place(d, k, drop, q_cmd):
+                hold = int(round(cfg.gripper_settle * scene.config.fps)) if label in ("grasp", "place") else 0
+                for q_t, g_t in expert.segment(q_cmd, g_cmd, q, g) + [(q, g)] * hold:
                     if not act(q_t, g_t):
                         running = False
                         break
@@ -350,9 +359,19 @@ def run_episode(task: str, seed: int, cfg: ScriptedExpertConfig = ScriptedExpert
     return Episode(task=scene.task.name, instruction=scene.task.instruction, seed=int(seed),
                    fps=scene.config.fps, success=bool(success), images=images, qpos=qpos,
                    qvel=np.stack(rec["qvel"]), gripper=gripper, object_poses=np.stack(rec["object_poses"]),
+                   pad_pos=np.stack(rec["pad_pos"]),
                    proprio=np.concatenate([qpos, gripper], 1).astype(np.float32),
                    actions=np.stack(rec["actions"]), first_placed=tuple(tracker.first_placed),
                    cues=_cue_arrays(rec, scene) if seg is not None else None)
+
+
+def _record_state(rec: dict, scene: TK.TaskScene, d: mujoco.MjData) -> None:
+    """Appends the step's qpos, qvel, object_poses, pad_pos and gripper opening to ``rec``."""
+    rec["qpos"].append(d.qpos[scene.arm_qpos].astype(np.float32))
+    rec["qvel"].append(d.qvel[scene.arm_qvel].astype(np.float32))
+    rec["object_poses"].append(object_poses(scene, d))
+    rec["pad_pos"].append(pad_position(scene, d))
+    rec["gripper"].append(np.float32([np.mean(d.qpos[scene.finger_qpos]) / ARM.finger_range[1]]))
 
 
 def _cue_arrays(rec: dict, scene: TK.TaskScene) -> dict[str, np.ndarray]:

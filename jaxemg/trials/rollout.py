@@ -7,7 +7,8 @@ and at every control step (30 Hz), exactly as the demo recorder does:
   1. observe: wrist RGB at the policy's image size (the ``frames`` most recent, the first one
      repeated at the start; none rendered for an image size (0, 0)), proprio [arm qpos (6, rad),
      gripper opening in [0, 1]], the privileged ``object_poses`` (K, 7) (:func:`jaxemg.sim.expert.object_poses`:
-     for state policies, :mod:`jaxemg.policy.state_policy`), and, for
+     for state policies, :mod:`jaxemg.policy.state_policy`), ``pad_pos`` (3,) (the finger pads'
+     midpoint, m, world: :func:`jaxemg.sim.expert.pad_position`), and, for
      an actor that wants them, the cues of the current pick object from the cue source
      :attr:`RolloutConfig.cues` (the actor's own ``cues`` attribute, when set, overrides it):
 
@@ -61,7 +62,7 @@ import mujoco
 import numpy as np
 
 from jaxemg.sim import oracle_cues as SC
-from jaxemg.sim.expert import object_poses
+from jaxemg.sim.expert import object_poses, pad_position
 from jaxemg.sim.render import OffscreenRenderer
 from jaxemg.sim import tasks as TK
 from jaxemg.sim import success as SU
@@ -369,6 +370,12 @@ def _cue_observation(seg, gauss, scene, d: mujoco.MjData, current: int) -> dict:
     return {}
 
 
+def _record_step(rec: dict, img, a, proprio, scene, d, current: int) -> None:
+    for k, v in (("images", img), ("actions", a.astype(np.float32)), ("proprio", proprio),
+                 ("pad_mid", pad_position(scene, d)), ("target", scene.object_center(d, current))):
+        rec[k].append(v)
+
+
 def run_trial(actor, task: str, seed: int, cfg: RolloutConfig = RolloutConfig(),
               scene_cfg: TK.TaskSceneConfig | None = None, image_size: tuple[int, int] | None = None,
               frames: int | None = None, record: bool = False) -> tuple[TrialResult, dict | None]:
@@ -379,7 +386,9 @@ def run_trial(actor, task: str, seed: int, cfg: RolloutConfig = RolloutConfig(),
         / ``seed`` attributes are used when present: a CheckpointActor's seed is set to ``seed``).
       task, seed: the scene. image_size, frames: observation images (default: the actor's, else
         (24, 32) and 2).
-      record: also return the per-step arrays (images, actions, proprio) for videos / debugging,
+      record: also return the per-step arrays (images, actions, proprio; pad_mid (T, 3) and target
+        (T, 3): the finger pads' midpoint and the current pick object's centre before the step,
+        m, world frame) for videos / debugging,
         plus, with a Gaussian cue source, ``cues`` (per chunk: the cue fields the actor got,
         stacked) and ``cue_source`` (the GaussianCueSource itself).
     Returns:
@@ -409,7 +418,7 @@ def run_trial(actor, task: str, seed: int, cfg: RolloutConfig = RolloutConfig(),
     max_steps = int(round(budget * scene.config.fps))
     history, queue = [], []
     act_times, chunks, steps = [], 0, 0
-    rec = {"images": [], "actions": [], "proprio": []} if record else None
+    rec = {"images": [], "actions": [], "proprio": [], "pad_mid": [], "target": []} if record else None
     cue_rec = []
     try:
         for step in range(max_steps):
@@ -419,7 +428,7 @@ def run_trial(actor, task: str, seed: int, cfg: RolloutConfig = RolloutConfig(),
             current = SC.current_pick(scene, tracker.first_placed)
             if not queue:
                 obs = {"images": np.stack(history), "proprio": proprio, "step": step,
-                       "object_poses": object_poses(scene, d), **_cue_observation(seg, gauss, scene, d, current)}
+                       "object_poses": object_poses(scene, d), "pad_pos": pad_position(scene, d), **_cue_observation(seg, gauss, scene, d, current)}
                 if gauss is not None and rec is not None:
                     cue_rec.append(obs["cues"])
                 t0 = time.perf_counter()
@@ -432,9 +441,7 @@ def run_trial(actor, task: str, seed: int, cfg: RolloutConfig = RolloutConfig(),
                 queue = list(chunk[:cfg.execute])
             a = queue.pop(0)
             if rec is not None:
-                rec["images"].append(img)
-                rec["actions"].append(a.astype(np.float32))
-                rec["proprio"].append(proprio)
+                _record_step(rec, img, a, proprio, scene, d, current)
             d.ctrl[scene.arm_ctrl] = a[:6]
             grip = float(np.clip(a[6], 0.0, 1.0))
             d.ctrl[scene.finger_ctrl] = grip * fmax
