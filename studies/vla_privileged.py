@@ -47,8 +47,9 @@ def cpu_worker() -> None:
     jax.config.update("jax_platforms", "cpu")
 
 
-def demo_episode(task: str, seed: int, settle: float = 0.0):
-    ep = E.run_episode(task, seed, E.ScriptedExpertConfig(image_size=(0, 0), gripper_settle=settle))
+def demo_episode(task: str, seed: int, expert: dict | None = None):
+    """The successful expert episode of ``(task, seed)`` (``expert``: ScriptedExpertConfig fields), or None."""
+    ep = E.run_episode(task, seed, E.ScriptedExpertConfig(image_size=(0, 0), **(expert or {})))
     if not ep.success:
         return None
     return {"proprio": ep.proprio, "object_poses": ep.object_poses, "pad_pos": ep.pad_pos, "actions": ep.actions,
@@ -59,28 +60,33 @@ def pool(workers: int):
     return cf.ProcessPoolExecutor(workers, mp_context=mp.get_context("spawn"), initializer=cpu_worker)
 
 
-def demos(task: str, n: int, seed0: int, workers: int = 1, settle: float = 0.0) -> list[dict]:
+def demos(task: str, n: int, seed0: int, workers: int = 1, expert: dict | None = None) -> list[dict]:
     """``n`` successful expert episodes of ``task``: the first ``n`` successes of seeds
     ``seed0, seed0 + 1, ...`` (no images)."""
     out, seed = [], seed0
     with pool(workers) as ex:
         while len(out) < n:
             batch = list(range(seed, seed + max(workers, int(1.2 * (n - len(out))) + 1)))
-            out += [e for e in ex.map(demo_episode, [task] * len(batch), batch, [settle] * len(batch)) if e is not None]
+            out += [e for e in ex.map(demo_episode, [task] * len(batch), batch, [expert] * len(batch)) if e is not None]
             seed = batch[-1] + 1
             if seed - seed0 > 3 * n:
                 raise RuntimeError(f"the expert succeeded in only {len(out)} of {seed - seed0} {task} episodes")
     return sorted(out, key=lambda e: e["seed"])[:n]
 
 
+def expert_fields(args) -> dict:
+    return {"gripper_settle": args.gripper_settle, "gripper_ramp": not args.no_gripper_ramp,
+            "action_noise": args.action_noise}
+
+
 def cached_demos(args) -> list[dict]:
-    key = f"{args.task}_{args.demos}_{args.demo_seed}_settle{args.gripper_settle}_v2"
+    key = f"{args.task}_{args.demos}_{args.demo_seed}_{json.dumps(expert_fields(args), sort_keys=True)}_v2"
     if args.demo_cache and os.path.exists(args.demo_cache):
         z = np.load(args.demo_cache, allow_pickle=False)
         if str(z["key"]) == key:
             return [{k: z[f"{k}_{i}"] for k in ("proprio", "object_poses", "pad_pos", "actions")} for i in range(int(z["n"]))]
         print(f"{args.demo_cache} holds {z['key']}, not {key}: regenerating", file=sys.stderr)
-    eps = demos(args.task, args.demos, args.demo_seed, args.workers, args.gripper_settle)
+    eps = demos(args.task, args.demos, args.demo_seed, args.workers, expert_fields(args))
     if args.demo_cache:
         arrays = {f"{k}_{i}": e[k] for i, e in enumerate(eps) for k in ("proprio", "object_poses", "pad_pos", "actions")}
         np.savez(args.demo_cache, key=key, n=len(eps), **arrays)
@@ -105,9 +111,9 @@ def optimizer(args) -> optax.GradientTransformation:
     return optax.adamw(lr, weight_decay=args.weight_decay)
 
 
-def trial_job(cfg, params, stats, mode: str, task: str, seeds: list[int], seed: int) -> list[dict]:
+def trial_job(cfg, params, stats, mode: str, task: str, seeds: list[int], seed: int, threshold: bool) -> list[dict]:
     actor = SP.StateActor(cfg, params, stats, seed=seed)
-    rc = R.RolloutConfig(execute=1 if mode == "ens" else int(mode[4:]))
+    rc = R.RolloutConfig(execute=1 if mode == "ens" else int(mode[4:]), gripper_threshold=threshold)
     if mode == "ens":
         actor = TE.TemporalEnsemble(actor)
     return [R.run_trial(actor, task, s, rc)[0].to_dict() for s in seeds]
@@ -118,7 +124,9 @@ def run_trials(ex, cfg, params, stats, args, label: str) -> list[dict]:
     params, stats = jax.device_get(params), jax.device_get(stats)
     seeds = list(range(args.seed0, args.seed0 + args.trials))
     parts = np.array_split(seeds, max(1, args.workers))
-    futs = {(m, i): ex.submit(trial_job, cfg, params, stats, m, args.task, [int(s) for s in p], args.seed)
+    actor_seed = args.seed if args.actor_seed is None else args.actor_seed
+    futs = {(m, i): ex.submit(trial_job, cfg, params, stats, m, args.task, [int(s) for s in p], actor_seed,
+                              args.gripper_threshold)
             for m in args.modes.split(",") for i, p in enumerate(parts) if len(p)}
     out = []
     for (m, _), f in futs.items():
@@ -186,6 +194,10 @@ def parse(argv):
     ap.add_argument("--demo-seed", type=int, default=0)
     ap.add_argument("--gripper-settle", type=float, default=E.ScriptedExpertConfig.gripper_settle,
                     help="expert's hold before the gripper closes / opens, s")
+    ap.add_argument("--action-noise", type=float, default=E.ScriptedExpertConfig.action_noise,
+                    help="expert's DART exploration noise on the executed arm targets, rad")
+    ap.add_argument("--no-gripper-ramp", action="store_true", help="expert switches the gripper command at once")
+    ap.add_argument("--gripper-threshold", action="store_true", help="trials apply the gripper command as binary")
     ap.add_argument("--demo-cache", default=None, help=".npz file to reuse demos across runs")
     ap.add_argument("--expert", default="test", help="expert preset or 'width,depth,heads'")
     ap.add_argument("--hidden", type=int, default=SP.StatePolicyConfig.hidden)
@@ -208,6 +220,11 @@ def parse(argv):
     ap.add_argument("--eval-at", default="", help="comma list of training steps with trials (and the last)")
     ap.add_argument("--workers", type=int, default=max(1, (os.cpu_count() or 2) - 1))
     ap.add_argument("--json", default=None)
+    ap.add_argument("--load-params", default=None,
+                    help="evaluate these weights (a --save-params file of the same config) instead of training")
+    ap.add_argument("--sample-steps", type=int, default=SP.StatePolicyConfig.diffusion.sample_steps, help="DDIM steps")
+    ap.add_argument("--spacing", default=SP.StatePolicyConfig.diffusion.spacing, help="DDIM timestep spacing")
+    ap.add_argument("--actor-seed", type=int, default=None, help="sampling seed of the trials (default: --seed)")
     ap.add_argument("--save-params", default=None, help="write the evaluated weights + stats here (msgpack)")
     args = ap.parse_args(argv)
     for m in args.modes.split(","):
@@ -218,15 +235,24 @@ def parse(argv):
 
 def main(argv=None) -> int:
     args = parse(argv)
+    diffusion = dataclasses.replace(SP.StatePolicyConfig.diffusion, sample_steps=args.sample_steps,
+                                    spacing=args.spacing).validate()
     cfg = SP.StatePolicyConfig(expert=dataclasses.replace(expert_config(args.expert), chunk=15, action_dim=7),
                                hidden=args.hidden, cond_dim=args.cond_dim, actions=args.actions,
-                               state=args.state).validate()
+                               state=args.state, diffusion=diffusion).validate()
     t0 = time.time()
     eps = cached_demos(args)
     data = SP.samples(eps, cfg.expert.chunk, cfg.actions, cfg.state)
     print(f"{len(eps)} demos, {len(data['proprio'])} samples, state size {data['state'].shape[1]} "
           f"({time.time() - t0:.0f} s); device {jax.devices()[0].device_kind}", file=sys.stderr)
-    train_and_evaluate(args, cfg, data, t0)
+    if args.load_params:
+        params, stats = load_params(args.load_params)
+        with pool(args.workers) as ex:
+            trials = run_trials(ex, cfg, params, stats, args, "loaded")
+        print(S.markdown(S.summarize(trials)), flush=True)
+        save(args, cfg, data, [], trials, t0)
+    else:
+        train_and_evaluate(args, cfg, data, t0)
     return 0
 
 

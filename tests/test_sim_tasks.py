@@ -1,5 +1,6 @@
 """Manipulation tasks, success detectors, the scripted expert and the demo files
 (jaxemg.sim.tasks / expert / demos)."""
+import dataclasses
 import json
 
 import mujoco
@@ -253,3 +254,22 @@ def test_episodes_record_the_pad_midpoint_and_the_grasp_closes_on_the_object(tmp
     assert np.linalg.norm(ep.pad_pos[t] - ep.object_poses[t, pick, :3]) < 0.05
     loaded = D.load_episode(D.save_episode(tmp_path / "ep000_seed4.npz", ep))
     np.testing.assert_array_equal(loaded["pad_pos"], ep.pad_pos)
+
+
+def test_expert_options_noise_records_the_plan_ramp_off_is_binary_settle_holds():
+    """action_noise perturbs what is executed, not what is recorded (the first pick's plan is made
+    before anything moves, so its actions equal the noise-free episode's while the joints do
+    not); gripper_ramp=False gives a 0/1 command; gripper_settle holds the grasp pose first."""
+    base = E.ScriptedExpertConfig(image_size=(0, 0))
+    clean = E.run_episode("banana_to_bowl", 5, base, max_steps=60)
+    noisy = E.run_episode("banana_to_bowl", 5, dataclasses.replace(base, action_noise=0.03), max_steps=60)
+    np.testing.assert_array_equal(noisy.actions, clean.actions)
+    dq = np.abs(noisy.qpos - clean.qpos).max()
+    assert 0.003 < dq < 0.2
+    binary = E.run_episode("banana_to_bowl", 5, dataclasses.replace(base, gripper_ramp=False), max_steps=90)
+    assert set(np.unique(binary.actions[:, 6])) == {0.0, 1.0}
+    settle = E.run_episode("banana_to_bowl", 5, dataclasses.replace(base, gripper_settle=0.2), max_steps=90)
+    t_clean, t_settle = (int(np.argmax(e.actions[:, 6] < 1.0)) for e in (clean, settle))
+    assert t_settle == t_clean + 6                                     # 0.2 s at 30 Hz
+    np.testing.assert_array_equal(settle.actions[t_clean - 1:t_settle, :6],
+                                  np.broadcast_to(clean.actions[t_clean - 1, :6], (7, 6)))

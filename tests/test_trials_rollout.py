@@ -214,3 +214,15 @@ def test_summary_rates_intervals_and_resume(tmp_path):
     assert rows["a"]["missed_grasp"]["k"] == 0 and math.isnan(rows["a"]["close_offset_cm"])
     EV.plot(list(rows.values()), str(tmp_path / "p.png"))
     assert (tmp_path / "p.png").stat().st_size > 1000
+
+
+def test_gripper_threshold_applies_the_command_as_binary():
+    """A held command of 0.7 opens the fingers to ~0.7 of their travel, or fully when thresholded."""
+    from jaxemg.sim.tasks import HOME_Q
+    acts = np.tile(np.r_[HOME_Q, 0.7], (20, 1))
+    out = {}
+    for th in (False, True):
+        _, rec = R.run_trial(R.ReplayActor(acts), "banana_to_bowl", 3,
+                             R.RolloutConfig(time_budget=0.6, gripper_threshold=th), record=True)
+        out[th] = float(rec["proprio"][-1, 6])
+    assert abs(out[False] - 0.7) < 0.1 and out[True] > 0.95

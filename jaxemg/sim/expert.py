@@ -78,6 +78,10 @@ class ScriptedExpertConfig:
     """Shortest segment duration, s."""
     grip_time: float = 0.5
     """Duration of a gripper close/open ramp; the arm then holds another ``grip_time / 2``."""
+    gripper_ramp: bool = True
+    """Ramp the gripper command linearly over ``grip_time`` (True) or switch it at once and
+    hold it for the same time (False: a binary command, whose value a policy can tell from
+    the measured opening; the ramp's value it cannot, as the fingers lag the command)."""
     settle_time: float = 0.5
     """Hold at the end (success is judged on the last step)."""
     gripper_settle: float = 0.0
@@ -86,6 +90,13 @@ class ScriptedExpertConfig:
     grasp point while the arm is still descending (issue 31's missed grasps)."""
     noise: float = 0.004
     """Uniform xy jitter of the grasp and drop points, metres (0 = none)."""
+    action_noise: float = 0.0
+    """DART-style exploration (Laskey et al. 2017), rad: the executed arm targets get a smooth
+    random offset (Ornstein-Uhlenbeck, stationary std ``action_noise`` per joint, time constant
+    ``action_noise_tau``) while the recorded actions stay the plan's, so the demos show how to
+    return to the plan from states a policy drifts into. 0 = none (episodes as before)."""
+    action_noise_tau: float = 0.3
+    """Time constant of the exploration noise, s."""
     ik_iterations: int = 80
     """IK iterations per waypoint (jaxemg.robot.arm_kinematics.solve_ik_multi_seed)."""
     record_cues: bool = False
@@ -253,7 +264,7 @@ class ScriptedExpert:
         c, fps = self.cfg, self.scene.config.fps
         if g0 != g1:          # gripper ramp (arm holds), then a hold
             n = max(1, int(round(c.grip_time * fps)))
-            ramp = [(q1.copy(), g0 + (g1 - g0) * (i + 1) / n) for i in range(n)]
+            ramp = [(q1.copy(), g0 + (g1 - g0) * (i + 1) / n if c.gripper_ramp else g1) for i in range(n)]
             return ramp + [(q1.copy(), g1)] * max(1, n // 2)
         T = max(c.min_segment, float(np.max(np.abs(q1 - q0))) / c.joint_speed)
         n = max(1, int(math.ceil(T * fps)))
@@ -305,6 +316,7 @@ def run_episode(task: str, seed: int, cfg: ScriptedExpertConfig = ScriptedExpert
     q_cmd = d.qpos[scene.arm_qpos].copy()
     g_cmd = 1.0
     steps = 0
+    noise = _OUNoise(cfg.action_noise, cfg.action_noise_tau, 1.0 / scene.config.fps, seed)
 
     def act(q_t, g_t) -> bool:
         nonlocal steps
@@ -316,7 +328,7 @@ def run_episode(task: str, seed: int, cfg: ScriptedExpertConfig = ScriptedExpert
             record_cues()
         _record_state(rec, scene, d)
         rec["actions"].append(np.r_[q_t, g_t].astype(np.float32))
-        d.ctrl[scene.arm_ctrl] = q_t
+        d.ctrl[scene.arm_ctrl] = q_t + noise.step()
         d.ctrl[scene.finger_ctrl] = g_t * fmax
         mujoco.mj_step(m, d, nstep=nsub)
         tracker.update(d)
@@ -363,6 +375,21 @@ def run_episode(task: str, seed: int, cfg: ScriptedExpertConfig = ScriptedExpert
                    proprio=np.concatenate([qpos, gripper], 1).astype(np.float32),
                    actions=np.stack(rec["actions"]), first_placed=tuple(tracker.first_placed),
                    cues=_cue_arrays(rec, scene) if seg is not None else None)
+
+
+class _OUNoise:
+    """(6,) Ornstein-Uhlenbeck offsets, stationary std ``std``, time constant ``tau`` s, step ``dt``
+    s; all zeros (and no random draws) for ``std`` 0."""
+
+    def __init__(self, std: float, tau: float, dt: float, seed: int):
+        self.std, self.rho = float(std), math.exp(-dt / max(tau, 1e-6))
+        self.rng = np.random.default_rng([int(seed), 9_41]) if std > 0 else None
+        self.x = self.rng.normal(0.0, std, 6) if self.rng is not None else np.zeros(6)
+
+    def step(self) -> np.ndarray:
+        if self.rng is not None:
+            self.x = self.rho * self.x + self.std * math.sqrt(1 - self.rho ** 2) * self.rng.normal(size=6)
+        return self.x
 
 
 def _record_state(rec: dict, scene: TK.TaskScene, d: mujoco.MjData) -> None:

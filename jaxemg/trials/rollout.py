@@ -105,6 +105,8 @@ class RolloutConfig:
     """End the trial at the first successful step."""
     shadows: bool = False
     """Render shadows in the wrist images (must match the demos; default off as there)."""
+    gripper_threshold: bool = False
+    """Apply the gripper command as binary (1 if >= 0.5, else 0) instead of clipped to [0, 1]."""
     cues: str = "oracle"
     """Cue source of actors that need cues, one of :data:`CUE_SOURCES` (module docstring)."""
     gaussian: GaussianCueConfig = GaussianCueConfig()
@@ -443,7 +445,7 @@ def run_trial(actor, task: str, seed: int, cfg: RolloutConfig = RolloutConfig(),
             if rec is not None:
                 _record_step(rec, img, a, proprio, scene, d, current)
             d.ctrl[scene.arm_ctrl] = a[:6]
-            grip = float(np.clip(a[6], 0.0, 1.0))
+            grip = float(a[6] >= 0.5) if cfg.gripper_threshold else float(np.clip(a[6], 0.0, 1.0))
             d.ctrl[scene.finger_ctrl] = grip * fmax
             mujoco.mj_step(m, d, nstep=nsub)
             ok = tracker.update(d)
