@@ -148,7 +148,10 @@ def _parse_value(text: str) -> Any:
         if low in ("none", "null"):
             return None
         if text.startswith("(") and text.endswith(")"):
-            return json.loads("[" + text[1:-1] + "]")
+            try:
+                return json.loads("[" + text[1:-1] + "]")
+            except json.JSONDecodeError:      # bare words inside: (banana_to_bowl, bottle_to_basket)
+                return [_parse_value(t.strip()) for t in text[1:-1].split(",") if t.strip()]
         return text
 
 

@@ -26,6 +26,16 @@ def test_bare_none_is_a_string_for_string_fields():
     assert InjectorConfig().early_blocks is None
 
 
+def test_tuples_of_bare_words():
+    from jaxemg.policy.training import PolicyTrainConfig
+
+    cfg = PolicyTrainConfig()
+    assert C.override(cfg, "tasks=(banana_to_bowl,)").tasks == ("banana_to_bowl",)
+    assert C.override(cfg, "tasks=(banana_to_bowl, bottle_to_basket)").tasks == ("banana_to_bowl", "bottle_to_basket")
+    with pytest.raises((C.ConfigError, ValueError), match="walk"):
+        C.override(cfg, "tasks=(banana_to_bowl, walk)")
+
+
 @pytest.mark.parametrize("assignment, message", [
     ("reward.scales.reech=1", "did you mean reach"),
     ("nonsense=1", "unknown config key 'nonsense'"),

@@ -98,6 +98,8 @@ class PolicyTrainConfig:
     before this option did)."""
     demo_seed: int = 0
     """First episode seed of generated demos."""
+    demo_action_noise: float = 0.0
+    """DART exploration noise of generated demos, rad (ScriptedExpertConfig.action_noise)."""
     steps: int = 10_000
     """Gradient steps."""
     batch_size: int = 64
@@ -120,6 +122,7 @@ class PolicyTrainConfig:
         for n in ("stage1_demos", "stage2_demos", "steps", "batch_size"):
             require(getattr(self, n) >= 1, f"{n} must be >= 1, got {getattr(self, n)}")
         require(self.learning_rate > 0, f"learning_rate must be > 0, got {self.learning_rate}")
+        require(self.demo_action_noise >= 0, f"demo_action_noise must be >= 0, got {self.demo_action_noise}")
         require(self.warmup_steps >= 0 and self.weight_decay >= 0 and self.grad_clip >= 0,
                 "warmup_steps, weight_decay and grad_clip must be >= 0")
         return self
@@ -177,10 +180,12 @@ def get_demos(cfg: PolicyTrainConfig, run_dir: str, progress: bool = True) -> li
             and all(os.path.isdir(os.path.join(prior, t)) for t in cfg.tasks):
         return load_demos(prior, tuple(cfg.tasks), n)   # the stage-1 run's demos (same seed stream)
     out = os.path.join(run_dir, "demos")
-    ecfg = ScriptedExpertConfig(image_size=tuple(cfg.policy.obs.image_size), record_cues=True)
+    ecfg = ScriptedExpertConfig(image_size=tuple(cfg.policy.obs.image_size), record_cues=True,
+                                action_noise=cfg.demo_action_noise)
     summary = {t: DM.generate(t, n, out, cfg.demo_seed, ecfg, progress=progress) for t in cfg.tasks}
     with open(os.path.join(out, "summary.json"), "w") as f:
-        json.dump({"seed": cfg.demo_seed, "image_size": list(ecfg.image_size), "tasks": summary}, f, indent=2)
+        json.dump({"seed": cfg.demo_seed, "image_size": list(ecfg.image_size), "action_noise": ecfg.action_noise,
+                   "tasks": summary}, f, indent=2)
     for t, s in summary.items():
         if s["kept"] < n:
             raise RuntimeError(f"only {s['kept']}/{n} successful demos of {t} in {s['tried']} seeds")

@@ -176,15 +176,19 @@ def main(argv: list[str] | None = None) -> dict:
     p.add_argument("--height", type=int, default=96, help="wrist image height (0 = no images)")
     p.add_argument("--width", type=int, default=128, help="wrist image width")
     p.add_argument("--noise", type=float, default=E.ScriptedExpertConfig().noise, help="waypoint xy jitter, m")
+    p.add_argument("--action-noise", type=float, default=E.ScriptedExpertConfig().action_noise,
+                   help="DART exploration noise on the executed arm targets, rad (ScriptedExpertConfig.action_noise; "
+                        "the recorded actions stay the plan's)")
     p.add_argument("--cues", action="store_true",
                    help="also record the ground-truth cue arrays (stage-2 training / evaluation data)")
     args = p.parse_args(argv)
     tasks = [t.strip() for t in args.tasks.split(",") if t.strip()]
     for t in tasks:
         TK.get_task(t)   # fail early on a bad name
-    cfg = E.ScriptedExpertConfig(image_size=(args.height, args.width), noise=args.noise, record_cues=args.cues)
+    cfg = E.ScriptedExpertConfig(image_size=(args.height, args.width), noise=args.noise, record_cues=args.cues,
+                                 action_noise=args.action_noise)
     summary = {"fps": TK.TaskSceneConfig().fps, "image_size": [args.height, args.width], "seed": args.seed,
-               "tasks": {}}
+               "action_noise": args.action_noise, "tasks": {}}
     for t in tasks:
         summary["tasks"][t] = generate(t, args.num, args.out, args.seed, cfg)
     out = pathlib.Path(args.out)
