@@ -8,6 +8,7 @@ Modules:
                     :mod:`jaxemg.sim.oracle_cues`), "gaussians" / "gaussians_single"
                     (grounding on a Gaussian field fitted from the robot's views).
   gaussian_cues.py  the Gaussian cue source: views -> fit -> localize -> the policy's cues.
+  ensemble.py       temporal ensembling of chunks (ACT): an actor wrapper, one action per step.
   summary.py        success rates with Wilson intervals per method and task, resumable JSONL.
 
 Above :mod:`jaxemg.policy` (the model) and :mod:`jaxemg.grounding` in the layer order
