@@ -34,12 +34,17 @@ import optax  # noqa: E402
 from flax import serialization  # noqa: E402
 
 from jaxemg import config as C  # noqa: E402
+from jaxemg.policy import normalizer as N  # noqa: E402
 from jaxemg.policy import state_policy as SP  # noqa: E402
 from jaxemg.policy.config import EXPERT_PRESETS, ExpertConfig  # noqa: E402
 from jaxemg.sim import expert as E  # noqa: E402
 from jaxemg.trials import ensemble as TE  # noqa: E402
 from jaxemg.trials import rollout as R  # noqa: E402
 from jaxemg.trials import summary as S  # noqa: E402
+
+
+DEMO_KEYS = ("proprio", "object_poses", "pad_pos", "actions")
+"""The per-episode arrays the state policy trains on (and the demo cache holds)."""
 
 
 def cpu_worker() -> None:
@@ -52,8 +57,7 @@ def demo_episode(task: str, seed: int, expert: dict | None = None):
     ep = E.run_episode(task, seed, E.ScriptedExpertConfig(image_size=(0, 0), **(expert or {})))
     if not ep.success:
         return None
-    return {"proprio": ep.proprio, "object_poses": ep.object_poses, "pad_pos": ep.pad_pos, "actions": ep.actions,
-            "seed": seed}
+    return {**{k: getattr(ep, k) for k in DEMO_KEYS}, "seed": seed}
 
 
 def pool(workers: int):
@@ -84,11 +88,11 @@ def cached_demos(args) -> list[dict]:
     if args.demo_cache and os.path.exists(args.demo_cache):
         z = np.load(args.demo_cache, allow_pickle=False)
         if str(z["key"]) == key:
-            return [{k: z[f"{k}_{i}"] for k in ("proprio", "object_poses", "pad_pos", "actions")} for i in range(int(z["n"]))]
+            return [{k: z[f"{k}_{i}"] for k in DEMO_KEYS} for i in range(int(z["n"]))]
         print(f"{args.demo_cache} holds {z['key']}, not {key}: regenerating", file=sys.stderr)
     eps = demos(args.task, args.demos, args.demo_seed, args.workers, expert_fields(args))
     if args.demo_cache:
-        arrays = {f"{k}_{i}": e[k] for i, e in enumerate(eps) for k in ("proprio", "object_poses", "pad_pos", "actions")}
+        arrays = {f"{k}_{i}": e[k] for i, e in enumerate(eps) for k in DEMO_KEYS}
         np.savez(args.demo_cache, key=key, n=len(eps), **arrays)
     return eps
 
@@ -167,14 +171,14 @@ def train_and_evaluate(args, cfg, data, t_start: float) -> tuple[list, list]:
             if any(done >= e > done - block for e in evals):
                 print(file=sys.stderr)
                 t1 = time.time()
-                new = run_trials(ex, cfg, ts.ema if args.ema else ts.params, stats, args, f"step{done}")
+                new = run_trials(ex, cfg, ts.ema, stats, args, f"step{done}")   # ema == params for --ema 0
                 print(S.markdown(S.summarize(new)) + f"\n({time.time() - t1:.0f} s of trials)", flush=True)
                 trials += new
                 save(args, cfg, data, losses, trials, t_start)
     if args.save_params:
         with open(args.save_params, "wb") as f:
             f.write(serialization.msgpack_serialize(jax.device_get(
-                {"params": ts.ema if args.ema else ts.params, "stats": serialization.to_state_dict(stats)})))
+                {"params": ts.ema, "stats": serialization.to_state_dict(stats)})))
     return losses, trials
 
 
@@ -182,9 +186,7 @@ def load_params(path: str) -> tuple[dict, SP.StateStats]:
     """(params, stats) of a ``--save-params`` file."""
     with open(path, "rb") as f:
         d = serialization.msgpack_restore(f.read())
-    return d["params"], serialization.from_state_dict(SP.fit_stats({k: np.zeros((2, 15, 7) if k == "actions" else (2, 7))
-                                                                    for k in ("proprio", "state", "actions")}),
-                                                      d["stats"])
+    return d["params"], SP.StateStats(**{k: N.MinMaxStats(**v) for k, v in d["stats"].items()})
 
 
 def parse(argv):

@@ -158,18 +158,23 @@ def make_loss(cfg: StatePolicyConfig):
     return loss_fn
 
 
-def make_train_step(cfg: StatePolicyConfig, tx: optax.GradientTransformation):
-    """``step(params, opt_state, stats, batch, key) -> (params, opt_state, loss)``, jitted: one
-    Adam step on the epsilon-MSE of a batch {"proprio", "state", "actions"} (raw)."""
+def make_update(cfg: StatePolicyConfig, tx: optax.GradientTransformation):
+    """``update(params, opt_state, stats, batch, key) -> (params, opt_state, loss)`` (not jitted):
+    one optimizer step on the epsilon-MSE (:func:`make_loss`) of a raw batch."""
     loss_fn = make_loss(cfg)
 
-    @jax.jit
-    def step(params, opt_state, stats, batch, key):
+    def update(params, opt_state, stats, batch, key):
         loss, grads = jax.value_and_grad(loss_fn)(params, stats, batch, key)
         updates, opt_state = tx.update(grads, opt_state, params)
         return optax.apply_updates(params, updates), opt_state, loss
 
-    return step
+    return update
+
+
+def make_train_step(cfg: StatePolicyConfig, tx: optax.GradientTransformation):
+    """``step(params, opt_state, stats, batch, key) -> (params, opt_state, loss)``, jitted: one
+    Adam step on the epsilon-MSE of a batch {"proprio", "state", "actions"} (raw)."""
+    return jax.jit(make_update(cfg, tx))
 
 
 @struct.dataclass
@@ -194,15 +199,13 @@ def make_train_loop(cfg: StatePolicyConfig, tx: optax.GradientTransformation, ba
     dict of :func:`samples`, as device arrays), so the whole loop stays on the device. The EMA
     follows ``ema = d * ema + (1 - d) * params`` with ``d = min(ema_decay, (1 + k) / (10 + k))``
     at step k (the usual warm-up; ``ema_decay`` 0 keeps ``ema == params``)."""
-    loss_fn = make_loss(cfg)
+    update = make_update(cfg, tx)
 
     def one(ts, key, stats, data):
         k_i, k_l = jax.random.split(key)
         idx = jax.random.randint(k_i, (batch,), 0, data["proprio"].shape[0])
         b = jax.tree.map(lambda v: v[idx], data)
-        loss, grads = jax.value_and_grad(loss_fn)(ts.params, stats, b, k_l)
-        updates, opt_state = tx.update(grads, ts.opt_state, ts.params)
-        params = optax.apply_updates(ts.params, updates)
+        params, opt_state, loss = update(ts.params, ts.opt_state, stats, b, k_l)
         k = ts.step.astype(jnp.float32)
         d = jnp.minimum(ema_decay, (1.0 + k) / (10.0 + k))
         ema = jax.tree.map(lambda e, p: d * e + (1.0 - d) * p, ts.ema, params)

@@ -80,14 +80,13 @@ class ScriptedExpertConfig:
     """Duration of a gripper close/open ramp; the arm then holds another ``grip_time / 2``."""
     gripper_ramp: bool = True
     """Ramp the gripper command linearly over ``grip_time`` (True) or switch it at once and
-    hold it for the same time (False: a binary command, whose value a policy can tell from
-    the measured opening; the ramp's value it cannot, as the fingers lag the command)."""
+    hold it for the same time (False: a binary 0 / 1 command)."""
     settle_time: float = 0.5
     """Hold at the end (success is judged on the last step)."""
     gripper_settle: float = 0.0
     """Hold at the grasp and the place pose, gripper unchanged, before the gripper closes /
-    opens, s: the arm lags its targets, so without a hold the close starts ~2-3 cm above the
-    grasp point while the arm is still descending (issue 31's missed grasps)."""
+    opens, s (0 = none: the close starts as the arm's targets reach the grasp pose, while the
+    lagging arm is still ~1.5 cm above it)."""
     noise: float = 0.004
     """Uniform xy jitter of the grasp and drop points, metres (0 = none)."""
     action_noise: float = 0.0
@@ -146,6 +145,11 @@ def object_poses(scene: TK.TaskScene, data: mujoco.MjData) -> np.ndarray:
 def pad_position(scene: TK.TaskScene, data: mujoco.MjData) -> np.ndarray:
     """(3,) float32 midpoint of the two finger pads, m, world frame (where a grasp closes)."""
     return np.mean(data.geom_xpos[list(scene.finger_geoms)], axis=0).astype(np.float32)
+
+
+def gripper_opening(scene: TK.TaskScene, data: mujoco.MjData) -> float:
+    """Measured gripper opening in [0, 1]: the mean finger travel over the maximum travel."""
+    return float(np.mean(data.qpos[scene.finger_qpos]) / ARM.finger_range[1])
 
 
 FINGER_REACH = 0.025
@@ -398,7 +402,7 @@ def _record_state(rec: dict, scene: TK.TaskScene, d: mujoco.MjData) -> None:
     rec["qvel"].append(d.qvel[scene.arm_qvel].astype(np.float32))
     rec["object_poses"].append(object_poses(scene, d))
     rec["pad_pos"].append(pad_position(scene, d))
-    rec["gripper"].append(np.float32([np.mean(d.qpos[scene.finger_qpos]) / ARM.finger_range[1]]))
+    rec["gripper"].append(np.float32([gripper_opening(scene, d)]))
 
 
 def _cue_arrays(rec: dict, scene: TK.TaskScene) -> dict[str, np.ndarray]:

@@ -62,7 +62,7 @@ import mujoco
 import numpy as np
 
 from jaxemg.sim import oracle_cues as SC
-from jaxemg.sim.expert import object_poses, pad_position
+from jaxemg.sim.expert import gripper_opening, object_poses, pad_position
 from jaxemg.sim.render import OffscreenRenderer
 from jaxemg.sim import tasks as TK
 from jaxemg.sim import success as SU
@@ -426,11 +426,12 @@ def run_trial(actor, task: str, seed: int, cfg: RolloutConfig = RolloutConfig(),
         for step in range(max_steps):
             img = renderer.render(d, scene.wrist_camera) if renderer is not None else np.zeros((H, W, 3), np.uint8)
             history = (history or [img] * F)[1:] + [img]
-            proprio = np.r_[d.qpos[scene.arm_qpos], np.mean(d.qpos[scene.finger_qpos]) / fmax].astype(np.float32)
+            proprio = np.r_[d.qpos[scene.arm_qpos], gripper_opening(scene, d)].astype(np.float32)
             current = SC.current_pick(scene, tracker.first_placed)
             if not queue:
                 obs = {"images": np.stack(history), "proprio": proprio, "step": step,
-                       "object_poses": object_poses(scene, d), "pad_pos": pad_position(scene, d), **_cue_observation(seg, gauss, scene, d, current)}
+                       "object_poses": object_poses(scene, d), "pad_pos": pad_position(scene, d),
+                       **_cue_observation(seg, gauss, scene, d, current)}
                 if gauss is not None and rec is not None:
                     cue_rec.append(obs["cues"])
                 t0 = time.perf_counter()
