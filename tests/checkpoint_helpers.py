@@ -2,13 +2,16 @@
 import os
 
 
-def truncate_largest_array_file(step_dir: str) -> str:
-    """Cuts the largest array data file of a checkpoint step to half its size; returns its path."""
+def truncate_array_files(step_dir: str) -> list[str]:
+    """Cuts every array data file of a checkpoint step to half its size; returns their paths.
+    (Cutting only the largest file was not always enough: OCDBT spreads a step's arrays over
+    several files, and a restore of the step once read nothing from that file's second half.)"""
     data = os.path.join(step_dir, "state", "ocdbt.process_0", "d")
-    path = max((os.path.join(data, f) for f in os.listdir(data)), key=os.path.getsize)
-    with open(path, "r+b") as f:
-        f.truncate(os.path.getsize(path) // 2)
-    return path
+    paths = sorted(os.path.join(data, f) for f in os.listdir(data))
+    for path in paths:
+        with open(path, "r+b") as f:
+            f.truncate(os.path.getsize(path) // 2)
+    return paths
 
 
 def files_of(d: str) -> dict[str, bytes]:

@@ -9,7 +9,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from checkpoint_helpers import files_of, truncate_largest_array_file
+from checkpoint_helpers import files_of, truncate_array_files
 from jaxemg.rl import checkpoint as ckpt
 from jaxemg.rl import saved_actor as SA
 from jaxemg.rl.ppo import PPOConfig
@@ -75,7 +75,7 @@ def test_damaged_latest_falls_back_in_one_line_and_is_kept(tmp_path, capfd):
     for s in (1, 2, 3):
         ckpt.save(tmp_path, s, _big_state(float(s)), {"step": s})
     bad_dir = ckpt.step_dir(tmp_path, 3)
-    truncate_largest_array_file(bad_dir)
+    truncate_array_files(bad_dir)
     before = files_of(bad_dir)
     capfd.readouterr()
     lines = []
@@ -100,7 +100,7 @@ def test_damaged_latest_falls_back_in_one_line_and_is_kept(tmp_path, capfd):
 def test_none_readable_is_one_error(tmp_path):
     for s in (1, 2):
         ckpt.save(tmp_path, s, _big_state(float(s)), {"step": s})
-        truncate_largest_array_file(ckpt.step_dir(tmp_path, s))
+        truncate_array_files(ckpt.step_dir(tmp_path, s))
     lines = []
     with pytest.raises(ckpt.NoReadableCheckpoint) as e:
         ckpt.restore(tmp_path, _big_state(0.0), warn=lines.append)
@@ -113,7 +113,7 @@ def test_none_readable_is_one_error(tmp_path):
 def test_resume_sets_damaged_aside_and_saves_never_overwrite(tmp_path):
     for s in (1, 2, 3):
         ckpt.save(tmp_path, s, _big_state(float(s)), {"step": s})
-    truncate_largest_array_file(ckpt.step_dir(tmp_path, 3))
+    truncate_array_files(ckpt.step_dir(tmp_path, 3))
     before = files_of(ckpt.step_dir(tmp_path, 3))
     lines = []
     _, meta = ckpt.restore(tmp_path, _big_state(0.0), warn=lines.append, set_aside_damaged=True)
@@ -128,7 +128,7 @@ def test_resume_sets_damaged_aside_and_saves_never_overwrite(tmp_path):
         ckpt.save(tmp_path, 2, _big_state(20.0), {"step": 2})
     assert float(ckpt.restore(tmp_path, _big_state(0.0), step=2)[0]["n"]) == 2
     # a second damaged step 3 goes beside the first, not over it
-    truncate_largest_array_file(ckpt.step_dir(tmp_path, 3))
+    truncate_array_files(ckpt.step_dir(tmp_path, 3))
     ckpt.restore(tmp_path, _big_state(0.0), warn=None, set_aside_damaged=True)
     assert sorted(os.listdir(os.path.join(tmp_path, ckpt.DAMAGED_DIR))) == ["3", "3.1"]
     assert files_of(moved) == before

@@ -1,5 +1,5 @@
 """Damaged checkpoints of whole runs, as users meet them: the newest checkpoint of a tiny
-posture run has a truncated array file. ``evaluate.py`` and a resume name it in one line and
+posture run has truncated array files. ``evaluate.py`` and a resume name it in one line and
 fall back to the newest checkpoint that reads (the resume moves the damaged one aside, kept,
 and saves its step afresh); with none readable both stop with a one-line error. Also the
 trainer-free policy loader (posture.policy_loading.load_policy) against the trainer's own
@@ -19,7 +19,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from checkpoint_helpers import files_of, truncate_largest_array_file
+from checkpoint_helpers import files_of, truncate_array_files
 from jaxemg import config as C
 from jaxemg.posture import eval_report as R
 from jaxemg.posture import evaluation as E
@@ -50,7 +50,7 @@ def tiny(tmp_path_factory):
 def _copy(run_dir, dest, damage=(3,)):
     shutil.copytree(run_dir, dest)
     for s in damage:
-        truncate_largest_array_file(ckpt.step_dir(dest, s))
+        truncate_array_files(ckpt.step_dir(dest, s))
     return str(dest)
 
 
@@ -187,7 +187,7 @@ def test_policy_checkpoints_fall_back_and_resume_sets_aside(tmp_path):
         params = jax.tree.map(lambda s: jnp.asarray(rng.normal(size=s.shape), s.dtype), shapes)
         train = {"opt_state": {"mu": jnp.full((257,), float(step))}, "rng": jax.random.PRNGKey(step)}
         PC.save(tmp_path, step, pcfg, 1, params, M.identity_stats(pcfg), {"step": step}, train_state=train)
-    truncate_largest_array_file(ckpt.step_dir(tmp_path, 2))
+    truncate_array_files(ckpt.step_dir(tmp_path, 2))
     lines = []
     _, stage, back, _, meta = PC.restore(tmp_path, warn=lines.append)
     assert meta["step"] == 1 and stage == 1 and len(lines) == 2
@@ -201,5 +201,5 @@ def test_policy_checkpoints_fall_back_and_resume_sets_aside(tmp_path):
     assert len(moves) == 1 and moves[0].startswith("moved damaged checkpoint 2 to ")
     assert ckpt.steps(tmp_path) == [1] and os.path.isdir(os.path.join(tmp_path, ckpt.DAMAGED_DIR, "2"))
     with pytest.raises(ckpt.NoReadableCheckpoint):
-        truncate_largest_array_file(ckpt.step_dir(tmp_path, 1))
+        truncate_array_files(ckpt.step_dir(tmp_path, 1))
         PC.restore(tmp_path)
