@@ -79,8 +79,12 @@ def demos(task: str, n: int, seed0: int, workers: int = 1, expert: dict | None =
 
 
 def expert_fields(args) -> dict:
-    return {"gripper_settle": args.gripper_settle, "gripper_ramp": not args.no_gripper_ramp,
-            "action_noise": args.action_noise}
+    fields = {"gripper_settle": args.gripper_settle, "gripper_ramp": not args.no_gripper_ramp,
+              "action_noise": args.action_noise}
+    quiet = tuple(x for x in args.noise_quiet.split(",") if x)
+    if quiet:                      # only when set: demo caches made before the option stay valid
+        fields["action_noise_quiet"] = quiet
+    return fields
 
 
 def cached_demos(args) -> list[dict]:
@@ -196,6 +200,8 @@ def parse(argv):
     ap.add_argument("--demo-seed", type=int, default=0)
     ap.add_argument("--gripper-settle", type=float, default=E.ScriptedExpertConfig.gripper_settle,
                     help="expert's hold before the gripper closes / opens, s")
+    ap.add_argument("--noise-quiet", default="", help="comma-separated plan phases in which the DART noise "
+                    f"fades out (ScriptedExpertConfig.action_noise_quiet; {','.join(E.PHASES)})")
     ap.add_argument("--action-noise", type=float, default=E.ScriptedExpertConfig.action_noise,
                     help="expert's DART exploration noise on the executed arm targets, rad")
     ap.add_argument("--no-gripper-ramp", action="store_true", help="expert switches the gripper command at once")

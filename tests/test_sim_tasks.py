@@ -273,3 +273,19 @@ def test_expert_options_noise_records_the_plan_ramp_off_is_binary_settle_holds()
     assert t_settle == t_clean + 6                                     # 0.2 s at 30 Hz
     np.testing.assert_array_equal(settle.actions[t_clean - 1:t_settle, :6],
                                   np.broadcast_to(clean.actions[t_clean - 1, :6], (7, 6)))
+
+
+def test_expert_quiet_phases_fade_the_noise_before_the_close():
+    """action_noise_quiet=("grasp", "close"): the noise stream is the same (the pre-grasp joints
+    equal the plain DART episode's), but by the time the gripper starts closing the pads are back
+    on the noise-free plan (plain DART 0.03 leaves them ~1.7 cm off here)."""
+    base = E.ScriptedExpertConfig(image_size=(0, 0))
+    clean = E.run_episode("banana_to_bowl", 5, base, max_steps=45)
+    plain = E.run_episode("banana_to_bowl", 5, dataclasses.replace(base, action_noise=0.03), max_steps=45)
+    quiet = E.run_episode("banana_to_bowl", 5, dataclasses.replace(
+        base, action_noise=0.03, action_noise_quiet=("grasp", "close")), max_steps=45)
+    np.testing.assert_array_equal(quiet.actions, plain.actions)
+    np.testing.assert_array_equal(quiet.qpos[:12], plain.qpos[:12])          # pre-grasp: gain 1
+    t = int(np.argmax(clean.actions[:, 6] < 1.0))                             # the close starts
+    off_plain, off_quiet = (float(np.linalg.norm(e.pad_pos[t] - clean.pad_pos[t])) for e in (plain, quiet))
+    assert off_plain > 0.008 and off_quiet < 0.25 * off_plain, (off_plain, off_quiet)

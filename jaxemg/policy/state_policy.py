@@ -27,6 +27,7 @@ from jaxemg.policy import diffusion as D
 from jaxemg.policy import normalizer as N
 from jaxemg.policy.config import EXPERT_PRESETS, DiffusionConfig, ExpertConfig
 from jaxemg.policy.dit import ActionExpert
+from jaxemg.policy.train_state import TrainState, advance, init_train_state  # noqa: F401 (re-exported)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -177,28 +178,13 @@ def make_train_step(cfg: StatePolicyConfig, tx: optax.GradientTransformation):
     return jax.jit(make_update(cfg, tx))
 
 
-@struct.dataclass
-class TrainState:
-    """Parameters, optimizer state and their exponential moving average (EMA; Diffusion Policy
-    evaluates EMA weights), plus the step count."""
-
-    params: dict
-    opt_state: optax.OptState
-    ema: dict
-    step: jax.Array
-
-
-def init_train_state(params: dict, tx: optax.GradientTransformation) -> TrainState:
-    return TrainState(params=params, opt_state=tx.init(params), ema=params, step=jnp.zeros((), jnp.int32))
-
-
 def make_train_loop(cfg: StatePolicyConfig, tx: optax.GradientTransformation, batch: int, steps: int,
                     ema_decay: float = 0.0):
     """``loop(ts, stats, data, key) -> (ts, losses (steps,))``, jitted: ``steps`` Adam steps in one
     ``lax.scan``, each on ``batch`` samples drawn uniformly (with replacement) from ``data`` (the
     dict of :func:`samples`, as device arrays), so the whole loop stays on the device. The EMA
     follows ``ema = d * ema + (1 - d) * params`` with ``d = min(ema_decay, (1 + k) / (10 + k))``
-    at step k (the usual warm-up; ``ema_decay`` 0 keeps ``ema == params``)."""
+    at step k (:func:`jaxemg.policy.train_state.advance`)."""
     update = make_update(cfg, tx)
 
     def one(ts, key, stats, data):
@@ -206,10 +192,7 @@ def make_train_loop(cfg: StatePolicyConfig, tx: optax.GradientTransformation, ba
         idx = jax.random.randint(k_i, (batch,), 0, data["proprio"].shape[0])
         b = jax.tree.map(lambda v: v[idx], data)
         params, opt_state, loss = update(ts.params, ts.opt_state, stats, b, k_l)
-        k = ts.step.astype(jnp.float32)
-        d = jnp.minimum(ema_decay, (1.0 + k) / (10.0 + k))
-        ema = jax.tree.map(lambda e, p: d * e + (1.0 - d) * p, ts.ema, params)
-        return TrainState(params=params, opt_state=opt_state, ema=ema, step=ts.step + 1), loss
+        return advance(ts, params, opt_state, ema_decay), loss
 
     @jax.jit
     def loop(ts, stats, data, key):

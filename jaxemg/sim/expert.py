@@ -96,12 +96,21 @@ class ScriptedExpertConfig:
     return to the plan from states a policy drifts into. 0 = none (episodes as before)."""
     action_noise_tau: float = 0.3
     """Time constant of the exploration noise, s."""
+    action_noise_quiet: tuple[str, ...] = ()
+    """Plan segments (waypoint labels of :meth:`ScriptedExpert.plan_pick_place`, e.g.
+    ``("grasp", "close")``) in which the exploration noise fades out (gain -> 0 with time
+    constant ``action_noise_tau / 2``), so the demos still close the gripper where the plan
+    does; elsewhere the gain returns to 1. () = noise everywhere."""
     ik_iterations: int = 80
     """IK iterations per waypoint (jaxemg.robot.arm_kinematics.solve_ik_multi_seed)."""
     record_cues: bool = False
     """Also record the ground-truth cue arrays (module docstring; one segmentation render per
     step). Off by default: episodes are then exactly as before."""
 
+
+PHASES = ("pre_grasp", "grasp", "close", "lift", "move", "place", "open", "retreat", "home")
+"""Segment labels of an episode: the waypoints of :meth:`ScriptedExpert.plan_pick_place`, then the
+return home (``ScriptedExpertConfig.action_noise_quiet`` names some of them)."""
 
 CUE_CLASSES = SC.CUE_CLASSES
 """Object classes of the recorded ``class_map`` (jaxemg.sim.oracle_cues)."""
@@ -294,6 +303,9 @@ def run_episode(task: str, seed: int, cfg: ScriptedExpertConfig = ScriptedExpert
       :class:`Episode`; ``success`` from the task's :class:`~jaxemg.sim.tasks.SuccessTracker`
       at the last step. Raises :class:`ExpertError` if a waypoint is out of reach.
     """
+    unknown = sorted(set(cfg.action_noise_quiet) - set(PHASES))
+    if unknown:
+        raise ValueError(f"action_noise_quiet: unknown phases {unknown}; choose from {list(PHASES)}")
     scene = TS.build_task_scene(task, seed, scene_cfg)
     m = scene.model
     d = mujoco.MjData(m)
@@ -322,6 +334,10 @@ def run_episode(task: str, seed: int, cfg: ScriptedExpertConfig = ScriptedExpert
     steps = 0
     noise = _OUNoise(cfg.action_noise, cfg.action_noise_tau, 1.0 / scene.config.fps, seed)
 
+    phase = [""]
+    gain = [1.0]
+    fade = math.exp(-2.0 / (scene.config.fps * max(cfg.action_noise_tau, 1e-6)))
+
     def act(q_t, g_t) -> bool:
         nonlocal steps
         if max_steps is not None and steps >= max_steps:
@@ -332,7 +348,9 @@ def run_episode(task: str, seed: int, cfg: ScriptedExpertConfig = ScriptedExpert
             record_cues()
         _record_state(rec, scene, d)
         rec["actions"].append(np.r_[q_t, g_t].astype(np.float32))
-        d.ctrl[scene.arm_ctrl] = q_t + noise.step()
+        goal = 0.0 if phase[0] in cfg.action_noise_quiet else 1.0
+        gain[0] = goal + (gain[0] - goal) * fade
+        d.ctrl[scene.arm_ctrl] = q_t + gain[0] * noise.step()
         d.ctrl[scene.finger_ctrl] = g_t * fmax
         mujoco.mj_step(m, d, nstep=nsub)
         tracker.update(d)
@@ -349,6 +367,7 @@ def run_episode(task: str, seed: int, cfg: ScriptedExpertConfig = ScriptedExpert
                 break
             current[0] = k
             for q, g, label in expert.plan_pick_place(d, k, drop, q_cmd):
+                phase[0] = label
                 hold = int(round(cfg.gripper_settle * scene.config.fps)) if label in ("grasp", "place") else 0
                 for q_t, g_t in expert.segment(q_cmd, g_cmd, q, g) + [(q, g)] * hold:
                     if not act(q_t, g_t):
@@ -358,6 +377,7 @@ def run_episode(task: str, seed: int, cfg: ScriptedExpertConfig = ScriptedExpert
                 if not running:
                     break
         if running:
+            phase[0] = "home"
             q_home = np.asarray(TK.HOME_Q, np.float64)
             for q_t, g_t in expert.segment(q_cmd, g_cmd, q_home, 1.0) + \
                     [(q_home, 1.0)] * int(round(cfg.settle_time * scene.config.fps)):

@@ -1,0 +1,50 @@
+"""Stage-1 training of the image VLA in jitted ``lax.scan`` blocks with the demos on the device
+(the GPU recipe of issue 31; :mod:`jaxemg.policy.training` is the step-per-call loop of
+``train.py``, whose batches numpy gathers on the host).
+
+Each step draws ``batch`` sample indices uniformly (with replacement) from the packed demos
+(:func:`jaxemg.policy.device_data.gather`), moves every sample's frames by a random shift of at
+most ``shift_pad`` pixels (:func:`~jaxemg.policy.device_data.random_shift`; trials see the
+unshifted images), takes one optimizer step on the diffusion loss of
+:func:`jaxemg.policy.train.diffusion_loss` and updates the EMA weights
+(:func:`jaxemg.policy.train_state.advance`). The networks run at JAX's default matmul precision
+(TF32 on Hopper GPUs: networks, not geometry; jaxemg/policy/dit.py).
+"""
+from __future__ import annotations
+
+import jax
+import optax
+
+from jaxemg.policy.config import PolicyConfig
+from jaxemg.policy.device_data import DeviceDemos, gather, random_shift
+from jaxemg.policy.model import PolicyStats
+from jaxemg.policy.train import diffusion_loss
+from jaxemg.policy.train_state import TrainState, advance
+
+
+def make_update(cfg: PolicyConfig, tx: optax.GradientTransformation, batch: int, shift_pad: int = 0,
+                ema_decay: float = 0.0):
+    """``update(ts, stats, demos, key) -> (ts, loss)`` (not jitted): one step (module docstring)."""
+
+    def update(ts: TrainState, stats: PolicyStats, demos: DeviceDemos, key: jax.Array):
+        k_i, k_s, k_l = jax.random.split(key, 3)
+        b = gather(cfg, demos, jax.random.randint(k_i, (batch,), 0, demos.actions.shape[0]))
+        b = b.replace(obs=b.obs.replace(images=random_shift(b.obs.images, k_s, shift_pad)))
+        loss, grads = jax.value_and_grad(lambda p: diffusion_loss(cfg, False, p, stats, b, k_l))(ts.params)
+        updates, opt_state = tx.update(grads, ts.opt_state, ts.params)
+        return advance(ts, optax.apply_updates(ts.params, updates), opt_state, ema_decay), loss
+
+    return update
+
+
+def make_train_loop(cfg: PolicyConfig, tx: optax.GradientTransformation, batch: int, steps: int,
+                    shift_pad: int = 0, ema_decay: float = 0.0):
+    """``loop(ts, stats, demos, key) -> (ts, losses (steps,))``, jitted: ``steps`` updates of
+    :func:`make_update` in one ``lax.scan`` (step k's key: ``split(key, steps)[k]``)."""
+    update = make_update(cfg, tx, batch, shift_pad, ema_decay)
+
+    @jax.jit
+    def loop(ts, stats, demos, key):
+        return jax.lax.scan(lambda c, k: update(c, stats, demos, k), ts, jax.random.split(key, steps))
+
+    return loop

@@ -1,0 +1,34 @@
+"""Training state of the scanned (on-device) training loops: parameters, optimizer state, their
+exponential moving average and the step count (:mod:`jaxemg.policy.state_policy`,
+:mod:`jaxemg.policy.device_train`)."""
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+import optax
+from flax import struct
+
+
+@struct.dataclass
+class TrainState:
+    """Parameters, optimizer state and their exponential moving average (EMA; Diffusion Policy
+    evaluates EMA weights), plus the step count."""
+
+    params: dict
+    opt_state: optax.OptState
+    ema: dict
+    step: jax.Array
+
+
+def init_train_state(params: dict, tx: optax.GradientTransformation) -> TrainState:
+    return TrainState(params=params, opt_state=tx.init(params), ema=params, step=jnp.zeros((), jnp.int32))
+
+
+def advance(ts: TrainState, params: dict, opt_state: optax.OptState, ema_decay: float) -> TrainState:
+    """The state after one optimizer step to (params, opt_state): ``ema = d * ema + (1 - d) *
+    params`` with ``d = min(ema_decay, (1 + k) / (10 + k))`` at step k (the usual warm-up;
+    ``ema_decay`` 0 keeps ``ema == params``)."""
+    k = ts.step.astype(jnp.float32)
+    d = jnp.minimum(ema_decay, (1.0 + k) / (10.0 + k))
+    ema = jax.tree.map(lambda e, p: d * e + (1.0 - d) * p, ts.ema, params)
+    return TrainState(params=params, opt_state=opt_state, ema=ema, step=ts.step + 1)

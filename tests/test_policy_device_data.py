@@ -1,0 +1,90 @@
+"""The on-device demo batches and the scanned stage-1 loop (jaxemg.policy.device_data,
+jaxemg.policy.device_train) against the host dataset and plain per-step updates."""
+import jax
+import jax.numpy as jnp
+import numpy as np
+import optax
+
+from jaxemg.policy import device_data as DD
+from jaxemg.policy import device_train as DT
+from jaxemg.policy import model as M
+from jaxemg.policy.dataset import DemoDataset, fit_stats
+from jaxemg.policy.train_state import init_train_state
+from jaxemg.policy.training import cpu_policy
+from jaxemg.sim import demos as DM
+
+
+def _episodes(lengths=(5, 20, 3), seed=0):
+    cfg = cpu_policy()
+    h, w = cfg.obs.image_size
+    rng = np.random.default_rng(seed)
+    out = []
+    for i, T in enumerate(lengths):
+        inst = ("put the banana in the bowl", "put the bottle in the basket")[i % 2]
+        out.append({"images": rng.integers(0, 256, (T, h, w, 3), dtype=np.uint8),
+                    "proprio": rng.normal(size=(T, 7)).astype(np.float32),
+                    "actions": rng.normal(size=(T, 7)).astype(np.float32),
+                    "instruction_embedding": DM.instruction_embedding(inst, 512),   # recomputed at 16
+                    "meta": {"instruction": inst, "task": "t", "seed": i}})
+    return cfg, out
+
+
+def test_gather_equals_the_host_dataset_at_every_boundary():
+    cfg, eps = _episodes()
+    ds = DemoDataset.build(cfg, eps)
+    dev = jax.device_put(DD.pack(cfg, eps))
+    idx = np.arange(len(ds))                      # every sample: episode starts, ends, short episodes
+    ref, got = ds.samples(idx), jax.jit(lambda d, i: DD.gather(cfg, d, i))(dev, idx)
+    for a, b in ((ref.obs.images, got.obs.images), (ref.obs.proprio, got.obs.proprio),
+                 (ref.obs.instruction, got.obs.instruction), (ref.actions, got.actions), (ref.mask, got.mask)):
+        np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+
+
+def test_pack_rejects_wrong_image_sizes():
+    cfg, eps = _episodes()
+    eps[1]["images"] = eps[1]["images"][:, :-1]
+    try:
+        DD.pack(cfg, eps)
+    except ValueError as e:
+        assert "episode 1" in str(e)
+    else:
+        raise AssertionError("no error")
+
+
+def test_random_shift_matches_an_edge_padded_crop():
+    rng = np.random.default_rng(1)
+    imgs = rng.random((4, 2, 6, 7, 3)).astype(np.float32)
+    key, pad = jax.random.PRNGKey(3), 2
+    out = np.asarray(DD.random_shift(jnp.asarray(imgs), key, pad))
+    off = np.asarray(jax.random.randint(key, (4, 2), -pad, pad + 1))
+    assert np.abs(off).max() > 0
+    for b in range(4):
+        dy, dx = off[b]
+        for f in range(2):                        # one shift for both frames of a sample
+            padded = np.pad(imgs[b, f], ((pad, pad), (pad, pad), (0, 0)), mode="edge")
+            np.testing.assert_array_equal(out[b, f], padded[pad + dy:pad + dy + 6, pad + dx:pad + dx + 7])
+    np.testing.assert_array_equal(np.asarray(DD.random_shift(jnp.asarray(imgs), key, 0)), imgs)
+
+
+def test_scanned_loop_equals_step_by_step_updates_and_learns():
+    cfg, eps = _episodes((12, 16))
+    stats = fit_stats(eps)
+    dev = jax.device_put(DD.pack(cfg, eps))
+    tx = optax.adam(1e-3)
+    ts0 = init_train_state(M.init_stage1(cfg, jax.random.PRNGKey(0)), tx)
+    key = jax.random.PRNGKey(5)
+    ts_scan, losses = DT.make_train_loop(cfg, tx, 8, 3, shift_pad=2, ema_decay=0.9)(ts0, stats, dev, key)
+    update = jax.jit(DT.make_update(cfg, tx, 8, shift_pad=2, ema_decay=0.9))
+    ts, manual = ts0, []
+    for k in jax.random.split(key, 3):
+        ts, loss = update(ts, stats, dev, k)
+        manual.append(float(loss))
+    np.testing.assert_allclose(np.asarray(losses), manual, rtol=1e-5, atol=1e-6)
+    for a, b in zip(jax.tree_util.tree_leaves((ts_scan.params, ts_scan.ema)), jax.tree_util.tree_leaves((ts.params, ts.ema))):
+        np.testing.assert_allclose(np.asarray(a), np.asarray(b), rtol=1e-4, atol=1e-6)
+    assert int(ts_scan.step) == 3
+    moved = [np.abs(np.asarray(e) - np.asarray(p)).max() for e, p in
+             zip(jax.tree_util.tree_leaves(ts_scan.ema), jax.tree_util.tree_leaves(ts_scan.params))]
+    assert max(moved) > 0                         # the EMA lags the parameters
+    ts_long, ls = DT.make_train_loop(cfg, tx, 16, 300)(ts0, stats, dev, key)
+    assert float(np.mean(ls[-50:])) < 0.7 * float(np.mean(ls[:50]))
