@@ -38,7 +38,7 @@ from jaxemg.policy import checkpoint as PC  # noqa: E402
 from jaxemg.policy import device_data as DD  # noqa: E402
 from jaxemg.policy import device_train as DT  # noqa: E402
 from jaxemg.policy import model as M  # noqa: E402
-from jaxemg.policy.dataset import fit_stats  # noqa: E402
+from jaxemg.policy.dataset import fit_stats, load_demos  # noqa: E402
 from jaxemg.policy.train_state import init_train_state  # noqa: E402
 from jaxemg.sim import demos as DM  # noqa: E402
 from jaxemg.sim import expert as E  # noqa: E402
@@ -90,6 +90,8 @@ def expert_fields(args, image_size) -> dict:
 
 
 def cached_demos(ex, args, image_size) -> list[dict]:
+    if args.demos_dir:
+        return load_demos(args.demos_dir, tuple(args.tasks.split(",")), args.demos)
     expert = expert_fields(args, image_size)
     key = json.dumps({"tasks": args.tasks, "demos": args.demos, "seed": args.demo_seed, **expert}, sort_keys=True)
     if args.demo_cache and os.path.exists(args.demo_cache):
@@ -196,6 +198,8 @@ def parse(argv):
     ap.add_argument("--action-noise", type=float, default=0.0, help="DART noise, rad (ScriptedExpertConfig.action_noise)")
     ap.add_argument("--noise-quiet", default="", help="plan phases where the DART noise fades out, e.g. grasp,close")
     ap.add_argument("--demo-cache", default="")
+    ap.add_argument("--demos-dir", default="", help="read the first --demos demos per task from DIR/<task>/*.npz "
+                    "(python -m jaxemg.sim.demos, train.py's RUN_DIR/demos) instead of generating them")
     ap.add_argument("--steps", type=int, default=20000)
     ap.add_argument("--block", type=int, default=1000, help="steps per jitted scan")
     ap.add_argument("--batch", type=int, default=64)

@@ -119,9 +119,11 @@ def optimizer(args) -> optax.GradientTransformation:
     return optax.adamw(lr, weight_decay=args.weight_decay)
 
 
-def trial_job(cfg, params, stats, mode: str, task: str, seeds: list[int], seed: int, threshold: bool) -> list[dict]:
+def trial_job(cfg, params, stats, mode: str, task: str, seeds: list[int], seed: int, threshold: bool,
+              latch: float = 0.0) -> list[dict]:
     actor = SP.StateActor(cfg, params, stats, seed=seed)
-    rc = R.RolloutConfig(execute=1 if mode == "ens" else int(mode[4:]), gripper_threshold=threshold)
+    rc = R.RolloutConfig(execute=1 if mode == "ens" else int(mode[4:]), gripper_threshold=threshold,
+                         gripper_latch=latch)
     if mode == "ens":
         actor = TE.TemporalEnsemble(actor)
     return [R.run_trial(actor, task, s, rc)[0].to_dict() for s in seeds]
@@ -134,7 +136,7 @@ def run_trials(ex, cfg, params, stats, args, label: str) -> list[dict]:
     parts = np.array_split(seeds, max(1, args.workers))
     actor_seed = args.seed if args.actor_seed is None else args.actor_seed
     futs = {(m, i): ex.submit(trial_job, cfg, params, stats, m, args.task, [int(s) for s in p], actor_seed,
-                              args.gripper_threshold)
+                              args.gripper_threshold, args.gripper_latch)
             for m in args.modes.split(",") for i, p in enumerate(parts) if len(p)}
     out = []
     for (m, _), f in futs.items():
@@ -206,6 +208,8 @@ def parse(argv):
                     help="expert's DART exploration noise on the executed arm targets, rad")
     ap.add_argument("--no-gripper-ramp", action="store_true", help="expert switches the gripper command at once")
     ap.add_argument("--gripper-threshold", action="store_true", help="trials apply the gripper command as binary")
+    ap.add_argument("--gripper-latch", type=float, default=0.0,
+                    help="trials: binary gripper with hysteresis, reopened above this command (RolloutConfig.gripper_latch)")
     ap.add_argument("--demo-cache", default=None, help=".npz file to reuse demos across runs")
     ap.add_argument("--expert", default="test", help="expert preset or 'width,depth,heads'")
     ap.add_argument("--hidden", type=int, default=SP.StatePolicyConfig.hidden)

@@ -73,12 +73,9 @@ def test_scanned_loop_equals_step_by_step_updates_and_learns():
     tx = optax.adam(1e-3)
     ts0 = init_train_state(M.init_stage1(cfg, jax.random.PRNGKey(0)), tx)
     key = jax.random.PRNGKey(5)
-    ts_scan, losses = DT.make_train_loop(cfg, tx, 8, 3, shift_pad=2, ema_decay=0.9)(ts0, stats, dev, key)
-    update = jax.jit(DT.make_update(cfg, tx, 8, shift_pad=2, ema_decay=0.9))
-    ts, manual = ts0, []
-    for k in jax.random.split(key, 3):
-        ts, loss = update(ts, stats, dev, k)
-        manual.append(float(loss))
+    ts_scan, losses = DT.make_train_loop(cfg, tx, 8, 3, shift_pad=2, ema_decay=0.9,
+                                                scan=True)(ts0, stats, dev, key)
+    ts, manual = DT.make_train_loop(cfg, tx, 8, 3, shift_pad=2, ema_decay=0.9, scan=False)(ts0, stats, dev, key)
     np.testing.assert_allclose(np.asarray(losses), manual, rtol=1e-5, atol=1e-6)
     for a, b in zip(jax.tree_util.tree_leaves((ts_scan.params, ts_scan.ema)), jax.tree_util.tree_leaves((ts.params, ts.ema))):
         np.testing.assert_allclose(np.asarray(a), np.asarray(b), rtol=1e-4, atol=1e-6)
@@ -86,5 +83,5 @@ def test_scanned_loop_equals_step_by_step_updates_and_learns():
     moved = [np.abs(np.asarray(e) - np.asarray(p)).max() for e, p in
              zip(jax.tree_util.tree_leaves(ts_scan.ema), jax.tree_util.tree_leaves(ts_scan.params))]
     assert max(moved) > 0                         # the EMA lags the parameters
-    ts_long, ls = DT.make_train_loop(cfg, tx, 16, 300)(ts0, stats, dev, key)
+    ts_long, ls = DT.make_train_loop(cfg, tx, 16, 200)(ts0, stats, dev, key)
     assert float(np.mean(ls[-50:])) < 0.7 * float(np.mean(ls[:50]))

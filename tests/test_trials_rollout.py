@@ -226,3 +226,17 @@ def test_gripper_threshold_applies_the_command_as_binary():
                              R.RolloutConfig(time_budget=0.6, gripper_threshold=th), record=True)
         out[th] = float(rec["proprio"][-1, 6])
     assert abs(out[False] - 0.7) < 0.1 and out[True] > 0.95
+
+
+def test_gripper_latch_holds_a_close_until_the_command_clearly_opens():
+    cfg = R.RolloutConfig(gripper_latch=0.8)
+    cmds = [1.0, 0.6, 0.45, 0.6, 0.75, 0.3, 0.85, 0.7, 0.2]
+    out, g = [], 1.0
+    for c in cmds:
+        g = R.gripper_command(c, g, cfg)
+        out.append(g)
+    assert out == [1.0, 1.0, 0.0, 0.0, 0.0, 0.0, 1.0, 1.0, 0.0]
+    assert R.gripper_command(0.7, 0.3, R.RolloutConfig()) == 0.7
+    assert R.gripper_command(0.7, 0.3, R.RolloutConfig(gripper_threshold=True)) == 1.0
+    with pytest.raises(ValueError, match="gripper_latch"):
+        R.RolloutConfig(gripper_latch=0.4).validate()

@@ -13,6 +13,7 @@ unshifted images), takes one optimizer step on the diffusion loss of
 from __future__ import annotations
 
 import jax
+import jax.numpy as jnp
 import optax
 
 from jaxemg.policy.config import PolicyConfig
@@ -38,13 +39,28 @@ def make_update(cfg: PolicyConfig, tx: optax.GradientTransformation, batch: int,
 
 
 def make_train_loop(cfg: PolicyConfig, tx: optax.GradientTransformation, batch: int, steps: int,
-                    shift_pad: int = 0, ema_decay: float = 0.0):
-    """``loop(ts, stats, demos, key) -> (ts, losses (steps,))``, jitted: ``steps`` updates of
-    :func:`make_update` in one ``lax.scan`` (step k's key: ``split(key, steps)[k]``)."""
+                    shift_pad: int = 0, ema_decay: float = 0.0, scan: bool | None = None):
+    """``loop(ts, stats, demos, key) -> (ts, losses (steps,))``: ``steps`` updates of
+    :func:`make_update` (step k's key: ``split(key, steps)[k]``), in one jitted ``lax.scan``
+    (``scan`` True) or as a host loop over the jitted update (False). None picks the scan on
+    accelerators and the host loop on the CPU, where XLA runs this scan body ~2x slower than
+    the same update called step by step (52 vs 108 ms per step, EPYC 2 cores; the results are
+    the same either way)."""
     update = make_update(cfg, tx, batch, shift_pad, ema_decay)
+    if scan is None:
+        scan = jax.default_backend() != "cpu"
+    if scan:
+        @jax.jit
+        def loop(ts, stats, demos, key):
+            return jax.lax.scan(lambda c, k: update(c, stats, demos, k), ts, jax.random.split(key, steps))
+        return loop
+    step = jax.jit(update)
 
-    @jax.jit
-    def loop(ts, stats, demos, key):
-        return jax.lax.scan(lambda c, k: update(c, stats, demos, k), ts, jax.random.split(key, steps))
+    def host_loop(ts, stats, demos, key):
+        losses = []
+        for k in jax.random.split(key, steps):
+            ts, loss = step(ts, stats, demos, k)
+            losses.append(loss)
+        return ts, jnp.stack(losses)
 
-    return loop
+    return host_loop

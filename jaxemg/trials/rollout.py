@@ -107,6 +107,10 @@ class RolloutConfig:
     """Render shadows in the wrist images (must match the demos; default off as there)."""
     gripper_threshold: bool = False
     """Apply the gripper command as binary (1 if >= 0.5, else 0) instead of clipped to [0, 1]."""
+    gripper_latch: float = 0.0
+    """0 = off. Else a binary gripper with hysteresis: it closes (0) when the command drops below
+    0.5 and opens (1) again only once the command exceeds ``gripper_latch`` (in (0.5, 1]), so a
+    close is not undone by commands wavering around 0.5 between chunks."""
     cues: str = "oracle"
     """Cue source of actors that need cues, one of :data:`CUE_SOURCES` (module docstring)."""
     gaussian: GaussianCueConfig = GaussianCueConfig()
@@ -117,6 +121,8 @@ class RolloutConfig:
         self.gaussian.validate()
         if self.execute < 1:
             raise ValueError(f"execute must be >= 1, got {self.execute}")
+        if self.gripper_latch and not 0.5 < self.gripper_latch <= 1.0:
+            raise ValueError(f"gripper_latch must be 0 (off) or in (0.5, 1], got {self.gripper_latch}")
         for n in ("time_budget", "penetration", "knock_distance", "lift_height"):
             if not (math.isfinite(getattr(self, n)) and getattr(self, n) >= 0):
                 raise ValueError(f"{n} must be a finite number >= 0, got {getattr(self, n)}")
@@ -378,6 +384,16 @@ def _record_step(rec: dict, img, a, proprio, scene, d, current: int) -> None:
         rec[k].append(v)
 
 
+def gripper_command(cmd: float, previous: float, cfg: RolloutConfig) -> float:
+    """The executed gripper command in [0, 1] (1 = open) of the policy's ``cmd`` given the
+    ``previous`` executed one (:attr:`RolloutConfig.gripper_latch`, ``gripper_threshold``)."""
+    if cfg.gripper_latch:
+        return 0.0 if cmd < 0.5 else 1.0 if cmd > cfg.gripper_latch else float(previous >= 0.5)
+    if cfg.gripper_threshold:
+        return float(cmd >= 0.5)
+    return float(np.clip(cmd, 0.0, 1.0))
+
+
 def run_trial(actor, task: str, seed: int, cfg: RolloutConfig = RolloutConfig(),
               scene_cfg: TK.TaskSceneConfig | None = None, image_size: tuple[int, int] | None = None,
               frames: int | None = None, record: bool = False) -> tuple[TrialResult, dict | None]:
@@ -419,7 +435,7 @@ def run_trial(actor, task: str, seed: int, cfg: RolloutConfig = RolloutConfig(),
     budget = cfg.time_budget or spec.time_budget
     max_steps = int(round(budget * scene.config.fps))
     history, queue = [], []
-    act_times, chunks, steps = [], 0, 0
+    act_times, chunks, steps, grip = [], 0, 0, 1.0
     rec = {"images": [], "actions": [], "proprio": [], "pad_mid": [], "target": []} if record else None
     cue_rec = []
     try:
@@ -446,7 +462,7 @@ def run_trial(actor, task: str, seed: int, cfg: RolloutConfig = RolloutConfig(),
             if rec is not None:
                 _record_step(rec, img, a, proprio, scene, d, current)
             d.ctrl[scene.arm_ctrl] = a[:6]
-            grip = float(a[6] >= 0.5) if cfg.gripper_threshold else float(np.clip(a[6], 0.0, 1.0))
+            grip = gripper_command(a[6], grip, cfg)
             d.ctrl[scene.finger_ctrl] = grip * fmax
             mujoco.mj_step(m, d, nstep=nsub)
             ok = tracker.update(d)
