@@ -81,7 +81,7 @@ def main(argv: list[str] | None = None) -> dict:
                    help="fit iterations of the Gaussian field (gaussians cues)")
     p.add_argument("--ground-heatmap", default=R.GaussianCueConfig().heatmap, choices=G.HEATMAPS,
                    help="H_t from the Gaussians: the support's indicator (as the training masks) or the soft relevance")
-    p.add_argument("--tasks", default=",".join(TK.TASKS), help="comma list of tasks")
+    p.add_argument("--tasks", default=",".join(TK.PAPER_TASKS), help=f"comma list of {', '.join(TK.TASKS)} (default: the paper's four)")
     p.add_argument("--trials", type=int, default=50, help="trials per method and task")
     p.add_argument("--seed0", type=int, default=10_000, help="first scene seed (keep clear of the demo seeds)")
     p.add_argument("--execute", type=int, default=R.RolloutConfig().execute, help="actions executed per chunk")

@@ -37,6 +37,7 @@ from jaxemg import config as C  # noqa: E402
 from jaxemg.policy import normalizer as N  # noqa: E402
 from jaxemg.policy import state_policy as SP  # noqa: E402
 from jaxemg.policy.config import EXPERT_PRESETS, ExpertConfig  # noqa: E402
+from jaxemg.policy.train_state import init_train_state  # noqa: E402
 from jaxemg.sim import expert as E  # noqa: E402
 from jaxemg.trials import ensemble as TE  # noqa: E402
 from jaxemg.trials import rollout as R  # noqa: E402
@@ -161,7 +162,7 @@ def train_and_evaluate(args, cfg, data, t_start: float) -> tuple[list, list]:
     stats = SP.fit_stats(data)
     key = jax.random.PRNGKey(args.seed)
     tx = optimizer(args)
-    ts = SP.init_train_state(SP.init(cfg, data["state"].shape[1], jax.random.fold_in(key, 0)), tx)
+    ts = init_train_state(SP.init(cfg, data["state"].shape[1], jax.random.fold_in(key, 0)), tx)
     dev = {k: jnp.asarray(v) for k, v in data.items()}
     block = min(args.block, args.steps)
     loop = SP.make_train_loop(cfg, tx, args.batch, block, args.ema)

@@ -6,6 +6,7 @@ import optax
 import pytest
 
 from jaxemg.policy import state_policy as SP
+from jaxemg.policy.train_state import init_train_state
 from jaxemg.sim import expert as E
 from jaxemg.trials import rollout as R
 
@@ -88,8 +89,8 @@ def test_train_loop_runs_on_device_and_ema_lags_the_params():
     tx = optax.adam(1e-3)
     dev = {k: jax.numpy.asarray(v) for k, v in d.items()}
     p0 = SP.init(CFG, d["state"].shape[1], jax.random.PRNGKey(0))
-    ts0, losses0 = SP.make_train_loop(CFG, tx, 16, 5, 0.0)(SP.init_train_state(p0, tx), stats, dev, jax.random.PRNGKey(1))
-    ts1, losses1 = SP.make_train_loop(CFG, tx, 16, 5, 0.99)(SP.init_train_state(p0, tx), stats, dev, jax.random.PRNGKey(1))
+    ts0, losses0 = SP.make_train_loop(CFG, tx, 16, 5, 0.0)(init_train_state(p0, tx), stats, dev, jax.random.PRNGKey(1))
+    ts1, losses1 = SP.make_train_loop(CFG, tx, 16, 5, 0.99)(init_train_state(p0, tx), stats, dev, jax.random.PRNGKey(1))
     assert losses0.shape == (5,) and np.all(np.isfinite(losses0)) and int(ts0.step) == 5
     np.testing.assert_array_equal(losses0, losses1)                      # EMA does not touch training
     same = jax.tree.map(lambda a, b: bool(np.array_equal(a, b)), ts0.ema, ts0.params)

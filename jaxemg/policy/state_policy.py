@@ -27,7 +27,7 @@ from jaxemg.policy import diffusion as D
 from jaxemg.policy import normalizer as N
 from jaxemg.policy.config import EXPERT_PRESETS, DiffusionConfig, ExpertConfig
 from jaxemg.policy.dit import ActionExpert
-from jaxemg.policy.train_state import TrainState, advance, init_train_state  # noqa: F401 (re-exported)
+from jaxemg.policy.train_state import advance
 
 
 @dataclasses.dataclass(frozen=True)

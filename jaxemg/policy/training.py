@@ -86,7 +86,7 @@ class PolicyTrainConfig:
     """Network, injector and diffusion config (stage 2 takes all but the injector from init_from)."""
     demos_dir: str = ""
     """Demo root (DIR/<task>/*.npz at policy.obs.image_size); empty = generate into RUN_DIR/demos."""
-    tasks: tuple[str, ...] = tuple(TK.TASKS)
+    tasks: tuple[str, ...] = TK.PAPER_TASKS
     """Tasks to train on."""
     stage1_demos: int = 50
     """Demos per task of stage 1 ("many scripted demos")."""

@@ -169,7 +169,7 @@ def generate(task: str, num: int, out: str | pathlib.Path | None, seed0: int = 0
 
 def main(argv: list[str] | None = None) -> dict:
     p = argparse.ArgumentParser(description="Generate scripted-expert demos (npz per episode + summary.json).")
-    p.add_argument("--tasks", default=",".join(TK.TASKS), help=f"comma list of {', '.join(TK.TASKS)}")
+    p.add_argument("--tasks", default=",".join(TK.PAPER_TASKS), help=f"comma list of {', '.join(TK.TASKS)} (default: the paper's four)")
     p.add_argument("--num", type=int, default=10, help="successful demos per task")
     p.add_argument("--seed", type=int, default=0, help="first episode seed")
     p.add_argument("--out", default="demos", help="output directory")

@@ -224,7 +224,7 @@ class ScriptedExpert:
         if R[2, 2] > 0.9 or o.class_name == "banana":     # upright (the banana lies by design)
             grasp = data.xpos[o.body_id] + R @ o.grasp + self._jitter()
             bottom = float(data.xpos[o.body_id][2])       # object frame origin = lowest point
-            if o.class_name == "banana":
+            if o.class_name in ("banana", "photo"):       # fingers along the object's own axis
                 yaw = _body_yaw(data, o.body_id) + o.grasp_yaw   # fingers along the object's y axis
             else:
                 yaw = math.atan2(grasp[1] - s.base_pos[1], grasp[0] - s.base_pos[0])

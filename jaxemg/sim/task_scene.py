@@ -51,11 +51,14 @@ from jaxemg.sim.geometry_np import yaw_quat
 from jaxemg.sim.mjspec_objects import add_object
 from jaxemg.sim.object_builders import jitter, make_object
 from jaxemg.sim.objects import ObjectModel
+from jaxemg.sim.photo_display import photo_display
 
 from jaxemg.sim.tasks import (FINGERS, HOME_Q, VIEW_CAMERA, Container, TaskObject, TaskScene, TaskSceneConfig,
                               TaskSpec, get_task)
 
 OBJ_CONTYPE, OBJ_CONAFFINITY = 4, 7
+PHOTO_SCALE = 0.6
+"""Scale of a task scene's photo display (jaxemg.sim.photo_display): 8-11 cm tall, graspable."""
 FINGER_CONTYPE, FINGER_CONAFFINITY = 8, 6
 BOWL_WALL_SEGMENTS = 16
 
@@ -133,6 +136,18 @@ def make_task_object(class_name: str, rng: np.random.Generator, size: float | No
     return scale_object(obj, target / cur)
 
 
+def _distractor(cls: str, i: int, spec_t: TaskSpec, first_pick: ObjectModel, rng) -> ObjectModel:
+    """Distractor ``i`` of class ``cls``: the photo display picturing ``first_pick`` (scaled by
+    :data:`PHOTO_SCALE`), or a
+    procedural object, recoloured to ``first_pick``'s main colour when ``i`` is in ``spec_t.tinted``."""
+    # the display at 0.6 scale (8-11 cm tall): small enough for a top-down grasp to lift it
+    obj = scale_object(photo_display(rng, first_pick), PHOTO_SCALE) if cls == "photo" else make_task_object(cls, rng)
+    if i in spec_t.tinted:
+        rgba = tuple(float(x) for x in first_pick.main_rgba)
+        obj = dataclasses.replace(obj, parts=tuple(dataclasses.replace(p, rgba=rgba) for p in obj.parts))
+    return obj
+
+
 def _grasp(class_name: str, obj: ObjectModel) -> tuple[np.ndarray, float]:
     """(object-frame TCP grasp point (3,), finger-axis yaw) of a top-down grasp."""
     lo, hi = obj.bounds()
@@ -143,6 +158,10 @@ def _grasp(class_name: str, obj: ObjectModel) -> tuple[np.ndarray, float]:
     if class_name == "bottle":
         # around the neck, 1 cm below the cap
         return np.array([0.0, 0.0, hi[2] - obj.parts[3].size[1] * 2 - 0.01]), 0.0
+    if class_name == "photo":
+        # TCP just above the frame board's top edge (the pads reach below it), the fingers
+        # straddling the board (yaw as the banana's: lifts it, tests/test_sim_ambiguous.py)
+        return np.array([0.0, 0.0, hi[2] + 0.005]), 0.0
     if class_name == "plush_toy":
         head_z = obj.parts[1].pos[2]
         return np.array([0.0, 0.0, head_z]), 0.0   # closing along y: across the head, between ears
@@ -260,19 +279,42 @@ def _robot_spec(cfg: TaskSceneConfig) -> tuple[mujoco.MjSpec, np.ndarray, np.nda
     return spec, np.array([0.0, 0.0, height]), legs
 
 
-def _sample_xy(rng, r, circles, lo, hi, cfg, reach_centre=None) -> np.ndarray | None:
+def _sample_xy(rng, r, circles, lo, hi, cfg, reach_centre=None, within=None) -> np.ndarray | None:
+    """A centre in [lo, hi] clear of ``circles`` ((centre, radius) pairs) by ``cfg.min_gap``, within
+    ``cfg.reach`` of ``reach_centre`` and within ``within`` = (centre, distance) when given; None
+    after ``cfg.max_tries`` draws."""
     a, b = np.asarray(lo) + 0.0, np.asarray(hi) + 0.0
+    if within is not None:
+        a, b = np.maximum(a, within[0] - within[1]), np.minimum(b, within[0] + within[1])
+        if np.any(a > b):
+            return None
     for _ in range(cfg.max_tries):
         p = rng.uniform(a, b)
         if reach_centre is not None and np.linalg.norm(p - reach_centre) > cfg.reach:
+            continue
+        if within is not None and np.linalg.norm(p - within[0]) > within[1]:
             continue
         if all(np.linalg.norm(p - q) >= r + rq + cfg.min_gap for q, rq in circles):
             return p
     return None
 
 
-def _layout(rng, cont, objs, cfg, pick_box, table_box, yaw_axis):
-    """Container (xy, yaw) and per-object (xy, yaw), or None when something does not fit."""
+def _part_circles(obj: ObjectModel, xy, yaw: float) -> list[tuple[np.ndarray, float]]:
+    """World (centre (2,), radius) of each part of ``obj`` at (xy, yaw) seen from above: the part's
+    origin and a radius bounding its extent in the plane (capsules / cylinders: radius +
+    half-length; else the largest size); part 0 first."""
+    c, s_ = math.cos(yaw), math.sin(yaw)
+    out = []
+    for p in obj.parts:
+        ext = p.size[0] + p.size[1] if p.type in ("capsule", "cylinder") else max(p.size)
+        px, py = p.pos[0], p.pos[1]
+        out.append((np.asarray(xy, np.float64) + [c * px - s_ * py, s_ * px + c * py], float(ext)))
+    return out
+
+
+def _layout(rng, cont, objs, cfg, pick_box, table_box, yaw_axis, near=frozenset()):
+    """Container (xy, yaw) and per-object (xy, yaw), or None when something does not fit;
+    ``near``: indices into ``objs`` placed next to ``objs[0]`` (the first pick)."""
     circles: list[tuple[np.ndarray, float]] = []
     cr = cont.footprint_radius
     cxy = _sample_xy(rng, cr, circles, *pick_box, cfg, yaw_axis)
@@ -281,14 +323,22 @@ def _layout(rng, cont, objs, cfg, pick_box, table_box, yaw_axis):
     circles.append((cxy, cr))
     cyaw = float(rng.uniform(-0.3, 0.3)) if cont.class_name == "basket" else float(rng.uniform(0, 2 * math.pi))
     out = []
-    for role, _, obj in objs:
+    for k, (role, cls, obj) in enumerate(objs):
         box, centre = (pick_box, yaw_axis) if role == "pick" else (table_box, None)
         r = obj.footprint_radius
-        xy = _sample_xy(rng, r, circles, *box, cfg, centre)
+        within, clear = None, circles
+        if k in near:   # beside the first pick's own parts (its grasp part within reach), behind it (+x)
+            t_xy, t_yaw = out[0]
+            parts = _part_circles(objs[0][2], t_xy, t_yaw)
+            within = (parts[0][0], parts[0][1] + r + cfg.near_gap)
+            clear = [c for j, c in enumerate(circles) if j != 1] + parts   # circles[1]: the pick's footprint
+            box = (np.maximum(box[0], [t_xy[0] - 0.05, -np.inf]), box[1])
+        xy = _sample_xy(rng, r, clear, *box, cfg, centre, within)
         if xy is None:
             return None
         circles.append((xy, r))
-        out.append((xy, float(rng.uniform(-math.pi, math.pi))))
+        # the photo display's picture (object -x) faces the robot side (-x)
+        out.append((xy, float(rng.uniform(-0.3, 0.3)) if cls == "photo" else float(rng.uniform(-math.pi, math.pi))))
     return (cxy, cyaw), out
 
 
@@ -338,10 +388,11 @@ def build_task_scene(task: str | TaskSpec, seed: int, config: TaskSceneConfig | 
     cont = make_task_object(spec_t.container, rng, size)
     objs = [("pick", cls, make_task_object(cls, rng, ORDERED_SIZES.get(cls) if spec_t.ordered else None))
             for cls in spec_t.picks]
-    objs += [("distractor", cls, make_task_object(cls, rng)) for cls in spec_t.distractors]
+    objs += [("distractor", cls, _distractor(cls, i, spec_t, objs[0][2], rng)) for i, cls in enumerate(spec_t.distractors)]
+    near = frozenset(len(spec_t.picks) + i for i in spec_t.near)
     layout = None
     for _ in range(cfg.max_layouts):   # whole layouts are redrawn (same rng) until all fit
-        layout = _layout(rng, cont, objs, cfg, (lo_pick, hi_pick), (lo_tab, hi_tab), yaw_axis)
+        layout = _layout(rng, cont, objs, cfg, (lo_pick, hi_pick), (lo_tab, hi_tab), yaw_axis, near)
         if layout is not None:
             break
     if layout is None:

@@ -7,6 +7,13 @@ Tasks (:data:`TASKS`, the paper's four; ``../shared/research/vla.md``):
   ``ordered_into_bowl``         "put the toy, then the banana, then the bottle in the bowl"
   ``cluttered_banana_to_bowl``  banana-to-bowl with four distractors on the table
 
+and (:data:`TASKS` only, not in :data:`PAPER_TASKS`) issue 31's
+
+  ``ambiguous_banana_to_bowl``  banana-to-bowl where the wrist image alone is ambiguous: a photo
+                                display picturing the banana and a mug (an occluder) right next
+                                to it, a banana-yellow cube and cylinder elsewhere on the table;
+                                grasping and lifting the photo is a false grasp
+
 The scenes are built by :mod:`jaxemg.sim.task_scene` (:func:`~jaxemg.sim.task_scene.build_task_scene`),
 their success detected by :mod:`jaxemg.sim.success`.
 """
@@ -40,7 +47,13 @@ class TaskSpec:
       instruction: the language instruction (embedded offline for the policy).
       picks: classes to pick, in the order they must be placed.
       container: class of the container ("bowl" or "basket").
-      distractors: classes of the distractor objects (free bodies, never picked).
+      distractors: classes of the distractor objects (free bodies, never picked); "photo" is
+        the photo display of :mod:`jaxemg.sim.photo_display` picturing the first pick, standing
+        upright with its picture facing the robot (-x).
+      tinted: indices into ``distractors`` recoloured to the first pick's main colour (look-alikes).
+      near: indices into ``distractors`` placed right beside the first pick's grasp part
+        (``TaskSceneConfig.near_gap``), centre no nearer the robot than the pick's minus 5 cm:
+        where the wrist camera sees both on the approach.
       ordered: success needs the placements in ``picks`` order.
       time_budget: default length of a closed-loop trial, s (about 2.5x the scripted expert's
         mean episode: ~5.8 s per single pick, ~17 s for the ordered task).
@@ -51,8 +64,17 @@ class TaskSpec:
     picks: tuple[str, ...]
     container: str
     distractors: tuple[str, ...] = ()
+    tinted: tuple[int, ...] = ()
+    near: tuple[int, ...] = ()
     ordered: bool = False
     time_budget: float = 15.0
+
+    def __post_init__(self):
+        for field in ("tinted", "near"):
+            bad = [i for i in getattr(self, field) if not 0 <= i < len(self.distractors)]
+            if bad:
+                raise ValueError(f"task {self.name}: {field} indices {bad} are not distractor indices "
+                                 f"(0..{len(self.distractors) - 1})")
 
 
 TASKS: dict[str, TaskSpec] = {
@@ -63,8 +85,14 @@ TASKS: dict[str, TaskSpec] = {
                                   ("plush_toy", "banana", "bottle"), "bowl", ordered=True, time_budget=45.0),
     "cluttered_banana_to_bowl": TaskSpec("cluttered_banana_to_bowl", "put the banana in the bowl",
                                          ("banana",), "bowl", ("cube", "cylinder", "mug", "cube")),
+    "ambiguous_banana_to_bowl": TaskSpec("ambiguous_banana_to_bowl", "put the banana in the bowl",
+                                         ("banana",), "bowl", ("photo", "mug", "cube", "cylinder"),
+                                         tinted=(2, 3), near=(0, 1)),
 }
-"""The four tasks of the paper (issue 7 item 3)."""
+"""Every task: the paper's four (:data:`PAPER_TASKS`, issue 7 item 3) and issue 31's ambiguous variant."""
+
+PAPER_TASKS: tuple[str, ...] = ("banana_to_bowl", "bottle_to_basket", "ordered_into_bowl", "cluttered_banana_to_bowl")
+"""The paper's four tasks: the default training and evaluation set."""
 
 
 def get_task(name: str) -> TaskSpec:
@@ -98,6 +126,10 @@ class TaskSceneConfig:
     yaw axis (top-down grasps are IK-feasible to about 0.40 m at this table height)."""
     min_gap: float = 0.02
     """Smallest clearance between footprint circles of two objects."""
+    near_gap: float = 0.05
+    """Largest clearance between a ``TaskSpec.near`` object's footprint circle and the first pick's
+    grasp part (its part 0: the banana's middle capsule); it clears every part of the pick by
+    ``min_gap``."""
     object_friction: float = 1.0
     finger_friction: float = 1.5
     finger_kp: float = 400.0

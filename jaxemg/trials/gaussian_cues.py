@@ -149,12 +149,15 @@ class GaussianCueSource:
         fit = FitConfig(capacity=cap, raster=raster_for_size(fw, fh), overflow="warn", iterations=cfg.iterations)
         pcfg = P.PipelineConfig(view_mode=view_mode, fit=fit,
                                 views=dataclasses.replace(P.PipelineConfig().views, num_views=cfg.num_views))
+        first = scene.objects[self.picks[0]].class_name
+        # a task scene's photo display pictures the first pick (jaxemg.sim.task_scene), and real
+        # CLIP features score such a photo as its subject (jaxemg.features.oracle.OracleConfig)
+        depicts = first if any(o.class_name == "photo" for o in scene.objects) else None
         oracle = OracleFeatures(OracleConfig(patch=max(1, round(14 * fw / 640)), map_width=min(64, fw),
                                              noise=cfg.oracle_noise, clip_dim=cfg.clip_dim,
-                                             dino_dim=cfg.dino_dim))
+                                             dino_dim=cfg.dino_dim, photo_depicts=depicts))
         cls_of = {w: o.class_name for o in scene.objects for w in _phrase_vocabulary(o.class_name)}
         self._encode = _encoder(cls_of, cfg.clip_dim)
-        first = scene.objects[self.picks[0]].class_name
         with TV.TaskViewRenderer(scene, fw, fh, TV.TaskViewConfig(show_robot=cfg.show_robot)) as r:
             r.sync(data)
             K = wrist_camera_K(fw, fh)
