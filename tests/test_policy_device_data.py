@@ -5,6 +5,7 @@ import jax.numpy as jnp
 import numpy as np
 import optax
 
+from jaxemg.policy import augment as AUG
 from jaxemg.policy import device_data as DD
 from jaxemg.policy import device_train as DT
 from jaxemg.policy import model as M
@@ -55,7 +56,7 @@ def test_random_shift_matches_an_edge_padded_crop():
     rng = np.random.default_rng(1)
     imgs = rng.random((4, 2, 6, 7, 3)).astype(np.float32)
     key, pad = jax.random.PRNGKey(3), 2
-    out = np.asarray(DD.random_shift(jnp.asarray(imgs), key, pad))
+    out = np.asarray(AUG.random_shift(jnp.asarray(imgs), key, pad))
     off = np.asarray(jax.random.randint(key, (4, 2), -pad, pad + 1))
     assert np.abs(off).max() > 0
     for b in range(4):
@@ -63,7 +64,7 @@ def test_random_shift_matches_an_edge_padded_crop():
         for f in range(2):                        # one shift for both frames of a sample
             padded = np.pad(imgs[b, f], ((pad, pad), (pad, pad), (0, 0)), mode="edge")
             np.testing.assert_array_equal(out[b, f], padded[pad + dy:pad + dy + 6, pad + dx:pad + dx + 7])
-    np.testing.assert_array_equal(np.asarray(DD.random_shift(jnp.asarray(imgs), key, 0)), imgs)
+    np.testing.assert_array_equal(np.asarray(AUG.random_shift(jnp.asarray(imgs), key, 0)), imgs)
 
 
 def test_scanned_loop_equals_step_by_step_updates_and_learns():

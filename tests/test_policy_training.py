@@ -144,6 +144,32 @@ def test_resume_continues_bitwise(stage1_run, monkeypatch, capsys):
     capsys.readouterr()
 
 
+def test_recipe_options_ema_shift_cosine_resume_bitwise(tmp_path, episode_file):
+    """ema_decay + image_shift + lr_schedule="cosine": checkpoints hold the EMA as params (what
+    evaluation and stage 2 read), 20 + 20 steps with a stop == 40 in one run (raw weights, EMA,
+    losses), and the shifts change the training (same seed, image_shift 0 gives other weights)."""
+    demos = str(episode_file.parent.parent)
+    cfg = _cfg(tmp_path, demos_dir=demos, steps=40, checkpoint_every=20, ema_decay=0.9, image_shift=2,
+               lr_schedule="cosine", warmup_steps=5)
+    full, run = TR.train(cfg, str(tmp_path / "full"), progress=False)
+    _, _, params, _, _ = PC.restore(run)
+    leaves = lambda t: [np.asarray(x) for x in jax.tree_util.tree_leaves(t)]   # noqa: E731
+    for a, b in zip(leaves(params), leaves(full["ema"])):
+        np.testing.assert_array_equal(a, b)
+    assert max(float(np.abs(a - b).max()) for a, b in zip(leaves(full["ema"]), leaves(full["params"]))) > 0
+    part, two = TR.train(cfg, str(tmp_path / "two"), progress=False, stop_after=20)
+    resumed, _ = TR.train(cfg, two, progress=False, resume=True)
+    for key in ("params", "ema"):
+        for a, b in zip(leaves(resumed[key]), leaves(full[key])):
+            np.testing.assert_array_equal(a, b)
+    noshift, _ = TR.train(dataclasses.replace(cfg, image_shift=0), str(tmp_path / "noshift"), progress=False)
+    assert max(float(np.abs(a - b).max()) for a, b in zip(leaves(noshift["params"]), leaves(full["params"]))) > 0
+    lr = TR.learning_rate(cfg)
+    assert float(lr(0)) == 0.0 and float(lr(5)) == pytest.approx(cfg.learning_rate) and float(lr(40)) == 0.0
+    with pytest.raises(C.ConfigError, match="lr_schedule"):
+        dataclasses.replace(cfg, lr_schedule="step").validate()
+
+
 @pytest.mark.slow
 def test_stage2_starts_equal_and_freezes_the_prior(stage1_run, episode):
     cfg1, s1, run1 = stage1_run

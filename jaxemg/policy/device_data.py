@@ -8,9 +8,7 @@ of GPU memory, and each sample keeps its episode's first and one-past-last sampl
 ``DemoDataset.samples`` (F most recent frames, the first repeated before the episode's start;
 the action chunk, the last action repeated past the end and masked) from an index vector with
 array indexing only, so a whole training loop can run in one ``lax.scan`` on the device.
-:func:`random_shift` is the image augmentation of DrQ / Diffusion Policy's random crop: every
-sample's frames move by one random integer offset of at most ``pad`` pixels, the border
-replicated.
+The training image augmentation (random shifts) is :func:`jaxemg.policy.augment.random_shift`.
 """
 from __future__ import annotations
 
@@ -88,19 +86,3 @@ def gather(cfg: PolicyConfig, demos: DeviceDemos, idx: jax.Array) -> Batch:
                       proprio=demos.proprio[idx], instruction=demos.instruction[idx])
     return Batch(obs=obs, actions=demos.actions[jnp.minimum(steps, end[:, None] - 1)],
                  mask=(steps < end[:, None]).astype(jnp.float32))
-
-
-def random_shift(images: jax.Array, key: jax.Array, pad: int) -> jax.Array:
-    """(B, F, H, W, C) images, each sample's F frames moved by one random offset (dy, dx) in
-    [-pad, pad]^2 pixels with the border replicated (output pixel (i, j) = input pixel
-    (clip(i + dy), clip(j + dx))); ``pad`` 0 returns the images unchanged."""
-    if pad <= 0:
-        return images
-    b, _, h, w, _ = images.shape
-    off = jax.random.randint(key, (b, 2), -pad, pad + 1)
-    rows = jnp.clip(jnp.arange(h)[None] + off[:, :1], 0, h - 1)                              # (B, H)
-    cols = jnp.clip(jnp.arange(w)[None] + off[:, 1:], 0, w - 1)                              # (B, W)
-    bi = jnp.arange(b)[:, None, None]
-    moved = jnp.moveaxis(images, 1, 3)                                                       # (B, H, W, F, C)
-    out = moved[bi, rows[:, :, None], cols[:, None, :]]
-    return jnp.moveaxis(out, 3, 1)

@@ -4,7 +4,7 @@
 
 Each step draws ``batch`` sample indices uniformly (with replacement) from the packed demos
 (:func:`jaxemg.policy.device_data.gather`), moves every sample's frames by a random shift of at
-most ``shift_pad`` pixels (:func:`~jaxemg.policy.device_data.random_shift`; trials see the
+most ``shift_pad`` pixels (:func:`jaxemg.policy.augment.random_shift`; trials see the
 unshifted images), takes one optimizer step on the diffusion loss of
 :func:`jaxemg.policy.train.diffusion_loss` and updates the EMA weights
 (:func:`jaxemg.policy.train_state.advance`). The networks run at JAX's default matmul precision
@@ -17,7 +17,8 @@ import jax.numpy as jnp
 import optax
 
 from jaxemg.policy.config import PolicyConfig
-from jaxemg.policy.device_data import DeviceDemos, gather, random_shift
+from jaxemg.policy.augment import random_shift
+from jaxemg.policy.device_data import DeviceDemos, gather
 from jaxemg.policy.model import PolicyStats
 from jaxemg.policy.train import diffusion_loss
 from jaxemg.policy.train_state import TrainState, advance

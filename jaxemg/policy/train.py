@@ -16,6 +16,7 @@ import jax.numpy as jnp
 import optax
 
 from jaxemg.policy import diffusion as D
+from jaxemg.policy.augment import random_shift
 from jaxemg.policy import normalizer as N
 from jaxemg.policy.config import PolicyConfig
 from jaxemg.policy.model import Observation, Policy, PolicyStats, normalize_cues, normalize_observation
@@ -50,9 +51,18 @@ def diffusion_loss(cfg: PolicyConfig, semantic: bool, params: dict, stats: Polic
     return jnp.sum(err * m) / jnp.maximum(jnp.sum(m), 1.0)
 
 
-def make_train_step(cfg: PolicyConfig, semantic: bool, tx: optax.GradientTransformation, labels=None):
+SHIFT_STREAM = 0x5317
+"""fold_in index of a step's key that draws its image shifts (the loss keeps the step's key, so
+runs without shifts are as before)."""
+
+
+def make_train_step(cfg: PolicyConfig, semantic: bool, tx: optax.GradientTransformation, labels=None,
+                    shift_pad: int = 0):
     """Jitted ``step(params, opt_state, stats, batch, key) -> (params, opt_state, metrics)``
     (metrics: ``loss`` before the update, ``grad_norm`` over the trained parameters).
+
+    ``shift_pad`` > 0 moves each sample's observation frames by a random offset of up to that many
+    pixels first (:func:`jaxemg.policy.augment.random_shift`, key ``fold_in(key, SHIFT_STREAM)``).
 
     ``labels``: for stage 2, the "train" / "freeze" pytree of
     :func:`jaxemg.policy.model.stage2_labels` (with ``tx`` from ``stage2_optimizer``). The frozen
@@ -64,6 +74,9 @@ def make_train_step(cfg: PolicyConfig, semantic: bool, tx: optax.GradientTransfo
 
     @jax.jit
     def step(params, opt_state, stats, batch, key):
+        if shift_pad > 0:
+            shifted = random_shift(batch.obs.images, jax.random.fold_in(key, SHIFT_STREAM), shift_pad)
+            batch = batch.replace(obs=batch.obs.replace(images=shifted))
         loss, grads = jax.value_and_grad(
             lambda p: diffusion_loss(cfg, semantic, p, stats, batch, key))(params)
         updates, opt_state = tx.update(grads, opt_state, params)

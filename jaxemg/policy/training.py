@@ -69,6 +69,9 @@ def cpu_policy() -> PolicyConfig:
     )
 
 
+LR_SCHEDULES = ("constant", "cosine")
+
+
 @dataclasses.dataclass(frozen=True)
 class PolicyTrainConfig:
     """A policy training run (module docstring)."""
@@ -112,6 +115,15 @@ class PolicyTrainConfig:
     """AdamW weight decay."""
     grad_clip: float = 1.0
     """Global gradient-norm clip (0 = none)."""
+    lr_schedule: str = "constant"
+    """After the warm-up: "constant" or "cosine" (decay to 0 at ``steps``)."""
+    ema_decay: float = 0.0
+    """EMA of the weights, ``ema = d * ema + (1 - d) * params`` with ``d = min(ema_decay, (1 + k) /
+    (10 + k))`` at step k; checkpoints then hold the EMA as ``params`` (what evaluation and stage 2
+    use) and the raw weights in the train state (resume). 0 = none."""
+    image_shift: int = 0
+    """Stage 1: random shift of every sample's frames, up to this many pixels
+    (jaxemg.policy.augment); 0 = none. Stage 2 ignores it (its cue images stay aligned)."""
 
     def validate(self) -> "PolicyTrainConfig":
         require(self.stage in (1, 2), f"stage must be 1 or 2, got {self.stage}")
@@ -125,6 +137,9 @@ class PolicyTrainConfig:
         require(self.demo_action_noise >= 0, f"demo_action_noise must be >= 0, got {self.demo_action_noise}")
         require(self.warmup_steps >= 0 and self.weight_decay >= 0 and self.grad_clip >= 0,
                 "warmup_steps, weight_decay and grad_clip must be >= 0")
+        require(self.lr_schedule in LR_SCHEDULES, f"lr_schedule: expected one of {LR_SCHEDULES}, got {self.lr_schedule!r}")
+        require(0.0 <= self.ema_decay < 1.0, f"ema_decay must be in [0, 1), got {self.ema_decay}")
+        require(self.image_shift >= 0, f"image_shift must be >= 0, got {self.image_shift}")
         return self
 
     def check_run(self) -> "PolicyTrainConfig":
@@ -139,9 +154,19 @@ class PolicyTrainConfig:
         return self.stage1_demos if self.stage == 1 else self.stage2_demos
 
 
+def learning_rate(cfg: PolicyTrainConfig):
+    """The learning rate or schedule: linear warm-up over ``warmup_steps``, then constant or a
+    cosine decay to 0 at ``steps``."""
+    if cfg.lr_schedule == "cosine":
+        warm = min(cfg.warmup_steps, cfg.steps - 1)
+        return optax.warmup_cosine_decay_schedule(0.0, cfg.learning_rate, warm, cfg.steps, end_value=0.0)
+    if cfg.warmup_steps == 0:
+        return cfg.learning_rate
+    return optax.linear_schedule(0.0, cfg.learning_rate, cfg.warmup_steps)
+
+
 def base_optimizer(cfg: PolicyTrainConfig) -> optax.GradientTransformation:
-    lr = cfg.learning_rate if cfg.warmup_steps == 0 else optax.linear_schedule(0.0, cfg.learning_rate,
-                                                                               cfg.warmup_steps)
+    lr = learning_rate(cfg)
     parts = ([optax.clip_by_global_norm(cfg.grad_clip)] if cfg.grad_clip > 0 else []) + \
         [optax.adamw(lr, weight_decay=cfg.weight_decay)]
     return optax.chain(*parts)
@@ -166,7 +191,15 @@ def _optimizer_and_step(cfg: PolicyTrainConfig, pcfg: PolicyConfig, semantic: bo
         tx = M.stage2_optimizer(base, params)
     else:
         labels, tx = None, base
-    return tx, labels, make_train_step(pcfg, semantic, tx, labels)
+    return tx, labels, make_train_step(pcfg, semantic, tx, labels, 0 if semantic else cfg.image_shift)
+
+
+@jax.jit
+def ema_update(ema: dict, params: dict, step: jax.Array, decay: float) -> dict:
+    """The EMA after update ``step`` (0-based) to ``params`` (PolicyTrainConfig.ema_decay)."""
+    k = jnp.asarray(step, jnp.float32)
+    d = jnp.minimum(decay, (1.0 + k) / (10.0 + k))
+    return jax.tree_util.tree_map(lambda e, p: d * e + (1.0 - d) * p, ema, params)
 
 
 def get_demos(cfg: PolicyTrainConfig, run_dir: str, progress: bool = True) -> list[dict]:
@@ -266,8 +299,8 @@ def train(cfg: PolicyTrainConfig, run_dir: str | None = None, progress: bool = T
         Batches and noise depend only on (seed, step), so N + M steps in two runs equal N + M
         in one.
       stop_after: stop after this many new steps (checkpointed; resume later).
-    The state is ``{"params", "stats", "opt_state", "rng", "step", "policy"}`` (``policy``: the
-    resolved PolicyConfig).
+    The state is ``{"params", "stats", "opt_state", "rng", "step", "policy", "ema"}`` (``policy``:
+    the resolved PolicyConfig; ``ema``: the EMA weights, ``params`` itself without ``ema_decay``).
     """
     cfg.check_run()
     C.validate(cfg.policy)
@@ -305,15 +338,19 @@ def train(cfg: PolicyTrainConfig, run_dir: str | None = None, progress: bool = T
             stats = fit_stats(episodes)
     tx, labels, step_fn = _optimizer_and_step(cfg, pcfg, semantic, jax.tree_util.tree_structure(params))
     opt_state = tx.init(params)
+    use_ema = cfg.ema_decay > 0
+    ema = params                     # a checkpoint's params are the EMA when use_ema
     if resume:
-        restored = PC.restore_train_state(run_dir, {"opt_state": opt_state, "rng": k_train})
+        like = {"opt_state": opt_state, "rng": k_train, **({"params": params} if use_ema else {})}
+        restored = PC.restore_train_state(run_dir, like)
         opt_state, k_train = restored["opt_state"], restored["rng"]
+        params = restored.get("params", params)
     # A fresh state is uncommitted, a restored one committed to its device, and jit compiles once
     # per committedness: commit every array to the device it is on (no transfer), so that a
     # resumed run reuses the cached compiled step (_optimizer_and_step).
-    params, stats, opt_state, k_train = jax.tree_util.tree_map(
+    params, ema, stats, opt_state, k_train = jax.tree_util.tree_map(
         lambda x: jax.device_put(x, next(iter(x.devices()))) if isinstance(x, jax.Array) else x,
-        (params, stats, opt_state, k_train))
+        (params, ema, stats, opt_state, k_train))
     if progress:
         print(f"stage {cfg.stage}: {len(episodes)} episodes ({len(cfg.tasks)} tasks), {len(ds)} samples, "
               f"{M.count_params(params):,} parameters, {cfg.steps} steps x {cfg.batch_size}; run {run_dir}",
@@ -322,8 +359,9 @@ def train(cfg: PolicyTrainConfig, run_dir: str | None = None, progress: bool = T
     meta = {"train_config": C.to_dict(cfg)}
 
     def save(step):
-        PC.save(run_dir, step, pcfg, cfg.stage, params, stats, {**meta, "step": step}, cfg.run.keep_checkpoints,
-                train_state={"opt_state": opt_state, "rng": k_train})
+        train_state = {"opt_state": opt_state, "rng": k_train, **({"params": params} if use_ema else {})}
+        PC.save(run_dir, step, pcfg, cfg.stage, ema if use_ema else params, stats, {**meta, "step": step},
+                cfg.run.keep_checkpoints, train_state=train_state)
 
     t0 = time.time()
     t_last, s_last = t0, start
@@ -333,6 +371,8 @@ def train(cfg: PolicyTrainConfig, run_dir: str | None = None, progress: bool = T
         for s in range(start, end):
             batch = ds.batch(cfg.batch_size, cfg.run.seed, s)
             params, opt_state, m = step_fn(params, opt_state, stats, batch, jax.random.fold_in(k_train, s))
+            if use_ema:
+                ema = ema_update(ema, params, s, cfg.ema_decay)
             done = s + 1
             if done % cfg.run.log_every == 0 or done in (cfg.steps, end):
                 loss, gn = float(m["loss"]), float(m["grad_norm"])
@@ -350,7 +390,7 @@ def train(cfg: PolicyTrainConfig, run_dir: str | None = None, progress: bool = T
     finally:
         log.close()
     state = {"params": params, "stats": stats, "opt_state": opt_state, "rng": k_train, "step": done,
-             "policy": pcfg}
+             "policy": pcfg, "ema": ema}
     return state, run_dir
 
 
