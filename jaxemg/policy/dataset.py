@@ -47,6 +47,10 @@ from jaxemg.policy.model import Observation, PolicyStats
 from jaxemg.policy.train import Batch
 
 CUE_ARRAYS = ("target_mask", "object_mask", "class_map", "target_pose")
+CUE_SOURCES = ("oracle", "field")
+"""Stage-2 cues of a demo: "oracle" (computed from CUE_ARRAYS, the ground truth) or "field" (the
+FIELD_ARRAYS rendered from a Gaussian field fitted on the demo's scene, jaxemg.trials.field_cues)."""
+FIELD_ARRAYS = tuple(f"field_{k}" for k in ("heatmap", "occupancy", "pca", "alpha", "pose"))
 
 CLASS_COLOURS = SC.CLASS_COLOURS
 
@@ -70,13 +74,13 @@ def load_demos(root: str | pathlib.Path, tasks: tuple[str, ...] | None = None,
     return out
 
 
-def fit_pose_stats(episodes: list[dict]) -> N.MinMaxStats:
-    """Min-max statistics (pose_dim,) of every recorded r_t (``target_pose``) of ``episodes``
-    (the stage-2 pose normaliser, PolicyStats.pose)."""
-    missing = [i for i, e in enumerate(episodes) if "target_pose" not in e]
+def fit_pose_stats(episodes: list[dict], key: str = "target_pose") -> N.MinMaxStats:
+    """Min-max statistics (pose_dim,) of every recorded r_t of ``episodes`` (the stage-2 pose
+    normaliser, PolicyStats.pose): ``key`` "target_pose" (ground truth) or "field_pose"."""
+    missing = [i for i, e in enumerate(episodes) if key not in e]
     if missing:
-        raise ValueError(f"episodes {missing[:5]}: no target_pose (demos recorded without cues)")
-    return N.fit(np.concatenate([np.asarray(e["target_pose"], np.float32) for e in episodes]))  # = cue pose
+        raise ValueError(f"episodes {missing[:5]}: no {key} (demos recorded without cues / without field cues)")
+    return N.fit(np.concatenate([np.asarray(e[key], np.float32) for e in episodes]))
 
 
 def fit_stats(episodes: list[dict]) -> PolicyStats:
@@ -99,9 +103,14 @@ class DemoDataset:
     semantic: bool
     index: np.ndarray
     instructions: list[np.ndarray]
+    cues: str = "oracle"
 
     @classmethod
-    def build(cls, cfg: PolicyConfig, episodes: list[dict], semantic: bool = False) -> "DemoDataset":
+    def build(cls, cfg: PolicyConfig, episodes: list[dict], semantic: bool = False,
+              cues: str = "oracle") -> "DemoDataset":
+        """``cues``: the stage-2 cue source (:data:`CUE_SOURCES`)."""
+        if cues not in CUE_SOURCES:
+            raise ValueError(f"cues: expected one of {CUE_SOURCES}, got {cues!r}")
         if not episodes:
             raise ValueError("no episodes")
         h, w = cfg.obs.image_size
@@ -114,13 +123,16 @@ class DemoDataset:
             if ep["actions"].shape[1] != cfg.expert.action_dim or ep["proprio"].shape[1] != cfg.obs.proprio_dim:
                 raise ValueError(f"episode {i}: actions {ep['actions'].shape} / proprio {ep['proprio'].shape} do not "
                                  f"match action_dim {cfg.expert.action_dim} / proprio_dim {cfg.obs.proprio_dim}")
-            if semantic and not all(k in ep for k in CUE_ARRAYS):
+            if semantic and cues == "oracle" and not all(k in ep for k in CUE_ARRAYS):
                 raise ValueError(f"episode {i}: stage 2 needs the cue arrays {CUE_ARRAYS} (demos recorded with "
                                  "ScriptedExpertConfig(record_cues=True))")
+            if semantic and cues == "field" and not all(k in ep for k in FIELD_ARRAYS):
+                raise ValueError(f"episode {i} ({ep['meta'].get('task')}, seed {ep['meta'].get('seed')}): no "
+                                 "Gaussian-field cues (python -m jaxemg.trials.field_cues DEMOS_DIR adds them)")
         index = np.concatenate([np.stack([np.full(len(e["actions"]), i), np.arange(len(e["actions"]))], 1)
                                 for i, e in enumerate(episodes)]).astype(np.int64)
         inst = [_instruction(e, cfg.obs.instruction_dim) for e in episodes]
-        return cls(cfg, episodes, semantic, index, inst)
+        return cls(cfg, episodes, semantic, index, inst, cues)
 
     def __len__(self) -> int:
         return len(self.index)
@@ -130,7 +142,7 @@ class DemoDataset:
         cfg = self.cfg
         F, T = cfg.obs.frames, cfg.expert.chunk
         imgs, prop, inst, acts, mask = [], [], [], [], []
-        raw = {k: [] for k in CUE_ARRAYS}
+        raw = {}
         for i in np.asarray(idx):
             e, t = self.index[i]
             ep = self.episodes[e]
@@ -143,14 +155,17 @@ class DemoDataset:
             acts.append(ep["actions"][np.minimum(steps, L - 1)])
             mask.append(steps < L)
             if self.semantic:
-                for k in CUE_ARRAYS:
-                    raw[k].append(ep[k][t])
+                for k in (CUE_ARRAYS if self.cues == "oracle" else FIELD_ARRAYS):
+                    raw.setdefault(k, []).append(ep[k][t])
         obs = Observation(images=jnp.asarray(np.stack(imgs), jnp.float32) / 255.0,
                           proprio=jnp.asarray(np.stack(prop), jnp.float32),
                           instruction=jnp.asarray(np.stack(inst), jnp.float32))
         cues = None
-        if self.semantic:
+        if self.semantic and self.cues == "field":
+            fields = {k[len("field_"):]: np.stack(raw[k]).astype(np.float32) for k in FIELD_ARRAYS}
+        elif self.semantic:
             fields = SC.cue_fields(*(np.stack(raw[k]) for k in CUE_ARRAYS))
+        if self.semantic:
             cues = Cues(**{k: jnp.asarray(v) for k, v in fields.items()})
         return Batch(obs=obs, actions=jnp.asarray(np.stack(acts), jnp.float32), cues=cues,
                      mask=jnp.asarray(np.stack(mask), jnp.float32))

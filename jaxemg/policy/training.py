@@ -52,7 +52,7 @@ from jaxemg.sim import demos as DM
 from jaxemg.policy import model as M
 from jaxemg.sim import tasks as TK
 from jaxemg.policy.config import EXPERT_PRESETS, InjectorConfig, ObsEncoderConfig, PolicyConfig
-from jaxemg.policy.dataset import DemoDataset, fit_pose_stats, fit_stats, load_demos
+from jaxemg.policy.dataset import CUE_SOURCES, DemoDataset, fit_pose_stats, fit_stats, load_demos
 from jaxemg.sim.expert import ScriptedExpertConfig
 from jaxemg.policy.train import diffusion_loss, make_train_step
 from jaxemg.rl import runner
@@ -121,6 +121,10 @@ class PolicyTrainConfig:
     """EMA of the weights, ``ema = d * ema + (1 - d) * params`` with ``d = min(ema_decay, (1 + k) /
     (10 + k))`` at step k; checkpoints then hold the EMA as ``params`` (what evaluation and stage 2
     use) and the raw weights in the train state (resume). 0 = none."""
+    stage2_cues: str = "oracle"
+    """Stage-2 cues of the demos (jaxemg.policy.dataset.CUE_SOURCES): "oracle" (ground truth) or
+    "field" (rendered from a Gaussian field fitted on each demo's scene, as the trials with
+    Gaussian cues see them; ``python -m jaxemg.trials.field_cues DEMOS`` adds them to the files)."""
     image_shift: int = 0
     """Stage 1: random shift of every sample's frames, up to this many pixels
     (jaxemg.policy.augment); 0 = none. Stage 2 ignores it (its cue images stay aligned)."""
@@ -140,6 +144,7 @@ class PolicyTrainConfig:
         require(self.lr_schedule in LR_SCHEDULES, f"lr_schedule: expected one of {LR_SCHEDULES}, got {self.lr_schedule!r}")
         require(0.0 <= self.ema_decay < 1.0, f"ema_decay must be in [0, 1), got {self.ema_decay}")
         require(self.image_shift >= 0, f"image_shift must be >= 0, got {self.image_shift}")
+        require(self.stage2_cues in CUE_SOURCES, f"stage2_cues: expected one of {CUE_SOURCES}, got {self.stage2_cues!r}")
         return self
 
     def check_run(self) -> "PolicyTrainConfig":
@@ -329,10 +334,11 @@ def train(cfg: PolicyTrainConfig, run_dir: str | None = None, progress: bool = T
     C.save_json(cfg, os.path.join(run_dir, "config.json"), {"kind": "policy"})
     if episodes is None:
         episodes = get_demos(cfg, run_dir, progress)
-    ds = DemoDataset.build(pcfg, episodes, semantic)
+    ds = DemoDataset.build(pcfg, episodes, semantic, cfg.stage2_cues)
     if not resume:   # statistics from this run's demos (stage 2 adds r_t's to the prior's)
         if semantic:
-            stats = stats.replace(pose=fit_pose_stats(episodes) if cfg.normalize_pose else None)
+            key = "field_pose" if cfg.stage2_cues == "field" else "target_pose"
+            stats = stats.replace(pose=fit_pose_stats(episodes, key) if cfg.normalize_pose else None)
         else:
             params = M.init_stage1(pcfg, k_init)
             stats = fit_stats(episodes)

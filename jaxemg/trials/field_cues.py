@@ -1,0 +1,127 @@
+"""Gaussian-field cues of recorded demonstrations: stage 2 trained on the cues it will see
+(issue 31 item 2).
+
+The closed-loop trials with ``cues="gaussians"`` ground the scene once at the start of a trial
+(:class:`jaxemg.trials.gaussian_cues.GaussianCueSource`: the first wrist view + active views, a
+semantic Gaussian fit, localization) and render the cue fields of that static field at every
+wrist pose. :func:`episode_field_cues` does the same for a demo: it rebuilds the demo's scene
+(task and seed from its meta), grounds it from the demo's first arm pose and renders the cues at
+every recorded arm pose, for the pick object current at that step (the trials' rule,
+:func:`jaxemg.sim.oracle_cues.current_pick`, from the demo's ``first_placed``). The field does
+not follow the objects once they move and its r_t is the grounded position, as in the trials.
+
+Arrays added to the episode (T steps, H x W the demo's image size), float32:
+``field_heatmap``, ``field_occupancy``, ``field_alpha`` (T, H, W), ``field_pca`` (T, H, W, 3),
+``field_pose`` (T, 4); the meta gains ``field_cues`` (the GaussianCueConfig, view mode, grounding
+seconds and localization status). ``PolicyTrainConfig.stage2_cues="field"`` trains on them.
+
+  python -m jaxemg.trials.field_cues DEMOS --tasks cluttered_banana_to_bowl --num 10
+"""
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import os
+import pathlib
+import sys
+
+import mujoco
+import numpy as np
+
+from jaxemg import config as C
+from jaxemg.sim import oracle_cues as SC
+from jaxemg.sim import task_scene as TS
+from jaxemg.trials.gaussian_cues import VIEW_MODES, GaussianCueConfig, GaussianCueSource
+
+FIELDS = ("heatmap", "occupancy", "pca", "alpha", "pose")
+"""Cue fields; the episode arrays are ``field_<name>``."""
+
+
+def episode_field_cues(ep: dict, config: GaussianCueConfig = GaussianCueConfig(),
+                       view_mode: str = "active") -> tuple[dict[str, np.ndarray], dict]:
+    """(arrays ``field_<name>`` (module docstring), info) of episode ``ep`` (a
+    :func:`jaxemg.sim.demos.load_episode` dict: meta task / seed / image_size, qpos (T, 6) rad,
+    first_placed). ``info``: view_mode, the config, ground_s, status per pick object."""
+    meta = ep["meta"]
+    scene = TS.build_task_scene(meta["task"], int(meta["seed"]))
+    d = mujoco.MjData(scene.model)
+    scene.reset(d)
+    q = np.asarray(ep["qpos"], np.float64)
+    if q.ndim != 2 or q.shape[1] != 6:
+        raise ValueError(f"qpos: expected (T, 6) arm joints, got {q.shape}")
+    H, W = (int(x) for x in meta["image_size"])
+    src = GaussianCueSource(scene, d, q[0], (H, W), view_mode, config)
+    fp = [int(x) for x in np.asarray(ep.get("first_placed", []))]
+    out = {k: [] for k in FIELDS}
+    for t in range(len(q)):
+        placed = [f if 0 <= f < t else -1 for f in fp] or [-1]
+        cues = src.render(q[t], SC.current_pick(scene, placed))
+        for k in FIELDS:
+            out[k].append(cues[k])
+    info = {"view_mode": view_mode, "config": C.to_dict(config), "ground_s": float(src.ground_s),
+            "status": {str(k): v for k, v in src.status.items()}}
+    return {f"field_{k}": np.stack(v).astype(np.float32) for k, v in out.items()}, info
+
+
+def add_field_cues(path: str | os.PathLike, config: GaussianCueConfig = GaussianCueConfig(),
+                   view_mode: str = "active", force: bool = False) -> dict:
+    """Adds the field cues to the episode file ``path`` (rewritten atomically, every other array
+    kept); returns its ``field_cues`` meta. A file that already has them with the same config and
+    view mode is left as is unless ``force``."""
+    from jaxemg.sim import demos as DM
+
+    path = pathlib.Path(path)
+    ep = DM.load_episode(path)
+    want = {"view_mode": view_mode, "config": C.to_dict(config)}
+    old = ep["meta"].get("field_cues")
+    if old and not force and all(old.get(k) == v for k, v in want.items()) and "field_heatmap" in ep:
+        return old
+    arrays, info = episode_field_cues(ep, config, view_mode)
+    meta = {**ep["meta"], "field_cues": info}
+    with np.load(path, allow_pickle=False) as z:
+        keep = {k: z[k] for k in z.files if k != "meta" and not k.startswith("field_")}
+    tmp = path.with_name(path.name + ".tmp.npz")
+    np.savez_compressed(tmp, **keep, **arrays, meta=np.asarray(json.dumps(meta)))
+    os.replace(tmp, path)
+    return info
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("demos", help="demo root (DIR/<task>/*.npz)")
+    p.add_argument("--tasks", default="", help="comma list (default: every task directory)")
+    p.add_argument("--num", type=int, default=0, help="first N episodes per task (0: all)")
+    p.add_argument("--view-mode", default="active", choices=VIEW_MODES)
+    p.add_argument("--fit-size", default="", help="HxW of the grounding views (GaussianCueConfig.fit_size)")
+    p.add_argument("--iterations", type=int, default=0, help="fit iterations (0: GaussianCueConfig's)")
+    p.add_argument("--force", action="store_true", help="recompute files that already have field cues")
+    args = p.parse_args(argv)
+    cfg = GaussianCueConfig()
+    if args.fit_size:
+        try:
+            h, w = (int(x) for x in args.fit_size.lower().split("x"))
+        except ValueError:
+            p.error(f"--fit-size: expected HxW, got {args.fit_size!r}")
+        cfg = dataclasses.replace(cfg, fit_size=(h, w))
+    if args.iterations:
+        cfg = dataclasses.replace(cfg, iterations=args.iterations)
+    cfg.validate()
+    root = pathlib.Path(args.demos)
+    if not root.is_dir():
+        p.error(f"{root} is not a directory")
+    tasks = [t for t in args.tasks.split(",") if t] or sorted(q.name for q in root.iterdir() if q.is_dir())
+    files = []
+    for t in tasks:
+        fs = sorted((root / t).glob("*.npz"))
+        if not fs:
+            p.error(f"no demos of task {t!r} under {root / t}")
+        files += fs[:args.num] if args.num else fs
+    for i, f in enumerate(files):
+        info = add_field_cues(f, cfg, args.view_mode, args.force)
+        print(f"[{i + 1}/{len(files)}] {f}: {info['ground_s']:.1f} s, {info['status']}", file=sys.stderr, flush=True)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
