@@ -31,7 +31,6 @@ sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 import jax  # noqa: E402
 import jax.numpy as jnp  # noqa: E402
 import numpy as np  # noqa: E402
-import optax  # noqa: E402
 
 from jaxemg import config as C  # noqa: E402
 from jaxemg.policy import checkpoint as PC  # noqa: E402
@@ -44,6 +43,7 @@ from jaxemg.sim import demos as DM  # noqa: E402
 from jaxemg.sim import expert as E  # noqa: E402
 from jaxemg.trials import rollout as R  # noqa: E402
 from jaxemg.trials import summary as S  # noqa: E402
+from studies.train_args import add_training_args, optimizer  # noqa: E402
 
 DEMO_KEYS = ("images", "proprio", "actions", "instruction_embedding")
 
@@ -108,14 +108,6 @@ def cached_demos(ex, args, image_size) -> list[dict]:
         arrays.update({f"meta_{i}": np.asarray(json.dumps(e["meta"])) for i, e in enumerate(eps)})
         np.savez(args.demo_cache, key=key, n=len(eps), **arrays)
     return eps
-
-
-def optimizer(args, grad_clip: float) -> optax.GradientTransformation:
-    lr = args.lr
-    if args.cosine:
-        lr = optax.warmup_cosine_decay_schedule(0.0, args.lr, args.warmup, args.steps, end_value=0.0)
-    opt = optax.adamw(lr, weight_decay=args.weight_decay)
-    return optax.chain(optax.clip_by_global_norm(grad_clip), opt) if grad_clip > 0 else opt
 
 
 def trial_job(run_dir: str, step: int, mode: str, task: str, seeds: list[int]) -> list[dict]:
@@ -200,16 +192,8 @@ def parse(argv):
     ap.add_argument("--demo-cache", default="")
     ap.add_argument("--demos-dir", default="", help="read the first --demos demos per task from DIR/<task>/*.npz "
                     "(python -m jaxemg.sim.demos, train.py's RUN_DIR/demos) instead of generating them")
-    ap.add_argument("--steps", type=int, default=20000)
-    ap.add_argument("--block", type=int, default=1000, help="steps per jitted scan")
-    ap.add_argument("--batch", type=int, default=64)
-    ap.add_argument("--lr", type=float, default=1e-3)
-    ap.add_argument("--cosine", action="store_true", help="warm-up + cosine decay to 0")
-    ap.add_argument("--warmup", type=int, default=500)
-    ap.add_argument("--weight-decay", type=float, default=1e-6)
-    ap.add_argument("--ema", type=float, default=0.0, help="EMA decay of the evaluated weights (0: none)")
+    add_training_args(ap, steps=20000, block=1000)
     ap.add_argument("--shift", type=int, default=0, help="random image shift, pixels (0: none)")
-    ap.add_argument("--seed", type=int, default=0, help="training seed")
     ap.add_argument("--trials", type=int, default=50, help="trials per task and mode (0: train only)")
     ap.add_argument("--seed0", type=int, default=500, help="first trial scene seed")
     ap.add_argument("--modes", default="exec8", help="comma-separated execK modes")

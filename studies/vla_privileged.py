@@ -30,7 +30,6 @@ sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 import jax  # noqa: E402
 import jax.numpy as jnp  # noqa: E402
 import numpy as np  # noqa: E402
-import optax  # noqa: E402
 from flax import serialization  # noqa: E402
 
 from jaxemg import config as C  # noqa: E402
@@ -42,6 +41,7 @@ from jaxemg.sim import expert as E  # noqa: E402
 from jaxemg.trials import ensemble as TE  # noqa: E402
 from jaxemg.trials import rollout as R  # noqa: E402
 from jaxemg.trials import summary as S  # noqa: E402
+from studies.train_args import add_training_args, optimizer  # noqa: E402
 
 
 DEMO_KEYS = ("proprio", "object_poses", "pad_pos", "actions")
@@ -111,13 +111,6 @@ def expert_config(spec: str) -> ExpertConfig:
     except ValueError:
         raise SystemExit(f"--expert: a preset {sorted(EXPERT_PRESETS)} or 'width,depth,heads', got {spec!r}")
     return ExpertConfig(width=w, depth=d, heads=h).validate()
-
-
-def optimizer(args) -> optax.GradientTransformation:
-    lr = args.lr
-    if args.cosine:
-        lr = optax.warmup_cosine_decay_schedule(0.0, args.lr, args.warmup, args.steps, end_value=0.0)
-    return optax.adamw(lr, weight_decay=args.weight_decay)
 
 
 def trial_job(cfg, params, stats, mode: str, task: str, seeds: list[int], seed: int, threshold: bool,
@@ -217,15 +210,7 @@ def parse(argv):
     ap.add_argument("--cond-dim", type=int, default=SP.StatePolicyConfig.cond_dim)
     ap.add_argument("--actions", default="absolute", choices=SP.ACTION_MODES, help="arm target representation")
     ap.add_argument("--state", default="world", choices=SP.STATE_MODES, help="state encoder input")
-    ap.add_argument("--steps", type=int, default=3000)
-    ap.add_argument("--block", type=int, default=500, help="training steps per jitted scan")
-    ap.add_argument("--batch", type=int, default=64)
-    ap.add_argument("--lr", type=float, default=1e-3)
-    ap.add_argument("--cosine", action="store_true", help="linear warm-up then cosine decay to 0")
-    ap.add_argument("--warmup", type=int, default=500)
-    ap.add_argument("--weight-decay", type=float, default=1e-6)
-    ap.add_argument("--ema", type=float, default=0.0, help="EMA decay of the evaluated weights (0 = none)")
-    ap.add_argument("--seed", type=int, default=0, help="training seed")
+    add_training_args(ap, steps=3000, block=500)
     ap.add_argument("--trials", type=int, default=50)
     ap.add_argument("--seed0", type=int, default=500, help="first trial scene seed")
     ap.add_argument("--modes", default=f"exec{R.RolloutConfig().execute}",
