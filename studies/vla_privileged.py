@@ -40,7 +40,9 @@ from jaxemg.policy.train_state import init_train_state  # noqa: E402
 from jaxemg.sim import expert as E  # noqa: E402
 from jaxemg.trials import ensemble as TE  # noqa: E402
 from jaxemg.trials import rollout as R  # noqa: E402
+from jaxemg.sim import task_scene as TS  # noqa: E402
 from jaxemg.trials import summary as S  # noqa: E402
+from jaxemg.trials.trace import grasp_trace  # noqa: E402
 from studies.train_args import add_training_args, optimizer  # noqa: E402
 
 
@@ -140,6 +142,23 @@ def run_trials(ex, cfg, params, stats, args, label: str) -> list[dict]:
     return out
 
 
+def print_traces(cfg, params, stats, args, trials: list[dict]) -> None:
+    """``--trace K``: reruns the first K failed trials of the first mode with the record on and
+    prints their grasp traces (jaxemg.trials.trace; the state actor is deterministic per seed)."""
+    mode = args.modes.split(",")[0]
+    failed = [t["seed"] for t in trials if t["method"].endswith(f"_{mode}") and not t["success"]][:args.trace]
+    for seed in failed:
+        actor = SP.StateActor(cfg, params, stats, seed=args.seed if args.actor_seed is None else args.actor_seed)
+        if mode == "ens":
+            actor = TE.TemporalEnsemble(actor)
+        rc = R.RolloutConfig(execute=1 if mode == "ens" else int(mode[4:]), gripper_threshold=args.gripper_threshold,
+                             gripper_latch=args.gripper_latch)
+        res, rec = R.run_trial(actor, args.task, seed, rc, record=True)
+        scene = TS.build_task_scene(args.task, seed)
+        print(f"seed {seed} ({mode}): {res.failure or 'success'}; close offset {res.close_offset_cm:.1f} cm")
+        print("\n".join(grasp_trace(rec, [o.class_name for o in scene.objects])), flush=True)
+
+
 def save(args, cfg, data, losses, trials, t0) -> None:
     """Writes ``--json`` (after every evaluation, so a killed run keeps what it measured)."""
     if not args.json:
@@ -175,6 +194,7 @@ def train_and_evaluate(args, cfg, data, t_start: float) -> tuple[list, list]:
                 print(S.markdown(S.summarize(new)) + f"\n({time.time() - t1:.0f} s of trials)", flush=True)
                 trials += new
                 save(args, cfg, data, losses, trials, t_start)
+                print_traces(cfg, jax.device_get(ts.ema), jax.device_get(stats), args, new)
     if args.save_params:
         with open(args.save_params, "wb") as f:
             f.write(serialization.msgpack_serialize(jax.device_get(
@@ -202,6 +222,7 @@ def parse(argv):
                     help="expert's DART exploration noise on the executed arm targets, rad")
     ap.add_argument("--no-gripper-ramp", action="store_true", help="expert switches the gripper command at once")
     ap.add_argument("--gripper-threshold", action="store_true", help="trials apply the gripper command as binary")
+    ap.add_argument("--trace", type=int, default=0, help="print the grasp traces of the first K failed trials")
     ap.add_argument("--gripper-latch", type=float, default=0.0,
                     help="trials: binary gripper with hysteresis, reopened above this command (RolloutConfig.gripper_latch)")
     ap.add_argument("--demo-cache", default=None, help=".npz file to reuse demos across runs")
@@ -249,6 +270,7 @@ def main(argv=None) -> int:
             trials = run_trials(ex, cfg, params, stats, args, "loaded")
         print(S.markdown(S.summarize(trials)), flush=True)
         save(args, cfg, data, [], trials, t0)
+        print_traces(cfg, params, stats, args, trials)
     else:
         train_and_evaluate(args, cfg, data, t0)
     return 0

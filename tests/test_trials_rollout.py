@@ -50,6 +50,11 @@ def test_expert_replay_succeeds_without_collision_or_false_grasp():
     np.testing.assert_allclose(rec["actions"], ep.actions[:res.steps])
     # chunks of 15, 8 executed each
     assert res.chunks == math.ceil(res.steps / 8)
+    # pad_touch: nothing at the start, both pads on the banana (object 0) while it is carried
+    touch = rec["pad_touch"]
+    assert touch.shape == (res.steps, 2) and (touch[:5] == -1).all()
+    both = np.nonzero((touch == 0).all(axis=1))[0]
+    assert len(both) > 10 and both[0] > int(np.argmax(ep.actions[:, 6] < 1.0))
 
 
 def test_hold_fails_at_the_time_budget():
@@ -240,3 +245,15 @@ def test_gripper_latch_holds_a_close_until_the_command_clearly_opens():
     assert R.gripper_command(0.7, 0.3, R.RolloutConfig(gripper_threshold=True)) == 1.0
     with pytest.raises(ValueError, match="gripper_latch"):
         R.RolloutConfig(gripper_latch=0.4).validate()
+
+
+def test_grasp_trace_lists_the_close():
+    from jaxemg.trials.trace import grasp_trace
+    ep = E.run_episode("banana_to_bowl", 3, NO_IMAGES)
+    _, rec = R.run_trial(R.ReplayActor(ep.actions), "banana_to_bowl", 3, image_size=(12, 16), record=True)
+    lines = grasp_trace(rec, ["banana", "bowl"], every=1)
+    t0 = int(np.argmax(ep.actions[:, 6] < 0.9))
+    assert lines[0] == f"close starts at step {t0}" and len(lines) == 1 + 16 + 60
+    assert lines[1].split()[1] == str(t0 - 16) and "pads banana / banana" in lines[-1]
+    rec_open = {**rec, "actions": np.ones_like(rec["actions"])}
+    assert grasp_trace(rec_open) == []

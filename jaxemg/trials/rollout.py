@@ -210,6 +210,27 @@ class TrialMonitor:
         if not getattr(self, attr):
             setattr(self, attr, value)
 
+    def touching(self, data: mujoco.MjData) -> tuple[dict[int, set[int]], bool]:
+        """({pad geom: indices into scene.objects it touches}, whether a pad touches the container)."""
+        touching, container = {p: set() for p in self.pads}, False
+        for c in range(data.ncon):
+            con = data.contact[c]
+            a, b = int(con.geom1), int(con.geom2)
+            for p, other in ((a, b), (b, a)):
+                if p not in touching:
+                    continue
+                container = container or other in self.container_geoms
+                k = self.owner.get(other)
+                if k is not None:
+                    touching[p].add(k)
+        return touching, container
+
+    def pad_touch(self, data: mujoco.MjData) -> np.ndarray:
+        """(2,) int32 per finger pad (left, right): the lowest index into scene.objects it touches,
+        -1 none (the container and the table do not count)."""
+        t, _ = self.touching(data)
+        return np.asarray([min(t[p]) if t[p] else -1 for p in self.pads], np.int32)
+
     def update(self, data: mujoco.MjData, current: int, gripper: float = 1.0) -> None:
         """Checks the state after a control step; ``current``: the current pick object's index;
         ``gripper``: the step's gripper command in [0, 1] (1 = open)."""
@@ -229,20 +250,11 @@ class TrialMonitor:
             if dist < -cfg.penetration:
                 self._first("collision_with", f"{m.body(m.geom_bodyid[self.links[i]]).name}->{self.names[j]}")
         # finger pads: contacts with the container or a non-current object; both pads on one object
-        touching = {p: set() for p in self.pads}
-        for c in range(data.ncon):
-            con = data.contact[c]
-            a, b = int(con.geom1), int(con.geom2)
-            for p, other in ((a, b), (b, a)):
-                if p not in touching:
-                    continue
-                if other in self.container_geoms:
-                    self._first("collision_with", "finger_pad->container")
-                k = self.owner.get(other)
-                if k is not None:
-                    touching[p].add(k)
-                    if k != current:
-                        self._first("collision_with", f"finger_pad->{scene.objects[k].body}")
+        touching, container = self.touching(data)
+        if container:
+            self._first("collision_with", "finger_pad->container")
+        for k in sorted(set.union(*touching.values()) - {current}):
+            self._first("collision_with", f"finger_pad->{scene.objects[k].body}")
         held = set.intersection(*touching.values()) if touching else set()
         for k in held:
             if scene.object_center(data, k)[2] > self.start[k, 2] + cfg.lift_height:
@@ -406,7 +418,7 @@ def run_trial(actor, task: str, seed: int, cfg: RolloutConfig = RolloutConfig(),
         (24, 32) and 2).
       record: also return the per-step arrays (images, actions, proprio; pad_mid (T, 3) and target
         (T, 3): the finger pads' midpoint and the current pick object's centre before the step,
-        m, world frame) for videos / debugging,
+        m, world frame; pad_touch (T, 2): :meth:`TrialMonitor.pad_touch`) for videos / debugging,
         plus, with a Gaussian cue source, ``cues`` (per chunk: the cue fields the actor got,
         stacked) and ``cue_source`` (the GaussianCueSource itself).
     Returns:
@@ -436,7 +448,7 @@ def run_trial(actor, task: str, seed: int, cfg: RolloutConfig = RolloutConfig(),
     max_steps = int(round(budget * scene.config.fps))
     history, queue = [], []
     act_times, chunks, steps, grip = [], 0, 0, 1.0
-    rec = {"images": [], "actions": [], "proprio": [], "pad_mid": [], "target": []} if record else None
+    rec = {"images": [], "actions": [], "proprio": [], "pad_mid": [], "target": [], "pad_touch": []} if record else None
     cue_rec = []
     try:
         for step in range(max_steps):
@@ -461,6 +473,7 @@ def run_trial(actor, task: str, seed: int, cfg: RolloutConfig = RolloutConfig(),
             a = queue.pop(0)
             if rec is not None:
                 _record_step(rec, img, a, proprio, scene, d, current)
+                rec["pad_touch"].append(monitor.pad_touch(d))
             d.ctrl[scene.arm_ctrl] = a[:6]
             grip = gripper_command(a[6], grip, cfg)
             d.ctrl[scene.finger_ctrl] = grip * fmax
