@@ -292,6 +292,25 @@ def _truncate_metrics(run_dir: str, step: int) -> None:
     os.replace(path + ".tmp", path)
 
 
+def _optimizer_state(cfg: PolicyTrainConfig, tx, params, stats, k_train, resume_dir: str | None):
+    """(params, ema, stats, opt_state, rng) to train from: fresh, or with the optimizer state, rng
+    and (with ``ema_decay``: a checkpoint's params are then the EMA) the raw weights of the
+    checkpoint in ``resume_dir``; every array committed to its device."""
+    opt_state = tx.init(params)
+    ema = params
+    if resume_dir is not None:
+        like = {"opt_state": opt_state, "rng": k_train, **({"params": params} if cfg.ema_decay > 0 else {})}
+        restored = PC.restore_train_state(resume_dir, like)
+        opt_state, k_train = restored["opt_state"], restored["rng"]
+        params = restored.get("params", params)
+    # A fresh state is uncommitted, a restored one committed to its device, and jit compiles once
+    # per committedness: commit every array to the device it is on (no transfer), so that a
+    # resumed run reuses the cached compiled step (_optimizer_and_step).
+    return jax.tree_util.tree_map(
+        lambda x: jax.device_put(x, next(iter(x.devices()))) if isinstance(x, jax.Array) else x,
+        (params, ema, stats, opt_state, k_train))
+
+
 def train(cfg: PolicyTrainConfig, run_dir: str | None = None, progress: bool = True,
           episodes: list[dict] | None = None, resume: bool = False,
           stop_after: int | None = None) -> tuple[dict, str]:
@@ -343,20 +362,9 @@ def train(cfg: PolicyTrainConfig, run_dir: str | None = None, progress: bool = T
             params = M.init_stage1(pcfg, k_init)
             stats = fit_stats(episodes)
     tx, labels, step_fn = _optimizer_and_step(cfg, pcfg, semantic, jax.tree_util.tree_structure(params))
-    opt_state = tx.init(params)
     use_ema = cfg.ema_decay > 0
-    ema = params                     # a checkpoint's params are the EMA when use_ema
-    if resume:
-        like = {"opt_state": opt_state, "rng": k_train, **({"params": params} if use_ema else {})}
-        restored = PC.restore_train_state(run_dir, like)
-        opt_state, k_train = restored["opt_state"], restored["rng"]
-        params = restored.get("params", params)
-    # A fresh state is uncommitted, a restored one committed to its device, and jit compiles once
-    # per committedness: commit every array to the device it is on (no transfer), so that a
-    # resumed run reuses the cached compiled step (_optimizer_and_step).
-    params, ema, stats, opt_state, k_train = jax.tree_util.tree_map(
-        lambda x: jax.device_put(x, next(iter(x.devices()))) if isinstance(x, jax.Array) else x,
-        (params, ema, stats, opt_state, k_train))
+    params, ema, stats, opt_state, k_train = _optimizer_state(cfg, tx, params, stats, k_train,
+                                                              run_dir if resume else None)
     if progress:
         print(f"stage {cfg.stage}: {len(episodes)} episodes ({len(cfg.tasks)} tasks), {len(ds)} samples, "
               f"{M.count_params(params):,} parameters, {cfg.steps} steps x {cfg.batch_size}; run {run_dir}",

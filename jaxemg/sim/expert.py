@@ -303,10 +303,8 @@ def run_episode(task: str, seed: int, cfg: ScriptedExpertConfig = ScriptedExpert
       :class:`Episode`; ``success`` from the task's :class:`~jaxemg.sim.tasks.SuccessTracker`
       at the last step. Raises :class:`ExpertError` if a waypoint is out of reach.
     """
-    unknown = sorted(set(cfg.action_noise_quiet) - set(PHASES))
-    if unknown:
-        raise ValueError(f"action_noise_quiet: unknown phases {unknown}; choose from {list(PHASES)}")
     scene = TS.build_task_scene(task, seed, scene_cfg)
+    noise = _OUNoise(cfg.action_noise, cfg.action_noise_tau, 1.0 / scene.config.fps, seed, cfg.action_noise_quiet)
     m = scene.model
     d = mujoco.MjData(m)
     scene.reset(d)
@@ -329,14 +327,7 @@ def run_episode(task: str, seed: int, cfg: ScriptedExpertConfig = ScriptedExpert
         rec["object_mask"].append(om)
         rec["class_map"].append(cm)
         rec["target_xyz"].append(scene.object_center(d, current[0]).astype(np.float32))
-    q_cmd = d.qpos[scene.arm_qpos].copy()
-    g_cmd = 1.0
-    steps = 0
-    noise = _OUNoise(cfg.action_noise, cfg.action_noise_tau, 1.0 / scene.config.fps, seed)
-
-    phase = [""]
-    gain = [1.0]
-    fade = math.exp(-2.0 / (scene.config.fps * max(cfg.action_noise_tau, 1e-6)))
+    q_cmd, g_cmd, steps = d.qpos[scene.arm_qpos].copy(), 1.0, 0
 
     def act(q_t, g_t) -> bool:
         nonlocal steps
@@ -348,9 +339,7 @@ def run_episode(task: str, seed: int, cfg: ScriptedExpertConfig = ScriptedExpert
             record_cues()
         _record_state(rec, scene, d)
         rec["actions"].append(np.r_[q_t, g_t].astype(np.float32))
-        goal = 0.0 if phase[0] in cfg.action_noise_quiet else 1.0
-        gain[0] = goal + (gain[0] - goal) * fade
-        d.ctrl[scene.arm_ctrl] = q_t + gain[0] * noise.step()
+        d.ctrl[scene.arm_ctrl] = q_t + noise.step()
         d.ctrl[scene.finger_ctrl] = g_t * fmax
         mujoco.mj_step(m, d, nstep=nsub)
         tracker.update(d)
@@ -367,7 +356,7 @@ def run_episode(task: str, seed: int, cfg: ScriptedExpertConfig = ScriptedExpert
                 break
             current[0] = k
             for q, g, label in expert.plan_pick_place(d, k, drop, q_cmd):
-                phase[0] = label
+                noise.phase = label
                 hold = int(round(cfg.gripper_settle * scene.config.fps)) if label in ("grasp", "place") else 0
                 for q_t, g_t in expert.segment(q_cmd, g_cmd, q, g) + [(q, g)] * hold:
                     if not act(q_t, g_t):
@@ -377,7 +366,7 @@ def run_episode(task: str, seed: int, cfg: ScriptedExpertConfig = ScriptedExpert
                 if not running:
                     break
         if running:
-            phase[0] = "home"
+            noise.phase = "home"
             q_home = np.asarray(TK.HOME_Q, np.float64)
             for q_t, g_t in expert.segment(q_cmd, g_cmd, q_home, 1.0) + \
                     [(q_home, 1.0)] * int(round(cfg.settle_time * scene.config.fps)):
@@ -403,17 +392,26 @@ def run_episode(task: str, seed: int, cfg: ScriptedExpertConfig = ScriptedExpert
 
 class _OUNoise:
     """(6,) Ornstein-Uhlenbeck offsets, stationary std ``std``, time constant ``tau`` s, step ``dt``
-    s; all zeros (and no random draws) for ``std`` 0."""
+    s; all zeros (and no random draws) for ``std`` 0. ``phase``: the current plan segment's label;
+    in the ``quiet`` ones the offsets fade out (gain -> 0, time constant ``tau / 2``), elsewhere
+    the gain returns to 1 (ScriptedExpertConfig.action_noise_quiet)."""
 
-    def __init__(self, std: float, tau: float, dt: float, seed: int):
+    def __init__(self, std: float, tau: float, dt: float, seed: int, quiet: tuple[str, ...] = ()):
+        unknown = sorted(set(quiet) - set(PHASES))
+        if unknown:
+            raise ValueError(f"action_noise_quiet: unknown phases {unknown}; choose from {list(PHASES)}")
         self.std, self.rho = float(std), math.exp(-dt / max(tau, 1e-6))
         self.rng = np.random.default_rng([int(seed), 9_41]) if std > 0 else None
         self.x = self.rng.normal(0.0, std, 6) if self.rng is not None else np.zeros(6)
+        self.quiet, self.phase, self.gain = tuple(quiet), "", 1.0
+        self.fade = math.exp(-2.0 * dt / max(tau, 1e-6))
 
     def step(self) -> np.ndarray:
         if self.rng is not None:
             self.x = self.rho * self.x + self.std * math.sqrt(1 - self.rho ** 2) * self.rng.normal(size=6)
-        return self.x
+        goal = 0.0 if self.phase in self.quiet else 1.0
+        self.gain = goal + (self.gain - goal) * self.fade
+        return self.gain * self.x
 
 
 def _record_state(rec: dict, scene: TK.TaskScene, d: mujoco.MjData) -> None:
