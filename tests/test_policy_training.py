@@ -144,6 +144,7 @@ def test_resume_continues_bitwise(stage1_run, monkeypatch, capsys):
     capsys.readouterr()
 
 
+@pytest.mark.slow
 def test_recipe_options_ema_shift_cosine_resume_bitwise(tmp_path, episode_file):
     """ema_decay + image_shift + lr_schedule="cosine": checkpoints hold the EMA as params (what
     evaluation and stage 2 read), 20 + 20 steps with a stop == 40 in one run (raw weights, EMA,

@@ -25,6 +25,7 @@ def demo(tmp_path_factory, gl):
     return path, info
 
 
+@pytest.mark.slow
 def test_field_cues_are_written_beside_the_ground_truth(demo):
     path, info = demo
     ep = DM.load_episode(path)
@@ -45,6 +46,7 @@ def test_field_cues_are_written_beside_the_ground_truth(demo):
     assert FC.add_field_cues(path, FIT, "single") == ep["meta"]["field_cues"] and os.path.getmtime(path) == mtime
 
 
+@pytest.mark.slow
 def test_stage2_batches_read_the_field_cues(demo):
     path, _ = demo
     ep = DM.load_episode(path)
