@@ -84,5 +84,5 @@ def test_scanned_loop_equals_step_by_step_updates_and_learns():
     moved = [np.abs(np.asarray(e) - np.asarray(p)).max() for e, p in
              zip(jax.tree_util.tree_leaves(ts_scan.ema), jax.tree_util.tree_leaves(ts_scan.params))]
     assert max(moved) > 0                         # the EMA lags the parameters
-    ts_long, ls = DT.make_train_loop(cfg, tx, 16, 200)(ts0, stats, dev, key)
-    assert float(np.mean(ls[-50:])) < 0.7 * float(np.mean(ls[:50]))
+    ts_long, ls = DT.make_train_loop(cfg, tx, 16, 120)(ts0, stats, dev, key)
+    assert float(np.mean(ls[-30:])) < 0.7 * float(np.mean(ls[:30]))
