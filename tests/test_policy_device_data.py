@@ -4,6 +4,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import optax
+import pytest
 
 from jaxemg.policy import augment as AUG
 from jaxemg.policy import device_data as DD
@@ -67,7 +68,7 @@ def test_random_shift_matches_an_edge_padded_crop():
     np.testing.assert_array_equal(np.asarray(AUG.random_shift(jnp.asarray(imgs), key, 0)), imgs)
 
 
-def test_scanned_loop_equals_step_by_step_updates_and_learns():
+def test_scanned_loop_equals_step_by_step_updates():
     cfg, eps = _episodes((12, 16))
     stats = fit_stats(eps)
     dev = jax.device_put(DD.pack(cfg, eps))
@@ -84,5 +85,14 @@ def test_scanned_loop_equals_step_by_step_updates_and_learns():
     moved = [np.abs(np.asarray(e) - np.asarray(p)).max() for e, p in
              zip(jax.tree_util.tree_leaves(ts_scan.ema), jax.tree_util.tree_leaves(ts_scan.params))]
     assert max(moved) > 0                         # the EMA lags the parameters
-    ts_long, ls = DT.make_train_loop(cfg, tx, 16, 120)(ts0, stats, dev, key)
+
+
+@pytest.mark.slow
+def test_scanned_loop_learns():
+    cfg, eps = _episodes((12, 16))
+    stats = fit_stats(eps)
+    dev = jax.device_put(DD.pack(cfg, eps))
+    tx = optax.adam(1e-3)
+    ts0 = init_train_state(M.init_stage1(cfg, jax.random.PRNGKey(0)), tx)
+    _, ls = DT.make_train_loop(cfg, tx, 16, 120)(ts0, stats, dev, jax.random.PRNGKey(5))
     assert float(np.mean(ls[-30:])) < 0.7 * float(np.mean(ls[:30]))
