@@ -6,6 +6,8 @@ import argparse
 
 import optax
 
+from jaxemg.policy.training import PolicyTrainConfig, base_optimizer
+
 
 def add_training_args(ap: argparse.ArgumentParser, steps: int, block: int) -> None:
     """--steps --block --batch --lr --cosine --warmup --weight-decay --ema --seed."""
@@ -21,10 +23,11 @@ def add_training_args(ap: argparse.ArgumentParser, steps: int, block: int) -> No
 
 
 def optimizer(args, grad_clip: float = 0.0) -> optax.GradientTransformation:
-    """AdamW at ``--lr`` (with ``--cosine``: warm-up over ``--warmup`` steps, then cosine decay to 0
-    at ``--steps``), after a global-norm clip at ``grad_clip`` when > 0."""
-    lr = args.lr
-    if args.cosine:
-        lr = optax.warmup_cosine_decay_schedule(0.0, args.lr, args.warmup, args.steps, end_value=0.0)
-    opt = optax.adamw(lr, weight_decay=args.weight_decay)
-    return optax.chain(optax.clip_by_global_norm(grad_clip), opt) if grad_clip > 0 else opt
+    """train.py's optimizer (:func:`jaxemg.policy.training.base_optimizer`) for these flags: AdamW
+    at ``--lr``, with ``--cosine`` a warm-up over ``--warmup`` steps then a cosine decay to 0 at
+    ``--steps`` (without it a constant rate, no warm-up), after a global-norm clip at
+    ``grad_clip`` when > 0."""
+    cfg = PolicyTrainConfig(steps=args.steps, learning_rate=args.lr, weight_decay=args.weight_decay,
+                            grad_clip=grad_clip, lr_schedule="cosine" if args.cosine else "constant",
+                            warmup_steps=args.warmup if args.cosine else 0).validate()
+    return base_optimizer(cfg)

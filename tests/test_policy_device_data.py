@@ -68,12 +68,17 @@ def test_random_shift_matches_an_edge_padded_crop():
     np.testing.assert_array_equal(np.asarray(AUG.random_shift(jnp.asarray(imgs), key, 0)), imgs)
 
 
-def test_scanned_loop_equals_step_by_step_updates():
+def _training_setup():
+    """(policy config, stats, packed demos on the device, Adam, initial TrainState) of two
+    random episodes."""
     cfg, eps = _episodes((12, 16))
-    stats = fit_stats(eps)
-    dev = jax.device_put(DD.pack(cfg, eps))
     tx = optax.adam(1e-3)
-    ts0 = init_train_state(M.init_stage1(cfg, jax.random.PRNGKey(0)), tx)
+    return (cfg, fit_stats(eps), jax.device_put(DD.pack(cfg, eps)), tx,
+            init_train_state(M.init_stage1(cfg, jax.random.PRNGKey(0)), tx))
+
+
+def test_scanned_loop_equals_step_by_step_updates():
+    cfg, stats, dev, tx, ts0 = _training_setup()
     key = jax.random.PRNGKey(5)
     ts_scan, losses = DT.make_train_loop(cfg, tx, 8, 3, shift_pad=2, ema_decay=0.9,
                                                 scan=True)(ts0, stats, dev, key)
@@ -89,10 +94,6 @@ def test_scanned_loop_equals_step_by_step_updates():
 
 @pytest.mark.slow
 def test_scanned_loop_learns():
-    cfg, eps = _episodes((12, 16))
-    stats = fit_stats(eps)
-    dev = jax.device_put(DD.pack(cfg, eps))
-    tx = optax.adam(1e-3)
-    ts0 = init_train_state(M.init_stage1(cfg, jax.random.PRNGKey(0)), tx)
+    cfg, stats, dev, tx, ts0 = _training_setup()
     _, ls = DT.make_train_loop(cfg, tx, 16, 120)(ts0, stats, dev, jax.random.PRNGKey(5))
     assert float(np.mean(ls[-30:])) < 0.7 * float(np.mean(ls[:30]))

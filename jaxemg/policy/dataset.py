@@ -50,7 +50,9 @@ CUE_ARRAYS = ("target_mask", "object_mask", "class_map", "target_pose")
 CUE_SOURCES = ("oracle", "field")
 """Stage-2 cues of a demo: "oracle" (computed from CUE_ARRAYS, the ground truth) or "field" (the
 FIELD_ARRAYS rendered from a Gaussian field fitted on the demo's scene, jaxemg.trials.field_cues)."""
-FIELD_ARRAYS = tuple(f"field_{k}" for k in ("heatmap", "occupancy", "pca", "alpha", "pose"))
+CUE_FIELDS = ("heatmap", "occupancy", "pca", "alpha", "pose")
+"""The cue fields of a stage-2 sample (jaxemg.grounding.cues.Cues)."""
+FIELD_ARRAYS = tuple(f"field_{k}" for k in CUE_FIELDS)
 
 CLASS_COLOURS = SC.CLASS_COLOURS
 
@@ -89,9 +91,28 @@ def fit_stats(episodes: list[dict]) -> PolicyStats:
                        proprio=N.fit(np.concatenate([e["proprio"] for e in episodes])))
 
 
-def _instruction(ep: dict, dim: int) -> np.ndarray:
-    emb = np.asarray(ep["instruction_embedding"], np.float32)
+def instruction_vector(ep: dict, dim: int) -> np.ndarray:
+    """(dim,) float32 text embedding of episode ``ep``: its ``instruction_embedding`` when that has
+    width ``dim``, else recomputed at that width from ``meta["instruction"]`` (same oracle table)."""
+    emb = np.asarray(ep.get("instruction_embedding", np.zeros(0)), np.float32)
     return emb if emb.shape == (dim,) else DM.instruction_embedding(ep["meta"]["instruction"], dim)
+
+
+def check_episodes(cfg: PolicyConfig, episodes: list[dict]) -> None:
+    """ValueError naming the first episode whose images are not at ``cfg.obs.image_size`` or whose
+    actions / proprio do not match the config's sizes (or for no episodes at all)."""
+    if not episodes:
+        raise ValueError("no episodes")
+    h, w = cfg.obs.image_size
+    for i, ep in enumerate(episodes):
+        shape = tuple(ep["images"].shape[1:3])
+        if shape != (h, w):
+            raise ValueError(f"episode {i} ({ep['meta'].get('task')}, seed {ep['meta'].get('seed')}): images "
+                             f"{shape}, the policy config wants obs.image_size {(h, w)} (generate the demos "
+                             "at that size)")
+        if ep["actions"].shape[1] != cfg.expert.action_dim or ep["proprio"].shape[1] != cfg.obs.proprio_dim:
+            raise ValueError(f"episode {i}: actions {ep['actions'].shape} / proprio {ep['proprio'].shape} do not "
+                             f"match action_dim {cfg.expert.action_dim} / proprio_dim {cfg.obs.proprio_dim}")
 
 
 @dataclasses.dataclass
@@ -111,18 +132,8 @@ class DemoDataset:
         """``cues``: the stage-2 cue source (:data:`CUE_SOURCES`)."""
         if cues not in CUE_SOURCES:
             raise ValueError(f"cues: expected one of {CUE_SOURCES}, got {cues!r}")
-        if not episodes:
-            raise ValueError("no episodes")
-        h, w = cfg.obs.image_size
+        check_episodes(cfg, episodes)
         for i, ep in enumerate(episodes):
-            shape = tuple(ep["images"].shape[1:3])
-            if shape != (h, w):
-                raise ValueError(f"episode {i} ({ep['meta'].get('task')}, seed {ep['meta'].get('seed')}): images "
-                                 f"{shape}, the policy config wants obs.image_size {(h, w)} (generate the demos "
-                                 "at that size)")
-            if ep["actions"].shape[1] != cfg.expert.action_dim or ep["proprio"].shape[1] != cfg.obs.proprio_dim:
-                raise ValueError(f"episode {i}: actions {ep['actions'].shape} / proprio {ep['proprio'].shape} do not "
-                                 f"match action_dim {cfg.expert.action_dim} / proprio_dim {cfg.obs.proprio_dim}")
             if semantic and cues == "oracle" and not all(k in ep for k in CUE_ARRAYS):
                 raise ValueError(f"episode {i}: stage 2 needs the cue arrays {CUE_ARRAYS} (demos recorded with "
                                  "ScriptedExpertConfig(record_cues=True))")
@@ -131,7 +142,7 @@ class DemoDataset:
                                  "Gaussian-field cues (python -m jaxemg.trials.field_cues DEMOS_DIR adds them)")
         index = np.concatenate([np.stack([np.full(len(e["actions"]), i), np.arange(len(e["actions"]))], 1)
                                 for i, e in enumerate(episodes)]).astype(np.int64)
-        inst = [_instruction(e, cfg.obs.instruction_dim) for e in episodes]
+        inst = [instruction_vector(e, cfg.obs.instruction_dim) for e in episodes]
         return cls(cfg, episodes, semantic, index, inst, cues)
 
     def __len__(self) -> int:
@@ -142,7 +153,8 @@ class DemoDataset:
         cfg = self.cfg
         F, T = cfg.obs.frames, cfg.expert.chunk
         imgs, prop, inst, acts, mask = [], [], [], [], []
-        raw = {}
+        keys = CUE_ARRAYS if self.cues == "oracle" else FIELD_ARRAYS
+        raw = {k: [] for k in keys}
         for i in np.asarray(idx):
             e, t = self.index[i]
             ep = self.episodes[e]
@@ -155,17 +167,17 @@ class DemoDataset:
             acts.append(ep["actions"][np.minimum(steps, L - 1)])
             mask.append(steps < L)
             if self.semantic:
-                for k in (CUE_ARRAYS if self.cues == "oracle" else FIELD_ARRAYS):
-                    raw.setdefault(k, []).append(ep[k][t])
+                for k in keys:
+                    raw[k].append(ep[k][t])
         obs = Observation(images=jnp.asarray(np.stack(imgs), jnp.float32) / 255.0,
                           proprio=jnp.asarray(np.stack(prop), jnp.float32),
                           instruction=jnp.asarray(np.stack(inst), jnp.float32))
         cues = None
-        if self.semantic and self.cues == "field":
-            fields = {k[len("field_"):]: np.stack(raw[k]).astype(np.float32) for k in FIELD_ARRAYS}
-        elif self.semantic:
-            fields = SC.cue_fields(*(np.stack(raw[k]) for k in CUE_ARRAYS))
         if self.semantic:
+            if self.cues == "field":
+                fields = {k: np.stack(raw[a]).astype(np.float32) for k, a in zip(CUE_FIELDS, FIELD_ARRAYS)}
+            else:
+                fields = SC.cue_fields(*(np.stack(raw[k]) for k in CUE_ARRAYS))
             cues = Cues(**{k: jnp.asarray(v) for k, v in fields.items()})
         return Batch(obs=obs, actions=jnp.asarray(np.stack(acts), jnp.float32), cues=cues,
                      mask=jnp.asarray(np.stack(mask), jnp.float32))

@@ -18,9 +18,9 @@ import numpy as np
 from flax import struct
 
 from jaxemg.policy.config import PolicyConfig
+from jaxemg.policy.dataset import check_episodes, instruction_vector
 from jaxemg.policy.model import Observation
 from jaxemg.policy.train import Batch
-from jaxemg.sim import demos as DM
 
 
 @struct.dataclass
@@ -44,30 +44,19 @@ class DeviceDemos:
         return int(self.actions.shape[0])
 
 
-def _instruction(ep: dict, dim: int) -> np.ndarray:
-    emb = np.asarray(ep.get("instruction_embedding", np.zeros(0)), np.float32)
-    return emb if emb.shape == (dim,) else DM.instruction_embedding(ep["meta"]["instruction"], dim)
-
-
 def pack(cfg: PolicyConfig, episodes: list[dict]) -> DeviceDemos:
     """Numpy :class:`DeviceDemos` of ``episodes`` (dicts as :func:`jaxemg.sim.demos.load_episode`
     returns: images uint8 (T, H, W, 3) at ``cfg.obs.image_size``, proprio, actions,
     instruction_embedding or meta["instruction"]). ``jax.device_put`` it to train."""
-    if not episodes:
-        raise ValueError("no episodes")
-    h, w = cfg.obs.image_size
+    check_episodes(cfg, episodes)
     for i, ep in enumerate(episodes):
-        if ep["images"].dtype != np.uint8 or tuple(ep["images"].shape[1:]) != (h, w, 3):
-            raise ValueError(f"episode {i}: images {ep['images'].dtype} {ep['images'].shape[1:]}, expected uint8 "
-                             f"({h}, {w}, 3) (obs.image_size)")
-        if ep["actions"].shape[1] != cfg.expert.action_dim or ep["proprio"].shape[1] != cfg.obs.proprio_dim:
-            raise ValueError(f"episode {i}: actions {ep['actions'].shape} / proprio {ep['proprio'].shape} do not "
-                             f"match action_dim {cfg.expert.action_dim} / proprio_dim {cfg.obs.proprio_dim}")
+        if ep["images"].dtype != np.uint8 or ep["images"].shape[-1] != 3:
+            raise ValueError(f"episode {i}: images {ep['images'].dtype} {ep['images'].shape[1:]}, expected uint8 RGB")
     lengths = np.array([len(ep["actions"]) for ep in episodes])
     ends = np.cumsum(lengths)
     starts = ends - lengths
     rep = lambda v: np.repeat(v, lengths).astype(np.int32)           # noqa: E731
-    inst = np.stack([_instruction(ep, cfg.obs.instruction_dim) for ep in episodes])
+    inst = np.stack([instruction_vector(ep, cfg.obs.instruction_dim) for ep in episodes])
     return DeviceDemos(images=np.concatenate([ep["images"] for ep in episodes]),
                        proprio=np.concatenate([ep["proprio"] for ep in episodes]).astype(np.float32),
                        actions=np.concatenate([ep["actions"] for ep in episodes]).astype(np.float32),

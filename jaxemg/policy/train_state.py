@@ -1,6 +1,6 @@
 """Training state of the scanned (on-device) training loops: parameters, optimizer state, their
 exponential moving average and the step count (:mod:`jaxemg.policy.state_policy`,
-:mod:`jaxemg.policy.device_train`)."""
+:mod:`jaxemg.policy.device_train`); the EMA rule also serves :mod:`jaxemg.policy.training`."""
 from __future__ import annotations
 
 import jax
@@ -24,11 +24,16 @@ def init_train_state(params: dict, tx: optax.GradientTransformation) -> TrainSta
     return TrainState(params=params, opt_state=tx.init(params), ema=params, step=jnp.zeros((), jnp.int32))
 
 
+def ema_update(ema: dict, params: dict, step, decay: float) -> dict:
+    """The EMA after update ``step`` (0-based) to ``params``: ``ema = d * ema + (1 - d) * params``
+    with ``d = min(decay, (1 + k) / (10 + k))`` at step k (the usual warm-up; ``decay`` 0 gives
+    ``params``). The one EMA rule of both training loops (PolicyTrainConfig.ema_decay)."""
+    k = jnp.asarray(step).astype(jnp.float32)
+    d = jnp.minimum(decay, (1.0 + k) / (10.0 + k))
+    return jax.tree.map(lambda e, p: d * e + (1.0 - d) * p, ema, params)
+
+
 def advance(ts: TrainState, params: dict, opt_state: optax.OptState, ema_decay: float) -> TrainState:
-    """The state after one optimizer step to (params, opt_state): ``ema = d * ema + (1 - d) *
-    params`` with ``d = min(ema_decay, (1 + k) / (10 + k))`` at step k (the usual warm-up;
-    ``ema_decay`` 0 keeps ``ema == params``)."""
-    k = ts.step.astype(jnp.float32)
-    d = jnp.minimum(ema_decay, (1.0 + k) / (10.0 + k))
-    ema = jax.tree.map(lambda e, p: d * e + (1.0 - d) * p, ts.ema, params)
-    return TrainState(params=params, opt_state=opt_state, ema=ema, step=ts.step + 1)
+    """The state after one optimizer step to (params, opt_state), the EMA by :func:`ema_update`."""
+    return TrainState(params=params, opt_state=opt_state, ema=ema_update(ts.ema, params, ts.step, ema_decay),
+                      step=ts.step + 1)

@@ -48,6 +48,7 @@ import optax
 from jaxemg import config as C
 from jaxemg.config import require
 from jaxemg.policy import checkpoint as PC
+from jaxemg.policy import train_state
 from jaxemg.sim import demos as DM
 from jaxemg.policy import model as M
 from jaxemg.sim import tasks as TK
@@ -199,12 +200,8 @@ def _optimizer_and_step(cfg: PolicyTrainConfig, pcfg: PolicyConfig, semantic: bo
     return tx, labels, make_train_step(pcfg, semantic, tx, labels, 0 if semantic else cfg.image_shift)
 
 
-@jax.jit
-def ema_update(ema: dict, params: dict, step: jax.Array, decay: float) -> dict:
-    """The EMA after update ``step`` (0-based) to ``params`` (PolicyTrainConfig.ema_decay)."""
-    k = jnp.asarray(step, jnp.float32)
-    d = jnp.minimum(decay, (1.0 + k) / (10.0 + k))
-    return jax.tree_util.tree_map(lambda e, p: d * e + (1.0 - d) * p, ema, params)
+ema_update = jax.jit(train_state.ema_update)
+"""Jitted :func:`jaxemg.policy.train_state.ema_update`, one call per step of :func:`train`."""
 
 
 def get_demos(cfg: PolicyTrainConfig, run_dir: str, progress: bool = True) -> list[dict]:

@@ -30,12 +30,11 @@ import mujoco
 import numpy as np
 
 from jaxemg import config as C
+from jaxemg.policy.dataset import CUE_FIELDS, FIELD_ARRAYS
 from jaxemg.sim import oracle_cues as SC
 from jaxemg.sim import task_scene as TS
 from jaxemg.trials.gaussian_cues import VIEW_MODES, GaussianCueConfig, GaussianCueSource
 
-FIELDS = ("heatmap", "occupancy", "pca", "alpha", "pose")
-"""Cue fields; the episode arrays are ``field_<name>``."""
 
 
 def episode_field_cues(ep: dict, config: GaussianCueConfig = GaussianCueConfig(),
@@ -53,15 +52,15 @@ def episode_field_cues(ep: dict, config: GaussianCueConfig = GaussianCueConfig()
     H, W = (int(x) for x in meta["image_size"])
     src = GaussianCueSource(scene, d, q[0], (H, W), view_mode, config)
     fp = [int(x) for x in np.asarray(ep.get("first_placed", []))]
-    out = {k: [] for k in FIELDS}
+    out = {k: [] for k in CUE_FIELDS}
     for t in range(len(q)):
         placed = [f if 0 <= f < t else -1 for f in fp] or [-1]
         cues = src.render(q[t], SC.current_pick(scene, placed))
-        for k in FIELDS:
+        for k in CUE_FIELDS:
             out[k].append(cues[k])
     info = {"view_mode": view_mode, "config": C.to_dict(config), "ground_s": float(src.ground_s),
             "status": {str(k): v for k, v in src.status.items()}}
-    return {f"field_{k}": np.stack(v).astype(np.float32) for k, v in out.items()}, info
+    return {a: np.stack(out[k]).astype(np.float32) for k, a in zip(CUE_FIELDS, FIELD_ARRAYS)}, info
 
 
 def add_field_cues(path: str | os.PathLike, config: GaussianCueConfig = GaussianCueConfig(),
