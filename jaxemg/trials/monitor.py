@@ -14,7 +14,6 @@ ARM_BODIES = ("arm_yaw", "arm_shoulder", "arm_elbow", "arm_forearm_roll", "arm_w
 """Bodies whose geoms are checked for collisions (the arm from the yaw link to the fingers)."""
 
 
-
 class TrialMonitor:
     """Collision and false-grasp detector of one trial (module docstring)."""
 
