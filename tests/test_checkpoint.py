@@ -110,6 +110,7 @@ def test_none_readable_is_one_error(tmp_path):
     assert isinstance(e.value, ckpt.CheckpointError) and [d.step for d in e.value.damaged] == [2, 1]
 
 
+@pytest.mark.slow
 def test_resume_sets_damaged_aside_and_saves_never_overwrite(tmp_path):
     for s in (1, 2, 3):
         ckpt.save(tmp_path, s, _big_state(float(s)), {"step": s})

@@ -86,6 +86,7 @@ def test_evaluate_falls_back_to_the_newest_readable(tiny, tmp_path, capsys):
     assert len(err) == 1 and err[0].startswith(f"evaluate.py: checkpoint 3 at {ckpt.step_dir(bad, 3)} is damaged: ")
 
 
+@pytest.mark.slow
 def test_evaluate_stops_cleanly_when_none_reads(tiny, tmp_path, capsys):
     bad = _copy(tiny[2], tmp_path / "run", damage=(1, 2, 3))
     assert _cli()([bad, *EVAL, "--out", str(tmp_path / "out")]) == 2
@@ -137,6 +138,7 @@ def _obs(env, n=64):
     return np.random.default_rng(0).normal(size=(n, env.observation_size)).astype(np.float32) * 2
 
 
+@pytest.mark.slow
 def test_load_policy_is_the_trainers_policy_without_a_trainer(tiny):
     cfg, env, run_dir, final = tiny
     loaded = PL.load_policy(run_dir)
@@ -158,6 +160,7 @@ def _rewrite_meta(run_dir, step, edit):
         json.dump(meta, f)
 
 
+@pytest.mark.slow
 def test_runs_without_the_actor_entry_load_or_name_what_is_missing(tiny, tmp_path):
     cfg, env, run_dir, final = tiny
     old = _copy(run_dir, tmp_path / "old", damage=())

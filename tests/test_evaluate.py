@@ -141,6 +141,7 @@ def test_cli_writes_reports_and_same_seed_same_numbers(tiny_run, tmp_path, capsy
     assert {m: first["results"][m] for m in res if m != "policy"} == {m: res[m] for m in res if m != "policy"}
 
 
+@pytest.mark.slow
 def test_cli_errors_name_the_problem(tiny_run, tmp_path, capsys):
     main = _cli().main
 
@@ -228,6 +229,7 @@ def test_first_observation_sees_the_placed_target(nominal_env):
     np.testing.assert_allclose(np.asarray(states.obs[:, 50:53]), rel, atol=0.02)  # base ~level at reset
 
 
+@pytest.mark.slow
 def test_baselines_follow_the_geometry_from_stand(nominal_env):
     env = nominal_env
     res, out, z_end = _run(env, STAND)
@@ -255,6 +257,7 @@ def test_baselines_follow_the_geometry_from_stand(nominal_env):
     assert np.all(t_none == 0.0) and np.all(t_rule >= 0.6) and np.all(t_rule < 2.0)
 
 
+@pytest.mark.slow
 def test_rule_beats_no_posture_control_from_crouch(nominal_env):
     env = nominal_env
     res, out, z_end = _run(env, CROUCH)

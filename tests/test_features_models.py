@@ -85,6 +85,7 @@ def _tokens(rng, n):
     return t
 
 
+@pytest.mark.slow
 def test_clip_matches_hf(hf_clip, clip_loaded):
     torch = _torch()
     model, _ = hf_clip
@@ -111,6 +112,7 @@ def test_clip_matches_hf(hf_clip, clip_loaded):
     assert _max(X.text_embed(clip_loaded, tok), tref.pooler_output) <= TOL
 
 
+@pytest.mark.slow
 def test_clip_interpolated_positions_match_hf(hf_clip, clip_loaded):
     torch = _torch()
     model, _ = hf_clip
@@ -121,6 +123,7 @@ def test_clip_interpolated_positions_match_hf(hf_clip, clip_loaded):
     assert _max(C.image_embed(cfg, params, jnp.asarray(px)), ref.pooler_output) <= TOL
 
 
+@pytest.mark.slow
 def test_clip_comparison_is_sensitive(hf_clip, clip_loaded):
     """gelu for quick_gelu, or eps 1e-6 for 1e-5, must break the match by far more than TOL."""
     torch = _torch()
@@ -136,6 +139,7 @@ def test_clip_comparison_is_sensitive(hf_clip, clip_loaded):
         assert _max(C.text_embed(bad, params, tok), tref) > 1e-3, bad
 
 
+@pytest.mark.slow
 def test_maskclip_dense_matches_slow_reference(hf_clip, clip_loaded):
     """v-path of the last block (no q/k, no residual, no MLP) -> ln_post -> projection, per patch."""
     torch = _torch()
@@ -202,6 +206,7 @@ def _assert_trees_equal(a, b):
         np.testing.assert_array_equal(np.asarray(x), np.asarray(y), err_msg=str(p))
 
 
+@pytest.mark.slow
 def test_openclip_layout_and_bin_files(hf_clip, clip_loaded, tmp_path):
     torch = _torch()
     from safetensors.numpy import save_file
@@ -229,6 +234,7 @@ def test_openclip_layout_and_bin_files(hf_clip, clip_loaded, tmp_path):
     _assert_trees_equal(params, W.load_clip(tmp_path / "sharded")[1])
 
 
+@pytest.mark.slow
 def test_loader_errors_name_keys_and_shapes(hf_clip, clip_loaded, tmp_path, monkeypatch):
     torch = _torch()
     from safetensors.numpy import save_file

@@ -379,6 +379,7 @@ def _surface(rng, n, centre, radius, facing, below=None):
     return (centre + radius * u[keep])[:n]
 
 
+@pytest.mark.slow
 def test_symmetric_completion_recovers_the_centre_of_a_one_sided_support():
     rng = np.random.default_rng(5)
     centre = np.array([0.6, 0.0, TABLE_Z + 0.06])
@@ -437,6 +438,7 @@ def test_support_components_match_bfs_reference_and_drop_a_light_stray_part():
     np.testing.assert_allclose(float(c.dropped_mass), alpha[500:520].sum(), rtol=1e-5)
 
 
+@pytest.mark.slow
 def test_component_nodes_cover_every_voxel_of_a_large_support():
     """Two opaque blobs joined by a faint bridge (alpha 0.1, 1 cm steps), with fewer nodes than
     the blobs hold: the most opaque Gaussians alone would all sit in the blobs and the bridge
@@ -480,6 +482,7 @@ def _open_box(rng, centre, hx, hy, h, spacing=0.01):
     return p + centre
 
 
+@pytest.mark.slow
 def test_candidates_keep_an_object_larger_than_the_cluster_ball_whole():
     """A 34 x 24 x 12 cm open box (a basket) is wider than the cluster ball (8 cm radius): the ball
     alone cuts it into parts, and its near wall alone is flat and upright (rejected as a photo
@@ -508,6 +511,7 @@ def test_candidates_keep_an_object_larger_than_the_cluster_ball_whole():
     assert (np.asarray(cands.status) == L.REJECTED_PLANAR).sum() == 1
 
 
+@pytest.mark.slow
 def test_grow_connected_adds_only_linked_support():
     rng = np.random.default_rng(4)
     a = _ellipsoid(rng, 400, (0.5, 0.0, 0.8), (0.05, 0.05, 0.05))                      # ~1 cm spacing
@@ -525,6 +529,7 @@ def test_grow_connected_adds_only_linked_support():
     assert not out2[cut] and out2[:cut].all()
 
 
+@pytest.mark.slow
 def test_planar_weights_option():
     """The display is rejected with opacity-weighted PCA (the default "alpha") and with
     alpha / trace weights; a bad value is named."""
@@ -540,6 +545,7 @@ def test_planar_weights_option():
         GroundingConfig(planar=PlanarConfig(weights="uniform")).validate()
 
 
+@pytest.mark.slow
 def test_completion_leaves_a_rejected_display_on_its_plane():
     """Symmetric completion moves a one-sided support away from the cameras; a support rejected
     as a flat display has no hidden depth and keeps its box centre (the picture's plane)."""
@@ -558,6 +564,7 @@ def test_completion_leaves_a_rejected_display_on_its_plane():
     assert float(moved.position[0]) - float(plain.position[0]) > 0.01
 
 
+@pytest.mark.slow
 def test_planar_depth_guard():
     """max_depth: an upright flat face is rejected as a display, but not when a rim reaches 15 cm
     behind it (a basket seen from its side); without the depth guard it is."""
@@ -699,6 +706,7 @@ def test_merge_behind_joins_a_container_near_wall_with_its_far_wall():
     np.testing.assert_allclose(np.asarray(no_cam.position), np.asarray(off.position), atol=1e-6)
 
 
+@pytest.mark.slow
 def test_merge_behind_leaves_a_display_with_a_table_scrap_behind_it_rejected():
     """A scrap of the phrase on the table 20 cm behind a display, far below the display's top
     edge, is no far wall: with merge_behind the display stays rejected (merge_top_band 4 cm).

@@ -77,6 +77,7 @@ def _training_setup():
             init_train_state(M.init_stage1(cfg, jax.random.PRNGKey(0)), tx))
 
 
+@pytest.mark.slow
 def test_scanned_loop_equals_step_by_step_updates():
     cfg, stats, dev, tx, ts0 = _training_setup()
     key = jax.random.PRNGKey(5)

@@ -53,6 +53,7 @@ def test_training_learns_a_constant_chunk():
     assert float(np.median(np.abs(np.asarray(out) - c))) < 0.1
 
 
+@pytest.mark.slow
 def test_state_actor_runs_a_trial_without_images():
     ep = E.run_episode("banana_to_bowl", 0, E.ScriptedExpertConfig(image_size=(0, 0)), max_steps=40)
     d = SP.samples([{"proprio": ep.proprio, "object_poses": ep.object_poses, "actions": ep.actions}],
@@ -82,6 +83,7 @@ def test_relative_actions_are_offsets_from_the_chunk_start_and_the_sampler_adds_
         SP.StatePolicyConfig(actions="delta").validate()
 
 
+@pytest.mark.slow
 def test_train_loop_runs_on_device_and_ema_lags_the_params():
     """The scanned loop's EMA with decay 0 equals the params; with decay it differs from them."""
     d = SP.samples(_episodes(T=30), CFG.expert.chunk)

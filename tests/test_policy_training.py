@@ -118,6 +118,7 @@ def test_checkpoint_round_trip_restores_config_stats_and_train_state(stage1_run)
     assert PC.restore(run_dir, 30)[4]["step"] == 30
 
 
+@pytest.mark.slow
 def test_resume_continues_bitwise(stage1_run, monkeypatch, capsys):
     """30 steps, stop, then ``train.py --resume`` for 30 more == the 60-step run."""
     cfg, state, run_dir = stage1_run

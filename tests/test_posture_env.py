@@ -100,6 +100,7 @@ def test_same_key_same_trajectory_and_no_recompile(env, fns):
     assert reset._cache_size() == 1
 
 
+@pytest.mark.slow
 def test_no_nan_600_steps_full_dr_64_envs(env, fns):
     """600 steps = 2 episodes of the default length, with auto-resets (CI time: MJX on 2 cores)."""
     reset, rollout = fns
@@ -239,6 +240,7 @@ def test_obs_noise_scale_zero_gives_clean_observations(env, fns):
     assert not np.allclose(np.asarray(noisy["obs"])[live], np.asarray(noisy["priv"])[..., :ACTOR_SIZE][live])
 
 
+@pytest.mark.slow
 def test_push_quiet_end_and_late_push_metric():
     """randomization.push_quiet_end: pushes every push_interval steps stop push_quiet_end before
     the time-out; the late_push_end diagnostic flags exactly the time-outs whose last push (read

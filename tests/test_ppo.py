@@ -145,6 +145,7 @@ def test_learns_point_goal(trainer):
     assert stoch.shape == (256, 13)
 
 
+@pytest.mark.slow
 def test_update_determinism_and_no_recompile(jit_init, jit_update):
     def two_iterations(seed):
         s = jit_init(jax.random.PRNGKey(seed))

@@ -328,6 +328,7 @@ def test_tiny_fit_improves_heldout_psnr_and_features(scene_views):
     assert set(res.timings) >= {"init", "compile", "optimize", "final_render", "total"}
 
 
+@pytest.mark.slow
 def test_densify_keeps_shapes_and_changes_valid_count(scene_views):
     vf = scene_views[0]  # RGB only, no depth term: a smaller graph to compile
     cfg = F.FitConfig(iterations=16, capacity=CAP, raster=RASTER, latent_dim=8, init=INIT, depth_weight=0.0,

@@ -511,6 +511,7 @@ def test_gradients_float64_match_reference_and_finite_differences():
             assert abs(fd - an) <= 1e-5 * max(abs(an), 1.0), (name, fd, an)
 
 
+@pytest.mark.slow
 def test_gradients_float32_match_float64():
     """The float32 gradient against the float64 one checked above (reference + differences)."""
     scene = random_scene(6)
@@ -524,7 +525,7 @@ def test_gradients_float32_match_float64():
         assert np.abs(a - b).max() <= 1e-4 * np.abs(b).max()
 
 
-@pytest.mark.parametrize("case", ["all_invalid", "all_behind_camera"])
+@pytest.mark.parametrize("case", [pytest.param("all_invalid", marks=pytest.mark.slow), "all_behind_camera"])
 def test_empty_scene_is_background_with_finite_gradients(case):
     scene = blank_scene()
     if case == "all_behind_camera":

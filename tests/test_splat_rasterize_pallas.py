@@ -72,6 +72,7 @@ def test_pallas_early_exit_behind_opaque_layers():
     assert float(jnp.max(1.0 - out.alpha)) < 2e-3  # saturated everywhere
 
 
+@pytest.mark.slow
 def test_pallas_gradients_match_float64_xla():
     scene = random_scene(6)
     g, cam = gaussians_of(scene), scene_cam()

@@ -98,6 +98,7 @@ def test_divergence_stops_and_keeps_last_good_checkpoint(tiny, tmp_path):
     assert len(_rows(run_dir)) == 2  # no row for the diverged iteration
 
 
+@pytest.mark.slow
 def test_log_every_and_the_run_kind(tiny, tmp_path):
     """run.log_every thins metrics.csv (the last iteration always logged); config.json names the
     kind train.py passes."""

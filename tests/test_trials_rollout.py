@@ -125,6 +125,7 @@ def test_arm_link_into_the_table_is_a_collision():
     assert res.collision and res.collision_with.endswith("->table"), res.collision_with
 
 
+@pytest.mark.slow
 def test_checkpoint_actor_is_deterministic_per_seed(tmp_path):
     cfg = tiny_config()
     # Random values of the stage-2 structure instead of M.init_stage2's (tested in

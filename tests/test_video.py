@@ -53,6 +53,7 @@ def gl():
 
 
 # ---------------------------------------------------------------------------- recording
+@pytest.mark.slow
 def test_recorder_replays_the_evaluation_episodes(env, rec):
     shift, total = ECFG.steps(env.dt)
     assert (shift, total) == (5, 15)
@@ -97,6 +98,7 @@ def test_recorder_replays_the_evaluation_episodes(env, rec):
     assert rec.mode[b, 1] == 1 and rec.blend[b, shift] > 0
 
 
+@pytest.mark.slow
 def test_frame_plan_and_options(rec):
     plan = V.frame_plan(rec, fps=25, hold=0.1)
     assert len(plan) == rec.qpos.shape[0]
@@ -116,6 +118,7 @@ def test_frame_plan_and_options(rec):
 
 
 # ---------------------------------------------------------------------------- rendering
+@pytest.mark.slow
 def test_renderer_draws_robot_target_and_platform(env, rec, gl):
     W, H = 160, 120
     b = 5  # rule switch, 0->75
@@ -150,6 +153,7 @@ def test_renderer_draws_robot_target_and_platform(env, rec, gl):
         assert np.abs(shifted.astype(int) - low.astype(int)).sum() > 0
 
 
+@pytest.mark.slow
 @pytest.mark.filterwarnings("ignore:os.fork:RuntimeWarning")  # the reader starts ffmpeg
 def test_video_file_has_the_planned_frames(rec, env, gl, tmp_path):
     import imageio.v2 as iio
@@ -197,6 +201,7 @@ def test_bad_mujoco_gl_is_a_clear_error(tmp_path, gl_value, words):
     assert not (tmp_path / "v.mp4").exists()
 
 
+@pytest.mark.slow
 @pytest.mark.filterwarnings("ignore:os.fork:RuntimeWarning")
 def test_cli_video_runs_after_the_evaluation(env, rec, gl, tmp_path, monkeypatch, capsys):
     """evaluate.py's glue: the evaluation's files first, then the video; a failing video is exit 2
