@@ -19,9 +19,7 @@ each ``--modes`` entry ("execK": K actions per chunk) runs ``--trials`` scenes p
 from __future__ import annotations
 
 import argparse
-import concurrent.futures as cf
 import json
-import multiprocessing as mp
 import os
 import sys
 import time
@@ -33,6 +31,7 @@ import jax.numpy as jnp  # noqa: E402
 import numpy as np  # noqa: E402
 
 from jaxemg import config as C  # noqa: E402
+from jaxemg.parallel import cpu_pool  # noqa: E402
 from jaxemg.policy import checkpoint as PC  # noqa: E402
 from jaxemg.policy import device_data as DD  # noqa: E402
 from jaxemg.policy import device_train as DT  # noqa: E402
@@ -48,37 +47,19 @@ from studies.train_args import add_training_args, optimizer  # noqa: E402
 DEMO_KEYS = ("images", "proprio", "actions", "instruction_embedding")
 
 
-def cpu_worker() -> None:
-    """Process-pool initializer: workers run JAX on the CPU (the parent holds the GPU)."""
-    jax.config.update("jax_platforms", "cpu")
-
-
-def pool(workers: int):
-    return cf.ProcessPoolExecutor(workers, mp_context=mp.get_context("spawn"), initializer=cpu_worker)
-
-
-def demo_episode(task: str, seed: int, expert: dict):
-    """The arrays of the successful expert episode ``(task, seed)`` (``expert``: ScriptedExpertConfig
-    fields), or None (failed or out of reach)."""
-    try:
-        ep = E.run_episode(task, seed, E.ScriptedExpertConfig(**expert))
-    except E.ExpertError:
-        return None
-    if not ep.success:
-        return None
-    d = DM.episode_arrays(ep)
-    return {**{k: d[k] for k in DEMO_KEYS}, "meta": json.loads(str(d["meta"]))}
-
-
 def demos(ex, task: str, n: int, seed0: int, workers: int, expert: dict) -> list[dict]:
-    out, seed = [], seed0
-    while len(out) < n:
-        batch = list(range(seed, seed + max(workers, int(1.2 * (n - len(out))) + 1)))
-        out += [e for e in ex.map(demo_episode, [task] * len(batch), batch, [expert] * len(batch)) if e is not None]
-        seed = batch[-1] + 1
-        if seed - seed0 > 3 * n + workers:
-            raise RuntimeError(f"the expert succeeded in only {len(out)} of {seed - seed0} {task} episodes")
-    return sorted(out, key=lambda e: e["meta"]["seed"])[:n]
+    """The first ``n`` successful expert episodes of ``task`` from ``seed0`` (``expert``:
+    ScriptedExpertConfig fields), rendered in ``ex``'s processes (``jaxemg.sim.demos.generate``)."""
+    eps = []
+    s = DM.generate(task, n, None, seed0, E.ScriptedExpertConfig(**expert), executor=ex, batch=2 * workers,
+                    episodes_out=eps)
+    if s["kept"] < n:
+        raise RuntimeError(f"the expert succeeded in only {s['kept']} of {s['tried']} {task} episodes")
+    out = []
+    for ep in eps:
+        d = DM.episode_arrays(ep)
+        out.append({**{k: d[k] for k in DEMO_KEYS}, "meta": json.loads(str(d["meta"]))})
+    return out
 
 
 def expert_fields(args, image_size) -> dict:
@@ -141,7 +122,7 @@ def main(argv=None) -> dict:
     tcfg = C.apply_overrides(C.load_config_file(args.config), args.set)
     pcfg = tcfg.policy.validate()
     timing = {}
-    with pool(args.workers) as ex:
+    with cpu_pool(args.workers) as ex:
         eps = cached_demos(ex, args, pcfg.obs.image_size)
         timing["demos_s"] = time.time() - t_start
         stats = fit_stats(eps)

@@ -17,10 +17,8 @@ one table per evaluation and writes every trial, the losses and the config to ``
 from __future__ import annotations
 
 import argparse
-import concurrent.futures as cf
 import dataclasses
 import json
-import multiprocessing as mp
 import os
 import sys
 import time
@@ -37,6 +35,8 @@ from jaxemg.policy import normalizer as N  # noqa: E402
 from jaxemg.policy import state_policy as SP  # noqa: E402
 from jaxemg.policy.config import EXPERT_PRESETS, ExpertConfig  # noqa: E402
 from jaxemg.policy.train_state import init_train_state  # noqa: E402
+from jaxemg.parallel import cpu_pool  # noqa: E402
+from jaxemg.sim import demos as DM  # noqa: E402
 from jaxemg.sim import expert as E  # noqa: E402
 from jaxemg.trials import ensemble as TE  # noqa: E402
 from jaxemg.trials import rollout as R  # noqa: E402
@@ -50,35 +50,15 @@ DEMO_KEYS = ("proprio", "object_poses", "pad_pos", "actions")
 """The per-episode arrays the state policy trains on (and the demo cache holds)."""
 
 
-def cpu_worker() -> None:
-    """Process-pool initializer: workers run JAX on the CPU (the parent may hold the GPU)."""
-    jax.config.update("jax_platforms", "cpu")
-
-
-def demo_episode(task: str, seed: int, expert: dict | None = None):
-    """The successful expert episode of ``(task, seed)`` (``expert``: ScriptedExpertConfig fields), or None."""
-    ep = E.run_episode(task, seed, E.ScriptedExpertConfig(image_size=(0, 0), **(expert or {})))
-    if not ep.success:
-        return None
-    return {**{k: getattr(ep, k) for k in DEMO_KEYS}, "seed": seed}
-
-
-def pool(workers: int):
-    return cf.ProcessPoolExecutor(workers, mp_context=mp.get_context("spawn"), initializer=cpu_worker)
-
-
 def demos(task: str, n: int, seed0: int, workers: int = 1, expert: dict | None = None) -> list[dict]:
     """``n`` successful expert episodes of ``task``: the first ``n`` successes of seeds
-    ``seed0, seed0 + 1, ...`` (no images)."""
-    out, seed = [], seed0
-    with pool(workers) as ex:
-        while len(out) < n:
-            batch = list(range(seed, seed + max(workers, int(1.2 * (n - len(out))) + 1)))
-            out += [e for e in ex.map(demo_episode, [task] * len(batch), batch, [expert] * len(batch)) if e is not None]
-            seed = batch[-1] + 1
-            if seed - seed0 > 3 * n:
-                raise RuntimeError(f"the expert succeeded in only {len(out)} of {seed - seed0} {task} episodes")
-    return sorted(out, key=lambda e: e["seed"])[:n]
+    ``seed0, seed0 + 1, ...`` (no images; ``jaxemg.sim.demos.generate`` in ``workers`` processes)."""
+    cfg, eps = E.ScriptedExpertConfig(image_size=(0, 0), **(expert or {})), []
+    with cpu_pool(workers) as ex:
+        s = DM.generate(task, n, None, seed0, cfg, executor=ex, batch=2 * workers, episodes_out=eps)
+    if s["kept"] < n:
+        raise RuntimeError(f"the expert succeeded in only {s['kept']} of {s['tried']} {task} episodes")
+    return [{**{k: getattr(ep, k) for k in DEMO_KEYS}, "seed": ep.seed} for ep in eps]
 
 
 def expert_fields(args) -> dict:
@@ -180,7 +160,7 @@ def train_and_evaluate(args, cfg, data, t_start: float) -> tuple[list, list]:
     loop = SP.make_train_loop(cfg, tx, args.batch, block, args.ema)
     evals = sorted({int(s) for s in args.eval_at.split(",") if s} | {args.steps})
     losses, trials, done, t0 = [], [], 0, time.time()
-    with pool(args.workers) as ex:
+    with cpu_pool(args.workers) as ex:
         while done < args.steps:
             ts, ls = loop(ts, stats, dev, jax.random.fold_in(key, done + 1))
             done += block
@@ -266,7 +246,7 @@ def main(argv=None) -> int:
           f"({time.time() - t0:.0f} s); device {jax.devices()[0].device_kind}", file=sys.stderr)
     if args.load_params:
         params, stats = load_params(args.load_params)
-        with pool(args.workers) as ex:
+        with cpu_pool(args.workers) as ex:
             trials = run_trials(ex, cfg, params, stats, args, "loaded")
         print(S.markdown(S.summarize(trials)), flush=True)
         save(args, cfg, data, [], trials, t0)

@@ -1,5 +1,6 @@
 """Manipulation tasks, success detectors, the scripted expert and the demo files
 (jaxemg.sim.tasks / expert / demos)."""
+import concurrent.futures as cf
 import dataclasses
 import json
 
@@ -7,6 +8,7 @@ import mujoco
 import numpy as np
 import pytest
 
+from jaxemg.parallel import cpu_pool
 from jaxemg.sim import demos as D
 from jaxemg.sim import expert as E
 from jaxemg.sim import tasks as TK
@@ -202,6 +204,48 @@ def test_generate_continues_a_directory_like_a_fresh_larger_run(tmp_path):
     with pytest.raises(ValueError, match="--seed 9"):
         D.generate("banana_to_bowl", 4, tmp_path / "grown", seed0=9, cfg=cfg, progress=False)
     assert len(list((tmp_path / "grown" / "banana_to_bowl").glob("*.npz"))) == 3
+
+
+def _same_runs(a_dir, b_dir, a, b):
+    assert a["kept_seeds"] == b["kept_seeds"] and a["failed_seeds"] == b["failed_seeds"] and a["tried"] == b["tried"]
+    names = sorted(f.name for f in a_dir.glob("*.npz"))
+    assert names == sorted(f.name for f in b_dir.glob("*.npz")) and len(names) == a["kept"]
+    for n in names:
+        x, y = D.load_episode(a_dir / n), D.load_episode(b_dir / n)
+        for k in D.ARRAYS:
+            np.testing.assert_array_equal(x[k], y[k], err_msg=f"{n} {k}")
+
+
+def test_generate_with_an_executor_keeps_the_same_seeds_files_and_order(tmp_path):
+    """Batches of seeds through an executor (threads here; processes below) give the run made
+    one seed at a time, failures included (seed 3 of the ordered task fails at 0.03 rad)."""
+    cfg = E.ScriptedExpertConfig(image_size=(0, 0), action_noise=0.03)
+    one = D.generate("ordered_into_bowl", 4, tmp_path / "one", seed0=0, cfg=cfg, progress=False)
+    eps = []
+    with cf.ThreadPoolExecutor(2) as ex:
+        par = D.generate("ordered_into_bowl", 4, tmp_path / "par", seed0=0, cfg=cfg, progress=False,
+                         executor=ex, batch=4, episodes_out=eps)
+    _same_runs(tmp_path / "one" / "ordered_into_bowl", tmp_path / "par" / "ordered_into_bowl", one, par)
+    assert [e.seed for e in eps] == one["kept_seeds"] and all(e.success for e in eps)
+    assert one["failed_seeds"], "no failure among the seeds tried: the test no longer covers one"
+    with cf.ThreadPoolExecutor(2) as ex:          # an executor run continues a directory, too
+        grown = D.generate("ordered_into_bowl", 5, tmp_path / "par", seed0=0, cfg=cfg, progress=False,
+                           executor=ex, batch=3)
+    fresh = D.generate("ordered_into_bowl", 5, tmp_path / "fresh", seed0=0, cfg=cfg, progress=False)
+    _same_runs(tmp_path / "par" / "ordered_into_bowl", tmp_path / "fresh" / "ordered_into_bowl", grown, fresh)
+
+
+@pytest.mark.slow
+def test_generate_in_spawned_cpu_processes_matches_one_process(tmp_path):
+    """``python -m jaxemg.sim.demos --workers 2`` writes the files of a one-process run."""
+    cfg = E.ScriptedExpertConfig(image_size=(0, 0))
+    one = D.generate("banana_to_bowl", 2, tmp_path / "one", seed0=3, cfg=cfg, progress=False)
+    summary = D.main(["--tasks", "banana_to_bowl", "--num", "2", "--seed", "3", "--out", str(tmp_path / "par"),
+                      "--height", "0", "--workers", "2"])
+    par = summary["tasks"]["banana_to_bowl"]
+    _same_runs(tmp_path / "one" / "banana_to_bowl", tmp_path / "par" / "banana_to_bowl", one, par)
+    with pytest.raises(ValueError, match="workers must be >= 1"):
+        cpu_pool(0)
 
 
 @pytest.mark.parametrize("task", list(TK.TASKS))

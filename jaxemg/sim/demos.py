@@ -20,7 +20,8 @@ File layout (:func:`save_episode` / :func:`load_episode`), T steps at ``fps`` (3
   meta         ()      str          JSON: task, instruction, seed, fps, image_size, success,
                                     length, substeps, format version
 
-Generation (``python -m jaxemg.sim.demos --tasks banana_to_bowl --num 10 --out DIR``):
+Generation (``python -m jaxemg.sim.demos --tasks banana_to_bowl --num 10 --out DIR``; ``--workers N``
+runs N episodes at a time in spawned processes and writes the same files):
 episode seeds ``seed0, seed0 + 1, ...``; an episode whose expert fails (the task's success
 detector is false at the last step, or a waypoint is out of IK reach) is dropped and the next
 seed is tried, so ``DIR/<task>/ep<k>_seed<s>.npz`` holds only successes. ``DIR/summary.json``
@@ -36,6 +37,7 @@ ValueError names the mismatch and nothing is written).
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import pathlib
 import re
@@ -44,6 +46,7 @@ import time
 
 import numpy as np
 
+from jaxemg.parallel import cpu_pool
 from jaxemg.sim import expert as E
 from jaxemg.sim import tasks as TK
 
@@ -117,14 +120,44 @@ def existing_episodes(task_dir: str | pathlib.Path, seed0: int, cfg: E.ScriptedE
     return out
 
 
+def _episode(task: str, seed: int, cfg: E.ScriptedExpertConfig, scene_cfg: TK.TaskSceneConfig | None):
+    """(Episode or None, error message) of one seed; the unit of work of :func:`episodes`."""
+    try:
+        return E.run_episode(task, seed, cfg, scene_cfg), ""
+    except (E.ExpertError, RuntimeError) as e:
+        return None, str(e)
+
+
+def episodes(task: str, seeds: range, cfg: E.ScriptedExpertConfig = E.ScriptedExpertConfig(),
+             scene_cfg: TK.TaskSceneConfig | None = None, executor=None, batch: int = 1):
+    """Yields ``(seed, Episode or None, error)`` for ``seeds`` in order: None with the error's
+    message where the expert raised (a waypoint out of reach), else the episode, successful or
+    not. ``executor`` (a ``concurrent.futures`` executor, e.g. :func:`jaxemg.parallel.cpu_pool`)
+    runs ``batch`` seeds at a time in its processes; None runs them here, one by one. The
+    episodes are the same either way (each depends on its seed only)."""
+    seeds = list(seeds)
+    step = max(1, batch) if executor is not None else 1
+    for i in range(0, len(seeds), step):
+        part = seeds[i:i + step]
+        args = ([task] * len(part), part, [cfg] * len(part), [scene_cfg] * len(part))
+        results = executor.map(_episode, *args) if executor is not None else map(_episode, *args)
+        for seed, (ep, err) in zip(part, results):
+            yield seed, ep, err
+
+
 def generate(task: str, num: int, out: str | pathlib.Path | None, seed0: int = 0,
              cfg: E.ScriptedExpertConfig = E.ScriptedExpertConfig(), scene_cfg: TK.TaskSceneConfig | None = None,
-             max_tries: int | None = None, progress: bool = True) -> dict:
+             max_tries: int | None = None, progress: bool = True, executor=None, batch: int = 1,
+             episodes_out: list | None = None) -> dict:
     """Generates ``num`` successful demos of ``task`` (module docstring); returns its summary.
 
     Args:
       out: directory (files go to ``out/<task>/``) or None to keep nothing on disk.
       max_tries: seeds tried at most (default 3 * num + 10).
+      executor, batch: run the episodes ``batch`` at a time in ``executor``'s processes
+        (:func:`episodes`); the kept seeds and files are those of a run without it.
+      episodes_out: a list each kept :class:`~jaxemg.sim.expert.Episode` is appended to, in
+        seed order (episodes already on disk in ``out`` are not loaded into it).
     """
     spec = TK.get_task(task)
     max_tries = max_tries or 3 * num + 10
@@ -137,26 +170,26 @@ def generate(task: str, num: int, out: str | pathlib.Path | None, seed0: int = 0
         if prior:
             failed = sorted(set(range(seed0, kept[-1] + 1)) - set(kept))
             seed = kept[-1] + 1
-    while len(kept) < num and seed - seed0 < max_tries:
-        try:
-            ep = E.run_episode(spec.name, seed, cfg, scene_cfg)
-            ok = ep.success
-        except (E.ExpertError, RuntimeError) as e:
-            ep, ok = None, False
-            print(f"\n{spec.name} seed {seed}: {e}", file=sys.stderr)
-        if ok:
+    stream = episodes(spec.name, range(seed, seed0 + max_tries), cfg, scene_cfg, executor, batch)
+    for seed, ep, err in stream if len(kept) < num else ():
+        if err:
+            print(f"\n{spec.name} seed {seed}: {err}", file=sys.stderr)
+        if ep is not None and ep.success:
             if out is not None:
                 save_episode(pathlib.Path(out) / spec.name / f"ep{len(kept):03d}_seed{seed}.npz", ep)
+            if episodes_out is not None:
+                episodes_out.append(ep)
             kept.append(seed)
             lengths.append(ep.length)
         else:
             failed.append(seed)
-        seed += 1
         if progress:
-            done = len(kept)
-            bar = "#" * int(20 * done / max(num, 1))
-            print(f"\r{spec.name:26s} [{bar:20s}] {done}/{num} kept, {len(failed)} failed, "
+            bar = "#" * int(20 * len(kept) / max(num, 1))
+            print(f"\r{spec.name:26s} [{bar:20s}] {len(kept)}/{num} kept, {len(failed)} failed, "
                   f"{time.time() - t0:6.1f} s", end="", file=sys.stderr, flush=True)
+        if len(kept) >= num:
+            break
+    stream.close()
     if progress:
         print(file=sys.stderr)
     tried = len(kept) + len(failed)
@@ -179,6 +212,8 @@ def main(argv: list[str] | None = None) -> dict:
     p.add_argument("--action-noise", type=float, default=E.ScriptedExpertConfig().action_noise,
                    help="DART exploration noise on the executed arm targets, rad (ScriptedExpertConfig.action_noise; "
                         "the recorded actions stay the plan's)")
+    p.add_argument("--workers", type=int, default=1,
+                   help="processes running episodes in parallel (spawned, JAX on the CPU; same files as 1)")
     p.add_argument("--cues", action="store_true",
                    help="also record the ground-truth cue arrays (stage-2 training / evaluation data)")
     args = p.parse_args(argv)
@@ -189,8 +224,10 @@ def main(argv: list[str] | None = None) -> dict:
                                  action_noise=args.action_noise)
     summary = {"fps": TK.TaskSceneConfig().fps, "image_size": [args.height, args.width], "seed": args.seed,
                "action_noise": args.action_noise, "tasks": {}}
-    for t in tasks:
-        summary["tasks"][t] = generate(t, args.num, args.out, args.seed, cfg)
+    with contextlib.ExitStack() as stack:
+        ex = stack.enter_context(cpu_pool(args.workers)) if args.workers > 1 else None
+        for t in tasks:
+            summary["tasks"][t] = generate(t, args.num, args.out, args.seed, cfg, executor=ex, batch=2 * args.workers)
     out = pathlib.Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     (out / "summary.json").write_text(json.dumps(summary, indent=2))
