@@ -12,7 +12,8 @@ the same file resumes) and ``--plot`` (success bars with error bars).
       --method none=runs/s2_none --method last5=runs/s2_last5 --method all=runs/s2_all \\
       --tasks cluttered_banana_to_bowl --trials 50 --json vla.json --plot vla.png
 
-``--method hold`` adds the do-nothing baseline (arm holds its start pose).
+``--method hold`` adds the do-nothing baseline (arm holds its start pose). ``--workers N`` runs the
+trials in N processes (``jaxemg.trials.parallel``; the same trials, in the same order).
 
 Cues of the stage-2 methods (``jaxemg.trials.rollout.CUE_SOURCES``): ``--cues oracle`` (default,
 ground-truth segmentation), ``gaussians`` (rendered from the semantic Gaussian field fitted at
@@ -39,27 +40,30 @@ import sys
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
 from bench._common import machine, machine_line  # noqa: E402
+from jaxemg.parallel import cpu_pool  # noqa: E402
+from jaxemg.trials import parallel as P  # noqa: E402
 from jaxemg.trials import summary as EV  # noqa: E402
 from jaxemg.trials import gaussian_cues as G  # noqa: E402
 from jaxemg.trials import rollout as R  # noqa: E402
 from jaxemg.sim import tasks as TK  # noqa: E402
 
 
-def _actor(spec: str):
-    label, _, path = spec.partition("=")
+def _spec(text: str) -> P.ActorSpec:
+    """``LABEL=RUN_DIR[@CUES]`` or ``hold`` -> the method's ActorSpec (SystemExit naming a bad one)."""
+    label, _, path = text.partition("=")
     if label == "hold" and not path:
-        return label, R.HoldActor()
+        return P.ActorSpec(label)
     if not path:
-        raise SystemExit(f"--method {spec!r}: expected LABEL=RUN_DIR[@CUES] (or 'hold')")
+        raise SystemExit(f"--method {text!r}: expected LABEL=RUN_DIR[@CUES] (or 'hold')")
     cues = None
     head, at, tail = path.rpartition("@")
     if at and not os.path.isdir(path):
         if tail not in R.CUE_SOURCES:
-            raise SystemExit(f"--method {spec!r}: cues {tail!r} not one of {', '.join(R.CUE_SOURCES)}")
+            raise SystemExit(f"--method {text!r}: cues {tail!r} not one of {', '.join(R.CUE_SOURCES)}")
         path, cues = head, tail
     if not os.path.isdir(path):
-        raise SystemExit(f"--method {spec!r}: no run directory {path}")
-    return label, R.CheckpointActor(path, label=label, cues=cues)
+        raise SystemExit(f"--method {text!r}: no run directory {path}")
+    return P.ActorSpec(label, path, cues=cues)
 
 
 def _size(text: str) -> tuple[int, int]:
@@ -86,6 +90,8 @@ def main(argv: list[str] | None = None) -> dict:
     p.add_argument("--seed0", type=int, default=10_000, help="first scene seed (keep clear of the demo seeds)")
     p.add_argument("--execute", type=int, default=R.RolloutConfig().execute, help="actions executed per chunk")
     p.add_argument("--time-budget", type=float, default=0.0, help="trial length, s (0 = per-task default)")
+    p.add_argument("--workers", type=int, default=1, help="trials in N worker processes (spawned, JAX on the "
+                   "CPU; each loads the methods itself; same trials as 1)")
     p.add_argument("--json", default=None)
     p.add_argument("--jsonl", default=None)
     p.add_argument("--plot", default=None)
@@ -93,7 +99,7 @@ def main(argv: list[str] | None = None) -> dict:
     tasks = [t.strip() for t in args.tasks.split(",") if t.strip()]
     for t in tasks:
         TK.get_task(t)
-    actors = dict(_actor(s) for s in args.method)
+    specs = [_spec(s) for s in args.method]
     try:
         cfg = R.RolloutConfig(execute=args.execute, time_budget=args.time_budget, cues=args.cues,
                               gaussian=R.GaussianCueConfig(fit_size=args.ground_size,
@@ -101,16 +107,21 @@ def main(argv: list[str] | None = None) -> dict:
                                                            heatmap=args.ground_heatmap)).validate()
     except ValueError as e:
         raise SystemExit(str(e)) from None
-    trials = EV.evaluate_methods(actors, tasks, args.trials, args.seed0, cfg, args.jsonl)
+    if args.workers > 1:
+        with cpu_pool(args.workers) as ex:
+            trials = P.evaluate_specs(specs, tasks, args.trials, args.seed0, cfg, ex, args.workers, args.jsonl)
+    else:
+        trials = EV.evaluate_methods({s.label: s.build() for s in specs}, tasks, args.trials, args.seed0, cfg,
+                                     args.jsonl)
     rows = EV.summarize(trials)
     mach = machine()
     print(machine_line(mach))
     print(EV.markdown(rows))
     blob = {"machine": mach, "rollout": dataclasses.asdict(cfg), "seed0": args.seed0, "trials_per_cell": args.trials,
-            "methods": {k: a.__class__.__name__ for k, a in actors.items()},
+            "methods": {s.label: "CheckpointActor" if s.run_dir else "HoldActor" for s in specs},
             "runs": {s.partition("=")[0]: s.partition("=")[2] for s in args.method},
-            "cues": {k: getattr(a, "cues", None) or (cfg.cues if getattr(a, "needs_cues", False) else "")
-                     for k, a in actors.items()}, "summary": rows, "trials": trials}
+            "cues": {s.label: next(d.get("cues", "") for d in trials if d["method"] == s.label) for s in specs},
+            "summary": rows, "trials": trials}
     if args.json:
         with open(args.json, "w") as f:
             json.dump(blob, f, indent=1)

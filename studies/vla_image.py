@@ -40,6 +40,7 @@ from jaxemg.policy.dataset import fit_stats, load_demos  # noqa: E402
 from jaxemg.policy.train_state import init_train_state  # noqa: E402
 from jaxemg.sim import demos as DM  # noqa: E402
 from jaxemg.sim import expert as E  # noqa: E402
+from jaxemg.trials import parallel as P  # noqa: E402
 from jaxemg.trials import rollout as R  # noqa: E402
 from jaxemg.trials import summary as S  # noqa: E402
 from studies.train_args import add_training_args, optimizer  # noqa: E402
@@ -91,18 +92,14 @@ def cached_demos(ex, args, image_size) -> list[dict]:
     return eps
 
 
-def trial_job(run_dir: str, step: int, mode: str, task: str, seeds: list[int]) -> list[dict]:
-    actor = R.CheckpointActor(run_dir, step, label=f"step{step}_{mode}")
-    rc = R.RolloutConfig(execute=int(mode[4:]))
-    return [R.run_trial(actor, task, s, rc)[0].to_dict() for s in seeds]
-
-
 def run_trials(ex, args, step: int) -> list[dict]:
-    seeds = list(range(args.seed0, args.seed0 + args.trials))
-    parts = [p for p in np.array_split(seeds, max(1, args.workers)) if len(p)]
-    futs = [ex.submit(trial_job, args.run_dir, step, m, t, [int(s) for s in p])
-            for m in args.modes.split(",") for t in args.tasks.split(",") for p in parts]
-    return [t for f in futs for t in f.result()]
+    """``--trials`` scenes per task and ``--modes`` entry of the checkpoint at ``step``, in ``ex``."""
+    tasks, out = args.tasks.split(","), []
+    for mode in args.modes.split(","):
+        spec = P.ActorSpec(f"step{step}_{mode}", args.run_dir, step)
+        out += P.evaluate_specs([spec], tasks, args.trials, args.seed0, R.RolloutConfig(execute=int(mode[4:])), ex,
+                                args.workers, progress=False)
+    return out
 
 
 def save_json(args, pcfg, n_samples, losses, trials, t0, timing) -> None:

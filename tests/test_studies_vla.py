@@ -40,3 +40,15 @@ def test_vla_image_runs_end_to_end(tmp_path, gl):
     assert {t["seed"] for t in out["trials"]} == {500, 501}
     _summary_matches_trials(out)
     assert (tmp_path / "run" / "checkpoints").is_dir()
+
+
+@pytest.mark.slow
+def test_vla_trials_in_workers_equal_one_process(tmp_path, gl):
+    from studies import vla
+    common = ["--method", "hold", "--tasks", "banana_to_bowl", "--trials", "3", "--seed0", "4", "--time-budget", "0.5"]
+    one = vla.main(common)
+    par = vla.main(common + ["--workers", "2"])
+    drop = ("act_ms", "wall_s", "ground_s")
+    strip = lambda ts: [{k: v for k, v in t.items() if k not in drop} for t in ts]   # noqa: E731
+    assert json.dumps(strip(par["trials"])) == json.dumps(strip(one["trials"]))
+    assert [t["seed"] for t in par["trials"]] == [4, 5, 6] and par["cues"] == {"hold": ""}

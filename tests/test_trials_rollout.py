@@ -1,4 +1,5 @@
 """Closed-loop trials (jaxemg.trials.rollout) and their evaluation summary (jaxemg.trials.summary)."""
+import concurrent.futures as cf
 import json
 import math
 
@@ -7,6 +8,7 @@ import numpy as np
 import pytest
 
 from jaxemg.policy import checkpoint as PC
+from jaxemg.trials import parallel as TP
 from jaxemg.trials import summary as EV
 from jaxemg.sim import expert as E
 from jaxemg.policy import model as M
@@ -258,3 +260,41 @@ def test_grasp_trace_lists_the_close():
     assert lines[1].split()[1] == str(t0 - 16) and "pads banana / banana" in lines[-1]
     rec_open = {**rec, "actions": np.ones_like(rec["actions"])}
     assert grasp_trace(rec_open) == []
+
+
+def test_parallel_trials_equal_the_sequential_ones_in_order_and_resume(tmp_path):
+    """jaxemg.trials.parallel: chunks of seeds through an executor (threads here; the studies'
+    end-to-end tests use processes) give evaluate_methods' trials in its order, and resume."""
+    calls = []
+
+    def fake_trial(actor, task, seed, cfg):
+        calls.append((actor.label, task, seed))
+        s = (seed + len(task) + len(actor.label)) % 3 != 0
+        return R.TrialResult(task, seed, actor.label, s, 2.0 if s else float("nan"), False, "", False, "", 10,
+                             1.0, 2, 1.5, 0.1), None
+
+    class Spec(TP.ActorSpec):
+        def build(self):
+            a = R.HoldActor()
+            a.label = self.label
+            return a
+
+    mp = pytest.MonkeyPatch()
+    mp.setattr(R, "run_trial", fake_trial)
+    try:
+        tasks = ["banana_to_bowl", "bottle_to_basket"]
+        seq = EV.evaluate_methods({"a": R.HoldActor(), "bb": R.HoldActor()}, tasks, 5, seed0=7, progress=False)
+        path = str(tmp_path / "t.jsonl")
+        with cf.ThreadPoolExecutor(3) as ex:
+            par = TP.evaluate_specs([Spec("a"), Spec("bb")], tasks, 5, 7, R.RolloutConfig(), ex, 3, path,
+                                    progress=False)
+            rt = lambda x: json.loads(json.dumps(x))           # noqa: E731  (one NaN object: comparable)
+            assert rt(par) == rt(seq)
+            calls.clear()
+            again = TP.evaluate_specs([Spec("a"), Spec("bb")], tasks, 5, 7, R.RolloutConfig(), ex, 3, path,
+                                      progress=False)
+            assert calls == [] and rt(again) == rt(par)
+            with pytest.raises(ValueError, match="labels must differ"):
+                TP.evaluate_specs([Spec("a"), Spec("a")], tasks, 1, 0, R.RolloutConfig(), ex, 1)
+    finally:
+        mp.undo()
