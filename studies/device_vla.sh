@@ -1,0 +1,58 @@
+#!/bin/bash
+# One device call of issue 31's acceptance pipeline: demos with ground-truth cues for the tasks
+# (15 EGL workers), stage 1 of the image VLA (studies/vla_image.py: demos on the GPU, scan
+# blocks), stage 2 per injection mode (train.py: the injector + action head on STAGE2 demos per
+# task, frozen stage 1), closed-loop trials of every stage-2 run with ground-truth cues
+# (studies/vla.py --workers 15), results into $OUT (trials as JSONL while they finish, so a
+# call that runs out of time keeps what it measured). Carry [".whl", ".gl"].
+#   OUT=$OUT bash studies/device_vla.sh
+# Settings (environment; defaults = the 48x64 recipe of docs/results.md "Image rung, third look"):
+#   TASKS (the paper's four), DEMOS 100 per task, SIZE "(48,64)", SHIFT 4, S1_STEPS 24000,
+#   BATCH 256, STAGE2 10 demos per task, S2_STEPS 5000, MODES "last5", TRIALS 100, SEED0 500,
+#   S1_TRIALS 0 (stage-1 trials per task), RUNS runs/dv (work directory, kept while the machine is),
+#   LIMIT 570 (s: every phase stops by then; what finished is in $OUT).
+set -o pipefail
+TASKS=${TASKS:-banana_to_bowl,cluttered_banana_to_bowl,bottle_to_basket,ordered_into_bowl}
+SIZE=${SIZE:-"(48,64)"}
+H=$(echo "$SIZE" | tr -d '()' | cut -d, -f1); W=$(echo "$SIZE" | tr -d '()' | cut -d, -f2)
+RUNS=${RUNS:-runs/dv}
+mkdir -p "$RUNS"
+for f in .gl/*.deb; do dpkg -x "$f" /; done
+ldconfig
+E=/usr/local/nvidia/share/glvnd/egl_vendor.d/10_nvidia.json
+[ -f $E ] && export __EGL_VENDOR_LIBRARY_FILENAMES=$E
+source "$(dirname "$0")/device_env.sh"
+export MUJOCO_GL=egl
+T0=$(date +%s)
+stamp() { echo "[$(( $(date +%s) - T0 )) s] $*"; }
+left() { echo $(( ${LIMIT:-570} - $(date +%s) + T0 )); }      # seconds left of the call's LIMIT
+quiet() { tr '\r' '\n' | grep -v -E "kept, [0-9]+ failed|^step [0-9]+/[0-9]+ loss|^\[#* *\] [0-9]+/" | tail -${1:-30}; }
+
+stamp "demos"
+timeout "$(left)" python3 -m jaxemg.sim.demos --tasks "$TASKS" --num "${DEMOS:-100}" --height "$H" --width "$W" --cues \
+    --action-noise 0.01 --workers 15 --out "$RUNS/demos" 2>&1 | quiet 8
+cp "$RUNS/demos/summary.json" "$OUT/demos_summary.json"
+
+stamp "stage 1"
+rm -rf "$RUNS/s1"
+timeout "$(left)" python3 studies/vla_image.py --config configs/policy_eval_cpu.py --set "policy.obs.image_size=$SIZE" \
+    --tasks "$TASKS" --demos-dir "$RUNS/demos" --demos "${DEMOS:-100}" --steps "${S1_STEPS:-24000}" \
+    --block 2000 --batch "${BATCH:-256}" --shift "${SHIFT:-4}" --cosine --ema 0.999 --trials "${S1_TRIALS:-0}" \
+    --seed0 "${SEED0:-500}" --workers 15 --run-dir "$RUNS/s1" --json "$OUT/stage1.json" 2>&1 | quiet 20
+
+for m in ${MODES:-last5}; do
+    stamp "stage 2 $m"
+    rm -rf "$RUNS/s2_$m"
+    timeout "$(left)" python3 train.py --config configs/policy_eval_cpu.py --set "demos_dir=$RUNS/demos" --set stage=2 \
+        --set "init_from=$RUNS/s1" --set "tasks=($TASKS,)" --set "policy.injector.injected=$m" --set "stage2_demos=${STAGE2:-10}" \
+        --set "steps=${S2_STEPS:-5000}" --set "run.name=s2_$m" --set "run.runs_dir=$RUNS" 2>&1 | quiet 5
+    cp "$RUNS/s2_$m/config.json" "$OUT/stage2_${m}_config.json" 2>/dev/null
+done
+
+stamp "trials"
+METHODS=""
+for m in ${MODES:-last5}; do METHODS="$METHODS --method $m=$RUNS/s2_$m"; done
+timeout "$(left)" python3 studies/vla.py $METHODS --tasks "$TASKS" --trials "${TRIALS:-100}" --seed0 "${SEED0:-500}" --workers 15 \
+    --jsonl "$OUT/trials.jsonl" --json "$OUT/trials.json" 2>&1 | quiet 20
+stamp "done"
+ls -la "$OUT"
