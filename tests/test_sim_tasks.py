@@ -206,6 +206,19 @@ def test_generate_continues_a_directory_like_a_fresh_larger_run(tmp_path):
     assert len(list((tmp_path / "grown" / "banana_to_bowl").glob("*.npz"))) == 3
 
 
+def test_the_layout_cap_changes_no_scene_that_fits_below_it():
+    """Ordered seed 504 finds no layout in 50 draws (a trial crashed on it); the default cap finds
+    one, and raising the cap leaves a scene that fits in fewer draws as it was."""
+    small = dataclasses.replace(TK.TaskSceneConfig(), max_layouts=50)
+    with pytest.raises(RuntimeError, match="no layout in 50 tries"):
+        TS.build_task_scene("ordered_into_bowl", 504, small)
+    assert TS.build_task_scene("ordered_into_bowl", 504).objects
+    a, b = TS.build_task_scene("ordered_into_bowl", 503, small), TS.build_task_scene("ordered_into_bowl", 503)
+    np.testing.assert_array_equal(a.model.body_pos, b.model.body_pos)
+    np.testing.assert_array_equal(a.model.geom_size, b.model.geom_size)
+    np.testing.assert_array_equal(a.model.geom_rgba, b.model.geom_rgba)
+
+
 def _same_runs(a_dir, b_dir, a, b):
     assert a["kept_seeds"] == b["kept_seeds"] and a["failed_seeds"] == b["failed_seeds"] and a["tried"] == b["tried"]
     names = sorted(f.name for f in a_dir.glob("*.npz"))

@@ -139,8 +139,9 @@ class TaskSceneConfig:
     solver_iterations: int = 30
     max_tries: int = 200
     """Position draws per object within one layout."""
-    max_layouts: int = 50
-    """Layouts drawn before giving up."""
+    max_layouts: int = 1000
+    """Layouts drawn before giving up (whole layouts are redrawn from the same rng, so a larger
+    cap leaves every scene that fits within a smaller one unchanged; docs/decisions.md)."""
 
     @property
     def timestep(self) -> float:
