@@ -7,12 +7,7 @@
 #       --cosine --ema 0.999 --eval-at 8000,16000 --trials 100 --seed0 500
 # LIMIT (s, default 500) stops the study before the call's 10 minutes; it writes its JSON after
 # every evaluation, so a stopped run keeps what it measured.
-for f in .gl/*.deb; do dpkg -x "$f" /; done
-ldconfig
-E=/usr/local/nvidia/share/glvnd/egl_vendor.d/10_nvidia.json
-[ -f $E ] && export __EGL_VENDOR_LIBRARY_FILENAMES=$E
-source "$(dirname "$0")/device_env.sh"
-export MUJOCO_GL=egl
+source "$(dirname "$0")/device_gl.sh"
 timeout "${LIMIT:-500}" python3 studies/vla_image.py --config configs/policy_eval_cpu.py --workers 15 \
     --block 2000 --run-dir /tmp/${NAME:-img} --json "$OUT/${NAME:-img}.json" "$@" 2>&1 \
     | tr '\r' '\n' | grep -v "^step [0-9]*/[0-9]* loss" | tail -40

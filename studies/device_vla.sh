@@ -17,12 +17,7 @@ SIZE=${SIZE:-"(48,64)"}
 H=$(echo "$SIZE" | tr -d '()' | cut -d, -f1); W=$(echo "$SIZE" | tr -d '()' | cut -d, -f2)
 RUNS=${RUNS:-runs/dv}
 mkdir -p "$RUNS"
-for f in .gl/*.deb; do dpkg -x "$f" /; done
-ldconfig
-E=/usr/local/nvidia/share/glvnd/egl_vendor.d/10_nvidia.json
-[ -f $E ] && export __EGL_VENDOR_LIBRARY_FILENAMES=$E
-source "$(dirname "$0")/device_env.sh"
-export MUJOCO_GL=egl
+source "$(dirname "$0")/device_gl.sh"
 T0=$(date +%s)
 stamp() { echo "[$(( $(date +%s) - T0 )) s] $*"; }
 left() { echo $(( ${LIMIT:-570} - $(date +%s) + T0 )); }      # seconds left of the call's LIMIT
