@@ -231,21 +231,21 @@ def _same_runs(a_dir, b_dir, a, b):
 
 def test_generate_with_an_executor_keeps_the_same_seeds_files_and_order(tmp_path):
     """Batches of seeds through an executor (threads here; processes below) give the run made
-    one seed at a time, failures included (seed 3 of the ordered task fails at 0.03 rad)."""
+    one seed at a time, failures included (seed 3 of bottle-to-basket fails at 0.03 rad)."""
     cfg = E.ScriptedExpertConfig(image_size=(0, 0), action_noise=0.03)
-    one = D.generate("ordered_into_bowl", 4, tmp_path / "one", seed0=0, cfg=cfg, progress=False)
+    one = D.generate("bottle_to_basket", 4, tmp_path / "one", seed0=0, cfg=cfg, progress=False)
     eps = []
     with cf.ThreadPoolExecutor(2) as ex:
-        par = D.generate("ordered_into_bowl", 4, tmp_path / "par", seed0=0, cfg=cfg, progress=False,
+        par = D.generate("bottle_to_basket", 4, tmp_path / "par", seed0=0, cfg=cfg, progress=False,
                          executor=ex, batch=4, episodes_out=eps)
-    _same_runs(tmp_path / "one" / "ordered_into_bowl", tmp_path / "par" / "ordered_into_bowl", one, par)
+    _same_runs(tmp_path / "one" / "bottle_to_basket", tmp_path / "par" / "bottle_to_basket", one, par)
     assert [e.seed for e in eps] == one["kept_seeds"] and all(e.success for e in eps)
     assert one["failed_seeds"], "no failure among the seeds tried: the test no longer covers one"
     with cf.ThreadPoolExecutor(2) as ex:          # an executor run continues a directory, too
-        grown = D.generate("ordered_into_bowl", 5, tmp_path / "par", seed0=0, cfg=cfg, progress=False,
+        grown = D.generate("bottle_to_basket", 5, tmp_path / "par", seed0=0, cfg=cfg, progress=False,
                            executor=ex, batch=3)
-    fresh = D.generate("ordered_into_bowl", 5, tmp_path / "fresh", seed0=0, cfg=cfg, progress=False)
-    _same_runs(tmp_path / "par" / "ordered_into_bowl", tmp_path / "fresh" / "ordered_into_bowl", grown, fresh)
+    fresh = D.generate("bottle_to_basket", 5, tmp_path / "fresh", seed0=0, cfg=cfg, progress=False)
+    _same_runs(tmp_path / "par" / "bottle_to_basket", tmp_path / "fresh" / "bottle_to_basket", grown, fresh)
 
 
 @pytest.mark.slow
