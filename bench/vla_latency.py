@@ -33,8 +33,8 @@ import jax  # noqa: E402
 import jax.numpy as jnp  # noqa: E402
 
 from bench._common import machine, machine_line, table  # noqa: E402
-from jaxemg.policy import model as M  # noqa: E402
 from jaxemg import config as C  # noqa: E402
+from jaxemg.policy import model as M  # noqa: E402
 from jaxemg.policy.config import InjectorConfig, PolicyConfig, expert_preset  # noqa: E402
 
 
@@ -88,7 +88,8 @@ def measure(size: str, dtype: str, injected, batch: int, warmup: int, repeats: i
     sample_key = jax.random.PRNGKey(3)
     first, med, best = _time(lambda p, o, c, k: M.sample_actions(cfg, True, p, stats, o, c, k),
                              (params, obs, cues, sample_key), warmup, repeats)
-    row = {"size": size, "image_size": list(cfg.obs.image_size), "dtype": dtype, "layer_norm": layer_norm, "width": cfg.expert.width, "depth": cfg.expert.depth,
+    row = {"size": size, "image_size": list(cfg.obs.image_size), "dtype": dtype, "layer_norm": layer_norm,
+           "width": cfg.expert.width, "depth": cfg.expert.depth,
            "injected": list(cfg.injected_blocks), "params": M.count_params(params),
            "expert_params": M.count_params(params["expert"]), "batch": batch,
            "sample_steps": cfg.diffusion.sample_steps, "init_s": init_s, "compile_first_s": first,
@@ -126,9 +127,10 @@ def main(argv=None) -> list[dict]:
                 print(json.dumps(r), flush=True)
                 rows.append(r)
     print()
-    print(table(["size", "image", "d x L", "params (M)", "dtype", "LN", "injected", "chunk ms (median)", "min", "encode ms",
-                 "compile s"],
-                [[r["size"], "x".join(map(str, r["image_size"])), f"{r['width']} x {r['depth']}", f"{r['params'] / 1e6:.1f}", r["dtype"], r["layer_norm"],
+    print(table(["size", "image", "d x L", "params (M)", "dtype", "LN", "injected", "chunk ms (median)", "min",
+                 "encode ms", "compile s"],
+                [[r["size"], "x".join(map(str, r["image_size"])), f"{r['width']} x {r['depth']}",
+                  f"{r['params'] / 1e6:.1f}", r["dtype"], r["layer_norm"],
                   f"{len(r['injected'])} blocks", f"{r['chunk_ms_median']:.1f}", f"{r['chunk_ms_min']:.1f}",
                   f"{r['encode_ms_median']:.1f}" if "encode_ms_median" in r else "-",
                   f"{r['compile_first_s']:.1f}"] for r in rows]))

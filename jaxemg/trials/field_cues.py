@@ -36,7 +36,6 @@ from jaxemg.sim import task_scene as TS
 from jaxemg.trials.gaussian_cues import VIEW_MODES, GaussianCueConfig, GaussianCueSource
 
 
-
 def episode_field_cues(ep: dict, config: GaussianCueConfig = GaussianCueConfig(),
                        view_mode: str = "active") -> tuple[dict[str, np.ndarray], dict]:
     """(arrays ``field_<name>`` (module docstring), info) of episode ``ep`` (a

@@ -22,7 +22,7 @@ import time
 import numpy as np
 
 from jaxemg.trials import rollout as R
-from jaxemg.trials.summary import load_jsonl
+from jaxemg.trials.summary import load_jsonl, trial_key
 
 
 @dataclasses.dataclass(frozen=True)
@@ -49,10 +49,6 @@ def run_seeds(spec: ActorSpec, task: str, seeds: list[int], cfg: R.RolloutConfig
     return [R.run_trial(actor, task, int(s), cfg)[0].to_dict() for s in seeds]
 
 
-def _key(d: dict) -> tuple[str, str, int]:
-    return d["method"], d["task"], int(d["seed"])
-
-
 def evaluate_specs(specs: list[ActorSpec], tasks, trials: int, seed0: int, cfg: R.RolloutConfig, executor,
                    parts: int, jsonl: str | None = None, progress: bool = True) -> list[dict]:
     """Runs ``trials`` trials per (spec, task) on seeds ``seed0..`` in ``executor`` (module
@@ -62,19 +58,19 @@ def evaluate_specs(specs: list[ActorSpec], tasks, trials: int, seed0: int, cfg: 
     labels = [s.label for s in specs]
     if len(set(labels)) != len(labels):
         raise ValueError(f"method labels must differ, got {labels}")
-    done = {_key(d): d for d in load_jsonl(jsonl)}
-    futures = {}
+    done = {trial_key(d): d for d in load_jsonl(jsonl)}
+    futures = []
     for spec in specs:
         for task in tasks:
             todo = [seed0 + i for i in range(trials) if (spec.label, task, seed0 + i) not in done]
             for chunk in np.array_split(np.asarray(todo, int), max(1, min(parts, len(todo)))):
                 if len(chunk):
-                    futures[executor.submit(run_seeds, spec, task, [int(s) for s in chunk], cfg)] = (spec.label, task)
+                    futures.append(executor.submit(run_seeds, spec, task, [int(s) for s in chunk], cfg))
     total, t0, n = len(specs) * len(tasks) * trials, time.time(), len(done)
     for fut in cf.as_completed(futures):
         new = fut.result()
         for d in new:
-            done[_key(d)] = d
+            done[trial_key(d)] = d
         if jsonl:
             with open(jsonl, "a") as f:
                 f.writelines(json.dumps(d) + "\n" for d in new)

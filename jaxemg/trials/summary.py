@@ -22,7 +22,8 @@ from jaxemg import stats as S
 from jaxemg.trials import rollout as R
 
 
-def _key(d: dict) -> tuple[str, str, int]:
+def trial_key(d: dict) -> tuple[str, str, int]:
+    """(method, task, seed) of a trial dict: what identifies it in a JSONL file (resume)."""
     return d["method"], d["task"], int(d["seed"])
 
 
@@ -47,7 +48,7 @@ def evaluate_methods(actors: dict, tasks, trials: int, seed0: int = 10_000,
     """
     if trials < 1:
         raise ValueError(f"trials must be >= 1, got {trials}")
-    done = {_key(d): d for d in load_jsonl(jsonl)}
+    done = {trial_key(d): d for d in load_jsonl(jsonl)}
     out, total, t0, n_new = [], len(actors) * len(tasks) * trials, time.time(), 0
     for label, actor in actors.items():
         actor.label = label
