@@ -10,7 +10,10 @@
 #   TASKS (the paper's four), DEMOS 100 per task, SIZE "(48,64)", SHIFT 4, S1_STEPS 24000,
 #   BATCH 256, STAGE2 10 demos per task, S2_STEPS 5000, MODES "last5", TRIALS 100, SEED0 500,
 #   S1_TRIALS 0 (stage-1 trials per task), RUNS runs/dv (work directory, kept while the machine is),
-#   LIMIT 570 (s: every phase stops by then; what finished is in $OUT).
+#   LIMIT 570 (s: every phase stops by then; what finished is in $OUT),
+#   REUSE (a runs.tgz of an earlier call, carried: its stage 1 and stage-2 runs are used, not
+#   retrained; only STAGE2 demos per task are rendered, for the stage-2 runs still to train).
+# The stage-1 and stage-2 run directories (no demos) come back as $OUT/runs.tgz (~3 MB each).
 set -o pipefail
 TASKS=${TASKS:-banana_to_bowl,cluttered_banana_to_bowl,bottle_to_basket,ordered_into_bowl}
 SIZE=${SIZE:-"(48,64)"}
@@ -23,26 +26,31 @@ stamp() { echo "[$(( $(date +%s) - T0 )) s] $*"; }
 left() { echo $(( ${LIMIT:-570} - $(date +%s) + T0 )); }      # seconds left of the call's LIMIT
 quiet() { tr '\r' '\n' | grep -v -E "kept, [0-9]+ failed|^step [0-9]+/[0-9]+ loss|^\[#* *\] [0-9]+/" | tail -${1:-30}; }
 
+NDEMOS=${DEMOS:-100}
+if [ -n "$REUSE" ]; then
+    tar xzf "$REUSE" -C "$RUNS" && stamp "reused $(ls "$RUNS" | tr '\n' ' ')"
+    NDEMOS=${STAGE2:-10}
+fi
 stamp "demos"
-timeout "$(left)" python3 -m jaxemg.sim.demos --tasks "$TASKS" --num "${DEMOS:-100}" --height "$H" --width "$W" --cues \
+timeout "$(left)" python3 -m jaxemg.sim.demos --tasks "$TASKS" --num "$NDEMOS" --height "$H" --width "$W" --cues \
     --action-noise 0.01 --workers 15 --out "$RUNS/demos" 2>&1 | quiet 8
 cp "$RUNS/demos/summary.json" "$OUT/demos_summary.json"
 
 stamp "stage 1"
-rm -rf "$RUNS/s1"
-timeout "$(left)" python3 studies/vla_image.py --config configs/policy_eval_cpu.py --set "policy.obs.image_size=$SIZE" \
+[ -n "$REUSE" ] && [ -d "$RUNS/s1" ] || { rm -rf "$RUNS/s1"; timeout "$(left)" python3 studies/vla_image.py --config configs/policy_eval_cpu.py --set "policy.obs.image_size=$SIZE" \
     --tasks "$TASKS" --demos-dir "$RUNS/demos" --demos "${DEMOS:-100}" --steps "${S1_STEPS:-24000}" \
     --block 2000 --batch "${BATCH:-256}" --shift "${SHIFT:-4}" --cosine --ema 0.999 --trials "${S1_TRIALS:-0}" \
-    --seed0 "${SEED0:-500}" --workers 15 --run-dir "$RUNS/s1" --json "$OUT/stage1.json" 2>&1 | quiet 20
+    --seed0 "${SEED0:-500}" --workers 15 --run-dir "$RUNS/s1" --json "$OUT/stage1.json" 2>&1 | quiet 20; }
 
 for m in ${MODES:-last5}; do
     stamp "stage 2 $m"
+    [ -n "$REUSE" ] && [ -f "$RUNS/s2_$m/config.json" ] && continue
     rm -rf "$RUNS/s2_$m"
     timeout "$(left)" python3 train.py --config configs/policy_eval_cpu.py --set "demos_dir=$RUNS/demos" --set stage=2 \
         --set "init_from=$RUNS/s1" --set "tasks=($TASKS,)" --set "policy.injector.injected=$m" --set "stage2_demos=${STAGE2:-10}" \
         --set "steps=${S2_STEPS:-5000}" --set "run.name=s2_$m" --set "run.runs_dir=$RUNS" 2>&1 | quiet 5
-    cp "$RUNS/s2_$m/config.json" "$OUT/stage2_${m}_config.json" 2>/dev/null
 done
+(cd "$RUNS" && tar czf "$OUT/runs.tgz" --exclude=demos s1 s2_* 2>/dev/null)
 
 stamp "trials"
 METHODS=""

@@ -7,6 +7,9 @@ import numpy as np
 
 from jaxemg.robot.arm_params import ARM
 from jaxemg.sim import expert as E
+from jaxemg.sim import mjspec_objects as MO
+from jaxemg.sim import object_builders as OB
+from jaxemg.sim import photo_display as PD
 from jaxemg.sim import task_scene as TS
 from jaxemg.sim import tasks as TK
 from jaxemg.trials import rollout as R
@@ -42,8 +45,40 @@ def test_layout_places_the_lookalikes_as_specified():
             assert np.linalg.norm(xy - grasp_xy) < o.radius + 0.04 + TK.TaskSceneConfig().near_gap
             assert xy[0] >= b_xy[0] - 0.05 - 1e-9
         photo = others[spec.distractors.index("photo")]
-        assert abs(photo.yaw) <= 0.3              # the picture faces the robot
+        assert spec.photo == "card" and s.model.geom_size[photo.geom_ids[0]][2] < 0.001   # face up
         assert s.objects.index(photo) not in [k for k, o in enumerate(s.objects) if o.role == "pick"]
+
+
+def test_photo_card_pictures_the_target_as_seen_from_above():
+    """The card's picture against MuJoCo's own ray casts straight down onto the target alone (a
+    slow, obviously correct top-down photo): the same footprint and the same colours."""
+    rng = np.random.default_rng(3)
+    target = OB.banana(rng)
+    h, w, extent, scale = 40, 120, (0.24, 0.08), 0.9
+    pic = PD.top_down_picture(target, (h, w), extent, (0.5, 0.4, 0.3), scale)
+    spec = mujoco.MjSpec()
+    MO.add_object(spec, spec.worldbody.add_body(), target, "t")
+    m = spec.compile()
+    d = mujoco.MjData(m)
+    mujoco.mj_forward(m, d)
+    lo, hi = target.bounds()
+    c = 0.5 * (lo + hi)
+    geomid = np.zeros(1, np.int32)
+    hit = np.zeros((h, w), bool)
+    colour = np.zeros((h, w, 3))
+    for i in range(h):
+        for j in range(w):
+            x = c[0] + ((j + 0.5) / w - 0.5) * extent[0] / scale
+            y = c[1] + (0.5 - (i + 0.5) / h) * extent[1] / scale
+            dist = mujoco.mj_ray(m, d, np.array([x, y, 1.0]), np.array([0, 0, -1.0]), None, 1, -1, geomid)
+            if dist >= 0:
+                hit[i, j], colour[i, j] = True, m.geom_rgba[geomid[0], :3]
+    mask = np.any(np.abs(pic.astype(float) / 255 - [0.5, 0.4, 0.3]) > 0.02, axis=-1)
+    iou = (mask & hit).sum() / (mask | hit).sum()
+    assert hit.sum() > 200 and iou > 0.9, iou
+    both = mask & hit           # each pixel: the hit part's colour times one shade (0.65-1.0)
+    shade = pic[both].astype(float) / 255 / colour[both]
+    assert np.all(shade.std(-1) < 0.03) and np.median(shade.mean(-1)) > 0.6 and np.all(shade < 1.01)
 
 
 def test_expert_still_solves_the_task():

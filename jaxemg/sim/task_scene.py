@@ -51,7 +51,7 @@ from jaxemg.sim.geometry_np import yaw_quat
 from jaxemg.sim.mjspec_objects import add_object
 from jaxemg.sim.object_builders import jitter, make_object
 from jaxemg.sim.objects import ObjectModel
-from jaxemg.sim.photo_display import photo_display
+from jaxemg.sim.photo_display import is_card, photo_card, photo_display
 
 from jaxemg.sim.tasks import (FINGERS, HOME_Q, VIEW_CAMERA, Container, TaskObject, TaskScene, TaskSceneConfig,
                               TaskSpec, get_task)
@@ -136,12 +136,16 @@ def make_task_object(class_name: str, rng: np.random.Generator, size: float | No
     return scale_object(obj, target / cur)
 
 
-def _distractor(cls: str, i: int, spec_t: TaskSpec, first_pick: ObjectModel, rng) -> ObjectModel:
-    """Distractor ``i`` of class ``cls``: the photo display picturing ``first_pick`` (scaled by
-    :data:`PHOTO_SCALE`), or a
+def _distractor(cls: str, i: int, spec_t: TaskSpec, first_pick: ObjectModel, rng, table_rgb) -> ObjectModel:
+    """Distractor ``i`` of class ``cls``: the photo of ``first_pick`` (``spec_t.photo``: the display
+    scaled by :data:`PHOTO_SCALE`, or the card on the table's colour ``table_rgb``), or a
     procedural object, recoloured to ``first_pick``'s main colour when ``i`` is in ``spec_t.tinted``."""
-    # the display at 0.6 scale (8-11 cm tall): small enough for a top-down grasp to lift it
-    obj = scale_object(photo_display(rng, first_pick), PHOTO_SCALE) if cls == "photo" else make_task_object(cls, rng)
+    if cls == "photo" and spec_t.photo == "card":
+        obj = photo_card(rng, first_pick, table_rgb)
+    elif cls == "photo":   # the display at 0.6 scale (8-11 cm tall): small enough for a top-down grasp to lift it
+        obj = scale_object(photo_display(rng, first_pick), PHOTO_SCALE)
+    else:
+        obj = make_task_object(cls, rng)
     if i in spec_t.tinted:
         rgba = tuple(float(x) for x in first_pick.main_rgba)
         obj = dataclasses.replace(obj, parts=tuple(dataclasses.replace(p, rgba=rgba) for p in obj.parts))
@@ -158,6 +162,9 @@ def _grasp(class_name: str, obj: ObjectModel) -> tuple[np.ndarray, float]:
     if class_name == "bottle":
         # around the neck, 1 cm below the cap
         return np.array([0.0, 0.0, hi[2] - obj.parts[3].size[1] * 2 - 0.01]), 0.0
+    if class_name == "photo" and is_card(obj):
+        # across the block's width (object y), the pads over its lower half
+        return np.array([0.0, 0.0, 0.6 * hi[2]]), 0.0
     if class_name == "photo":
         # TCP just above the frame board's top edge (the pads reach below it), the fingers
         # straddling the board (yaw as the banana's: lifts it, tests/test_sim_ambiguous.py)
@@ -324,7 +331,9 @@ def _layout(rng, cont, objs, cfg, pick_box, table_box, yaw_axis, near=frozenset(
     cyaw = float(rng.uniform(-0.3, 0.3)) if cont.class_name == "basket" else float(rng.uniform(0, 2 * math.pi))
     out = []
     for k, (role, cls, obj) in enumerate(objs):
-        box, centre = (pick_box, yaw_axis) if role == "pick" else (table_box, None)
+        # picks and the photo (a look-alike the policy may reach for) within the arm's reach
+        box = pick_box if role == "pick" else table_box
+        centre = yaw_axis if role == "pick" or cls == "photo" else None
         r = obj.footprint_radius
         within, clear = None, circles
         if k in near:   # beside the first pick's own parts (its grasp part within reach), behind it (+x)
@@ -337,8 +346,9 @@ def _layout(rng, cont, objs, cfg, pick_box, table_box, yaw_axis, near=frozenset(
         if xy is None:
             return None
         circles.append((xy, r))
-        # the photo display's picture (object -x) faces the robot side (-x)
-        out.append((xy, float(rng.uniform(-0.3, 0.3)) if cls == "photo" else float(rng.uniform(-math.pi, math.pi))))
+        # the photo display's picture (object -x) faces the robot side (-x); a face-up card lies any way
+        facing = cls == "photo" and not is_card(obj)
+        out.append((xy, float(rng.uniform(-0.3, 0.3)) if facing else float(rng.uniform(-math.pi, math.pi))))
     return (cxy, cyaw), out
 
 
@@ -388,7 +398,9 @@ def build_task_scene(task: str | TaskSpec, seed: int, config: TaskSceneConfig | 
     cont = make_task_object(spec_t.container, rng, size)
     objs = [("pick", cls, make_task_object(cls, rng, ORDERED_SIZES.get(cls) if spec_t.ordered else None))
             for cls in spec_t.picks]
-    objs += [("distractor", cls, _distractor(cls, i, spec_t, objs[0][2], rng)) for i, cls in enumerate(spec_t.distractors)]
+    table_rgb = np.asarray(spec.geom("table_top").rgba[:3], np.float64)
+    objs += [("distractor", cls, _distractor(cls, i, spec_t, objs[0][2], rng, table_rgb))
+             for i, cls in enumerate(spec_t.distractors)]
     near = frozenset(len(spec_t.picks) + i for i in spec_t.near)
     layout = None
     for _ in range(cfg.max_layouts):   # whole layouts are redrawn (same rng) until all fit

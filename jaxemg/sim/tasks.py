@@ -10,9 +10,10 @@ Tasks (:data:`TASKS`, the paper's four; ``../shared/research/vla.md``):
 and (:data:`TASKS` only, not in :data:`PAPER_TASKS`) issue 31's
 
   ``ambiguous_banana_to_bowl``  banana-to-bowl where the wrist image alone is ambiguous: a photo
-                                display picturing the banana and a mug (an occluder) right next
-                                to it, a banana-yellow cube and cylinder elsewhere on the table;
-                                grasping and lifting the photo is a false grasp
+                                of the banana taken from above, lying face up on a low block, and
+                                a mug (an occluder) right next to it, a banana-yellow cube and
+                                cylinder elsewhere on the table; grasping and lifting the photo is
+                                a false grasp
 
 The scenes are built by :mod:`jaxemg.sim.task_scene` (:func:`~jaxemg.sim.task_scene.build_task_scene`),
 their success detected by :mod:`jaxemg.sim.success`.
@@ -54,6 +55,9 @@ class TaskSpec:
       near: indices into ``distractors`` placed right beside the first pick's grasp part
         (``TaskSceneConfig.near_gap``), centre no nearer the robot than the pick's minus 5 cm:
         where the wrist camera sees both on the approach.
+      photo: the look of a "photo" distractor: ``"display"`` (an upright picture frame,
+        :func:`jaxemg.sim.photo_display.photo_display`) or ``"card"`` (the target photographed from
+        above, lying face up on a low block: :func:`jaxemg.sim.photo_display.photo_card`).
       ordered: success needs the placements in ``picks`` order.
       time_budget: default length of a closed-loop trial, s (about 2.5x the scripted expert's
         mean episode: ~5.8 s per single pick, ~17 s for the ordered task).
@@ -66,10 +70,13 @@ class TaskSpec:
     distractors: tuple[str, ...] = ()
     tinted: tuple[int, ...] = ()
     near: tuple[int, ...] = ()
+    photo: str = "display"
     ordered: bool = False
     time_budget: float = 15.0
 
     def __post_init__(self):
+        if self.photo not in ("display", "card"):
+            raise ValueError(f"task {self.name}: photo {self.photo!r} is not 'display' or 'card'")
         for field in ("tinted", "near"):
             bad = [i for i in getattr(self, field) if not 0 <= i < len(self.distractors)]
             if bad:
@@ -87,7 +94,7 @@ TASKS: dict[str, TaskSpec] = {
                                          ("banana",), "bowl", ("cube", "cylinder", "mug", "cube")),
     "ambiguous_banana_to_bowl": TaskSpec("ambiguous_banana_to_bowl", "put the banana in the bowl",
                                          ("banana",), "bowl", ("photo", "mug", "cube", "cylinder"),
-                                         tinted=(2, 3), near=(0, 1)),
+                                         tinted=(2, 3), near=(0, 1), photo="card"),
 }
 """Every task: the paper's four (:data:`PAPER_TASKS`, issue 7 item 3) and issue 31's ambiguous variant."""
 
