@@ -23,7 +23,7 @@ mkdir -p "$RUNS"
 source "$(dirname "$0")/device_gl.sh"
 T0=$(date +%s)
 stamp() { echo "[$(( $(date +%s) - T0 )) s] $*"; }
-left() { echo $(( ${LIMIT:-570} - $(date +%s) + T0 )); }      # seconds left of the call's LIMIT
+left() { local l=$(( ${LIMIT:-570} - $(date +%s) + T0 )); echo $(( l > 1 ? l : 1 )); }   # s left of LIMIT
 quiet() { tr '\r' '\n' | grep -v -E "kept, [0-9]+ failed|^step [0-9]+/[0-9]+ loss|^\[#* *\] [0-9]+/" | tail -${1:-30}; }
 
 NDEMOS=${DEMOS:-100}
@@ -49,6 +49,10 @@ for m in ${MODES:-last5}; do
     timeout "$(left)" python3 train.py --config configs/policy_eval_cpu.py --set "demos_dir=$RUNS/demos" --set stage=2 \
         --set "init_from=$RUNS/s1" --set "tasks=($TASKS,)" --set "policy.injector.injected=$m" --set "stage2_demos=${STAGE2:-10}" \
         --set "steps=${S2_STEPS:-5000}" --set "run.name=s2_$m" --set "run.runs_dir=$RUNS" 2>&1 | quiet 5
+done
+# each run's latest checkpoint only (~3 MB a run; a file that comes back holds at most 16 MiB)
+for r in "$RUNS"/s1 "$RUNS"/s2_*; do
+    [ -d "$r/checkpoints" ] && ls "$r/checkpoints" | sort -n | head -n -1 | sed "s|^|$r/checkpoints/|" | xargs -r rm -rf
 done
 (cd "$RUNS" && tar czf "$OUT/runs.tgz" --exclude=demos s1 s2_* 2>/dev/null)
 

@@ -53,6 +53,38 @@ def test_cue_recording_is_optional_and_consistent(episode):
     np.testing.assert_array_equal(short.images, episode["images"][:3])   # recording unchanged
 
 
+def _reference_sample(ds, e, t):
+    """One sample of episode e at step t, written out per sample (the obviously correct twin of
+    DemoDataset.samples' packed gather)."""
+    ep, F, T = ds.episodes[e], ds.cfg.obs.frames, ds.cfg.expert.chunk
+    L = len(ep["actions"])
+    steps = np.arange(t, t + T)
+    cues = DS.SC.cue_fields(*(ep[k][t] for k in DS.CUE_ARRAYS))
+    return (ep["images"][np.clip(np.arange(t - F + 1, t + 1), 0, None)].astype(np.float32) / 255, ep["proprio"][t],
+            ds.instructions[e], ep["actions"][np.minimum(steps, L - 1)], (steps < L).astype(np.float32), cues)
+
+
+def test_dataset_samples_equal_a_per_sample_reference(episode):
+    """Two episodes of different lengths (the second a shorter, edited copy): every field of a batch
+    that crosses episode starts and ends equals the per-sample reference."""
+    other = {k: (v[:17].copy() if isinstance(v, np.ndarray) and len(v) == STEPS else v) for k, v in episode.items()}
+    other["images"] = 255 - other["images"]
+    other["actions"] = other["actions"] + 0.5
+    other["target_mask"] = other["object_mask"].copy()
+    ds = DS.DemoDataset.build(TR.cpu_policy(), [episode, other], semantic=True)
+    idx = np.array([0, 1, STEPS - 1, STEPS, STEPS + 1, STEPS + 16, 7, STEPS + 9])
+    b = ds.samples(idx)
+    for n, i in enumerate(idx):
+        imgs, prop, inst, acts, mask, cues = _reference_sample(ds, *ds.index[i])
+        np.testing.assert_allclose(b.obs.images[n], imgs, rtol=1e-6)     # x / 255 in jnp vs numpy
+        np.testing.assert_array_equal(b.obs.proprio[n], prop)
+        np.testing.assert_array_equal(b.obs.instruction[n], inst)
+        np.testing.assert_array_equal(b.actions[n], acts)
+        np.testing.assert_array_equal(b.mask[n], mask)
+        for k, v in cues.items():
+            np.testing.assert_array_equal(getattr(b.cues, k)[n], v)
+
+
 def test_dataset_shapes_padding_and_stats(episode):
     cfg = TR.cpu_policy()
     ds = DS.DemoDataset.build(cfg, [episode], semantic=True)

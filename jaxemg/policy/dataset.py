@@ -125,6 +125,7 @@ class DemoDataset:
     index: np.ndarray
     instructions: list[np.ndarray]
     cues: str = "oracle"
+    _flat: dict | None = dataclasses.field(default=None, repr=False, compare=False)
 
     @classmethod
     def build(cls, cfg: PolicyConfig, episodes: list[dict], semantic: bool = False,
@@ -148,39 +149,45 @@ class DemoDataset:
     def __len__(self) -> int:
         return len(self.index)
 
+    def _packed(self) -> dict[str, np.ndarray]:
+        """Every episode's per-step arrays on one sample axis N (index order), built once: images,
+        proprio, actions, the semantic arrays of the cue source, and each sample's episode start /
+        end sample and episode number."""
+        if self._flat is None:
+            eps = self.episodes
+            lengths = np.array([len(e["actions"]) for e in eps])
+            ends = np.cumsum(lengths)
+            keys = ("images", "proprio", "actions") + (
+                (CUE_ARRAYS if self.cues == "oracle" else FIELD_ARRAYS) if self.semantic else ())
+            flat = {k: np.concatenate([e[k][:n] for e, n in zip(eps, lengths)]) for k in keys}
+            flat["start"], flat["end"] = np.repeat(ends - lengths, lengths), np.repeat(ends, lengths)
+            flat["episode"] = np.repeat(np.arange(len(eps)), lengths)
+            self._flat = flat
+        return self._flat
+
     def samples(self, idx) -> Batch:
-        """The Batch of sample indices ``idx`` (numpy -> jnp arrays)."""
-        cfg = self.cfg
+        """The Batch of sample indices ``idx`` (numpy -> jnp arrays): for each sample the F most
+        recent frames (the episode's first repeated before its start), the action chunk (the last
+        action repeated past the episode's end, masked) and, in stage 2, the cue fields."""
+        cfg, flat = self.cfg, self._packed()
         F, T = cfg.obs.frames, cfg.expert.chunk
-        imgs, prop, inst, acts, mask = [], [], [], [], []
-        keys = CUE_ARRAYS if self.cues == "oracle" else FIELD_ARRAYS
-        raw = {k: [] for k in keys}
-        for i in np.asarray(idx):
-            e, t = self.index[i]
-            ep = self.episodes[e]
-            L = len(ep["actions"])
-            frames = np.clip(np.arange(t - F + 1, t + 1), 0, None)
-            imgs.append(ep["images"][frames])
-            prop.append(ep["proprio"][t])
-            inst.append(self.instructions[e])
-            steps = np.arange(t, t + T)
-            acts.append(ep["actions"][np.minimum(steps, L - 1)])
-            mask.append(steps < L)
-            if self.semantic:
-                for k in keys:
-                    raw[k].append(ep[k][t])
-        obs = Observation(images=jnp.asarray(np.stack(imgs), jnp.float32) / 255.0,
-                          proprio=jnp.asarray(np.stack(prop), jnp.float32),
-                          instruction=jnp.asarray(np.stack(inst), jnp.float32))
+        idx = np.asarray(idx, np.int64)
+        start, end = flat["start"][idx], flat["end"][idx]
+        frames = np.maximum(idx[:, None] + np.arange(-F + 1, 1)[None], start[:, None])      # (B, F)
+        steps = idx[:, None] + np.arange(T)[None]                                            # (B, T)
+        obs = Observation(images=jnp.asarray(flat["images"][frames], jnp.float32) / 255.0,
+                          proprio=jnp.asarray(flat["proprio"][idx], jnp.float32),
+                          instruction=jnp.asarray(np.stack([self.instructions[e] for e in flat["episode"][idx]]),
+                                                  jnp.float32))
         cues = None
         if self.semantic:
             if self.cues == "field":
-                fields = {k: np.stack(raw[a]).astype(np.float32) for k, a in zip(CUE_FIELDS, FIELD_ARRAYS)}
+                fields = {k: flat[a][idx].astype(np.float32) for k, a in zip(CUE_FIELDS, FIELD_ARRAYS)}
             else:
-                fields = SC.cue_fields(*(np.stack(raw[k]) for k in CUE_ARRAYS))
+                fields = SC.cue_fields(*(flat[k][idx] for k in CUE_ARRAYS))
             cues = Cues(**{k: jnp.asarray(v) for k, v in fields.items()})
-        return Batch(obs=obs, actions=jnp.asarray(np.stack(acts), jnp.float32), cues=cues,
-                     mask=jnp.asarray(np.stack(mask), jnp.float32))
+        return Batch(obs=obs, actions=jnp.asarray(flat["actions"][np.minimum(steps, end[:, None] - 1)], jnp.float32),
+                     cues=cues, mask=jnp.asarray(steps < end[:, None], jnp.float32))
 
     def batch_indices(self, batch: int, seed: int, step: int) -> np.ndarray:
         """Step ``step``'s sample indices: ``batch`` distinct ones (with replacement only if
