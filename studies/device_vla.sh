@@ -1,8 +1,8 @@
 #!/bin/bash
 # One device call of issue 31's acceptance pipeline: demos with ground-truth cues for the tasks
 # (15 EGL workers), stage 1 of the image VLA (studies/vla_image.py: demos on the GPU, scan
-# blocks), stage 2 per injection mode (train.py: the injector + action head on STAGE2 demos per
-# task, frozen stage 1), closed-loop trials of every stage-2 run with ground-truth cues
+# blocks), stage 2 per injection mode (studies/vla_stage2.py, train.py's stage 2 in scan blocks on
+# the device: the injector + action head on STAGE2 demos per task, frozen stage 1), closed-loop trials of every stage-2 run with ground-truth cues
 # (studies/vla.py --workers 15), results into $OUT (trials as JSONL while they finish, so a
 # call that runs out of time keeps what it measured). Carry [".whl", ".gl"].
 #   OUT=$OUT bash studies/device_vla.sh
@@ -44,11 +44,11 @@ stamp "stage 1"
 
 for m in ${MODES:-last5}; do
     stamp "stage 2 $m"
-    [ -n "$REUSE" ] && [ -f "$RUNS/s2_$m/config.json" ] && continue
+    [ -n "$REUSE" ] && [ -f "$RUNS/s2_$m/stage2.json" ] && continue     # a finished run
     rm -rf "$RUNS/s2_$m"
-    timeout "$(left)" python3 train.py --config configs/policy_eval_cpu.py --set "demos_dir=$RUNS/demos" --set stage=2 \
-        --set "init_from=$RUNS/s1" --set "tasks=($TASKS,)" --set "policy.injector.injected=$m" --set "stage2_demos=${STAGE2:-10}" \
-        --set "steps=${S2_STEPS:-5000}" --set "run.name=s2_$m" --set "run.runs_dir=$RUNS" 2>&1 | quiet 5
+    timeout "$(left)" python3 studies/vla_stage2.py --config configs/policy_eval_cpu.py --set "demos_dir=$RUNS/demos" \
+        --set stage=2 --set "init_from=$RUNS/s1" --set "tasks=($TASKS,)" --set "policy.injector.injected=$m" \
+        --set "stage2_demos=${STAGE2:-10}" --set "steps=${S2_STEPS:-5000}" --run-dir "$RUNS/s2_$m" 2>&1 | quiet 5
 done
 # each run's latest checkpoint only (~3 MB a run; a file that comes back holds at most 16 MiB)
 for r in "$RUNS"/s1 "$RUNS"/s2_*; do

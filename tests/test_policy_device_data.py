@@ -7,6 +7,7 @@ import optax
 import pytest
 
 from jaxemg.policy import augment as AUG
+from jaxemg.policy import dataset as DS
 from jaxemg.policy import device_data as DD
 from jaxemg.policy import device_train as DT
 from jaxemg.policy import model as M
@@ -40,6 +41,57 @@ def test_gather_equals_the_host_dataset_at_every_boundary():
     for a, b in ((ref.obs.images, got.obs.images), (ref.obs.proprio, got.obs.proprio),
                  (ref.obs.instruction, got.obs.instruction), (ref.actions, got.actions), (ref.mask, got.mask)):
         np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+
+
+def _with_cues(eps, seed=1):
+    """The episodes with random oracle cue arrays and Gaussian-field cue arrays (both sources)."""
+    rng = np.random.default_rng(seed)
+    for ep in eps:
+        T, H, W = ep["images"].shape[:3]
+        ep["target_mask"] = rng.integers(0, 2, (T, H, W), dtype=np.uint8)
+        ep["object_mask"] = rng.integers(0, 2, (T, H, W), dtype=np.uint8)
+        ep["class_map"] = rng.integers(0, 9, (T, H, W)).astype(np.int32)
+        ep["target_pose"] = rng.normal(size=(T, 4)).astype(np.float32)
+        for k, shape in zip(DS.FIELD_ARRAYS, ((H, W), (H, W), (H, W, 3), (H, W), (4,))):
+            ep[k] = rng.random((T, *shape)).astype(np.float32)
+    return eps
+
+
+@pytest.mark.parametrize("cues", ["oracle", "field"])
+def test_gather_with_cues_equals_the_host_dataset(cues):
+    cfg, eps = _episodes()
+    eps = _with_cues(eps)
+    ds = DemoDataset.build(cfg, eps, semantic=True, cues=cues)
+    dev = jax.device_put(DD.pack(cfg, eps, cues=cues))
+    idx = np.arange(len(ds))
+    ref, got = ds.samples(idx), jax.jit(lambda d, i: DD.gather(cfg, d, i))(dev, idx)
+    np.testing.assert_array_equal(np.asarray(ref.obs.images), np.asarray(got.obs.images))
+    for k in DS.CUE_FIELDS:
+        np.testing.assert_array_equal(np.asarray(getattr(ref.cues, k)), np.asarray(getattr(got.cues, k)), err_msg=k)
+    del eps[1]["class_map"]
+    with pytest.raises(ValueError, match="episode 1.*class_map"):
+        DD.pack(cfg, eps, cues="oracle")
+
+
+def test_stage2_scanned_steps_train_the_injector_and_freeze_the_prior():
+    """Two stage-2 updates in one scan with the stage-2 optimizer: every frozen stage-1 leaf
+    bitwise unchanged, the injector moved, the losses finite; a scan equals the host loop."""
+    cfg, eps = _episodes((12, 16))
+    eps = _with_cues(eps)
+    params = M.init_stage2(cfg, jax.random.PRNGKey(1), M.init_stage1(cfg, jax.random.PRNGKey(0)))
+    tx = M.stage2_optimizer(optax.adam(1e-3), params)
+    ts0 = init_train_state(params, tx)
+    stats = fit_stats(eps).replace(pose=DS.fit_pose_stats(eps))
+    dev = jax.device_put(DD.pack(cfg, eps, cues="oracle"))
+    key = jax.random.PRNGKey(5)
+    ts, ls = DT.make_train_loop(cfg, tx, 8, 2, semantic=True, scan=True)(ts0, stats, dev, key)
+    _, ls_host = DT.make_train_loop(cfg, tx, 8, 2, semantic=True, scan=False)(ts0, stats, dev, key)
+    np.testing.assert_allclose(np.asarray(ls), np.asarray(ls_host), rtol=1e-5, atol=1e-6)
+    assert np.all(np.isfinite(np.asarray(ls)))
+    labels = jax.tree_util.tree_leaves(M.stage2_labels(params))
+    pairs = list(zip(labels, jax.tree_util.tree_leaves(params), jax.tree_util.tree_leaves(ts.params)))
+    assert all(np.array_equal(np.asarray(a), np.asarray(b)) for lab, a, b in pairs if lab == "freeze")
+    assert any(not np.array_equal(np.asarray(a), np.asarray(b)) for lab, a, b in pairs if lab == "train")
 
 
 def test_pack_rejects_wrong_image_sizes():

@@ -52,3 +52,38 @@ def test_vla_trials_in_workers_equal_one_process(tmp_path, gl):
     strip = lambda ts: [{k: v for k, v in t.items() if k not in drop} for t in ts]   # noqa: E731
     assert json.dumps(strip(par["trials"])) == json.dumps(strip(one["trials"]))
     assert [t["seed"] for t in par["trials"]] == [4, 5, 6] and par["cues"] == {"hold": ""}
+
+
+@pytest.mark.slow
+def test_vla_stage2_trains_on_the_device_path_and_freezes_stage1(tmp_path, gl):
+    """studies/vla_stage2.py from a two-step stage-1 run of train()'s: a stage-2 run directory
+    that restores, with every frozen stage-1 weight bitwise the stage-1 run's."""
+    import jax
+    import numpy as np
+    from jaxemg.policy import checkpoint as PC
+    from jaxemg.policy import model as M
+    from jaxemg.policy import training as TR
+    from jaxemg.rl.run_config import RunConfig
+    from jaxemg.sim import demos as DM
+    from jaxemg.sim import expert as E
+    from studies import vla_stage2
+    ep = E.run_episode("banana_to_bowl", 0, E.ScriptedExpertConfig(image_size=(24, 32), record_cues=True),
+                       max_steps=30)
+    DM.save_episode(tmp_path / "demos" / "banana_to_bowl" / "ep000_seed0.npz", ep)
+    cfg1 = TR.PolicyTrainConfig(run=RunConfig(name="s1", runs_dir=str(tmp_path), tensorboard=False),
+                                policy=TR.cpu_policy(), tasks=("banana_to_bowl",), demos_dir=str(tmp_path / "demos"),
+                                stage1_demos=1, steps=2, batch_size=4)
+    _, run1 = TR.train(cfg1, str(tmp_path / "s1"), progress=False)
+    out = vla_stage2.main(["--set", f"demos_dir={tmp_path / 'demos'}", "--set", "stage=2", "--set", f"init_from={run1}",
+                           "--set", "tasks=(banana_to_bowl,)", "--set", "stage2_demos=1", "--set", "steps=4",
+                           "--set", "batch_size=4", "--set", "policy.injector.injected=all", "--block", "2",
+                           "--run-dir", str(tmp_path / "s2")])
+    assert [s for s, _ in out["losses"]] == [2, 4] and (tmp_path / "s2" / "config.json").exists()
+    _, stage1, p1, _, _ = PC.restore(run1)
+    pcfg, stage, p2, stats, _ = PC.restore(str(tmp_path / "s2"))
+    assert (stage1, stage, pcfg.injector.injected) == (1, 2, "all") and stats.pose is not None
+    lab = dict(jax.tree_util.tree_leaves_with_path(M.stage2_labels(p2)))
+    flat1 = dict(jax.tree_util.tree_leaves_with_path(p1))
+    kept = [np.array_equal(np.asarray(v), np.asarray(flat1[k]))
+            for k, v in jax.tree_util.tree_leaves_with_path(p2) if lab[k] == "freeze"]
+    assert kept and all(kept)      # the EMA of an unchanged leaf is that leaf (train_state.ema_update)

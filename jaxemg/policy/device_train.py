@@ -1,4 +1,6 @@
-"""Stage-1 training of the image VLA in jitted ``lax.scan`` blocks with the demos on the device
+"""Training of the image VLA (stage 1, or stage 2 with ``semantic``: the demos then carry their
+cues, and ``tx`` is :func:`jaxemg.policy.model.stage2_optimizer`'s, which leaves the frozen stage-1
+weights bitwise unchanged) in jitted ``lax.scan`` blocks with the demos on the device
 (the GPU recipe of issue 31; :mod:`jaxemg.policy.training` is the step-per-call loop of
 ``train.py``, whose batches numpy gathers on the host).
 
@@ -25,14 +27,14 @@ from jaxemg.policy.train_state import TrainState, advance
 
 
 def make_update(cfg: PolicyConfig, tx: optax.GradientTransformation, batch: int, shift_pad: int = 0,
-                ema_decay: float = 0.0):
+                ema_decay: float = 0.0, semantic: bool = False):
     """``update(ts, stats, demos, key) -> (ts, loss)`` (not jitted): one step (module docstring)."""
 
     def update(ts: TrainState, stats: PolicyStats, demos: DeviceDemos, key: jax.Array):
         k_i, k_s, k_l = jax.random.split(key, 3)
         b = gather(cfg, demos, jax.random.randint(k_i, (batch,), 0, demos.actions.shape[0]))
         b = b.replace(obs=b.obs.replace(images=random_shift(b.obs.images, k_s, shift_pad)))
-        loss, grads = jax.value_and_grad(lambda p: diffusion_loss(cfg, False, p, stats, b, k_l))(ts.params)
+        loss, grads = jax.value_and_grad(lambda p: diffusion_loss(cfg, semantic, p, stats, b, k_l))(ts.params)
         updates, opt_state = tx.update(grads, ts.opt_state, ts.params)
         return advance(ts, optax.apply_updates(ts.params, updates), opt_state, ema_decay), loss
 
@@ -40,14 +42,14 @@ def make_update(cfg: PolicyConfig, tx: optax.GradientTransformation, batch: int,
 
 
 def make_train_loop(cfg: PolicyConfig, tx: optax.GradientTransformation, batch: int, steps: int,
-                    shift_pad: int = 0, ema_decay: float = 0.0, scan: bool | None = None):
+                    shift_pad: int = 0, ema_decay: float = 0.0, scan: bool | None = None, semantic: bool = False):
     """``loop(ts, stats, demos, key) -> (ts, losses (steps,))``: ``steps`` updates of
     :func:`make_update` (step k's key: ``split(key, steps)[k]``), in one jitted ``lax.scan``
     (``scan`` True) or as a host loop over the jitted update (False). None picks the scan on
     accelerators and the host loop on the CPU, where XLA runs this scan body ~2x slower than
     the same update called step by step (52 vs 108 ms per step, EPYC 2 cores; the results are
     the same either way)."""
-    update = make_update(cfg, tx, batch, shift_pad, ema_decay)
+    update = make_update(cfg, tx, batch, shift_pad, ema_decay, semantic)
     if scan is None:
         scan = jax.default_backend() != "cpu"
     if scan:

@@ -27,10 +27,12 @@ def init_train_state(params: dict, tx: optax.GradientTransformation) -> TrainSta
 def ema_update(ema: dict, params: dict, step, decay: float) -> dict:
     """The EMA after update ``step`` (0-based) to ``params``: ``ema = d * ema + (1 - d) * params``
     with ``d = min(decay, (1 + k) / (10 + k))`` at step k (the usual warm-up; ``decay`` 0 gives
-    ``params``). The one EMA rule of both training loops (PolicyTrainConfig.ema_decay)."""
+    ``params``). The one EMA rule of both training loops (PolicyTrainConfig.ema_decay).
+    Computed as ``params + d * (ema - params)``: exactly ``params`` at ``d = 0``, and a leaf that
+    equals its EMA (stage 2's frozen stage-1 weights) stays bitwise unchanged."""
     k = jnp.asarray(step).astype(jnp.float32)
     d = jnp.minimum(decay, (1.0 + k) / (10.0 + k))
-    return jax.tree.map(lambda e, p: d * e + (1.0 - d) * p, ema, params)
+    return jax.tree.map(lambda e, p: p + d * (e - p), ema, params)
 
 
 def advance(ts: TrainState, params: dict, opt_state: optax.OptState, ema_decay: float) -> TrainState:
