@@ -1,5 +1,7 @@
 """The on-device demo batches and the scanned stage-1 loop (jaxemg.policy.device_data,
 jaxemg.policy.device_train) against the host dataset and plain per-step updates."""
+import dataclasses
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -17,8 +19,13 @@ from jaxemg.policy.training import cpu_policy
 from jaxemg.sim import demos as DM
 
 
-def _episodes(lengths=(5, 20, 3), seed=0):
+def _episodes(lengths=(5, 20, 3), seed=0, depth=None):
+    """(config, episodes): cpu_policy (its expert cut to ``depth`` blocks: cheaper compiles for
+    the training tests), random episodes of ``lengths`` steps at its image size."""
     cfg = cpu_policy()
+    if depth is not None:
+        cfg = dataclasses.replace(cfg, expert=dataclasses.replace(cfg.expert, depth=depth),
+                                  injector=dataclasses.replace(cfg.injector, injected="all")).validate()
     h, w = cfg.obs.image_size
     rng = np.random.default_rng(seed)
     out = []
@@ -76,7 +83,7 @@ def test_gather_with_cues_equals_the_host_dataset(cues):
 def test_stage2_scanned_steps_train_the_injector_and_freeze_the_prior():
     """Two stage-2 updates in one scan with the stage-2 optimizer: every frozen stage-1 leaf
     bitwise unchanged, the injector moved, the losses finite; a scan equals the host loop."""
-    cfg, eps = _episodes((12, 16))
+    cfg, eps = _episodes((12, 16), depth=2)
     eps = _with_cues(eps)
     params = M.init_stage2(cfg, jax.random.PRNGKey(1), M.init_stage1(cfg, jax.random.PRNGKey(0)))
     tx = M.stage2_optimizer(optax.adam(1e-3), params)
@@ -123,7 +130,7 @@ def test_random_shift_matches_an_edge_padded_crop():
 def _training_setup():
     """(policy config, stats, packed demos on the device, Adam, initial TrainState) of two
     random episodes."""
-    cfg, eps = _episodes((12, 16))
+    cfg, eps = _episodes((12, 16), depth=2)
     tx = optax.adam(1e-3)
     return (cfg, fit_stats(eps), jax.device_put(DD.pack(cfg, eps)), tx,
             init_train_state(M.init_stage1(cfg, jax.random.PRNGKey(0)), tx))

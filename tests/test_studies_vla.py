@@ -1,6 +1,7 @@
 """The issue-31 study scripts run end to end at toy size: demos generated in worker processes
 (``jaxemg.sim.demos.generate`` through ``jaxemg.parallel.cpu_pool``), training in scan blocks,
-closed-loop trials in the workers, one JSON whose numbers agree with its trial records."""
+closed-loop trials in the workers, one JSON whose numbers agree with its trial records (one worker
+each: that N workers give the same demos and trials is tested in test_sim_tasks / below)."""
 import json
 import os
 import sys
@@ -21,7 +22,7 @@ def _summary_matches_trials(out: dict):
 def test_vla_privileged_runs_end_to_end(tmp_path):
     path = tmp_path / "p.json"
     vla_privileged.main(["--demos", "2", "--steps", "4", "--block", "2", "--batch", "4", "--trials", "2",
-                         "--workers", "2", "--state", "gripper", "--actions", "relative", "--json", str(path)])
+                         "--workers", "1", "--state", "gripper", "--actions", "relative", "--json", str(path)])
     out = json.loads(path.read_text())
     assert out["args"]["demos"] == 2 and len(out["trials"]) == 2
     assert {t["seed"] for t in out["trials"]} == {500, 501}
@@ -33,7 +34,7 @@ def test_vla_image_runs_end_to_end(tmp_path, gl):
     path = tmp_path / "i.json"
     vla_image.main(["--set", "policy.injector.injected=none", "--set", "policy.expert.depth=2", "--demos", "2",
                     "--steps", "4", "--block", "2",
-                    "--batch", "4", "--shift", "1", "--ema", "0.9", "--trials", "2", "--workers", "2",
+                    "--batch", "4", "--shift", "1", "--ema", "0.9", "--trials", "2", "--workers", "1",
                     "--run-dir", str(tmp_path / "run"), "--json", str(path)])
     out = json.loads(path.read_text())
     assert out["demo_samples"] > 0 and len(out["trials"]) == 2 and [s for s, _ in out["losses"]] == [2, 4]
