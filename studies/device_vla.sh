@@ -9,7 +9,7 @@
 # Settings (environment; defaults = the 48x64 recipe of docs/results.md "Image rung, third look"):
 #   TASKS (the paper's four), DEMOS 100 per task, SIZE "(48,64)", SHIFT 4, S1_STEPS 24000,
 #   BATCH 256, STAGE2 10 demos per task, S2_STEPS 5000, MODES "last5", TRIALS 100, SEED0 500,
-#   S1_TRIALS 0 (stage-1 trials per task), RUNS runs/dv (work directory, kept while the machine is),
+#   S1_TRIALS 0 (stage-1 trials per task), TRIAL_TASKS (the stage-2 trials' tasks; default TASKS), RUNS runs/dv (work directory, kept while the machine is),
 #   LIMIT 570 (s: every phase stops by then; what finished is in $OUT),
 #   REUSE (a runs.tgz of an earlier call, carried: its stage 1 and stage-2 runs are used, not
 #   retrained; only STAGE2 demos per task are rendered, for the stage-2 runs still to train).
@@ -59,7 +59,7 @@ done
 stamp "trials"
 METHODS=""
 for m in ${MODES:-last5}; do METHODS="$METHODS --method $m=$RUNS/s2_$m"; done
-timeout "$(left)" python3 studies/vla.py $METHODS --tasks "$TASKS" --trials "${TRIALS:-100}" --seed0 "${SEED0:-500}" --workers 15 \
+timeout "$(left)" python3 studies/vla.py $METHODS --tasks "${TRIAL_TASKS:-$TASKS}" --trials "${TRIALS:-100}" --seed0 "${SEED0:-500}" --workers 15 \
     --jsonl "$OUT/trials.jsonl" --json "$OUT/trials.json" 2>&1 | quiet 20
 stamp "done"
 ls -la "$OUT"
