@@ -80,6 +80,7 @@ def test_gather_with_cues_equals_the_host_dataset(cues):
         DD.pack(cfg, eps, cues="oracle")
 
 
+@pytest.mark.slow
 def test_stage2_scanned_steps_train_the_injector_and_freeze_the_prior():
     """Two stage-2 updates in one scan with the stage-2 optimizer: every frozen stage-1 leaf
     bitwise unchanged, the injector moved, the losses finite; a scan equals the host loop."""
