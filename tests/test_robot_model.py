@@ -101,6 +101,38 @@ def test_platform_scene_and_camera():
         builder.build_model(builder.SceneParams(platform_height=-0.1))
 
 
+def test_arm_collisions_reach_the_platform_and_never_the_robot():
+    """SceneParams.arm_collisions: arm poses that put the gripper into a 35 cm platform in front
+    of the standing robot (its near edge 20 cm ahead) touch it with arm geoms (and only world geoms); the default model lets
+    the same poses pass through (no arm contacts at all)."""
+    scene = dict(platform_height=0.35, platform_pos=(0.45, 0.0))
+    on, off = (builder.build_model(builder.SceneParams(**scene, arm_collisions=a)) for a in (True, False))
+    arm_bodies = {_id(on, mujoco.mjtObj.mjOBJ_BODY, n) for n in [*(l.name for l in ARM.links), "finger_left",
+                                                                   "finger_right"]}
+    world = {_id(on, mujoco.mjtObj.mjOBJ_GEOM, n) for n in ("floor", "platform")}
+    platform = _id(on, mujoco.mjtObj.mjOBJ_GEOM, "platform")
+    stand = _id(on, mujoco.mjtObj.mjOBJ_KEY, "stand")
+    rng = np.random.default_rng(0)
+    hits = 0
+    for _ in range(300):
+        q = rng.uniform([link.range[0] for link in ARM.links], [link.range[1] for link in ARM.links])
+        arm_contacts = {}
+        for m in (on, off):
+            d = mujoco.MjData(m)
+            mujoco.mj_resetDataKeyframe(m, d, stand)
+            d.qpos[builder.ARM_QPOS] = q
+            mujoco.mj_forward(m, d)
+            pairs = [tuple(int(g) for g in c.geom) for c in d.contact[:d.ncon]]
+            arm_contacts[m is on] = [(a, b) for a, b in pairs
+                                     if m.geom_bodyid[a] in arm_bodies or m.geom_bodyid[b] in arm_bodies]
+        assert arm_contacts[False] == []
+        for a, b in arm_contacts[True]:          # an arm geom and a world geom, never two robot geoms
+            other = b if on.geom_bodyid[a] in arm_bodies else a
+            assert other in world, (a, b)
+        hits += any(platform in p for p in arm_contacts[True])
+    assert hits >= 10, hits
+
+
 def test_camera_frames_agree(model):
     """The MuJoCo camera (looks along -z, y up) and the OpenCV site (z forward, y down)
     describe the same optical axis."""

@@ -3,7 +3,8 @@
 The model is MJX-friendly: only the four foot spheres and the trunk box collide,
 and only with the world (floor, optional platform); all robot-robot pairs are off
 by collision bits (robot geoms ``contype=1, conaffinity=2``, world geoms
-``contype=2, conaffinity=1``). Leg and arm links carry visual capsules only.
+``contype=2, conaffinity=1``). Leg and arm links carry visual capsules only, unless
+``SceneParams.arm_collisions`` lets the arm's capsules and finger pads collide with the world.
 
 Joint layout of the compiled model (MuJoCo order):
   qpos[0:7]   free joint "root": base position (world, m) + quaternion wxyz
@@ -71,6 +72,11 @@ class SceneParams:
       timestep: physics step, seconds (5 substeps per 50 Hz control step at 0.004).
       solver_iterations: constraint solver iterations (MJX cost grows with it).
       ls_iterations: line-search iterations of the Newton solver.
+      arm_collisions: give the arm links' capsules and the finger pads collisions with the world
+        (floor, platform; bits: ``contype 0, conaffinity`` = the world's ``contype``), still none
+        with the robot. Off for posture training (the arm is visual there and MJX stays cheap);
+        on where the arm works near the platform (issue 32: an arm that passes through the
+        platform makes a collision-free rate meaningless).
     """
 
     platform_height: float | None = None
@@ -80,6 +86,7 @@ class SceneParams:
     timestep: float = 0.004
     solver_iterations: int = 1
     ls_iterations: int = 5
+    arm_collisions: bool = False
 
 
 def _set_inertial(body: mujoco.MjsBody, inertial: Inertial) -> None:
@@ -280,6 +287,13 @@ def _add_world(spec, scene: SceneParams) -> None:
     tg.mass = 0.0
 
 
+def _arm_collide_with_world(spec, arm: ArmParams) -> None:
+    """The arm links' capsules and the finger pads collide with world geoms (SceneParams.arm_collisions)."""
+    for name in [link.name for link in arm.links] + ["finger_left", "finger_right"]:
+        for g in spec.body(name).geoms:
+            g.contype, g.conaffinity = 0, WORLD_CONTYPE
+
+
 def build_spec(scene: SceneParams = SceneParams(), go2: Go2Params = GO2, arm: ArmParams = ARM,
                gains: LegGains = LegGains(), keyframes: bool = True) -> mujoco.MjSpec:
     """Returns an ``MjSpec`` of the Go2 with the arm in ``scene``.
@@ -294,6 +308,8 @@ def build_spec(scene: SceneParams = SceneParams(), go2: Go2Params = GO2, arm: Ar
     _add_world(spec, scene)
     base = _add_go2(spec, go2, gains)
     _add_arm(spec, base, arm)
+    if scene.arm_collisions:
+        _arm_collide_with_world(spec, arm)
     if keyframes:
         from jaxemg.robot import poses  # local import: poses compiles a key-free model
 
