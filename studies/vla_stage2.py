@@ -51,16 +51,15 @@ def main(argv=None) -> dict:
         if cfg.stage != 2 or not cfg.demos_dir:
             raise C.ConfigError("studies/vla_stage2.py trains stage 2 from demos: set stage=2, init_from=RUN and "
                                 "demos_dir=DIR")
+        t0 = time.time()
+        k_init, k_train = jax.random.split(jax.random.PRNGKey(cfg.run.seed))
+        pcfg, params, stats = TR.stage2_start(cfg, k_init)
+        cfg = dataclasses.replace(cfg, policy=pcfg)
+        eps = load_demos(cfg.demos_dir, tuple(cfg.tasks), cfg.stage2_demos)
     except (C.ConfigError, ValueError, FileNotFoundError) as e:
         raise SystemExit(f"error: {e}") from None
-    t0 = time.time()
-    key = jax.random.PRNGKey(cfg.run.seed)
-    k_init, k_train = jax.random.split(key)
-    pcfg, params, stats = TR.stage2_start(cfg, k_init)
-    cfg = dataclasses.replace(cfg, policy=pcfg)
     os.makedirs(args.run_dir, exist_ok=True)
     C.save_json(cfg, os.path.join(args.run_dir, "config.json"), {"kind": "policy"})
-    eps = load_demos(cfg.demos_dir, tuple(cfg.tasks), cfg.stage2_demos)
     pose_key = "field_pose" if cfg.stage2_cues == "field" else "target_pose"
     stats = stats.replace(pose=fit_pose_stats(eps, pose_key) if cfg.normalize_pose else None)
     demos = jax.device_put(DD.pack(pcfg, eps, cues=cfg.stage2_cues))

@@ -88,3 +88,15 @@ def test_vla_stage2_trains_on_the_device_path_and_freezes_stage1(tmp_path, gl):
     kept = [np.array_equal(np.asarray(v), np.asarray(flat1[k]))
             for k, v in jax.tree_util.tree_leaves_with_path(p2) if lab[k] == "freeze"]
     assert kept and all(kept)      # the EMA of an unchanged leaf is that leaf (train_state.ema_update)
+
+
+def test_vla_stage2_names_a_config_it_cannot_train(tmp_path):
+    from studies import vla_stage2
+    with pytest.raises(SystemExit, match="stage=2"):
+        vla_stage2.main(["--run-dir", str(tmp_path / "s2")])                     # the config file's stage 1
+    with pytest.raises(SystemExit, match="no_such_key"):
+        vla_stage2.main(["--set", "no_such_key=1", "--run-dir", str(tmp_path / "s2")])
+    with pytest.raises(SystemExit, match="error: .*nowhere"):
+        vla_stage2.main(["--set", f"demos_dir={tmp_path}", "--set", "stage=2", "--set", f"init_from={tmp_path / 'nowhere'}",
+                         "--run-dir", str(tmp_path / "s2")])
+    assert not (tmp_path / "s2").exists()
