@@ -103,8 +103,8 @@ def test_platform_scene_and_camera():
 
 def test_arm_collisions_reach_the_platform_and_never_the_robot():
     """SceneParams.arm_collisions: arm poses that put the gripper into a 35 cm platform in front
-    of the standing robot (its near edge 20 cm ahead) touch it with arm geoms (and only world geoms); the default model lets
-    the same poses pass through (no arm contacts at all)."""
+    of the standing robot (its near edge 20 cm ahead) touch it with arm geoms (and only world
+    geoms); the default model lets the same poses pass through (no arm contacts at all)."""
     scene = dict(platform_height=0.35, platform_pos=(0.45, 0.0))
     on, off = (builder.build_model(builder.SceneParams(**scene, arm_collisions=a)) for a in (True, False))
     arm_bodies = {_id(on, mujoco.mjtObj.mjOBJ_BODY, n) for n in [*(l.name for l in ARM.links), "finger_left",

@@ -97,6 +97,6 @@ def test_vla_stage2_names_a_config_it_cannot_train(tmp_path):
     with pytest.raises(SystemExit, match="no_such_key"):
         vla_stage2.main(["--set", "no_such_key=1", "--run-dir", str(tmp_path / "s2")])
     with pytest.raises(SystemExit, match="error: .*nowhere"):
-        vla_stage2.main(["--set", f"demos_dir={tmp_path}", "--set", "stage=2", "--set", f"init_from={tmp_path / 'nowhere'}",
-                         "--run-dir", str(tmp_path / "s2")])
+        vla_stage2.main(["--set", f"demos_dir={tmp_path}", "--set", "stage=2",
+                         "--set", f"init_from={tmp_path / 'nowhere'}", "--run-dir", str(tmp_path / "s2")])
     assert not (tmp_path / "s2").exists()
