@@ -59,6 +59,8 @@ def test_vla_trials_in_workers_equal_one_process(tmp_path, gl):
 def test_vla_stage2_trains_on_the_device_path_and_freezes_stage1(tmp_path, gl):
     """studies/vla_stage2.py from a two-step stage-1 run of train()'s: a stage-2 run directory
     that restores, with every frozen stage-1 weight bitwise the stage-1 run's."""
+    import dataclasses
+
     import jax
     import numpy as np
     from jaxemg.policy import checkpoint as PC
@@ -71,8 +73,11 @@ def test_vla_stage2_trains_on_the_device_path_and_freezes_stage1(tmp_path, gl):
     ep = E.run_episode("banana_to_bowl", 0, E.ScriptedExpertConfig(image_size=(24, 32), record_cues=True),
                        max_steps=30)
     DM.save_episode(tmp_path / "demos" / "banana_to_bowl" / "ep000_seed0.npz", ep)
+    small = TR.cpu_policy()      # a 2-block expert (cheap compiles), so every block is injected
+    small = dataclasses.replace(small, expert=dataclasses.replace(small.expert, depth=2),
+                                injector=dataclasses.replace(small.injector, injected="all"))
     cfg1 = TR.PolicyTrainConfig(run=RunConfig(name="s1", runs_dir=str(tmp_path), tensorboard=False),
-                                policy=TR.cpu_policy(), tasks=("banana_to_bowl",), demos_dir=str(tmp_path / "demos"),
+                                policy=small, tasks=("banana_to_bowl",), demos_dir=str(tmp_path / "demos"),
                                 stage1_demos=1, steps=2, batch_size=4)
     _, run1 = TR.train(cfg1, str(tmp_path / "s1"), progress=False)
     out = vla_stage2.main(["--set", f"demos_dir={tmp_path / 'demos'}", "--set", "stage=2", "--set", f"init_from={run1}",
