@@ -183,8 +183,11 @@ def test_recipe_options_ema_shift_cosine_resume_bitwise(tmp_path, episode_file):
     evaluation and stage 2 read), 20 + 20 steps with a stop == 40 in one run (raw weights, EMA,
     losses), and the shifts change the training (same seed, image_shift 0 gives other weights)."""
     demos = str(episode_file.parent.parent)
+    small = TR.cpu_policy()                 # a 2-block expert: the options, not the network, are tested
+    small = dataclasses.replace(small, expert=dataclasses.replace(small.expert, depth=2),
+                                injector=dataclasses.replace(small.injector, injected="all"))
     cfg = _cfg(tmp_path, demos_dir=demos, steps=40, checkpoint_every=20, ema_decay=0.9, image_shift=2,
-               lr_schedule="cosine", warmup_steps=5)
+               lr_schedule="cosine", warmup_steps=5, policy=small)
     full, run = TR.train(cfg, str(tmp_path / "full"), progress=False)
     _, _, params, _, _ = PC.restore(run)
     leaves = lambda t: [np.asarray(x) for x in jax.tree_util.tree_leaves(t)]   # noqa: E731
