@@ -2,14 +2,15 @@
 # One device call of issue 31's acceptance pipeline: demos with ground-truth cues for the tasks
 # (15 EGL workers), stage 1 of the image VLA (studies/vla_image.py: demos on the GPU, scan
 # blocks), stage 2 per injection mode (studies/vla_stage2.py, train.py's stage 2 in scan blocks on
-# the device: the injector + action head on STAGE2 demos per task, frozen stage 1), closed-loop trials of every stage-2 run with ground-truth cues
-# (studies/vla.py --workers 15), results into $OUT (trials as JSONL while they finish, so a
+# the device: the injector + action head on STAGE2 demos per task, frozen stage 1), closed-loop
+# trials of every stage-2 run with ground-truth cues (studies/vla.py --workers 15), results into $OUT (trials as JSONL while they finish, so a
 # call that runs out of time keeps what it measured). Carry [".whl", ".gl"].
 #   OUT=$OUT bash studies/device_vla.sh
 # Settings (environment; defaults = the 48x64 recipe of docs/results.md "Image rung, third look"):
 #   TASKS (the paper's four), DEMOS 100 per task, SIZE "(48,64)", SHIFT 4, S1_STEPS 24000,
-#   BATCH 256, STAGE2 10 demos per task, S2_STEPS 5000, MODES "last5" ("" = stage 1 only), TRIALS 100, SEED0 500,
-#   S1_TRIALS 0 (stage-1 trials per task), TRIAL_TASKS (the stage-2 trials' tasks; default TASKS), RUNS runs/dv (work directory, kept while the machine is),
+#   BATCH 256, STAGE2 10 demos per task, S2_STEPS 5000, MODES "last5" ("" = stage 1 only),
+#   TRIALS 100, SEED0 500, S1_TRIALS 0 (stage-1 trials per task), TRIAL_TASKS (the stage-2 trials'
+#   tasks; default TASKS), RUNS runs/dv (work directory, kept while the machine is),
 #   LIMIT 570 (s: every phase stops by then; what finished is in $OUT),
 #   REUSE (a runs.tgz of an earlier call, carried: its stage 1 and stage-2 runs are used, not
 #   retrained; only STAGE2 demos per task are rendered, for the stage-2 runs still to train).
@@ -42,7 +43,9 @@ stamp "stage 1"
     --block 2000 --batch "${BATCH:-256}" --shift "${SHIFT:-4}" --cosine --ema 0.999 --trials "${S1_TRIALS:-0}" \
     --seed0 "${SEED0:-500}" --workers 15 --run-dir "$RUNS/s1" --json "$OUT/stage1.json" 2>&1 | quiet 20; }
 
+METHODS=""
 for m in ${MODES-last5}; do
+    METHODS="$METHODS --method $m=$RUNS/s2_$m"
     stamp "stage 2 $m"
     [ -n "$REUSE" ] && [ -f "$RUNS/s2_$m/stage2.json" ] && continue     # a finished run
     rm -rf "$RUNS/s2_$m"
@@ -56,8 +59,6 @@ for r in "$RUNS"/s1 "$RUNS"/s2_*; do
 done
 (cd "$RUNS" && tar czf "$OUT/runs.tgz" --exclude=demos s1 s2_* 2>/dev/null)
 
-METHODS=""
-for m in ${MODES-last5}; do METHODS="$METHODS --method $m=$RUNS/s2_$m"; done
 [ -n "$METHODS" ] && stamp "trials" && timeout "$(left)" python3 studies/vla.py $METHODS --tasks "${TRIAL_TASKS:-$TASKS}" --trials "${TRIALS:-100}" --seed0 "${SEED0:-500}" --workers 15 \
     --jsonl "$OUT/trials.jsonl" --json "$OUT/trials.json" 2>&1 | quiet 20
 stamp "done"

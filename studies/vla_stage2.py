@@ -35,7 +35,7 @@ from jaxemg.policy import device_data as DD  # noqa: E402
 from jaxemg.policy import device_train as DT  # noqa: E402
 from jaxemg.policy import model as M  # noqa: E402
 from jaxemg.policy import training as TR  # noqa: E402
-from jaxemg.policy.dataset import fit_pose_stats, load_demos  # noqa: E402
+from jaxemg.policy.dataset import load_demos  # noqa: E402
 from jaxemg.policy.train_state import init_train_state  # noqa: E402
 
 
@@ -60,8 +60,7 @@ def main(argv=None) -> dict:
         raise SystemExit(f"error: {e}") from None
     os.makedirs(args.run_dir, exist_ok=True)
     C.save_json(cfg, os.path.join(args.run_dir, "config.json"), {"kind": "policy"})
-    pose_key = "field_pose" if cfg.stage2_cues == "field" else "target_pose"
-    stats = stats.replace(pose=fit_pose_stats(eps, pose_key) if cfg.normalize_pose else None)
+    stats = TR.stage2_stats(cfg, stats, eps)
     demos = jax.device_put(DD.pack(pcfg, eps, cues=cfg.stage2_cues))
     tx = M.stage2_optimizer(TR.base_optimizer(cfg), params)
     ts = init_train_state(params, tx)

@@ -115,6 +115,18 @@ def check_episodes(cfg: PolicyConfig, episodes: list[dict]) -> None:
                              f"match action_dim {cfg.expert.action_dim} / proprio_dim {cfg.obs.proprio_dim}")
 
 
+def check_cue_arrays(episodes: list[dict], cues: str) -> None:
+    """ValueError naming the first episode without the stage-2 arrays of cue source ``cues``
+    (:data:`CUE_ARRAYS` for "oracle", :data:`FIELD_ARRAYS` for "field") and how to make them."""
+    for i, ep in enumerate(episodes):
+        if cues == "oracle" and not all(k in ep for k in CUE_ARRAYS):
+            raise ValueError(f"episode {i}: stage 2 needs the cue arrays {CUE_ARRAYS} (demos recorded with "
+                             "ScriptedExpertConfig(record_cues=True))")
+        if cues == "field" and not all(k in ep for k in FIELD_ARRAYS):
+            raise ValueError(f"episode {i} ({ep['meta'].get('task')}, seed {ep['meta'].get('seed')}): no "
+                             "Gaussian-field cues (python -m jaxemg.trials.field_cues DEMOS_DIR adds them)")
+
+
 @dataclasses.dataclass
 class DemoDataset:
     """Samples of a list of episodes (module docstring); ``index`` (N, 2) = (episode, t)."""
@@ -134,13 +146,8 @@ class DemoDataset:
         if cues not in CUE_SOURCES:
             raise ValueError(f"cues: expected one of {CUE_SOURCES}, got {cues!r}")
         check_episodes(cfg, episodes)
-        for i, ep in enumerate(episodes):
-            if semantic and cues == "oracle" and not all(k in ep for k in CUE_ARRAYS):
-                raise ValueError(f"episode {i}: stage 2 needs the cue arrays {CUE_ARRAYS} (demos recorded with "
-                                 "ScriptedExpertConfig(record_cues=True))")
-            if semantic and cues == "field" and not all(k in ep for k in FIELD_ARRAYS):
-                raise ValueError(f"episode {i} ({ep['meta'].get('task')}, seed {ep['meta'].get('seed')}): no "
-                                 "Gaussian-field cues (python -m jaxemg.trials.field_cues DEMOS_DIR adds them)")
+        if semantic:
+            check_cue_arrays(episodes, cues)
         index = np.concatenate([np.stack([np.full(len(e["actions"]), i), np.arange(len(e["actions"]))], 1)
                                 for i, e in enumerate(episodes)]).astype(np.int64)
         inst = [instruction_vector(e, cfg.obs.instruction_dim) for e in episodes]

@@ -237,6 +237,13 @@ def stage2_start(cfg: PolicyTrainConfig, key):
     return pcfg, M.init_stage2(pcfg, key, params1), stats
 
 
+def stage2_stats(cfg: PolicyTrainConfig, stats, episodes: list[dict]):
+    """Stage 1's statistics ``stats`` with the pose normaliser of stage 2's ``episodes`` (the r_t
+    of ``cfg.stage2_cues``; None without ``cfg.normalize_pose``)."""
+    key = "field_pose" if cfg.stage2_cues == "field" else "target_pose"
+    return stats.replace(pose=fit_pose_stats(episodes, key) if cfg.normalize_pose else None)
+
+
 def _progress(step: int, total: int, loss: float, rate: float, t0: float, stream=sys.stderr) -> None:
     eta = (total - step) / rate if rate > 0 else float("inf")
     eta_s = "--" if not math.isfinite(eta) else f"{eta:.0f} s"
@@ -353,8 +360,7 @@ def train(cfg: PolicyTrainConfig, run_dir: str | None = None, progress: bool = T
     ds = DemoDataset.build(pcfg, episodes, semantic, cfg.stage2_cues)
     if not resume:   # statistics from this run's demos (stage 2 adds r_t's to the prior's)
         if semantic:
-            key = "field_pose" if cfg.stage2_cues == "field" else "target_pose"
-            stats = stats.replace(pose=fit_pose_stats(episodes, key) if cfg.normalize_pose else None)
+            stats = stage2_stats(cfg, stats, episodes)
         else:
             params = M.init_stage1(pcfg, k_init)
             stats = fit_stats(episodes)

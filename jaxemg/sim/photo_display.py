@@ -91,10 +91,10 @@ def top_down_picture(target: ObjectModel, size: tuple[int, int], extent: tuple[f
     done = np.zeros((h, w), bool)
     for z in zs:     # top layer first: the first part hit is the visible one
         pts = np.stack([gx.ravel(), gy.ravel(), np.full(gx.size, z)], 1)
+        shade = 0.65 + 0.35 * (z - lo[2]) / max(hi[2] - lo[2], 1e-9)
         for part in target.parts:
             local = (pts - np.asarray(part.pos)) @ part.rotation()     # object -> part frame
             hit = _inside(part, local).reshape(h, w) & ~done
-            shade = 0.65 + 0.35 * (z - lo[2]) / max(hi[2] - lo[2], 1e-9)
             img[hit] = np.asarray(part.rgba[:3]) * shade
             done |= hit
     return (np.clip(img, 0, 1) * 255).round().astype(np.uint8)

@@ -162,10 +162,7 @@ def _grasp(class_name: str, obj: ObjectModel) -> tuple[np.ndarray, float]:
     if class_name == "bottle":
         # around the neck, 1 cm below the cap
         return np.array([0.0, 0.0, hi[2] - obj.parts[3].size[1] * 2 - 0.01]), 0.0
-    if class_name == "photo" and is_card(obj):
-        # across the block's width (object y), the pads over its lower half
-        return np.array([0.0, 0.0, 0.6 * hi[2]]), 0.0
-    if class_name == "photo":
+    if class_name == "photo" and not is_card(obj):   # a card takes the default: across its width
         # TCP just above the frame board's top edge (the pads reach below it), the fingers
         # straddling the board (yaw as the banana's: lifts it, tests/test_sim_ambiguous.py)
         return np.array([0.0, 0.0, hi[2] + 0.005]), 0.0
