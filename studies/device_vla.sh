@@ -13,7 +13,11 @@
 #   tasks; default TASKS), RUNS runs/dv (work directory, kept while the machine is),
 #   LIMIT 570 (s: every phase stops by then; what finished is in $OUT),
 #   REUSE (a runs.tgz of an earlier call, carried: its stage 1 and stage-2 runs are used, not
-#   retrained; only STAGE2 demos per task are rendered, for the stage-2 runs still to train).
+#   retrained; only STAGE2 demos per task are rendered, for the stage-2 runs still to train;
+#   RENDER overrides that count), DEMOS_DIR ($RUNS/demos; demos already there, e.g. from an earlier
+#   call on the same warm machine, are used, not rendered again), S1_SAVE (comma-separated stage-1
+#   steps that also write a checkpoint, so a stage 1 cut by LIMIT leaves its latest one), S1_LIMIT
+#   (s: stage 1 runs at most this long, leaving time for stage 2 and trials from its latest checkpoint).
 # The stage-1 and stage-2 run directories (no demos) come back as $OUT/runs.tgz (~3 MB each).
 set -o pipefail
 TASKS=${TASKS:-banana_to_bowl,cluttered_banana_to_bowl,bottle_to_basket,ordered_into_bowl}
@@ -28,19 +32,26 @@ left() { local l=$(( ${LIMIT:-570} - $(date +%s) + T0 )); echo $(( l > 1 ? l : 1
 quiet() { tr '\r' '\n' | grep -v -E "kept, [0-9]+ failed|^step [0-9]+/[0-9]+ loss|^\[#* *\] [0-9]+/" | tail -${1:-30}; }
 
 NDEMOS=${DEMOS:-100}
+DEMOS_DIR=${DEMOS_DIR:-$RUNS/demos}
 if [ -n "$REUSE" ]; then
     tar xzf "$REUSE" -C "$RUNS" && stamp "reused $(ls "$RUNS" | tr '\n' ' ')"
     NDEMOS=${STAGE2:-10}
 fi
-stamp "demos"
-timeout "$(left)" python3 -m jaxemg.sim.demos --tasks "$TASKS" --num "$NDEMOS" --height "$H" --width "$W" --cues \
-    --action-noise 0.01 --workers 15 --out "$RUNS/demos" 2>&1 | quiet 8
-cp "$RUNS/demos/summary.json" "$OUT/demos_summary.json"
+NDEMOS=${RENDER:-$NDEMOS}
+if [ -f "$DEMOS_DIR/summary.json" ]; then
+    stamp "demos: those in $DEMOS_DIR"
+else
+    stamp "demos"
+    timeout "$(left)" python3 -m jaxemg.sim.demos --tasks "$TASKS" --num "$NDEMOS" --height "$H" --width "$W" --cues \
+        --action-noise 0.01 --workers 15 --out "$DEMOS_DIR" 2>&1 | quiet 8
+fi
+cp "$DEMOS_DIR/summary.json" "$OUT/demos_summary.json"
 
 stamp "stage 1"
-[ -n "$REUSE" ] && [ -d "$RUNS/s1" ] || { rm -rf "$RUNS/s1"; timeout "$(left)" python3 studies/vla_image.py --config configs/policy_eval_cpu.py --set "policy.obs.image_size=$SIZE" \
-    --tasks "$TASKS" --demos-dir "$RUNS/demos" --demos "${DEMOS:-100}" --steps "${S1_STEPS:-24000}" \
-    --block 2000 --batch "${BATCH:-256}" --shift "${SHIFT:-4}" --cosine --ema 0.999 --trials "${S1_TRIALS:-0}" \
+[ -n "$REUSE" ] && [ -d "$RUNS/s1" ] || { rm -rf "$RUNS/s1"; L=$(left); [ -n "$S1_LIMIT" ] && [ "$S1_LIMIT" -lt "$L" ] && L=$S1_LIMIT
+    timeout "$L" python3 studies/vla_image.py --config configs/policy_eval_cpu.py --set "policy.obs.image_size=$SIZE" \
+    --tasks "$TASKS" --demos-dir "$DEMOS_DIR" --demos "${DEMOS:-100}" --steps "${S1_STEPS:-24000}" \
+    --eval-at "${S1_SAVE:-}" --block 2000 --batch "${BATCH:-256}" --shift "${SHIFT:-4}" --cosine --ema 0.999 --trials "${S1_TRIALS:-0}" \
     --seed0 "${SEED0:-500}" --workers 15 --run-dir "$RUNS/s1" --json "$OUT/stage1.json" 2>&1 | quiet 20; }
 
 METHODS=""
@@ -49,7 +60,7 @@ for m in ${MODES-last5}; do
     stamp "stage 2 $m"
     [ -n "$REUSE" ] && [ -f "$RUNS/s2_$m/stage2.json" ] && continue     # a finished run
     rm -rf "$RUNS/s2_$m"
-    timeout "$(left)" python3 studies/vla_stage2.py --config configs/policy_eval_cpu.py --set "demos_dir=$RUNS/demos" \
+    timeout "$(left)" python3 studies/vla_stage2.py --config configs/policy_eval_cpu.py --set "demos_dir=$DEMOS_DIR" \
         --set stage=2 --set "init_from=$RUNS/s1" --set "tasks=($TASKS,)" --set "policy.injector.injected=$m" \
         --set "stage2_demos=${STAGE2:-10}" --set "steps=${S2_STEPS:-5000}" --run-dir "$RUNS/s2_$m" 2>&1 | quiet 5
 done
