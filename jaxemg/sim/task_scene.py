@@ -66,6 +66,16 @@ def _robot_spec(cfg: TaskSceneConfig) -> tuple[mujoco.MjSpec, np.ndarray, np.nda
     base = spec.body("base")
     spec.delete(spec.joint("root"))
     base.pos = [0.0, 0.0, height]
+    manipulator_setup(spec, cfg)
+    return spec, np.array([0.0, 0.0, height]), legs
+
+
+def manipulator_setup(spec: mujoco.MjSpec, cfg: TaskSceneConfig) -> None:
+    """Readies a builder spec of the Go2 + arm for manipulation (module docstring): removes the
+    builder's mocap target marker, sets the implicit-fast integrator and elliptic cones, makes
+    the finger pads collide with objects and the world (bits 8/6, condim 4, ``finger_friction``),
+    sets the finger servos to ``finger_kp`` and the arm servos to ``arm_kp_scale`` x the
+    builder's gains, and gives the arm and fingers gravity compensation."""
     spec.delete(spec.body("target"))     # the builder's mocap target marker is not needed
     spec.option.integrator = mujoco.mjtIntegrator.mjINT_IMPLICITFAST
     spec.option.cone = mujoco.mjtCone.mjCONE_ELLIPTIC
@@ -88,7 +98,6 @@ def _robot_spec(cfg: TaskSceneConfig) -> tuple[mujoco.MjSpec, np.ndarray, np.nda
         a.biasprm = [0.0, -kp, -kd] + [0.0] * 7
     for f in FINGERS:
         spec.body(f).gravcomp = 1.0
-    return spec, np.array([0.0, 0.0, height]), legs
 
 
 def _add_table(spec, rng, cfg: TaskSceneConfig, base_pos) -> tuple[float, tuple[float, float], float]:
@@ -120,8 +129,25 @@ def build_task_scene(task: str | TaskSpec, seed: int, config: TaskSceneConfig | 
     """
     spec_t = get_task(task)
     cfg = config or TaskSceneConfig()
-    rng = np.random.default_rng([int(seed), 7_3])
+    rng = task_rng(seed)
     spec, base_pos, legs = _robot_spec(cfg)
+    furnishing = furnish(spec, spec_t, int(seed), rng, cfg, base_pos)
+    model = spec.compile()
+    return task_scene_of(spec_t, int(seed), cfg, model, furnishing, base_pos, legs, np.asarray(HOME_Q))
+
+
+def task_rng(seed: int) -> np.random.Generator:
+    """The generator of scene ``seed``: a scene family that furnishes its table from it first gets
+    the welded-base task scene's table and objects for the same seed."""
+    return np.random.default_rng([int(seed), 7_3])
+
+
+def furnish(spec: mujoco.MjSpec, spec_t: TaskSpec, seed: int, rng: np.random.Generator, cfg: TaskSceneConfig,
+            base_pos: np.ndarray) -> tuple[list, tuple]:
+    """Adds the table of ``cfg`` in front of a base at ``base_pos`` (3,) (world, facing +x), the
+    task's container and objects laid out on it (``cfg.pick_region`` in that base's frame), and the
+    movable view camera; draws from ``rng``. Returns (placed, container_geom) for
+    :func:`task_scene_of`. RuntimeError if no layout fits."""
     spec.modelname = f"{spec_t.name}_{seed}"
     spec.visual.global_.offwidth, spec.visual.global_.offheight = 640, 480
     spec.visual.headlight.ambient = [0.4, 0.4, 0.4]
@@ -164,17 +190,20 @@ def build_task_scene(task: str | TaskSpec, seed: int, config: TaskSceneConfig | 
     # a movable world camera for the grounding renders (jaxemg.sim.task_views); no physics
     cam = spec.worldbody.add_camera()
     cam.name, cam.fovy, cam.pos = VIEW_CAMERA, float(ARM.camera_fovy), [0.0, 0.0, 1.0]
-    model = spec.compile()
-    return _task_scene(spec_t, int(seed), cfg, model, placed, (cpos, cyaw, inner, floor, rim), base_pos, legs)
+    return placed, (cpos, cyaw, inner, floor, rim)
 
 
-def _task_scene(spec_t: TaskSpec, seed: int, cfg: TaskSceneConfig, model: mujoco.MjModel, placed, container_geom,
-                base_pos: np.ndarray, legs: np.ndarray) -> TaskScene:
+
+def task_scene_of(spec_t: TaskSpec, seed: int, cfg: TaskSceneConfig, model: mujoco.MjModel, furnishing,
+                  base_pos: np.ndarray, legs: np.ndarray, arm_q: np.ndarray, base_quat=(1.0, 0.0, 0.0, 0.0),
+                  free_base: bool = False) -> TaskScene:
     """The :class:`TaskScene` of a compiled ``model``: object and container records (ids, addresses,
-    grasps), qpos / ctrl slices and the initial state (legs at ``legs``, arm at HOME_Q, open gripper).
-    ``placed``: (role, class, ObjectModel, body name, geom names, yaw) per free object;
-    ``container_geom``: (position (3,) m, yaw rad, inner half-size, floor and rim heights above the top, m)."""
-    cpos, cyaw, inner, floor, rim = container_geom
+    grasps), qpos / ctrl slices and the initial state (legs at ``legs`` (12,), arm at ``arm_q`` (6,),
+    open gripper; with ``free_base`` the root free joint at ``base_pos`` (3,) / ``base_quat`` (4,) wxyz).
+    ``furnishing``: :func:`furnish`'s (placed, container_geom): (role, class, ObjectModel, body name,
+    geom names, yaw) per free object; (position (3,) m, yaw rad, inner half-size, floor and rim
+    heights above the top, m)."""
+    placed, (cpos, cyaw, inner, floor, rim) = furnishing
     top = cfg.table_height
     jid = lambda n: mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_JOINT, n)  # noqa: E731
     gid = lambda n: mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_GEOM, n)  # noqa: E731
@@ -198,19 +227,24 @@ def _task_scene(spec_t: TaskSpec, seed: int, cfg: TaskSceneConfig, model: mujoco
     aid = lambda n: mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_ACTUATOR, n)  # noqa: E731
     ac0, fc0 = aid("arm_yaw"), aid("finger_left")
 
+    base_qpos = slice(int(model.jnt_qposadr[jid("root")]), int(model.jnt_qposadr[jid("root")]) + 7) \
+        if free_base else None
     qpos = model.qpos0.copy()
+    if base_qpos is not None:
+        qpos[base_qpos] = np.concatenate([base_pos, base_quat])
     qpos[l0:l0 + 12] = legs
-    qpos[a0:a0 + 6] = HOME_Q
+    qpos[a0:a0 + 6] = arm_q
     qpos[f0:f0 + 2] = ARM.finger_range[1]
     ctrl = np.zeros(model.nu)
     ctrl[0:12] = legs
-    ctrl[ac0:ac0 + 6] = HOME_Q
+    ctrl[ac0:ac0 + 6] = arm_q
     ctrl[fc0:fc0 + 2] = ARM.finger_range[1]
     return TaskScene(
         task=spec_t, seed=seed, config=cfg, model=model, objects=tuple(infos), container=container,
-        base_pos=base_pos, base_quat=np.array([1.0, 0.0, 0.0, 0.0]), table_top=top,
+        base_pos=np.asarray(base_pos, np.float64), base_quat=np.asarray(base_quat, np.float64), table_top=top,
         arm_qpos=slice(a0, a0 + 6), arm_qvel=slice(v0, v0 + 6), finger_qpos=slice(f0, f0 + 2),
         leg_qpos=slice(l0, l0 + 12), arm_ctrl=slice(ac0, ac0 + 6), finger_ctrl=slice(fc0, fc0 + 2),
         finger_geoms=(gid("finger_left_pad"), gid("finger_right_pad")),
         wrist_camera=mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_CAMERA, "wrist_cam"),
-        init_qpos=qpos, init_ctrl=ctrl, view_camera=mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_CAMERA, VIEW_CAMERA))
+        init_qpos=qpos, init_ctrl=ctrl, view_camera=mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_CAMERA, VIEW_CAMERA),
+        base_qpos=base_qpos)

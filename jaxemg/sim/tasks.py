@@ -240,7 +240,9 @@ class TaskScene:
       model: compiled ``MjModel`` (module docstring for the layout).
       objects: pick objects first (in ``task.picks`` order), then distractors.
       container: the :class:`Container`.
-      base_pos: (3,) / base_quat: (4,) fixed Go2 base pose, world (wxyz).
+      base_pos: (3,) / base_quat: (4,) Go2 base pose at reset, world (wxyz): the fixed base of
+        :func:`~jaxemg.sim.task_scene.build_task_scene`'s scenes; where ``base_qpos`` is set the
+        base is free and this is only its start (the current pose is ``qpos[base_qpos]``).
       table_top: z of the table top, metres.
       arm_qpos, finger_qpos: slices of qpos; arm_qvel: slice of qvel; leg_qpos: slice of qpos.
       arm_ctrl, finger_ctrl: slices of ctrl.
@@ -249,6 +251,8 @@ class TaskScene:
       view_camera: id of the movable world camera :data:`VIEW_CAMERA` (no physics; renderers
         move it, :mod:`jaxemg.sim.task_views`).
       init_qpos: (nq,) reset state; init_ctrl: (nu,) reset controls.
+      base_qpos: slice of qpos of the base's free joint (position 3 + wxyz quaternion 4), or None
+        for a base welded to the world (then ``base_pos`` / ``base_quat`` hold all the time).
     """
 
     task: TaskSpec
@@ -271,6 +275,7 @@ class TaskScene:
     init_qpos: np.ndarray
     init_ctrl: np.ndarray
     view_camera: int = -1
+    base_qpos: slice | None = None
 
     @property
     def picks(self) -> tuple[TaskObject, ...]:
