@@ -1,0 +1,174 @@
+"""The mobile-manipulation scene family (issue 32): a free-base Go2 + arm on the floor, a task's
+table in front of it, the robot starting 0.6-1.5 m away at a random heading.
+
+Scene (:func:`build_mobile_scene`, one integer seed -> one scene):
+
+* **Table and objects = the welded-base task scene's** (:mod:`jaxemg.sim.task_scene`) for the
+  same task, seed and :class:`~jaxemg.sim.tasks.TaskSceneConfig` (its ``table_height``: the
+  paper's platform heights 0.30 / 0.60 / 0.75 m): :func:`~jaxemg.sim.task_scene.furnish` draws
+  them from the same generator first. They are laid out in front of the **layout stance**, the
+  world origin facing +x, where the welded scene's base stands; a base that reaches it sees the
+  table as the welded-scene policies were trained on (at the 0.30 m table).
+* **Free base.** The Go2 keeps its free joint (qpos[0:7]: position, wxyz quaternion; legs
+  qpos[7:19] in MuJoCo order FL, FR, RL, RR). It starts at horizontal distance
+  d ~ U(``start_distance``) from the layout stance, at bearing phi ~ U(``start_bearing``) from +x
+  (behind and beside the stance, so the straight way to it does not cross the table), heading
+  ~ U(-pi, pi); start positions whose footprint circle (``robot_radius``) comes within
+  ``start_clearance`` of the table top's rectangle are redrawn. Legs at the nominal
+  ``start_mode`` pose ("crouch": the posture evaluation's default start, the rule's mode for a
+  floor target; or "stand"), feet on the floor (:func:`jaxemg.robot.poses.standing_qpos`), arm
+  at ``ARM.stow``, gripper open; controls hold that pose.
+* **Collisions.** The arm links' capsules collide with the world (floor, table top and legs,
+  containers) and with the objects, never with the robot; the finger pads as in the task scene
+  (objects and world). The table legs collide with the robot (the welded scene's are visual),
+  so a base cannot walk through them.
+* Physics as the task scene (``TaskSceneConfig``: timestep 1 / (fps x substeps), implicit-fast,
+  elliptic cones, ``solver_iterations``).
+
+Lengths in metres, angles in radians, world frame (z up).
+"""
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import mujoco
+import numpy as np
+
+from jaxemg.robot import builder, poses
+from jaxemg.robot.arm_params import ARM
+from jaxemg.sim import task_scene as TS
+from jaxemg.sim.geometry_np import yaw_quat
+from jaxemg.sim.task_objects import OBJ_CONTYPE
+from jaxemg.sim.tasks import TaskScene, TaskSceneConfig, TaskSpec, get_task
+
+START_MODES = ("crouch", "stand")
+
+
+@dataclasses.dataclass(frozen=True)
+class MobileSceneConfig:
+    """Parameters of the mobile scenes (module docstring); lengths m, angles rad."""
+
+    scene: TaskSceneConfig = TaskSceneConfig()
+    """Table, objects and physics (as the welded-base task scenes; ``table_height`` varies)."""
+    start_distance: tuple[float, float] = (0.6, 1.5)
+    """Range of the start position's horizontal distance from the layout stance."""
+    start_bearing: tuple[float, float] = (math.radians(100.0), math.radians(260.0))
+    """Range of the start position's bearing from the layout stance, from +x (the table's side)."""
+    start_mode: str = "crouch"
+    """Leg pose at the start: "crouch" or "stand"."""
+    robot_radius: float = 0.40
+    """Radius of a circle about the base origin that holds the robot's footprint at any heading."""
+    start_clearance: float = 0.05
+    """Smallest gap between that circle and the table top's rectangle at the start."""
+    max_tries: int = 100
+    """Start positions drawn before giving up."""
+
+    def validate(self) -> "MobileSceneConfig":
+        lo, hi = self.start_distance
+        if not 0.0 < lo <= hi:
+            raise ValueError(f"start_distance must be 0 < lo <= hi, got {self.start_distance}")
+        if not self.start_bearing[0] <= self.start_bearing[1]:
+            raise ValueError(f"start_bearing must be lo <= hi, got {self.start_bearing}")
+        if self.start_mode not in START_MODES:
+            raise ValueError(f"start_mode must be one of {START_MODES}, got {self.start_mode!r}")
+        return self
+
+
+@dataclasses.dataclass(frozen=True)
+class MobileScene:
+    """A built mobile scene.
+
+    Attributes:
+      scene: the :class:`~jaxemg.sim.tasks.TaskScene` records (objects, container, qpos / ctrl
+        slices, cameras, reset state) with ``base_qpos`` = the free joint's slice and
+        ``base_pos`` / ``base_quat`` = the start pose.
+      config: the :class:`MobileSceneConfig`.
+      layout_stance: (3,) (x, y, yaw) of the base pose the table was laid out for (the origin, 0).
+      start: (3,) (x, y, yaw) of the base at reset.
+      table_box: ((x lo, x hi), (y lo, y hi)) of the table top.
+    """
+
+    scene: TaskScene
+    config: MobileSceneConfig
+    layout_stance: np.ndarray
+    start: np.ndarray
+    table_box: tuple[tuple[float, float], tuple[float, float]]
+
+    @property
+    def model(self) -> mujoco.MjModel:
+        return self.scene.model
+
+    def reset(self, data: mujoco.MjData) -> None:
+        """Puts ``data`` in the reset state and runs mj_forward."""
+        self.scene.reset(data)
+
+    def base_pose(self, data: mujoco.MjData) -> np.ndarray:
+        """(3,) current (x, y, yaw) of the base, world frame."""
+        q = data.qpos[self.scene.base_qpos]
+        w, x, y, z = q[3:7]
+        return np.array([q[0], q[1], math.atan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z))])
+
+
+def _table_box(spec: mujoco.MjSpec) -> tuple[tuple[float, float], tuple[float, float]]:
+    t = spec.geom("table_top")
+    return ((t.pos[0] - t.size[0], t.pos[0] + t.size[0]), (t.pos[1] - t.size[1], t.pos[1] + t.size[1]))
+
+
+def _box_distance(xy: np.ndarray, box) -> float:
+    """Distance from point ``xy`` (2,) to the rectangle ``box`` (0 inside)."""
+    (x0, x1), (y0, y1) = box
+    dx = max(x0 - xy[0], 0.0, xy[0] - x1)
+    dy = max(y0 - xy[1], 0.0, xy[1] - y1)
+    return math.hypot(dx, dy)
+
+
+def sample_start(rng: np.random.Generator, cfg: MobileSceneConfig, table_box) -> np.ndarray:
+    """(3,) start (x, y, yaw) of the base (module docstring); RuntimeError after ``cfg.max_tries``."""
+    for _ in range(cfg.max_tries):
+        d = rng.uniform(*cfg.start_distance)
+        phi = rng.uniform(*cfg.start_bearing)
+        yaw = rng.uniform(-math.pi, math.pi)
+        xy = np.array([d * math.cos(phi), d * math.sin(phi)])
+        if _box_distance(xy, table_box) >= cfg.robot_radius + cfg.start_clearance:
+            return np.array([xy[0], xy[1], yaw])
+    raise RuntimeError(f"no start position in {cfg.max_tries} draws keeps the robot "
+                       f"{cfg.start_clearance} m clear of the table")
+
+
+def _collide_arm_with_scene(spec: mujoco.MjSpec) -> None:
+    """Arm capsules also touch the objects; the table legs touch the robot."""
+    for link in ARM.links:
+        for g in spec.body(link.name).geoms:
+            g.conaffinity = builder.WORLD_CONTYPE | OBJ_CONTYPE
+    for i in range(4):
+        g = spec.geom(f"table_leg{i}")
+        g.contype, g.conaffinity = builder.WORLD_CONTYPE, builder.WORLD_CONAFFINITY
+
+
+def build_mobile_scene(task: str | TaskSpec, seed: int, config: MobileSceneConfig | None = None) -> MobileScene:
+    """Builds the mobile scene of ``task`` from ``seed`` (module docstring); same inputs, same scene.
+
+    Raises:
+      ValueError for an unknown task or a bad config; RuntimeError if the objects or the start
+      cannot be placed.
+    """
+    spec_t = get_task(task)
+    cfg = (config or MobileSceneConfig()).validate()
+    tcfg = cfg.scene
+    rng = TS.task_rng(seed)
+    params = builder.SceneParams(timestep=tcfg.timestep, solver_iterations=tcfg.solver_iterations,
+                                 ls_iterations=10, arm_collisions=True)
+    spec = builder.build_spec(params, keyframes=False)
+    TS.manipulator_setup(spec, tcfg)
+    furnishing = TS.furnish(spec, spec_t, int(seed), rng, tcfg, np.zeros(3))
+    _collide_arm_with_scene(spec)
+    box = _table_box(spec)
+    start = sample_start(rng, cfg, box)
+    model = spec.compile()
+    legs = np.asarray(poses.NOMINAL_POSES[cfg.start_mode], np.float64)
+    q0 = poses.standing_qpos(model, legs, np.asarray(ARM.stow))
+    pos = np.array([start[0], start[1], q0[2]])
+    scene = TS.task_scene_of(spec_t, int(seed), tcfg, model, furnishing, pos, legs, np.asarray(ARM.stow),
+                             base_quat=yaw_quat(float(start[2])), free_base=True)
+    return MobileScene(scene=scene, config=cfg, layout_stance=np.zeros(3), start=start, table_box=box)
