@@ -25,7 +25,7 @@ def _geoms_of(m: mujoco.MjModel, body: str) -> list[int]:
 
 @pytest.mark.parametrize("task, height", [("cluttered_banana_to_bowl", 0.30), ("bottle_to_basket", 0.60)])
 def test_table_and_objects_are_the_welded_scene_s(task, height):
-    tcfg = TaskSceneConfig(table_height=height)
+    tcfg = TaskSceneConfig(table_height=height, substeps=20)
     ms = build_mobile_scene(task, 11, MobileSceneConfig(scene=tcfg))
     ws = build_task_scene(task, 11, tcfg)
     assert [o.body for o in ms.scene.objects] == [o.body for o in ws.objects]

@@ -23,7 +23,7 @@ Scene (:func:`build_mobile_scene`, one integer seed -> one scene):
   (objects and world). The table legs collide with the robot (the welded scene's are visual),
   so a base cannot walk through them.
 * Physics as the task scene (``TaskSceneConfig``: timestep 1 / (fps x substeps), implicit-fast,
-  elliptic cones, ``solver_iterations``).
+  elliptic cones, ``solver_iterations``), by default at 1/600 s (:attr:`MobileSceneConfig.scene`).
 
 Lengths in metres, angles in radians, world frame (z up).
 """
@@ -49,8 +49,10 @@ START_MODES = ("crouch", "stand")
 class MobileSceneConfig:
     """Parameters of the mobile scenes (module docstring); lengths m, angles rad."""
 
-    scene: TaskSceneConfig = TaskSceneConfig()
-    """Table, objects and physics (as the welded-base task scenes; ``table_height`` varies)."""
+    scene: TaskSceneConfig = TaskSceneConfig(substeps=20)
+    """Table, objects and physics (as the welded-base task scenes; ``table_height`` varies). 20
+    substeps at 30 fps = a 1/600 s timestep, which the posture policy's 50 Hz (12 steps) and the
+    VLA's 30 Hz (20 steps) both divide."""
     start_distance: tuple[float, float] = (0.6, 1.5)
     """Range of the start position's horizontal distance from the layout stance."""
     start_bearing: tuple[float, float] = (math.radians(100.0), math.radians(260.0))
