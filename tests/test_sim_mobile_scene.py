@@ -134,3 +134,37 @@ def test_bad_config_is_one_clear_error():
         build_mobile_scene("banana_to_bowl", 0, MobileSceneConfig(start_mode="sit"))
     with pytest.raises(ValueError, match="start_distance"):
         build_mobile_scene("banana_to_bowl", 0, MobileSceneConfig(start_distance=(1.0, 0.5)))
+
+
+def _settle(ms, q_arm, feed_forward: bool, seconds: float = 2.0) -> mujoco.MjData:
+    """Standing robot holding the arm at ``q_arm``; arm targets refreshed at 30 Hz."""
+    m, d = ms.model, mujoco.MjData(ms.model)
+    ms.reset(d)
+    d.qpos[ms.scene.arm_qpos] = q_arm
+    mujoco.mj_forward(m, d)
+    every = int(round(1 / (30 * m.opt.timestep)))
+    for k in range(int(round(seconds / m.opt.timestep))):
+        if k % every == 0:
+            d.ctrl[ms.scene.arm_ctrl] = ms.arm_ctrl(d, q_arm) if feed_forward else q_arm
+        mujoco.mj_step(m, d)
+    return d
+
+
+def test_the_legs_carry_the_whole_robot_and_the_feed_forward_holds_the_arm():
+    ms = build_mobile_scene("banana_to_bowl", 1, MobileSceneConfig(start_mode="stand"))
+    m = ms.model
+    q = np.array([0.0, -0.5, 0.5, 0.0, 0.5, 0.0])             # arm reaching forward: a gravity load
+    d = _settle(ms, q, feed_forward=True)
+    root = m.body_rootid[mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_BODY, "base")]
+    weight = sum(m.body_mass[b] for b in range(m.nbody) if m.body_rootid[b] == root) * -m.opt.gravity[2]
+    floor = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_GEOM, "floor")
+    f6, fz = np.zeros(6), 0.0
+    for i in range(d.ncon):
+        c = d.contact[i]
+        if floor in (c.geom1, c.geom2):
+            mujoco.mj_contactForce(m, d, i, f6)
+            fz += f6[0] * c.frame[2]
+    assert fz == pytest.approx(weight, rel=0.01)               # arm included: no outside force holds it
+    assert np.max(np.abs(d.qpos[ms.scene.arm_qpos] - q)) < 1e-3
+    sag = np.max(np.abs(_settle(ms, q, feed_forward=False).qpos[ms.scene.arm_qpos] - q))
+    assert sag > 5e-3                                          # without it the servos sag

@@ -17,7 +17,12 @@ Scene (:func:`build_mobile_scene`, one integer seed -> one scene):
   ``start_clearance`` of the table top's rectangle are redrawn. Legs at the nominal
   ``start_mode`` pose ("crouch": the posture evaluation's default start, the rule's mode for a
   floor target; or "stand"), feet on the floor (:func:`jaxemg.robot.poses.standing_qpos`), arm
-  at ``ARM.stow``, gripper open; controls hold that pose.
+  at ``ARM.stow``, gripper open; controls hold that pose (legs at their nominal targets, which
+  sag under load; the posture policy holds the base in the loop).
+* **Arm weight on the base.** No gravity compensation of the arm bodies (MuJoCo's would carry
+  the arm's weight by an outside force, also off the base); arm servo targets from
+  :meth:`MobileScene.arm_ctrl` add the gravity feed-forward, so the arm holds its pose and the
+  legs carry the whole robot.
 * **Collisions.** The arm links' capsules collide with the world (floor, table top and legs,
   containers) and with the objects, never with the robot; the finger pads as in the task scene
   (objects and world). The table legs collide with the robot (the welded scene's are visual),
@@ -40,7 +45,7 @@ from jaxemg.robot.arm_params import ARM
 from jaxemg.sim import task_scene as TS
 from jaxemg.sim.geometry_np import yaw_quat
 from jaxemg.sim.task_objects import OBJ_CONTYPE
-from jaxemg.sim.tasks import TaskScene, TaskSceneConfig, TaskSpec, get_task
+from jaxemg.sim.tasks import FINGERS, TaskScene, TaskSceneConfig, TaskSpec, get_task
 
 START_MODES = ("crouch", "stand")
 
@@ -105,6 +110,15 @@ class MobileScene:
         """Puts ``data`` in the reset state and runs mj_forward."""
         self.scene.reset(data)
 
+    def arm_ctrl(self, data: mujoco.MjData, q_target) -> np.ndarray:
+        """(6,) arm servo targets that hold ``q_target`` (6,) rad against gravity: ``q_target`` +
+        the bias force on the arm joints / kp (gravity feed-forward, as an arm controller does;
+        at rest the servo then holds ``q_target`` exactly). Uses ``data.qfrc_bias`` of the last
+        mj_forward / mj_step."""
+        s = self.scene
+        kp = self.model.actuator_gainprm[s.arm_ctrl, 0]
+        return np.asarray(q_target, np.float64) + data.qfrc_bias[s.arm_qvel] / kp
+
     def base_pose(self, data: mujoco.MjData) -> np.ndarray:
         """(3,) current (x, y, yaw) of the base, world frame."""
         q = data.qpos[self.scene.base_qpos]
@@ -139,10 +153,15 @@ def sample_start(rng: np.random.Generator, cfg: MobileSceneConfig, table_box) ->
 
 
 def _collide_arm_with_scene(spec: mujoco.MjSpec) -> None:
-    """Arm capsules also touch the objects; the table legs touch the robot."""
+    """Arm capsules also touch the objects; no gravity compensation on the arm and fingers (MuJoCo's
+    holds the bodies up by an outside force, base included, so the base would not carry the
+    arm's weight; :meth:`MobileScene.arm_ctrl` compensates through the servos instead); the table
+    legs touch the robot."""
     for link in ARM.links:
         for g in spec.body(link.name).geoms:
             g.conaffinity = builder.WORLD_CONTYPE | OBJ_CONTYPE
+    for name in [link.name for link in ARM.links] + list(FINGERS):
+        spec.body(name).gravcomp = 0.0     # decisions.md: the base must carry the arm's weight
     for i in range(4):
         g = spec.geom(f"table_leg{i}")
         g.contype, g.conaffinity = builder.WORLD_CONTYPE, builder.WORLD_CONAFFINITY
