@@ -1,0 +1,94 @@
+"""The exported posture policy in the mobile scene (jaxemg.system.posture_driver): the export is
+checked against the scene, the rule switch stands the crouching robot up next to the table and
+holds it while the arm moves (and a table too high for that arm pose stops the arm), the policy
+path runs on the tiny export."""
+import dataclasses
+
+import mujoco
+import numpy as np
+import pytest
+
+from export_helpers import make_tiny_run
+from jaxemg.export import exporter
+from jaxemg.export.manifest import Manifest
+from jaxemg.sim.mobile_scene import MobileSceneConfig, build_mobile_scene
+from jaxemg.sim.tasks import HOME_Q, TaskSceneConfig
+from jaxemg.system.posture_driver import PostureDriver, PostureMismatch
+
+
+@pytest.fixture(scope="module")
+def export_dir(tmp_path_factory):
+    base = tmp_path_factory.mktemp("driver")
+    run = make_tiny_run(str(base / "run"))
+    _, out = exporter.export_run(run.run_dir, str(base / "export"), log=lambda *_: None)
+    return out
+
+
+def _scene(height=0.60, mode="crouch"):
+    return build_mobile_scene("banana_to_bowl", 7, MobileSceneConfig(
+        scene=TaskSceneConfig(table_height=height, substeps=20), start_mode=mode))
+
+
+def _at_layout_stance(ms) -> mujoco.MjData:
+    """The robot moved from its start to the layout stance (origin, facing the table), at rest."""
+    m, d = ms.model, mujoco.MjData(ms.model)
+    ms.reset(d)
+    d.qpos[0:2] = 0.0
+    d.qpos[3:7] = (1.0, 0.0, 0.0, 0.0)
+    mujoco.mj_forward(m, d)
+    return d
+
+
+def test_a_mismatched_export_is_one_clear_error(export_dir):
+    ms = _scene()
+    m = Manifest.load(f"{export_dir}/deploy.json")
+    PostureDriver(m, ms)                                                 # fits
+    bad = dataclasses.replace(m, servos={**m.servos, "leg_kp": m.servos["leg_kp"] * 2})
+    with pytest.raises(PostureMismatch, match="servos.leg_kp"):
+        PostureDriver(bad, ms)
+    bad = dataclasses.replace(m, model={**m.model, "ctrl": {**m.model["ctrl"], "arm": [13, 19]}})
+    with pytest.raises(PostureMismatch, match="model.ctrl.arm"):
+        PostureDriver(bad, ms)
+    bad = dataclasses.replace(m, control={**m.control, "ctrl_dt": 0.021})
+    with pytest.raises(PostureMismatch, match="control.ctrl_dt"):
+        PostureDriver(bad, ms)
+
+
+@pytest.mark.parametrize("height", [0.30, 0.60])
+def test_rule_switch_stands_up_at_the_table_and_holds_under_the_moving_arm(export_dir, height):
+    """HOME_Q puts the TCP at about 0.56 m, 0.28 m ahead: above a 0.30 m table, inside a 0.60 m one,
+    whose top then stops the arm (the arm collides with the scene)."""
+    ms = _scene(height)
+    drv = PostureDriver.from_dir(export_dir, ms, method="rule_switch")
+    assert drv.n_substeps == 12                                          # 50 Hz on 1/600 s physics
+    d = _at_layout_stance(ms)
+    drv.reset("crouch")
+    target = ms.scene.object_center(d, 0)                                # the banana on the table
+    assert target[2] > height
+    stow = d.qpos[ms.scene.arm_qpos].copy()
+    heights, steps = [], int(round(3.0 / drv.ctrl_dt))
+    for k in range(steps):
+        s = min(1.0, max(0.0, (k * drv.ctrl_dt - 1.0) / 1.0))            # from 1 s: arm to HOME_Q in 1 s
+        arm = (1 - s) * stow + s * np.asarray(HOME_Q)
+        out = drv.step(d, target, (0.0, 0.0, 0.0), arm)
+        assert not drv.fallen(d)
+        heights.append(d.qpos[2])
+    stand = float(drv.manifest.modes["heights"][0])
+    assert int(out.mode[0]) == 0 and float(out.blend[0]) == 0.0        # the rule said stand
+    assert abs(np.mean(heights[-25:]) - stand) < 0.03                    # and the base stands
+    arm_err = np.max(np.abs(d.qpos[ms.scene.arm_qpos] - np.asarray(HOME_Q)))
+    assert arm_err < 0.01 if height < 0.5 else arm_err > 0.1
+    assert np.hypot(d.qpos[0], d.qpos[1]) < 0.05                         # it stayed at its stance
+
+
+def test_policy_path_runs_on_the_export(export_dir):
+    ms = _scene(0.30, mode="stand")
+    drv = PostureDriver.from_dir(export_dir, ms, method="policy")
+    d = _at_layout_stance(ms)
+    drv.reset()
+    for _ in range(10):
+        out = drv.step(d, ms.scene.object_center(d, 0), (0.0, 0.0, 0.0), d.qpos[ms.scene.arm_qpos].copy())
+    assert np.all(np.isfinite(d.qpos)) and out.switch_prob is not None
+    np.testing.assert_array_equal(d.ctrl[0:12], out.targets_mujoco[0])
+    with pytest.raises(ValueError, match="finite"):
+        drv.step(d, (np.nan, 0.0, 0.5), (0.0, 0.0, 0.0), d.qpos[ms.scene.arm_qpos])
