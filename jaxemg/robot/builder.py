@@ -28,6 +28,9 @@ from jaxemg.robot.go2_params import GO2, LEG_JOINTS, LEGS, Go2Params, Inertial
 from jaxemg.robot.transforms import camera_rotation
 
 ROBOT_CONTYPE, ROBOT_CONAFFINITY = 1, 2
+GRIPPER_PALM_GAP = 0.045
+"""m: the last arm link's collision capsule ends this far short of the TCP; with its 2 cm radius it
+reaches 0.5 cm short of the finger pads' top (the pads span +-2 cm about the TCP)."""
 WORLD_CONTYPE, WORLD_CONAFFINITY = 2, 1
 
 NQ_BASE, NQ_LEGS, NQ_ARM, NQ_FINGERS = 7, 12, 6, 2
@@ -288,10 +291,24 @@ def _add_world(spec, scene: SceneParams) -> None:
 
 
 def _arm_collide_with_world(spec, arm: ArmParams) -> None:
-    """The arm links' capsules and the finger pads collide with world geoms (SceneParams.arm_collisions)."""
-    for name in [link.name for link in arm.links] + ["finger_left", "finger_right"]:
+    """The arm links' capsules and the finger pads collide with world geoms (SceneParams.arm_collisions).
+
+    The last link's visual capsule reaches the TCP, between the pads, where a grasped object
+    sits; its collision stand-in is a capsule of the same radius that ends
+    ``GRIPPER_PALM_GAP`` short of the TCP (at the top of the pads), invisible."""
+    for name in [link.name for link in arm.links[:-1]] + ["finger_left", "finger_right"]:
         for g in spec.body(name).geoms:
             g.contype, g.conaffinity = 0, WORLD_CONTYPE
+    last = spec.body(arm.links[-1].name)
+    tcp = np.asarray(arm.tcp_pos, np.float64)
+    end = tcp * max(0.0, 1.0 - GRIPPER_PALM_GAP / float(np.linalg.norm(tcp)))
+    g = last.add_geom()
+    g.name, g.type = f"{arm.links[-1].name}_collision", mujoco.mjtGeom.mjGEOM_CAPSULE
+    g.fromto = [0.0, 0.0, 0.0] + end.tolist()
+    g.size = [0.02, 0, 0]
+    g.contype, g.conaffinity, g.group = 0, WORLD_CONTYPE, 3
+    g.rgba = [0.5, 0.5, 0.5, 0.0]
+    g.mass = 0.0
 
 
 def build_spec(scene: SceneParams = SceneParams(), go2: Go2Params = GO2, arm: ArmParams = ARM,

@@ -184,11 +184,16 @@ def _body_yaw(data: mujoco.MjData, body_id: int) -> float:
 class ScriptedExpert:
     """Plans joint-space waypoints with IK for one :class:`~jaxemg.sim.tasks.TaskScene`."""
 
-    def __init__(self, scene: TK.TaskScene, cfg: ScriptedExpertConfig = ScriptedExpertConfig(), seed: int = 0):
+    def __init__(self, scene: TK.TaskScene, cfg: ScriptedExpertConfig = ScriptedExpertConfig(), seed: int = 0,
+                 base: tuple[np.ndarray, np.ndarray] | None = None):
+        """``base``: the base's (position (3,), wxyz quaternion (4,)) in the world while the arm works
+        (default the scene's ``base_pos`` / ``base_quat``: the welded base; a free base passes
+        where it stands)."""
         self.scene, self.cfg = scene, cfg
         self.rng = np.random.default_rng([int(seed), 7_31])
-        self.base_pos = jnp.asarray(scene.base_pos, jnp.float32)
-        self.base_quat = jnp.asarray(scene.base_quat, jnp.float32)
+        pos, quat = base if base is not None else (scene.base_pos, scene.base_quat)
+        self.base_pos = jnp.asarray(pos, jnp.float32)
+        self.base_quat = jnp.asarray(quat, jnp.float32)
         self.seeds = np.asarray(ak.ik_seeds())
         self.lo = np.asarray([l.range[0] for l in ARM.links])
         self.hi = np.asarray([l.range[1] for l in ARM.links])
@@ -219,6 +224,7 @@ class ScriptedExpert:
                         q_now: np.ndarray) -> list[tuple[np.ndarray, float, str]]:
         """Waypoints (q (6,), gripper command, label) to move object ``k`` to ``drop_xy`` (2,)."""
         s, c = self.scene, self.cfg
+        b = np.asarray(self.base_pos, np.float64)
         o = s.objects[k]
         R = data.xmat[o.body_id].reshape(3, 3)
         if R[2, 2] > 0.9 or o.class_name == "banana":     # upright (the banana lies by design)
@@ -227,7 +233,7 @@ class ScriptedExpert:
             if o.class_name in ("banana", "photo"):       # fingers along the object's own axis
                 yaw = _body_yaw(data, o.body_id) + o.grasp_yaw   # fingers along the object's y axis
             else:
-                yaw = math.atan2(grasp[1] - s.base_pos[1], grasp[0] - s.base_pos[0])
+                yaw = math.atan2(grasp[1] - b[1], grasp[0] - b[0])
         else:   # toppled (e.g. a bottle knocked over): grasp the centre, fingers across its z axis
             grasp = s.object_center(data, k) + self._jitter()
             bottom = float(s.table_top)
@@ -244,8 +250,7 @@ class ScriptedExpert:
         # keep the object's offset from the TCP: the drop point is for the grasp point
         drop_z = s.container.floor_z + c.drop_height + g_rel
         pre_z = max(grasp[2] + c.hover, s.container.rim_z + c.clearance + FINGER_REACH)
-        dyaw = math.atan2(drop[1] - s.base_pos[1], drop[0] - s.base_pos[0]) - \
-            math.atan2(grasp[1] - s.base_pos[1], grasp[0] - s.base_pos[0])
+        dyaw = math.atan2(drop[1] - b[1], drop[0] - b[0]) - math.atan2(grasp[1] - b[1], grasp[0] - b[0])
 
         def plan(z):
             wps = []
@@ -304,11 +309,24 @@ def run_episode(task: str, seed: int, cfg: ScriptedExpertConfig = ScriptedExpert
       at the last step. Raises :class:`ExpertError` if a waypoint is out of reach.
     """
     scene = TS.build_task_scene(task, seed, scene_cfg)
+    d = mujoco.MjData(scene.model)
+    scene.reset(d)
+    return record_episode(scene, d, cfg, seed, max_steps)
+
+
+def record_episode(scene: TK.TaskScene, d: mujoco.MjData, cfg: ScriptedExpertConfig = ScriptedExpertConfig(),
+                   seed: int = 0, max_steps: int | None = None, step_fn=None,
+                   base: tuple[np.ndarray, np.ndarray] | None = None) -> Episode:
+    """Runs the scripted expert on ``scene`` from the state in ``d`` and records it (as
+    :func:`run_episode`, which calls it on a fresh welded-base scene).
+
+    ``step_fn(d, arm_targets (6,), finger_targets (2,), n_physics_steps)`` advances the physics by
+    one control step with those servo targets (default: write them to ``d.ctrl`` and ``mj_step``;
+    a free base passes one that also runs its posture controller); ``base``: where the base stands
+    (:class:`ScriptedExpert`)."""
     noise = _OUNoise(cfg.action_noise, cfg.action_noise_tau, 1.0 / scene.config.fps, seed, cfg.action_noise_quiet)
     m = scene.model
-    d = mujoco.MjData(m)
-    scene.reset(d)
-    expert = ScriptedExpert(scene, cfg, seed)
+    expert = ScriptedExpert(scene, cfg, seed, base)
     tracker = SU.SuccessTracker(scene)
     H, W = cfg.image_size
     renderer = OffscreenRenderer(m, W, H, cfg.shadows) if H > 0 and W > 0 else None
@@ -339,9 +357,12 @@ def run_episode(task: str, seed: int, cfg: ScriptedExpertConfig = ScriptedExpert
             record_cues()
         _record_state(rec, scene, d)
         rec["actions"].append(np.r_[q_t, g_t].astype(np.float32))
-        d.ctrl[scene.arm_ctrl] = q_t + noise.step()
-        d.ctrl[scene.finger_ctrl] = g_t * fmax
-        mujoco.mj_step(m, d, nstep=nsub)
+        if step_fn is None:
+            d.ctrl[scene.arm_ctrl] = q_t + noise.step()
+            d.ctrl[scene.finger_ctrl] = g_t * fmax
+            mujoco.mj_step(m, d, nstep=nsub)
+        else:
+            step_fn(d, q_t + noise.step(), np.full(2, g_t * fmax), nsub)
         tracker.update(d)
         steps += 1
         return True

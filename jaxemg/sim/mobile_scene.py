@@ -159,7 +159,8 @@ def _collide_arm_with_scene(spec: mujoco.MjSpec) -> None:
     legs touch the robot."""
     for link in ARM.links:
         for g in spec.body(link.name).geoms:
-            g.conaffinity = builder.WORLD_CONTYPE | OBJ_CONTYPE
+            if g.conaffinity:          # the builder's collision capsules (not the visual-only ones)
+                g.conaffinity = builder.WORLD_CONTYPE | OBJ_CONTYPE
     for name in [link.name for link in ARM.links] + list(FINGERS):
         spec.body(name).gravcomp = 0.0     # decisions.md: the base must carry the arm's weight
     for i in range(4):

@@ -99,12 +99,13 @@ class PostureDriver:
         """Starts the controller in ``mode`` ("stand" / "crouch"; default the scene's start mode)."""
         self.controller.reset(MODES.index(mode or self.scene.config.start_mode))
 
-    def step(self, data: mujoco.MjData, target_world, goal, arm_q, fingers=(0.0, 0.0),
-             stance_mode: float | None = None) -> R.ControlOutput:
-        """One control step (module docstring): ``target_world`` (3,) target object, m, world;
-        ``goal`` (3,) stance (x*, y*, psi*), m / rad, world; ``arm_q`` (6,) and ``fingers`` (2,)
-        servo targets, rad / m; ``stance_mode`` h* (1 crouch, 0 stand; default the paper's rule on
-        the target height). Returns the controller's output (leg targets, mode, blend)."""
+    def command(self, data: mujoco.MjData, target_world, goal, arm_q, fingers=(0.0, 0.0),
+                stance_mode: float | None = None) -> R.ControlOutput:
+        """Sets ``data.ctrl`` for one control step (module docstring) without stepping the physics:
+        ``target_world`` (3,) target object, m, world; ``goal`` (3,) stance (x*, y*, psi*), m / rad,
+        world; ``arm_q`` (6,) and ``fingers`` (2,) servo targets, rad / m; ``stance_mode`` h* (1
+        crouch, 0 stand; default the paper's rule on the target height). Returns the controller's
+        output (leg targets, mode, blend)."""
         tgt = np.asarray(target_world, np.float64).reshape(1, 3)
         g = np.asarray(goal, np.float64).reshape(1, 3)
         if not (np.all(np.isfinite(tgt)) and np.all(np.isfinite(g))):
@@ -121,6 +122,12 @@ class PostureDriver:
         data.ctrl[lay.legs_u] = out.targets_mujoco[0]
         data.ctrl[lay.arm_u] = self.scene.arm_ctrl(data, arm_q)
         data.ctrl[lay.fingers_u] = fingers
+        return out
+
+    def step(self, data: mujoco.MjData, target_world, goal, arm_q, fingers=(0.0, 0.0),
+             stance_mode: float | None = None) -> R.ControlOutput:
+        """:meth:`command`, then ``n_substeps`` physics steps (one control period)."""
+        out = self.command(data, target_world, goal, arm_q, fingers, stance_mode)
         mujoco.mj_step(self.scene.model, data, nstep=self.n_substeps)
         return out
 

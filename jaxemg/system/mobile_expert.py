@@ -1,0 +1,95 @@
+"""Scripted-expert episodes in the mobile scenes, the base held by the posture controller.
+
+:class:`BaseHold` is the physics of a mobile scene with two clocks: the posture driver
+(:class:`jaxemg.system.posture_driver.PostureDriver`, 50 Hz) commands the legs every
+``driver.n_substeps`` physics steps, while a manipulation controller (the scripted expert, later
+the VLA, 30 Hz) sets the arm and finger targets once per its own control step; the arm targets
+carry the scene's gravity feed-forward. :func:`run_mobile_episode` places the base at a pose
+(the loop's "base placed at the stance by the simulator"), lets the posture controller settle it
+(switching to the rule's mode), then runs the scripted expert
+(:func:`jaxemg.sim.expert.record_episode`) with the base pose where it stands.
+"""
+from __future__ import annotations
+
+import dataclasses
+
+import mujoco
+import numpy as np
+
+from jaxemg.robot import poses
+from jaxemg.sim.expert import Episode, ScriptedExpertConfig, record_episode
+from jaxemg.sim.geometry_np import yaw_quat
+from jaxemg.sim.mobile_scene import MobileScene, MobileSceneConfig, build_mobile_scene
+from jaxemg.sim.tasks import HOME_Q
+from jaxemg.system.posture_driver import PostureDriver
+
+
+class BaseHold:
+    """``step_fn`` of :func:`jaxemg.sim.expert.record_episode` for a mobile scene (module docstring).
+
+    Args:
+      driver: the posture driver of the scene.
+      target_world: (3,) target object, m, world (the posture policy's target).
+      goal: (3,) stance (x*, y*, psi*) the policy holds, m / rad, world.
+      stance_mode: h* (1 crouch, 0 stand), default the paper's rule on the target height.
+    Attributes ``fell`` (a fall at any posture tick so far) and ``steps`` (physics steps).
+    """
+
+    def __init__(self, driver: PostureDriver, target_world, goal, stance_mode: float | None = None):
+        self.driver, self.stance_mode = driver, stance_mode
+        self.target = np.asarray(target_world, np.float64)
+        self.goal = np.asarray(goal, np.float64)
+        self.steps, self.fell, self.last = 0, False, None
+
+    def __call__(self, d: mujoco.MjData, arm_q, fingers, n: int) -> None:
+        drv, ms = self.driver, self.driver.scene
+        arm_q = np.asarray(arm_q, np.float64)
+        d.ctrl[ms.scene.arm_ctrl] = ms.arm_ctrl(d, arm_q)
+        d.ctrl[ms.scene.finger_ctrl] = fingers
+        for _ in range(int(n)):
+            if self.steps % drv.n_substeps == 0:
+                self.last = drv.command(d, self.target, self.goal, arm_q, fingers, self.stance_mode)
+                self.fell = self.fell or drv.fallen(d)
+            mujoco.mj_step(ms.model, d)
+            self.steps += 1
+
+
+def place_base(ms: MobileScene, d: mujoco.MjData, pose, mode: str) -> None:
+    """Moves the base to ``pose`` (x, y, yaw) on the floor, legs at ``mode``'s nominal pose (feet on
+    the floor), at rest; the arm and the objects stay as they are."""
+    legs = np.asarray(poses.NOMINAL_POSES[mode], np.float64)
+    q0 = poses.standing_qpos(ms.model, legs, d.qpos[ms.scene.arm_qpos])
+    b = ms.scene.base_qpos
+    d.qpos[b] = np.r_[pose[0], pose[1], q0[2], yaw_quat(float(pose[2]))]
+    d.qpos[ms.scene.leg_qpos] = legs
+    d.qvel[:] = 0.0
+    mujoco.mj_forward(ms.model, d)
+
+
+def run_mobile_episode(task: str, seed: int, export_dir: str, method: str = "policy",
+                       config: MobileSceneConfig | None = None, pose=None,
+                       expert: ScriptedExpertConfig | None = None, settle: float = 1.0) -> tuple[Episode, BaseHold]:
+    """The scripted expert in the mobile scene of ``task`` / ``seed``, the base placed at ``pose``
+    (x, y, yaw; default the layout stance) in the scene's start mode and held by the posture
+    policy of ``export_dir`` (``method`` "policy" or "rule_switch") towards the first pick; after
+    ``settle`` s of posture control while the arm moves from its stow pose to ``HOME_Q`` (the
+    welded tasks' start pose, above a 0.30 m table). Returns the episode (no images or cues unless
+    ``expert`` asks; the cue frames assume a base at the scene's ``base_pos``, so cues are off)
+    and the :class:`BaseHold` (falls, last controller output)."""
+    ms = build_mobile_scene(task, seed, config)
+    d = mujoco.MjData(ms.model)
+    ms.reset(d)
+    place_base(ms, d, ms.layout_stance if pose is None else pose, ms.config.start_mode)
+    drv = PostureDriver.from_dir(export_dir, ms, method)
+    drv.reset()
+    first = next(k for k, o in enumerate(ms.scene.objects) if o.role == "pick")
+    hold = BaseHold(drv, ms.scene.object_center(d, first), ms.base_pose(d))
+    arm0, home = d.qpos[ms.scene.arm_qpos].copy(), np.asarray(HOME_Q, np.float64)
+    fingers = np.full(2, d.ctrl[ms.scene.finger_ctrl][0])
+    n = max(1, int(round(settle * ms.scene.config.fps)))
+    for i in range(n):      # the arm from its stow pose to the tasks' start pose (smoothstep)
+        u = min(1.0, (i + 1) / (0.6 * n))
+        hold(d, arm0 + (home - arm0) * u * u * (3 - 2 * u), fingers, ms.scene.config.substeps)
+    cfg = dataclasses.replace(expert or ScriptedExpertConfig(image_size=(0, 0)), record_cues=False)
+    base = (d.qpos[ms.scene.base_qpos][:3].copy(), d.qpos[ms.scene.base_qpos][3:7].copy())
+    return record_episode(ms.scene, d, cfg, seed, step_fn=hold, base=base), hold
