@@ -34,3 +34,14 @@ def rate(flags: np.ndarray, z: float = 1.96) -> dict:
     k, n = int(flags.sum()), int(flags.size)
     lo, hi = wilson(k, n, z)
     return {"k": k, "n": n, "rate": k / n if n else float("nan"), "lo": lo, "hi": hi}
+
+
+def sign_test(wins: int, losses: int) -> float:
+    """Two-sided exact binomial p-value of ``wins`` vs ``losses`` under p = 1/2 (1.0 if both 0):
+    the exact McNemar test of two methods on shared trials (discordant pairs only)."""
+    n = wins + losses
+    if n == 0:
+        return 1.0
+    k = min(wins, losses)
+    p = sum(math.comb(n, i) for i in range(k + 1)) / 2.0 ** n
+    return min(1.0, 2.0 * p)

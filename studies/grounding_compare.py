@@ -32,7 +32,7 @@ sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 import numpy as np  # noqa: E402
 
 from bench._common import table  # noqa: E402
-from jaxemg.stats import wilson  # noqa: E402
+from jaxemg.stats import sign_test, wilson  # noqa: E402
 
 
 def load_run(spec: str, setting: str | None) -> tuple[str, dict[int, dict]]:
@@ -70,16 +70,6 @@ def trial_error(r: dict, fail_error: float) -> float:
     if r.get("status") != "found" or e is None or not math.isfinite(float(e)):
         return fail_error
     return float(e)
-
-
-def sign_test(wins: int, losses: int) -> float:
-    """Two-sided exact binomial p-value of ``wins`` vs ``losses`` under p = 1/2 (1.0 if both 0)."""
-    n = wins + losses
-    if n == 0:
-        return 1.0
-    k = min(wins, losses)
-    p = sum(math.comb(n, i) for i in range(k + 1)) / 2.0 ** n
-    return min(1.0, 2.0 * p)
 
 
 def paired_bootstrap(a: np.ndarray, b: np.ndarray, stat, resamples: int, seed: int = 0):

@@ -13,6 +13,7 @@ from jaxemg.export import exporter
 from jaxemg.export.manifest import Manifest
 from jaxemg.sim.mobile_scene import MobileSceneConfig, build_mobile_scene
 from jaxemg.sim.tasks import HOME_Q, TaskSceneConfig
+from jaxemg.system.mobile_expert import run_mobile_episode
 from jaxemg.system.posture_driver import PostureDriver, PostureMismatch
 
 
@@ -92,3 +93,13 @@ def test_policy_path_runs_on_the_export(export_dir):
     np.testing.assert_array_equal(d.ctrl[0:12], out.targets_mujoco[0])
     with pytest.raises(ValueError, match="finite"):
         drv.step(d, (np.nan, 0.0, 0.5), (0.0, 0.0, 0.0), d.qpos[ms.scene.arm_qpos])
+
+
+@pytest.mark.parametrize("mode", ["stand", "crouch"])
+def test_the_expert_grasps_in_the_mobile_scene_with_the_base_held(export_dir, mode):
+    """The scripted expert picks and places the banana with the free base held by the rule switch
+    at the layout stance (from crouch it stands up first), the arm colliding with the scene."""
+    ep, hold = run_mobile_episode("banana_to_bowl", 0, export_dir, "rule_switch",
+                                  MobileSceneConfig(start_mode=mode))
+    assert ep.success and not hold.fell
+    assert int(hold.last.mode[0]) == 0                                   # standing at the 0.30 m table
