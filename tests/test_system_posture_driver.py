@@ -11,6 +11,7 @@ import pytest
 from export_helpers import make_tiny_run
 from jaxemg.export import exporter
 from jaxemg.export.manifest import Manifest
+from jaxemg.sim.expert import ScriptedExpertConfig
 from jaxemg.sim.mobile_scene import MobileSceneConfig, build_mobile_scene
 from jaxemg.sim.tasks import HOME_Q, TaskSceneConfig
 from jaxemg.system.mobile_expert import run_mobile_episode
@@ -103,3 +104,26 @@ def test_the_expert_grasps_in_the_mobile_scene_with_the_base_held(export_dir, mo
                                   MobileSceneConfig(start_mode=mode))
     assert ep.success and not hold.fell
     assert int(hold.last.mode[0]) == 0                                   # standing at the 0.30 m table
+
+
+def test_mobile_episode_records_wrist_images_and_cues_in_the_base_frame_where_it_stands(export_dir):
+    """Images and ground-truth cues of a mobile episode: the cue's target pose is the first pick in
+    the footprint frame of the base where it stands (placed 0.1 m aside, turned 0.2 rad), not of
+    the scene's start pose."""
+    pose = (0.0, 0.1, 0.2)
+    cfg = dataclasses.replace(ScriptedExpertConfig(), image_size=(24, 32), record_cues=True)
+    ep, hold = run_mobile_episode("banana_to_bowl", 1, export_dir, "rule_switch",
+                                  MobileSceneConfig(start_mode="stand"), pose=pose, expert=cfg, settle=0.5)
+    T = len(ep.actions)
+    assert ep.images.shape == (T, 24, 32, 3) and ep.images.std() > 5      # a real picture
+    assert ep.cues["target_mask"].shape[0] == T and ep.cues["target_mask"].any()
+    ms = hold.driver.scene
+    p0 = ep.object_poses[0][0]                                                  # the banana at the first step
+    R = np.zeros(9)
+    mujoco.mju_quat2Mat(R, p0[3:7].astype(np.float64))
+    centre = p0[:3] + R.reshape(3, 3) @ ms.scene.objects[0].center_offset
+    c, s = np.cos(pose[2]), np.sin(pose[2])
+    dx, dy = centre[0] - pose[0], centre[1] - pose[1]
+    # the base settles within a few mm and mrad of where it was placed
+    np.testing.assert_allclose(ep.cues["target_pose"][0][:3], [c * dx + s * dy, -s * dx + c * dy, centre[2]], atol=0.01)
+    assert np.hypot(*(ms.scene.base_pos[:2] - np.asarray(pose[:2]))) > 0.5   # the scene's own start is elsewhere

@@ -184,16 +184,13 @@ def _body_yaw(data: mujoco.MjData, body_id: int) -> float:
 class ScriptedExpert:
     """Plans joint-space waypoints with IK for one :class:`~jaxemg.sim.tasks.TaskScene`."""
 
-    def __init__(self, scene: TK.TaskScene, cfg: ScriptedExpertConfig = ScriptedExpertConfig(), seed: int = 0,
-                 base: tuple[np.ndarray, np.ndarray] | None = None):
-        """``base``: the base's (position (3,), wxyz quaternion (4,)) in the world while the arm works
-        (default the scene's ``base_pos`` / ``base_quat``: the welded base; a free base passes
-        where it stands)."""
+    def __init__(self, scene: TK.TaskScene, cfg: ScriptedExpertConfig = ScriptedExpertConfig(), seed: int = 0):
+        """IK is solved for a base at the scene's ``base_pos`` / ``base_quat`` (a free base: pass the
+        scene with the pose where it stands, ``dataclasses.replace``)."""
         self.scene, self.cfg = scene, cfg
         self.rng = np.random.default_rng([int(seed), 7_31])
-        pos, quat = base if base is not None else (scene.base_pos, scene.base_quat)
-        self.base_pos = jnp.asarray(pos, jnp.float32)
-        self.base_quat = jnp.asarray(quat, jnp.float32)
+        self.base_pos = jnp.asarray(scene.base_pos, jnp.float32)
+        self.base_quat = jnp.asarray(scene.base_quat, jnp.float32)
         self.seeds = np.asarray(ak.ik_seeds())
         self.lo = np.asarray([l.range[0] for l in ARM.links])
         self.hi = np.asarray([l.range[1] for l in ARM.links])
@@ -315,18 +312,17 @@ def run_episode(task: str, seed: int, cfg: ScriptedExpertConfig = ScriptedExpert
 
 
 def record_episode(scene: TK.TaskScene, d: mujoco.MjData, cfg: ScriptedExpertConfig = ScriptedExpertConfig(),
-                   seed: int = 0, max_steps: int | None = None, step_fn=None,
-                   base: tuple[np.ndarray, np.ndarray] | None = None) -> Episode:
+                   seed: int = 0, max_steps: int | None = None, step_fn=None) -> Episode:
     """Runs the scripted expert on ``scene`` from the state in ``d`` and records it (as
     :func:`run_episode`, which calls it on a fresh welded-base scene).
 
     ``step_fn(d, arm_targets (6,), finger_targets (2,), n_physics_steps)`` advances the physics by
     one control step with those servo targets (default: write them to ``d.ctrl`` and ``mj_step``;
-    a free base passes one that also runs its posture controller); ``base``: where the base stands
-    (:class:`ScriptedExpert`)."""
+    a free base passes one that also runs its posture controller). The expert's IK and the cues'
+    footprint frame use ``scene.base_pos`` / ``base_quat``: for a free base, the pose where it stands."""
     noise = _OUNoise(cfg.action_noise, cfg.action_noise_tau, 1.0 / scene.config.fps, seed, cfg.action_noise_quiet)
     m = scene.model
-    expert = ScriptedExpert(scene, cfg, seed, base)
+    expert = ScriptedExpert(scene, cfg, seed)
     tracker = SU.SuccessTracker(scene)
     H, W = cfg.image_size
     renderer = OffscreenRenderer(m, W, H, cfg.shadows) if H > 0 and W > 0 else None

@@ -7,7 +7,7 @@ the VLA, 30 Hz) sets the arm and finger targets once per its own control step; t
 carry the scene's gravity feed-forward. :func:`run_mobile_episode` places the base at a pose
 (the loop's "base placed at the stance by the simulator"), lets the posture controller settle it
 (switching to the rule's mode), then runs the scripted expert
-(:func:`jaxemg.sim.expert.record_episode`) with the base pose where it stands.
+(:func:`jaxemg.sim.expert.record_episode`) on the scene with the base pose where it stands.
 """
 from __future__ import annotations
 
@@ -73,9 +73,9 @@ def run_mobile_episode(task: str, seed: int, export_dir: str, method: str = "pol
     (x, y, yaw; default the layout stance) in the scene's start mode and held by the posture
     policy of ``export_dir`` (``method`` "policy" or "rule_switch") towards the first pick; after
     ``settle`` s of posture control while the arm moves from its stow pose to ``HOME_Q`` (the
-    welded tasks' start pose, above a 0.30 m table). Returns the episode (no images or cues unless
-    ``expert`` asks; the cue frames assume a base at the scene's ``base_pos``, so cues are off)
-    and the :class:`BaseHold` (falls, last controller output)."""
+    welded tasks' start pose, above a 0.30 m table). The expert's IK and the cues' footprint frame
+    use the base pose after the settle. Returns the episode (no images unless ``expert`` asks) and
+    the :class:`BaseHold` (falls, last controller output)."""
     ms = build_mobile_scene(task, seed, config)
     d = mujoco.MjData(ms.model)
     ms.reset(d)
@@ -90,6 +90,6 @@ def run_mobile_episode(task: str, seed: int, export_dir: str, method: str = "pol
     for i in range(n):      # the arm from its stow pose to the tasks' start pose (smoothstep)
         u = min(1.0, (i + 1) / (0.6 * n))
         hold(d, arm0 + (home - arm0) * u * u * (3 - 2 * u), fingers, ms.scene.config.substeps)
-    cfg = dataclasses.replace(expert or ScriptedExpertConfig(image_size=(0, 0)), record_cues=False)
-    base = (d.qpos[ms.scene.base_qpos][:3].copy(), d.qpos[ms.scene.base_qpos][3:7].copy())
-    return record_episode(ms.scene, d, cfg, seed, step_fn=hold, base=base), hold
+    q = d.qpos[ms.scene.base_qpos]
+    here = dataclasses.replace(ms.scene, base_pos=q[:3].copy(), base_quat=q[3:7].copy())   # where it stands
+    return record_episode(here, d, expert or ScriptedExpertConfig(image_size=(0, 0)), seed, step_fn=hold), hold
