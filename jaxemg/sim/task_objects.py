@@ -167,14 +167,20 @@ def add_free_object(spec, obj: ObjectModel, name: str, pos, yaw: float, cfg: Tas
     return names
 
 
-def add_bowl(spec, obj: ObjectModel, name: str, pos, yaw: float) -> tuple[np.ndarray, float, float]:
-    """Static bowl: visual mesh + collision floor and wall ring; returns (inner_half, floor, rim)."""
+def _static_body(spec, obj: ObjectModel, name: str, pos, yaw: float, contype: int, conaffinity: int):
+    """A world-fixed body ``name`` at ``pos`` / ``yaw`` holding ``obj``'s geoms with these contact bits."""
     body = spec.worldbody.add_body()
     body.name = name
     body.pos, body.quat = [float(x) for x in pos], list(yaw_quat(yaw))
     for n in add_object(spec, body, obj, name):
         g = spec.geom(n)
-        g.contype = g.conaffinity = 0
+        g.contype, g.conaffinity = contype, conaffinity
+    return body
+
+
+def add_bowl(spec, obj: ObjectModel, name: str, pos, yaw: float) -> tuple[np.ndarray, float, float]:
+    """Static bowl: visual mesh + collision floor and wall ring; returns (inner_half, floor, rim)."""
+    body = _static_body(spec, obj, name, pos, yaw, 0, 0)
     R = float(obj.half_size[0])
     h = float(obj.height)
     t = 0.006
@@ -199,12 +205,8 @@ def add_bowl(spec, obj: ObjectModel, name: str, pos, yaw: float) -> tuple[np.nda
 
 
 def add_basket(spec, obj: ObjectModel, name: str, pos, yaw: float) -> tuple[np.ndarray, float, float]:
-    body = spec.worldbody.add_body()
-    body.name = name
-    body.pos, body.quat = [float(x) for x in pos], list(yaw_quat(yaw))
-    for n in add_object(spec, body, obj, name):
-        g = spec.geom(n)
-        g.contype, g.conaffinity = builder.WORLD_CONTYPE, OBJ_CONAFFINITY
+    """Static basket: its boxes collide as they are; returns (inner_half, floor, rim)."""
+    _static_body(spec, obj, name, pos, yaw, builder.WORLD_CONTYPE, OBJ_CONAFFINITY)
     bottom = obj.parts[0]
     t = float(obj.parts[1].size[0]) * 2
     inner = np.array([bottom.size[0] - t, bottom.size[1] - t])
