@@ -115,14 +115,22 @@ def check_episodes(cfg: PolicyConfig, episodes: list[dict]) -> None:
                              f"match action_dim {cfg.expert.action_dim} / proprio_dim {cfg.obs.proprio_dim}")
 
 
+def cue_arrays(cues: str) -> tuple[str, ...]:
+    """The episode arrays stage 2 reads for cue source ``cues``: :data:`CUE_ARRAYS` for "oracle",
+    :data:`FIELD_ARRAYS` for "field"."""
+    return CUE_ARRAYS if cues == "oracle" else FIELD_ARRAYS
+
+
 def check_cue_arrays(episodes: list[dict], cues: str) -> None:
     """ValueError naming the first episode without the stage-2 arrays of cue source ``cues``
-    (:data:`CUE_ARRAYS` for "oracle", :data:`FIELD_ARRAYS` for "field") and how to make them."""
+    (:func:`cue_arrays`) and how to make them."""
     for i, ep in enumerate(episodes):
-        if cues == "oracle" and not all(k in ep for k in CUE_ARRAYS):
+        if all(k in ep for k in cue_arrays(cues)):
+            continue
+        if cues == "oracle":
             raise ValueError(f"episode {i}: stage 2 needs the cue arrays {CUE_ARRAYS} (demos recorded with "
                              "ScriptedExpertConfig(record_cues=True))")
-        if cues == "field" and not all(k in ep for k in FIELD_ARRAYS):
+        if cues == "field":
             raise ValueError(f"episode {i} ({ep['meta'].get('task')}, seed {ep['meta'].get('seed')}): no "
                              "Gaussian-field cues (python -m jaxemg.trials.field_cues DEMOS_DIR adds them)")
 
@@ -164,8 +172,7 @@ class DemoDataset:
             eps = self.episodes
             lengths = np.array([len(e["actions"]) for e in eps])
             ends = np.cumsum(lengths)
-            keys = ("images", "proprio", "actions") + (
-                (CUE_ARRAYS if self.cues == "oracle" else FIELD_ARRAYS) if self.semantic else ())
+            keys = ("images", "proprio", "actions") + (cue_arrays(self.cues) if self.semantic else ())
             flat = {k: np.concatenate([e[k][:n] for e, n in zip(eps, lengths)]) for k in keys}
             flat["start"], flat["end"] = np.repeat(ends - lengths, lengths), np.repeat(ends, lengths)
             flat["episode"] = np.repeat(np.arange(len(eps)), lengths)

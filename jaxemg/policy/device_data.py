@@ -25,8 +25,8 @@ from flax import struct
 
 from jaxemg.grounding.cues import Cues
 from jaxemg.policy.config import PolicyConfig
-from jaxemg.policy.dataset import CUE_ARRAYS, CUE_FIELDS, CUE_SOURCES, FIELD_ARRAYS, check_cue_arrays, \
-    check_episodes, instruction_vector
+from jaxemg.policy.dataset import CUE_FIELDS, CUE_SOURCES, FIELD_ARRAYS, check_cue_arrays, check_episodes, \
+    cue_arrays, instruction_vector
 from jaxemg.policy.model import Observation
 from jaxemg.policy.train import Batch
 from jaxemg.sim.oracle_cues import CLASS_COLOURS
@@ -64,7 +64,7 @@ def pack(cfg: PolicyConfig, episodes: list[dict], cues: str | None = None) -> De
     ``jax.device_put`` it to train."""
     if cues is not None and cues not in CUE_SOURCES:
         raise ValueError(f"cues: expected None or one of {CUE_SOURCES}, got {cues!r}")
-    keys = () if cues is None else (CUE_ARRAYS if cues == "oracle" else FIELD_ARRAYS)
+    keys = () if cues is None else cue_arrays(cues)
     if cues is not None:
         check_cue_arrays(episodes, cues)
     check_episodes(cfg, episodes)

@@ -28,10 +28,10 @@ from jaxemg.robot.go2_params import GO2, LEG_JOINTS, LEGS, Go2Params, Inertial
 from jaxemg.robot.transforms import camera_rotation
 
 ROBOT_CONTYPE, ROBOT_CONAFFINITY = 1, 2
+WORLD_CONTYPE, WORLD_CONAFFINITY = 2, 1
 GRIPPER_PALM_GAP = 0.045
 """m: the last arm link's collision capsule ends this far short of the TCP; with its 2 cm radius it
 reaches 0.5 cm short of the finger pads' top (the pads span +-2 cm about the TCP)."""
-WORLD_CONTYPE, WORLD_CONAFFINITY = 2, 1
 
 NQ_BASE, NQ_LEGS, NQ_ARM, NQ_FINGERS = 7, 12, 6, 2
 LEG_QPOS = slice(7, 19)

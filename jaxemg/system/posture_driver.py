@@ -22,13 +22,14 @@ iteration): running the policy here is itself a sim-to-sim transfer.
 from __future__ import annotations
 
 import math
+import os
 
 import mujoco
 import numpy as np
 
 from jaxemg.export import runtime as R
 from jaxemg.export import sim2sim as S2S
-from jaxemg.export.manifest import MODES, Manifest
+from jaxemg.export.manifest import FILENAME, MODES, Manifest
 from jaxemg.sim.mobile_scene import MobileScene
 
 
@@ -92,7 +93,7 @@ class PostureDriver:
         """The driver of an export directory; ``method`` "policy" or "rule_switch"."""
         if method not in S2S.METHODS:
             raise ValueError(f"method must be one of {S2S.METHODS}, got {method!r}")
-        m = Manifest.load(f"{export_dir}/deploy.json", verify_files=True)
+        m = Manifest.load(os.path.join(export_dir, FILENAME), verify_files=True)
         return cls(m, scene, R.load_policy(export_dir, runtime, m) if method == "policy" else None)
 
     def reset(self, mode: str | None = None) -> None:
