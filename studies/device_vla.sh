@@ -20,7 +20,9 @@
 #   (s: stage 1 runs at most this long, leaving time for stage 2 and trials from its latest checkpoint),
 #   CUES ("oracle": the cue sources each stage-2 run is tried with, studies/vla.py's CUE_SOURCES;
 #   a run with cues c other than oracle is labelled MODE_c), GROUND_ARGS (extra studies/vla.py
-#   arguments, e.g. "--ground-size 48x64 --ground-iterations 60" for the Gaussian-field cues).
+#   arguments, e.g. "--ground-size 48x64 --ground-iterations 60" for the Gaussian-field cues),
+#   S1_SET (extra stage-1 config overrides, e.g. "--set policy.expert.width=128"; stage 2 takes the
+#   network from the stage-1 run).
 # The stage-1 and stage-2 run directories (no demos) come back as $OUT/runs.tgz (~3 MB each).
 set -o pipefail
 TASKS=${TASKS:-banana_to_bowl,cluttered_banana_to_bowl,bottle_to_basket,ordered_into_bowl}
@@ -52,7 +54,7 @@ cp "$DEMOS_DIR/summary.json" "$OUT/demos_summary.json"
 
 stamp "stage 1"
 [ -n "$REUSE" ] && [ -d "$RUNS/s1" ] || { rm -rf "$RUNS/s1"; L=$(left); [ -n "$S1_LIMIT" ] && [ "$S1_LIMIT" -lt "$L" ] && L=$S1_LIMIT
-    timeout "$L" python3 studies/vla_image.py --config configs/policy_eval_cpu.py --set "policy.obs.image_size=$SIZE" \
+    timeout "$L" python3 studies/vla_image.py --config configs/policy_eval_cpu.py --set "policy.obs.image_size=$SIZE" ${S1_SET:-} \
     --tasks "$TASKS" --demos-dir "$DEMOS_DIR" --demos "${DEMOS:-100}" --steps "${S1_STEPS:-24000}" \
     --eval-at "${S1_SAVE:-}" --block 2000 --batch "${BATCH:-256}" --shift "${SHIFT:-4}" --cosine --ema 0.999 --trials "${S1_TRIALS:-0}" \
     --seed0 "${SEED0:-500}" --workers 15 --run-dir "$RUNS/s1" --json "$OUT/stage1.json" 2>&1 | quiet 20; }
