@@ -5,17 +5,6 @@ import os
 # Deterministic GPU reductions: "same key, same trajectory" holds bitwise on CPU by default; on
 # GPUs XLA's scatter/segment sums (MJX contacts) use atomics unless this flag is set.
 os.environ.setdefault("XLA_FLAGS", "--xla_gpu_deterministic_ops=true")
-# Most test files are compile-bound on CPU (a few steps after a compile of seconds to minutes):
-# LLVM at -O0 without its expensive passes compiles them ~40 % faster (tests/test_posture_env.py
-# 109 s -> 61 s on 2 cores) and changes no float semantics (no fast-math either way), but the files
-# that run long programs (Gaussian fits, closed-loop trials: RUNTIME_BOUND) get up to 2x slower.
-# So under xdist the first worker (gw0) compiles as users' runs do and takes the runtime-bound
-# files first (pytest_xdist_make_scheduler below); the other workers compile fast.
-# JAXEMG_TEST_FAST_COMPILE=0 compiles as users' runs do everywhere.
-if (os.environ.get("JAXEMG_TEST_FAST_COMPILE", "1") != "0"
-        and os.environ.get("PYTEST_XDIST_WORKER", "gw0") != "gw0"):
-    os.environ["XLA_FLAGS"] = (os.environ["XLA_FLAGS"] + " --xla_backend_optimization_level=0"
-                               " --xla_llvm_disable_expensive_passes=true")
 os.environ.setdefault("JAX_PLATFORMS", "cpu")
 # JAX's persistent compilation cache: many test files (each in its own xdist worker) compile the
 # same programs (the posture env's step, the fit, the VLA's sampler) at the same shapes; a
@@ -33,48 +22,6 @@ if os.environ.get("JAXEMG_TEST_JAX_CACHE", "1") != "0":
 import pathlib
 
 import pytest
-
-# Test files whose time is mostly running compiled programs, longest first (measured 2026-12-25,
-# 2 cores: -O0 made these slower or no faster); they go to the optimising worker gw0.
-RUNTIME_BOUND = ("test_system_loop.py", "test_grounding_pipeline.py", "test_grounding_views.py",
-                 "test_sim_tasks.py", "test_trials_gaussian_cues.py", "test_video.py",
-                 "test_checkpoint.py", "test_cli.py", "test_precision.py",
-                 "test_system_posture_driver.py", "test_system_tables.py")
-# The heaviest of the others, longest first, so that no long file starts last.
-LONG_FIRST = ("test_grounding_localize.py", "test_studies_vla.py", "test_policy_training.py",
-              "test_evaluate.py", "test_sharding.py", "test_splat_fit.py", "test_physics_c.py",
-              "test_policy_model.py", "test_splat_rasterize_chunked.py", "test_posture_env.py",
-              "test_ppo.py", "test_features_models.py", "test_policy_state.py", "test_damaged_runs.py")
-
-
-def pytest_xdist_make_scheduler(config, log):
-    """``--dist loadfile`` with routing: gw0 (optimised compiles) takes the RUNTIME_BOUND files
-    first, the other workers (fast compiles) the rest, long files first; any worker takes any file
-    once its own kind is used up. Falls back to xdist's own scheduler if its internals differ."""
-    try:
-        from xdist.scheduler import LoadFileScheduling
-    except ImportError:
-        return None
-    if not hasattr(LoadFileScheduling, "_assign_work_unit"):
-        return None
-
-    def rank(scope: str, runtime: bool) -> tuple:
-        name = scope.rsplit("/", 1)[-1].split("::")[0]
-        own, other = (RUNTIME_BOUND, LONG_FIRST) if runtime else (LONG_FIRST, RUNTIME_BOUND)
-        if name in own:
-            return (0, own.index(name))
-        return (2, other.index(name)) if name in other else (1, 0)
-
-    class Routed(LoadFileScheduling):
-        def _assign_work_unit(self, node):
-            queue = getattr(self, "workqueue", None)
-            if queue and hasattr(queue, "move_to_end"):
-                runtime = getattr(getattr(node, "gateway", None), "id", "gw0") == "gw0"
-                best = min(queue, key=lambda s: rank(s, runtime))
-                queue.move_to_end(best, last=False)
-            super()._assign_work_unit(node)
-
-    return Routed(config, log)
 
 REFERENCE = pathlib.Path(__file__).resolve().parents[2] / "shared" / "reference" / "menagerie_unitree_go2"
 
