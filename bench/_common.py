@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import json
+import statistics
 import time
 
 import jax
@@ -20,6 +21,22 @@ def timed(fn, *args, repeats: int = 3) -> tuple[float, float, object]:
         out = jax.block_until_ready(fn(*args))
         best = min(best, time.perf_counter() - t0)
     return first, best, out
+
+
+def time_calls(fn, args=(), warmup: int = 0, repeats: int = 10) -> tuple[float, float, float]:
+    """(compile + first call s, median s, min s) of ``fn(*args)`` over ``repeats`` timed calls after
+    ``warmup`` untimed ones; every call is waited for (``jax.block_until_ready``)."""
+    t0 = time.perf_counter()
+    jax.block_until_ready(fn(*args))
+    first = time.perf_counter() - t0
+    for _ in range(warmup):
+        jax.block_until_ready(fn(*args))
+    times = []
+    for _ in range(max(int(repeats), 1)):
+        t0 = time.perf_counter()
+        jax.block_until_ready(fn(*args))
+        times.append(time.perf_counter() - t0)
+    return first, statistics.median(times), min(times)
 
 
 def table(headers: list[str], rows: list[list]) -> str:

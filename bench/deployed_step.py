@@ -17,7 +17,6 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import os
-import statistics
 import sys
 import time
 
@@ -27,21 +26,12 @@ import jax  # noqa: E402
 import jax.numpy as jnp  # noqa: E402
 import numpy as np  # noqa: E402
 
-from bench._common import machine, machine_line, table, write_json  # noqa: E402
+from bench._common import machine, machine_line, table, time_calls, write_json  # noqa: E402
 from bench.vla_latency import policy_config  # noqa: E402
 from jaxemg.export.runtime import PolicyWeights, PostureController  # noqa: E402
 from jaxemg.policy import model as M  # noqa: E402
 from jaxemg.system import deployed_step as D  # noqa: E402
 from jaxemg.system.posture_driver import PostureExport  # noqa: E402
-
-
-def _median(fn, repeats: int) -> float:
-    times = []
-    for _ in range(repeats):
-        t0 = time.perf_counter()
-        jax.block_until_ready(fn())
-        times.append(time.perf_counter() - t0)
-    return statistics.median(times)
 
 
 def _random_actor(export: PostureExport, hidden: tuple[int, ...]) -> PostureExport:
@@ -77,16 +67,17 @@ def measure(export: PostureExport, vla: str, execute: int, repeats: int) -> dict
     jax.block_until_ready(step(fresh, s, arm))
     compile_s = time.perf_counter() - t0
     warm, _ = step(fresh, s, arm)                         # a chunk sampled: the next ticks only read it
-    posture_tick = _median(lambda: step(warm, s, arm)[1].legs, repeats)
-    chunk_tick = _median(lambda: step(fresh, s, arm)[1].legs, max(3, repeats // 10))
+    posture_tick = time_calls(lambda: step(warm, s, arm)[1].legs, repeats=repeats)[1]
+    chunk_tick = time_calls(lambda: step(fresh, s, arm)[1].legs, repeats=max(3, repeats // 10))[1]
     sample = jax.jit(lambda p, o, c, k: M.sample_actions(cfg, True, p, stats, o, c, k))
     jax.block_until_ready(sample(params, obs, cues, key))
-    sample_s = _median(lambda: sample(params, obs, cues, key), max(3, repeats // 10))
+    sample_s = time_calls(lambda: sample(params, obs, cues, key), repeats=max(3, repeats // 10))[1]
     ref = PostureController(export.manifest, export.policy)
     ref.reset(0)
     o = ref.observation(*(np.asarray(x) for x in (s.gravity, s.gyro, s.leg_pos, s.leg_vel, s.arm_pos, s.target,
                                                   s.stance_err)), target_height=0.35, stance_mode=0.0)
-    numpy_s = _median(lambda: ref.act(o) if export.policy is not None else ref.apply(np.zeros(13, np.float32)), repeats)
+    numpy_step = (lambda: ref.act(o)) if export.policy is not None else (lambda: ref.apply(np.zeros(13, np.float32)))
+    numpy_s = time_calls(numpy_step, repeats=repeats)[1]
     hidden = [int(b.shape[0]) for _, b in net.hidden]
     return {"vla": vla, "image_size": list(cfg.obs.image_size), "actor_hidden": hidden, "execute": execute,
             "compile_s": compile_s, "posture_tick_ms": 1e3 * posture_tick, "chunk_tick_ms": 1e3 * chunk_tick,

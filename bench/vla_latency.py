@@ -23,7 +23,6 @@ import argparse
 import dataclasses
 import json
 import os
-import statistics
 import sys
 import time
 
@@ -32,25 +31,10 @@ sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 import jax  # noqa: E402
 import jax.numpy as jnp  # noqa: E402
 
-from bench._common import machine, machine_line, table  # noqa: E402
+from bench._common import machine, machine_line, table, time_calls  # noqa: E402
 from jaxemg import config as C  # noqa: E402
 from jaxemg.policy import model as M  # noqa: E402
 from jaxemg.policy.config import InjectorConfig, PolicyConfig, expert_preset  # noqa: E402
-
-
-def _time(fn, args, warmup: int, repeats: int) -> tuple[float, float, float]:
-    """(compile + first call s, median s, min s)."""
-    t0 = time.perf_counter()
-    jax.block_until_ready(fn(*args))
-    first = time.perf_counter() - t0
-    for _ in range(warmup):
-        jax.block_until_ready(fn(*args))
-    times = []
-    for _ in range(repeats):
-        t0 = time.perf_counter()
-        jax.block_until_ready(fn(*args))
-        times.append(time.perf_counter() - t0)
-    return first, statistics.median(times), min(times)
 
 
 def _encode(cfg: PolicyConfig, params, stats, obs, cues):
@@ -86,7 +70,7 @@ def measure(size: str, dtype: str, injected, batch: int, warmup: int, repeats: i
     stats = M.identity_stats(cfg, pose=True)        # a stage-2 run's statistics (r_t normalised too)
     obs, cues = M.random_inputs(cfg, batch, jax.random.fold_in(key, 2))
     sample_key = jax.random.PRNGKey(3)
-    first, med, best = _time(lambda p, o, c, k: M.sample_actions(cfg, True, p, stats, o, c, k),
+    first, med, best = time_calls(lambda p, o, c, k: M.sample_actions(cfg, True, p, stats, o, c, k),
                              (params, obs, cues, sample_key), warmup, repeats)
     row = {"size": size, "image_size": list(cfg.obs.image_size), "dtype": dtype, "layer_norm": layer_norm,
            "width": cfg.expert.width, "depth": cfg.expert.depth,
@@ -96,7 +80,7 @@ def measure(size: str, dtype: str, injected, batch: int, warmup: int, repeats: i
            "chunk_ms_median": med * 1e3, "chunk_ms_min": best * 1e3}
     if encode:
         enc = jax.jit(_encode, static_argnums=0)
-        _, emed, _ = _time(lambda p, o, c: enc(cfg, p, stats, o, c), (params, obs, cues), warmup, repeats)
+        _, emed, _ = time_calls(lambda p, o, c: enc(cfg, p, stats, o, c), (params, obs, cues), warmup, repeats)
         row["encode_ms_median"] = emed * 1e3
     return row
 
