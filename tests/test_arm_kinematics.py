@@ -102,6 +102,7 @@ def test_fk_vmap_equals_per_sample():
             np.testing.assert_allclose(np.asarray(a[i]), np.asarray(b), atol=1e-6, rtol=0)
 
 
+@pytest.mark.slow
 def test_jacobian_matches_autodiff():
     q, bp, bq = _random_batch(5, seed=3)
     for i in range(len(q)):
@@ -116,6 +117,7 @@ def test_jacobian_matches_autodiff():
             np.testing.assert_allclose([W[2, 1], W[0, 2], W[1, 0]], np.asarray(J[3:, j]), atol=1e-5)
 
 
+@pytest.mark.slow
 def test_rotation_helpers():
     rng = np.random.default_rng(4)
     quats = _random_quat(rng, 50)
@@ -138,6 +140,7 @@ def _fk_targets(n, seed):
     return q, bp.astype(np.float32), bq.astype(np.float32), fk
 
 
+@pytest.mark.slow
 def test_ik_position_reaches_fk_targets():
     q_true, bp, bq, fk = _fk_targets(48, seed=5)
     seeds = ak.ik_seeds()
@@ -171,6 +174,7 @@ def test_ik_far_target_infeasible():
         assert bool(res.within_limits)
 
 
+@pytest.mark.slow
 def test_ik_with_orientation():
     q_true, bp, bq, fk = _fk_targets(24, seed=6)
     seeds = ak.ik_seeds(num_random=16)

@@ -20,6 +20,7 @@ def _state(x):
             "rng": jax.random.PRNGKey(int(x)), "opt": (jnp.zeros(4), jnp.ones(2, jnp.int32))}
 
 
+@pytest.mark.slow
 def test_roundtrip_latest_and_named(tmp_path):
     for s in (1, 2, 3, 4):
         ckpt.save(tmp_path, s, _state(float(s)), {"step": s, "config": {"a": [1, 2]}}, max_to_keep=3)
@@ -71,6 +72,7 @@ def _big_state(x):
     return {"w": w, "n": jnp.int32(x), "b": jnp.arange(300.0) * x}
 
 
+@pytest.mark.slow
 def test_damaged_latest_falls_back_in_one_line_and_is_kept(tmp_path, capfd):
     for s in (1, 2, 3):
         ckpt.save(tmp_path, s, _big_state(float(s)), {"step": s})

@@ -193,6 +193,7 @@ def _run(env, initial_mode):
     return res, out, z_end
 
 
+@pytest.mark.slow
 def test_first_observation_sees_the_placed_target(nominal_env):
     env = nominal_env
     # NOMINAL episodes, as the geometry tests: the same reset batch, one compiled reset

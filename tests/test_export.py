@@ -45,6 +45,7 @@ def _jax_reference(run, obs):
     return action, logit
 
 
+@pytest.mark.slow
 def test_onnx_and_numpy_runtime_match_jax_policy(tiny):
     run, m, out = tiny
     obs = random_observations(run.state, 1000)
@@ -68,6 +69,7 @@ def test_onnx_and_numpy_runtime_match_jax_policy(tiny):
 
 
 @pytest.mark.parametrize("activation", ["elu", "swish", "tanh", "relu"])
+@pytest.mark.slow
 def test_graph_lowering_of_every_activation(activation):
     """Two hidden layers, every supported activation: ONNX = numpy = flax Actor on normalized obs."""
     import onnxruntime as ort

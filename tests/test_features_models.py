@@ -282,6 +282,7 @@ def hf_dino(tmp_path_factory):
 
 
 @pytest.mark.parametrize("hw", [(28, 28), (42, 21)])            # native 4 x 4 grid; 6 x 3 (interpolated)
+@pytest.mark.slow
 def test_dinov2_matches_hf(hf_dino, hw):
     torch = _torch()
     model, path = hf_dino

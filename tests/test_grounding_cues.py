@@ -2,6 +2,7 @@
 import jax
 import jax.numpy as jnp
 import numpy as np
+import pytest
 
 from jaxemg import views as V
 from jaxemg.grounding import cues as C
@@ -45,6 +46,7 @@ def _pixel(K, T, p):
     return int(uv[0, 1]), int(uv[0, 0])
 
 
+@pytest.mark.slow
 def test_heatmap_occupancy_and_pose():
     g, f, rel, sup, K, T, cam = _scene()
     base_pos, base_quat = jnp.array([-0.5, 0.1, 0.3]), jnp.array([np.cos(0.2), 0, 0, np.sin(0.2)])
@@ -67,6 +69,7 @@ def test_heatmap_occupancy_and_pose():
     assert occ[20:40].all() and not occ[:20].any() and not occ[40:].any()
 
 
+@pytest.mark.slow
 def test_semantic_pca_matches_numpy():
     g, f, *_ = _scene()
     w = np.asarray(g.opacity() * g.valid, np.float64)

@@ -139,6 +139,7 @@ def test_relevance_matches_numpy_reference():
         relevance(jnp.asarray(f), jnp.asarray(e_pos), jnp.asarray(e_neg), mode="nope")
 
 
+@pytest.mark.slow
 def test_localize_blob_centroid_status_and_vmap_over_queries():
     rng = np.random.default_rng(1)
     g, f, labels = _scene(_tabletop(rng), rng)
@@ -300,6 +301,7 @@ def test_planar_rejects_display_and_accepts_real_object():
     assert float(r4.planar.flatness) > 0.3
 
 
+@pytest.mark.slow
 def test_rigid_transform_invariance_and_vmap_over_scenes():
     rng = np.random.default_rng(6)
     g, f, _ = _scene(_tabletop(rng), rng)
@@ -347,6 +349,7 @@ def test_config_validation_and_file():
         GroundingConfig(delta=1.5).validate()
 
 
+@pytest.mark.slow
 def test_candidates_find_the_real_object_beside_its_photo():
     rng = np.random.default_rng(8)
     q, neg = _query("banana"), jnp.asarray(E_NEG)
@@ -416,6 +419,7 @@ def test_symmetric_completion_recovers_the_centre_of_a_one_sided_support():
     assert np.linalg.norm(np.asarray(b.position) - np.asarray(a.position)) < 0.006   # <= half its 1 cm height
 
 
+@pytest.mark.slow
 def test_support_components_match_bfs_reference_and_drop_a_light_stray_part():
     from jaxemg.grounding.components import component_keep, component_keep_reference
     rng = np.random.default_rng(7)
@@ -604,6 +608,7 @@ def _trimmed_plane_reference(x, w, keep, iterations):
     return c, n, std
 
 
+@pytest.mark.slow
 def test_trimmed_plane_ignores_strays_and_matches_reference():
     """PlanarConfig.trim_keep: a display face with a few support Gaussians on the table 3-10 cm
     in front of it (the table's fitted features blend into the picture's) is thick in the
@@ -644,6 +649,7 @@ def test_trimmed_plane_ignores_strays_and_matches_reference():
     np.testing.assert_allclose(np.asarray(std), std_ref, atol=1e-6)
 
 
+@pytest.mark.slow
 def test_rejected_candidate_is_split_into_its_connected_parts():
     """A real object 3.5 cm beside an upright picture of it, in the picture's plane (a bottle
     beside its photo display): one 8 cm ball takes both, and together they are flat (the

@@ -34,6 +34,7 @@ def _rot_angle(Ra, Rb) -> float:
 # ----------------------------------------------------------------------------- camera IK
 
 
+@pytest.mark.slow
 def test_camera_ik_recovers_reachable_poses_and_rejects_far_ones():
     rng = np.random.default_rng(3)
     lo, hi = (np.asarray(x) for x in ak.joint_limits())
@@ -169,6 +170,7 @@ def _visibility_reference(points, valid, T_cw, K, W, H, occ, occ_valid, cfg):
     return np.array(out)
 
 
+@pytest.mark.slow
 def test_support_visibility_matches_loop_reference_with_occluder():
     rng = np.random.default_rng(1)
     W, H = 64, 48

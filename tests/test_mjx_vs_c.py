@@ -16,11 +16,13 @@ import jax
 import jax.numpy as jnp
 import mujoco
 import numpy as np
+import pytest
 from mujoco import mjx
 
 from jaxemg.robot import poses
 
 
+@pytest.mark.slow
 def test_mjx_matches_c_mujoco(model):
     m = model
     kid = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_KEY, "stand")

@@ -94,6 +94,7 @@ def _exact(x, nq, nv):
     return x[..., 1:1 + nq], x[..., 1 + nq:1 + nq + nv], x[..., -nv:]
 
 
+@pytest.mark.slow
 def test_matches_plain_c_mujoco(setup):
     """3 envs with different DR parameters, 100 control steps of varying targets, with a qpos
     edit in JAX after 50 steps: bit-identical to ``mj_step`` on hand-randomized models."""
@@ -236,6 +237,7 @@ def test_dr_rows_differ_and_changed_rows_are_rewritten(setup):
     assert not np.array_equal(np.asarray(changed[5][:, 1]), np.asarray(out[5][:, 1]))
 
 
+@pytest.mark.slow
 def test_batch_shapes(setup):
     """Unbatched inside jit, one vmap, and nested vmaps give the same physics."""
     model, info = setup

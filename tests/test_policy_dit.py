@@ -12,6 +12,7 @@ from jaxemg.policy import dit
 
 
 @pytest.mark.parametrize("n", [1, 7, 384])
+@pytest.mark.slow
 def test_ordered_sum_and_layer_norm_match_numpy(n):
     x = np.random.default_rng(n).normal(2.0, 3.0, (3, 5, n)).astype(np.float32)
     np.testing.assert_allclose(np.asarray(jax.jit(dit.ordered_sum)(jnp.asarray(x))), x.astype(np.float64).sum(-1),

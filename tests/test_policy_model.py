@@ -70,6 +70,7 @@ STATS = M.PolicyStats(action=N.fit(np.stack([np.full(7, -0.5), np.linspace(0.1, 
 
 @pytest.mark.parametrize("mode", [pytest.param("none", marks=pytest.mark.slow), "last5",
                                   pytest.param("all", marks=pytest.mark.slow), "first5_after_early"])
+@pytest.mark.slow
 def test_stage2_starts_bitwise_equal_to_stage1(stage1, mode):
     cfg2 = _with(mode)
     p2 = M.init_stage2(cfg2, jax.random.PRNGKey(7), stage1)
@@ -144,6 +145,7 @@ def stage2_run(stage1):
     return p2, params, first, eval_loss(params, opt)
 
 
+@pytest.mark.slow
 def test_training_reduces_the_loss_on_a_toy_batch(stage2_run):
     _, _, first, last = stage2_run
     assert first > 0.5 and last < 0.6 * first, (first, last)
@@ -226,6 +228,7 @@ def test_shape_errors_are_clear(stage1):
                       jax.random.PRNGKey(0), stage1)
 
 
+@pytest.mark.slow
 def test_hoisted_sampler_matches_the_plain_loop(stage1):
     """sample_actions precomputes the AdaLN vectors of all DDIM steps and the adapter outputs;
     the reference runs the whole expert (conditioning included) inside every step."""
@@ -248,6 +251,7 @@ def test_hoisted_sampler_matches_the_plain_loop(stage1):
     np.testing.assert_allclose(fast, np.asarray(reference(p2, obs, cues, key)), rtol=1e-5, atol=1e-5)
 
 
+@pytest.mark.slow
 def test_pose_normaliser_is_applied_once_in_sampling_and_loss(stage1):
     """With ``stats.pose`` set, the sampler and the training loss see r_t min-max normalised:
     the same outputs as raw-pose statistics (pose None) fed a hand-normalised r_t, and other

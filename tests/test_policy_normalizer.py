@@ -46,6 +46,7 @@ def test_errors():
         N.normalize(N.fit(_data()), jnp.zeros((2, 5)))
 
 
+@pytest.mark.slow
 def test_stats_travel_with_the_checkpoint(tmp_path):
     cfg = tiny_config()
     stats = M.PolicyStats(action=N.fit(_data(), range_eps=1e-3),

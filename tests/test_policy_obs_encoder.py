@@ -28,6 +28,7 @@ def _reference_spatial_softmax(logits: np.ndarray) -> np.ndarray:
     return out
 
 
+@pytest.mark.slow
 def test_spatial_softmax_matches_the_loop_reference_and_finds_a_peak():
     logits = np.random.default_rng(0).normal(size=(2, 5, 7, 3)).astype(np.float32) * 2
     np.testing.assert_allclose(np.asarray(OE.spatial_softmax(jnp.asarray(logits))),
@@ -44,6 +45,7 @@ def _blob(col: int) -> np.ndarray:
     return img
 
 
+@pytest.mark.slow
 def test_spatial_softmax_readout_sees_where_a_blob_is():
     # A blob on a zero background (= the convs' zero padding; zero biases) moved by 8 px, a
     # multiple of the stack's total stride 4, both clear of the borders: the feature maps are the

@@ -74,6 +74,7 @@ def test_state_actor_runs_a_trial_without_images():
     assert rec["images"].shape == (15, 0, 0, 3) and np.all(np.isfinite(rec["actions"]))
 
 
+@pytest.mark.slow
 def test_relative_actions_are_offsets_from_the_chunk_start_and_the_sampler_adds_them_back():
     eps = _episodes()
     a, r = SP.samples(eps, CFG.expert.chunk), SP.samples(eps, CFG.expert.chunk, "relative")

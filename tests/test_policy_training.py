@@ -136,6 +136,7 @@ def test_stage1_reduces_the_loss_and_writes_the_run(stage1_run):
     assert saved["kind"] == "policy" and C.from_dict(TR.PolicyTrainConfig, saved["config"]) == cfg
 
 
+@pytest.mark.slow
 def test_checkpoint_round_trip_restores_config_stats_and_train_state(stage1_run):
     cfg, state, run_dir = stage1_run
     pcfg, stage, params, stats, meta = PC.restore(run_dir)
@@ -252,6 +253,7 @@ def test_stage2_starts_equal_and_freezes_the_prior(stage1_run, episode):
         TR.cue_reliance(run1, [episode], samples=3)
 
 
+@pytest.mark.slow
 def test_pose_statistics_round_trip_and_legacy_checkpoints(tmp_path, episode):
     """A checkpoint with r_t statistics restores them; one without (stage 1, normalize_pose=False,
     or written before the option existed: no "pose_stats" in its meta) restores ``pose=None``."""

@@ -69,6 +69,7 @@ def _random_actions(seed, n=T):
     return jax.random.uniform(jax.random.PRNGKey(seed), (n, B, 13), minval=-1, maxval=1)
 
 
+@pytest.mark.slow
 def test_shapes_and_dtypes(env, fns):
     reset, rollout = fns
     s = reset(_keys(0))
@@ -142,6 +143,7 @@ def test_tilted_base_terminates(env, fns):
     np.testing.assert_array_equal(np.asarray(out["done"][0]), 1.0)
 
 
+@pytest.mark.slow
 def test_switch_moves_pose_and_height_settles(env, fns):
     """Zero residuals, nominal robot: after each switch the base settles within 1 cm of the
     mode's kinematic height and the legs reach the mode's nominal pose."""

@@ -174,6 +174,7 @@ def test_update_determinism_and_no_recompile(jit_init, jit_update):
     assert float(m["episode_length"]) == EPISODE  # nothing leaves the arena at init
 
 
+@pytest.mark.slow
 def test_rollout_bootstraps_from_pre_reset_obs(trainer, jit_init, jit_update):
     rollout = jax.jit(trainer.rollout)
     s0 = jit_init(jax.random.PRNGKey(0))

@@ -180,6 +180,7 @@ def _robot_and_env_cases():
 
 
 @pytest.mark.parametrize("group", ["splat", "fit_camera", "robot_env"])
+@pytest.mark.slow
 def test_geometry_has_no_default_precision_matmul(group):
     cases = {"splat": _splat_cases, "fit_camera": _fit_and_camera_cases, "robot_env": _robot_and_env_cases}[group]()
     for name, case in cases.items():

@@ -26,6 +26,7 @@ def setup(model):
 @pytest.mark.parametrize("name", ["floor_friction", "payload_mass", "payload_com", "kp_scale", "kd_scale",
                                   "motor_strength", "damping_scale", "armature_scale", "joint_offset",
                                   "push_velocity"])
+@pytest.mark.slow
 def test_inside_ranges_and_different_across_envs(setup, name):
     _, cfg, p = setup
     lo, hi = getattr(cfg, name)
@@ -56,6 +57,7 @@ def test_disabled_gives_nominal(model):
     np.testing.assert_array_equal(np.asarray(p.mass_scale), 1.0)
 
 
+@pytest.mark.slow
 def test_apply_writes_model_fields(setup, model):
     info, _, p = setup
     mx = mjx.put_model(model, impl="jax")
@@ -90,6 +92,7 @@ def test_vector_summary_shape(setup):
     assert v.shape == (N, 16) and np.all(np.isfinite(np.asarray(v)))
 
 
+@pytest.mark.slow
 def test_motor_strength_keeps_the_pd_target(setup, model):
     """At q = ctrl (and zero velocity) a randomized leg servo exerts no torque, whatever its
     strength; 0.1 rad away it exerts strength x kp_scale x kp x 0.1, capped by its scaled limit."""

@@ -117,6 +117,7 @@ def test_from_std_and_switch_prob():
     np.testing.assert_allclose(float(D.switch_prob(p)), 1 / (1 + math.exp(-0.3)), rtol=1e-6)
 
 
+@pytest.mark.slow
 def test_sample_moments_and_switch_frequency():
     rng = np.random.default_rng(2)
     p = _params(rng, (2,), logit_scale=1.0)
@@ -256,6 +257,7 @@ def nets():
     return init_networks(jax.random.key(0), OBS, PRIV, actor_hidden=(64, 32), critic_hidden=(64, 32))
 
 
+@pytest.mark.slow
 def test_network_shapes(nets):
     actor, critic, ap, cp = nets
 
@@ -307,6 +309,7 @@ def test_networks_deterministic_given_key(nets):
 
 
 @pytest.mark.parametrize("activation", ["elu", "swish", "tanh"])
+@pytest.mark.slow
 def test_state_dependent_std_and_activations(activation):
     actor = Actor(hidden=(32,), activation=activation, init_log_std=-1.0, state_dependent_std=True)
     obs = jax.random.normal(jax.random.key(0), (16, OBS))
@@ -317,6 +320,7 @@ def test_state_dependent_std_and_activations(activation):
     assert np.asarray(d.log_std).std() > 0                                 # it depends on the state
 
 
+@pytest.mark.slow
 def test_default_actor_and_bad_activation():
     actor, critic, ap, cp = init_networks(jax.random.key(0), OBS, PRIV)
     sizes = [ap["params"]["torso"][f"hidden_{i}"]["kernel"].shape[1] for i in range(3)]

@@ -17,6 +17,7 @@ def _plain(keys, specs):
 
 
 @pytest.mark.parametrize("typed", [False, True])
+@pytest.mark.slow
 def test_equals_separate_calls_eager_and_jit(typed):
     root = jax.random.key(4) if typed else jax.random.PRNGKey(4)
     keys = list(jax.random.split(root, len(SPECS)))
@@ -28,6 +29,7 @@ def test_equals_separate_calls_eager_and_jit(typed):
         np.testing.assert_array_equal(np.asarray(got), np.asarray(want))
 
 
+@pytest.mark.slow
 def test_equals_separate_calls_under_vmap():
     """Constant bounds (the env's case): bitwise. Traced bounds: XLA may fuse the affine map of
     the two programs differently (one multiply-add contracted, the other not), so within 1 ulp."""

@@ -46,6 +46,7 @@ def _check_blob(blob, episodes, method):
     assert sum(line.startswith("| 0->") for line in lines) == 3
 
 
+@pytest.mark.slow
 def test_cli_end_to_end_without_jax(tiny, tmp_path):
     _, _, out = tiny
     res = str(tmp_path / "s2s.json")
@@ -99,6 +100,7 @@ def _f64(state):
     return np.split(x, np.cumsum([1, nq, nv, na]))
 
 
+@pytest.mark.slow
 def test_observation_and_step_match_the_env(tiny):
     """PostureEnv (the run's env, randomization off, C MuJoCo) vs sim2sim's numpy path: for 12 steps
     of random actions (switch flipping, so the blend is fractional), the observation rebuilt from

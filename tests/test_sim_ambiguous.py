@@ -4,6 +4,7 @@ import math
 
 import mujoco
 import numpy as np
+import pytest
 
 from jaxemg.robot.arm_params import ARM
 from jaxemg.sim import expert as E
@@ -81,6 +82,7 @@ def test_photo_card_pictures_the_target_as_seen_from_above():
     assert np.all(shade.std(-1) < 0.03) and np.median(shade.mean(-1)) > 0.6 and np.all(shade < 1.01)
 
 
+@pytest.mark.slow
 def test_expert_still_solves_the_task():
     ok = [E.run_episode(TASK, seed, E.ScriptedExpertConfig(image_size=(0, 0))).success for seed in range(3)]
     assert all(ok), ok

@@ -92,6 +92,7 @@ def test_basket_detector_rectangle():
     assert not SU.in_container(s, d, 0)
 
 
+@pytest.mark.slow
 def test_still_grasped_is_not_success():
     s, d = _scene("banana_to_bowl")
     c = s.container
@@ -134,6 +135,7 @@ def test_ordered_tracker_needs_the_instruction_order():
     assert not bad.success and not bad.order_ok()   # ... but the bottle went first
 
 
+@pytest.mark.slow
 def test_expert_episode_succeeds_and_is_reproducible(tmp_path):
     ep = E.run_episode("banana_to_bowl", 0, SMALL)
     assert ep.success, ep.first_placed
@@ -232,6 +234,7 @@ def _same_runs(a_dir, b_dir, a, b):
             np.testing.assert_array_equal(x[k], y[k], err_msg=f"{n} {k}")
 
 
+@pytest.mark.slow
 def test_generate_with_an_executor_keeps_the_same_seeds_files_and_order(tmp_path):
     """Batches of seeds through an executor (threads here; processes below) give the run made
     one seed at a time, failures included (seed 3 of bottle-to-basket fails at 0.03 rad)."""
@@ -265,6 +268,7 @@ def test_generate_in_spawned_cpu_processes_matches_one_process(tmp_path):
 
 
 @pytest.mark.parametrize("task", list(TK.TASKS))
+@pytest.mark.slow
 def test_expert_solves_every_task_physics_only(task):
     ep = E.run_episode(task, 1, E.ScriptedExpertConfig(image_size=(0, 0)))
     assert ep.success, ep.first_placed

@@ -53,6 +53,7 @@ def test_mask_pooling_matches_plain_loop():
 
 
 @pytest.mark.parametrize("padding", ["valid", "same"])
+@pytest.mark.slow
 def test_ssim_matches_plain_loop(padding):
     rng = np.random.default_rng(1)
     x = rng.uniform(size=(14, 17, 3)).astype(np.float32)
@@ -100,6 +101,7 @@ def _cloud(rng, n_plane=300, n_ball=120):
     return np.concatenate([plane, ball, far]).astype(np.float32)
 
 
+@pytest.mark.slow
 def test_knn_grid_matches_exact():
     p = _cloud(np.random.default_rng(2))
     d_ex, _ = knn_exact(p, 3)
@@ -241,6 +243,7 @@ def test_overflow_report_names_the_raster_field():
     FM.check_overflow_report(dict(rep, ok=True), RasterConfig(), "raise", "fit")  # nothing dropped: no error
 
 
+@pytest.mark.slow
 def test_decoder_shapes_and_per_gaussian_decode():
     p = D.init_decoder(jax.random.PRNGKey(0), 4, 6, 3, hidden=8)
     c, d = D.decode(p, jnp.zeros((2, 5, 7, 4)))

@@ -236,6 +236,7 @@ def test_make_camera_rejects_bad_fields(field, kwargs):
         make_camera(**args)
 
 
+@pytest.mark.slow
 def test_quat_to_rot_modes_and_the_covariance():
     """One quaternion -> matrix helper (robot.transforms.quat_to_rot): both normalizations give
     scipy's rotation for non-zero quaternions; zero_safe (the Gaussians' covariance) turns a zero

@@ -162,6 +162,7 @@ STOP_MARGIN = 1e-3
 # ------------------------------------------------------------------------------------------------
 # forward
 @pytest.mark.parametrize("seed", [0, 1])
+@pytest.mark.slow
 def test_fast_matches_reference_random_scenes(seed):
     g, cam = gaussians_of(random_scene(seed)), scene_cam()
     assert stop_rule_margin(g, cam) > STOP_MARGIN  # [seed 0: 0.075, seed 1: 1.3e-3]
@@ -179,6 +180,7 @@ def test_fast_matches_reference_random_scenes(seed):
     assert_close_to_reference(out, ref)
 
 
+@pytest.mark.slow
 def test_image_size_multiple_of_tile():
     # (Seed 8: stop-rule margin 4e-3; seed 2, used before, had 1.1e-4.)
     g, cam = gaussians_of(random_scene(8)), scene_cam(w=64, h=48)
@@ -478,6 +480,7 @@ def _vg(render, g, cam, params=None, xi=None):
     return _VG[key](params, xi, g, cam)
 
 
+@pytest.mark.slow
 def test_gradients_float64_match_reference_and_finite_differences():
     with jax.enable_x64(True):
         g, cam = gaussians_of(random_scene(6), jnp.float64), scene_cam(jnp.float64)

@@ -43,6 +43,7 @@ def _assert_same_render(a, b, tol=1e-6):
 
 @pytest.mark.parametrize("chunk, batch, remat", CHUNKED)
 @pytest.mark.parametrize("seed", [0, 1])
+@pytest.mark.slow
 def test_chunked_matches_reference_and_dense(seed, chunk, batch, remat):
     g, cam = gaussians_of(random_scene(seed)), scene_cam()
     assert stop_rule_margin(g, cam) > STOP_MARGIN
@@ -54,6 +55,7 @@ def test_chunked_matches_reference_and_dense(seed, chunk, batch, remat):
 
 
 @pytest.mark.parametrize("chunk", [2, 4])
+@pytest.mark.slow
 def test_chunked_skips_behind_opaque_layers_exactly(chunk):
     """Four opaque layers stop every pixel by the third slot; with K = 8 the later chunks of
     every batch are skipped (all pixels stopped), the 24-long tile (0, 0) is truncated but

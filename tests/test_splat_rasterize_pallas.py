@@ -114,6 +114,7 @@ def test_pallas_in_the_fits_view_loop_and_under_vmap():
     assert_view_loop_grads_match(g, Ks, Ts, w, h, PCFG)
 
 
+@pytest.mark.slow
 def test_empty_scene_pallas_is_background_with_zero_gradients():
     from test_splat_rasterize import blank_scene
     g, cam = gaussians_of(blank_scene()), scene_cam()

@@ -172,6 +172,7 @@ def test_reachability_definition():
         np.testing.assert_allclose(np.asarray(fk.link_pos[2]), sh, atol=1e-6)
 
 
+@pytest.mark.slow
 def test_reachability_consistent_with_ik():
     rng = np.random.default_rng(3)
     n = 320
@@ -215,6 +216,7 @@ def test_reachability_for_mode_matches_base_pose(heights):
     np.testing.assert_array_equal(np.asarray(rm.reachable), np.asarray(r0.reachable))
 
 
+@pytest.mark.slow
 def test_mode_heights_select_reachable_mode(heights):
     stand, crouch = poses.MODES.index("stand"), poses.MODES.index("crouch")
     assert heights[stand] > heights[crouch] > 0

@@ -42,6 +42,7 @@ def _arm_obs(cfg, rng) -> D.ArmObs:
 
 
 @pytest.mark.parametrize("method", ["policy", "rule_switch"])
+@pytest.mark.slow
 def test_the_posture_part_equals_the_export_s_numpy_controller(export_dir, method):
     export = PostureExport.load(export_dir, method)
     net = D.PostureNet.from_export(export)
@@ -68,6 +69,7 @@ def test_the_posture_part_equals_the_export_s_numpy_controller(export_dir, metho
     assert modes == {0, 1}          # both modes and the blend between them were exercised
 
 
+@pytest.mark.slow
 def test_the_arm_executes_the_actor_s_chunks_at_the_vla_rate():
     """50 Hz posture ticks, 30 Hz VLA actions, 8 executed per chunk: a chunk every 14 ticks, each
     the chunk the trial actor samples with the same key (fold_in(key, k)), its action

@@ -34,6 +34,7 @@ def _at_layout_stance(ms) -> mujoco.MjData:
     return d
 
 
+@pytest.mark.slow
 def test_a_mismatched_export_is_one_clear_error(export_dir):
     ms = _scene()
     m = Manifest.load(f"{export_dir}/deploy.json")
@@ -104,6 +105,7 @@ def test_the_expert_grasps_in_the_mobile_scene_with_the_base_held(rule_export, m
     assert int(hold.last.mode[0]) == 0                                   # standing at the 0.30 m table
 
 
+@pytest.mark.slow
 def test_mobile_episode_records_wrist_images_and_cues_in_the_base_frame_where_it_stands(export_dir):
     """Images and ground-truth cues of a mobile episode: the cue's target pose is the first pick in
     the footprint frame of the base where it stands (placed 0.1 m aside, turned 0.2 rad), not of

@@ -146,6 +146,7 @@ def _vla_run(path, injected: str, stage: int = 2) -> str:
     return str(path)
 
 
+@pytest.mark.slow
 def test_parts_that_cannot_play_their_role_are_named_before_any_trial(export_dir, tmp_path):
     cfg = SystemTablesConfig(posture=export_dir, vla=_vla_run(tmp_path / "late", "last5"), seed0=0)
     T.check_parts("photo", cfg)

@@ -38,6 +38,7 @@ def _plan_actions(task: str, seed: int, target: int, settle: int = 5) -> np.ndar
     return np.asarray(acts, np.float32)
 
 
+@pytest.mark.slow
 def test_expert_replay_succeeds_without_collision_or_false_grasp():
     ep = E.run_episode("banana_to_bowl", 3, NO_IMAGES)
     assert ep.success
@@ -75,6 +76,7 @@ def test_lifted_but_not_released_is_not_placed():
     assert not res.success and res.lifted == 1 and res.failure == "not placed"
 
 
+@pytest.mark.slow
 def test_grasping_a_distractor_is_a_false_grasp_and_a_collision():
     # the first (seed, distractor cube) the expert can reach: plan the pick of it instead of the banana
     for seed in range(10):
