@@ -70,7 +70,6 @@ def measure(export: PostureExport, vla: str, execute: int, repeats: int) -> dict
     posture_tick = time_calls(lambda: step(warm, s, arm)[1].legs, repeats=repeats)[1]
     chunk_tick = time_calls(lambda: step(fresh, s, arm)[1].legs, repeats=max(3, repeats // 10))[1]
     sample = jax.jit(lambda p, o, c, k: M.sample_actions(cfg, True, p, stats, o, c, k))
-    jax.block_until_ready(sample(params, obs, cues, key))
     sample_s = time_calls(lambda: sample(params, obs, cues, key), repeats=max(3, repeats // 10))[1]
     ref = PostureController(export.manifest, export.policy)
     ref.reset(0)

@@ -71,7 +71,7 @@ def measure(size: str, dtype: str, injected, batch: int, warmup: int, repeats: i
     obs, cues = M.random_inputs(cfg, batch, jax.random.fold_in(key, 2))
     sample_key = jax.random.PRNGKey(3)
     first, med, best = time_calls(lambda p, o, c, k: M.sample_actions(cfg, True, p, stats, o, c, k),
-                             (params, obs, cues, sample_key), warmup, repeats)
+                                  (params, obs, cues, sample_key), warmup, repeats)
     row = {"size": size, "image_size": list(cfg.obs.image_size), "dtype": dtype, "layer_norm": layer_norm,
            "width": cfg.expert.width, "depth": cfg.expert.depth,
            "injected": list(cfg.injected_blocks), "params": M.count_params(params),

@@ -68,9 +68,8 @@ STATS = M.PolicyStats(action=N.fit(np.stack([np.full(7, -0.5), np.linspace(0.1, 
                       proprio=N.identity(CFG.obs.proprio_dim))
 
 
-@pytest.mark.parametrize("mode", [pytest.param("none", marks=pytest.mark.slow), "last5",
-                                  pytest.param("all", marks=pytest.mark.slow), "first5_after_early"])
 @pytest.mark.slow
+@pytest.mark.parametrize("mode", ["none", "last5", "all", "first5_after_early"])
 def test_stage2_starts_bitwise_equal_to_stage1(stage1, mode):
     cfg2 = _with(mode)
     p2 = M.init_stage2(cfg2, jax.random.PRNGKey(7), stage1)
