@@ -15,14 +15,19 @@
 #   REUSE (a runs.tgz of an earlier call, carried: its stage 1 and stage-2 runs are used, not
 #   retrained; only STAGE2 demos per task are rendered, for the stage-2 runs still to train;
 #   RENDER overrides that count), DEMOS_DIR ($RUNS/demos; demos already there, e.g. from an earlier
-#   call on the same warm machine, are used, not rendered again), S1_SAVE (comma-separated stage-1
+#   call on the same warm machine, are used, not rendered again), KEEP (1: the stage-1, cue-pass
+#   and stage-2 runs already in $RUNS from an earlier call on this warm machine are used, not
+#   retrained), S1_SAVE (comma-separated stage-1
 #   steps that also write a checkpoint, so a stage 1 cut by LIMIT leaves its latest one), S1_LIMIT
 #   (s: stage 1 runs at most this long, leaving time for stage 2 and trials from its latest checkpoint),
 #   CUES ("oracle": the cue sources each stage-2 run is tried with, studies/vla.py's CUE_SOURCES;
 #   a run with cues c other than oracle is labelled MODE_c), GROUND_ARGS (extra studies/vla.py
 #   arguments, e.g. "--ground-size 48x64 --ground-iterations 60" for the Gaussian-field cues),
 #   S1_SET (extra stage-1 config overrides, e.g. "--set policy.expert.width=128"; stage 2 takes the
-#   network from the stage-1 run).
+#   network from the stage-1 run), CUE_STEPS (a cue-aware pass between stage 1 and stage 2:
+#   studies/vla_stage2.py training every parameter with injection CUE_MODE (default last5) on the
+#   DEMOS demos per task with ground-truth cues, CUE_STEPS x BATCH, image + cue shift SHIFT, into
+#   $RUNS/s1c; stage 2 then continues from it, so MODES must be CUE_MODE).
 # The stage-1 and stage-2 run directories (no demos) come back as $OUT/runs.tgz (~3 MB each).
 set -o pipefail
 TASKS=${TASKS:-banana_to_bowl,cluttered_banana_to_bowl,bottle_to_basket,ordered_into_bowl}
@@ -53,11 +58,23 @@ fi
 cp "$DEMOS_DIR/summary.json" "$OUT/demos_summary.json"
 
 stamp "stage 1"
-[ -n "$REUSE" ] && [ -d "$RUNS/s1" ] || { rm -rf "$RUNS/s1"; L=$(left); [ -n "$S1_LIMIT" ] && [ "$S1_LIMIT" -lt "$L" ] && L=$S1_LIMIT
+[ -n "$REUSE$KEEP" ] && [ -d "$RUNS/s1/checkpoints" ] || { rm -rf "$RUNS/s1"; L=$(left); [ -n "$S1_LIMIT" ] && [ "$S1_LIMIT" -lt "$L" ] && L=$S1_LIMIT
     timeout "$L" python3 studies/vla_image.py --config configs/policy_eval_cpu.py --set "policy.obs.image_size=$SIZE" ${S1_SET:-} \
     --tasks "$TASKS" --demos-dir "$DEMOS_DIR" --demos "${DEMOS:-100}" --steps "${S1_STEPS:-24000}" \
     --eval-at "${S1_SAVE:-}" --block 2000 --batch "${BATCH:-256}" --shift "${SHIFT:-4}" --cosine --ema 0.999 --trials "${S1_TRIALS:-0}" \
     --seed0 "${SEED0:-500}" --workers 15 --run-dir "$RUNS/s1" --json "$OUT/stage1.json" 2>&1 | quiet 20; }
+
+INIT=$RUNS/s1
+if [ -n "$CUE_STEPS" ]; then
+    stamp "cue pass"
+    INIT=$RUNS/s1c
+    [ -n "$REUSE$KEEP" ] && [ -f "$RUNS/s1c/stage2.json" ] || { rm -rf "$RUNS/s1c"
+    timeout "$(left)" python3 studies/vla_stage2.py --config configs/policy_eval_cpu.py --set "demos_dir=$DEMOS_DIR" \
+        --set stage=2 --set "init_from=$RUNS/s1" --set "tasks=($TASKS,)" --set "policy.injector.injected=${CUE_MODE:-last5}" \
+        --set "stage2_demos=${DEMOS:-100}" --set "steps=$CUE_STEPS" --set "batch_size=${BATCH:-256}" \
+        --set "stage2_trainable=(*,)" --shift "${SHIFT:-4}" --block 2000 --run-dir "$RUNS/s1c" 2>&1 | quiet 8
+    cp "$RUNS/s1c/stage2.json" "$OUT/cue_pass.json" 2>/dev/null; }
+fi
 
 METHODS=""
 for m in ${MODES-last5}; do
@@ -65,17 +82,17 @@ for m in ${MODES-last5}; do
         if [ "$c" = oracle ]; then METHODS="$METHODS --method $m=$RUNS/s2_$m"; else METHODS="$METHODS --method ${m}_$c=$RUNS/s2_$m@$c"; fi
     done
     stamp "stage 2 $m"
-    [ -n "$REUSE" ] && [ -f "$RUNS/s2_$m/stage2.json" ] && continue     # a finished run
+    [ -n "$REUSE$KEEP" ] && [ -f "$RUNS/s2_$m/stage2.json" ] && continue     # a finished run
     rm -rf "$RUNS/s2_$m"
     timeout "$(left)" python3 studies/vla_stage2.py --config configs/policy_eval_cpu.py --set "demos_dir=$DEMOS_DIR" \
-        --set stage=2 --set "init_from=$RUNS/s1" --set "tasks=($TASKS,)" --set "policy.injector.injected=$m" \
+        --set stage=2 --set "init_from=$INIT" --set "tasks=($TASKS,)" --set "policy.injector.injected=$m" \
         --set "stage2_demos=${STAGE2:-10}" --set "steps=${S2_STEPS:-5000}" --run-dir "$RUNS/s2_$m" 2>&1 | quiet 5
 done
 # each run's latest checkpoint only (~3 MB a run; a file that comes back holds at most 16 MiB)
-for r in "$RUNS"/s1 "$RUNS"/s2_*; do
+for r in "$RUNS"/s1 "$RUNS"/s1c "$RUNS"/s2_*; do
     [ -d "$r/checkpoints" ] && ls "$r/checkpoints" | sort -n | head -n -1 | sed "s|^|$r/checkpoints/|" | xargs -r rm -rf
 done
-(cd "$RUNS" && tar czf "$OUT/runs.tgz" --exclude=demos s1 s2_* 2>/dev/null)
+(cd "$RUNS" && tar czf "$OUT/runs.tgz" --exclude=demos s1 s1c s2_* 2>/dev/null)
 
 [ -n "$METHODS" ] && stamp "trials" && timeout "$(left)" python3 studies/vla.py $METHODS --tasks "${TRIAL_TASKS:-$TASKS}" --trials "${TRIALS:-100}" --seed0 "${SEED0:-500}" --workers 15 \
     ${GROUND_ARGS:-} --jsonl "$OUT/trials.jsonl" --json "$OUT/trials.json" 2>&1 | quiet 20

@@ -10,7 +10,11 @@ The config is ``train.py``'s (stage 2, ``init_from`` = a stage-1 run, ``stage2_d
 from ``demos_dir``, ``stage2_cues``, the optimizer, ``ema_decay``, ``normalize_pose``,
 ``batch_size``, ``steps``); as in ``train.py`` the policy is the stage-1 run's with this config's
 injector, the frozen stage-1 weights stay bitwise unchanged (:func:`jaxemg.policy.model.stage2_optimizer`),
-images are not shifted, and the pose normaliser is fitted on these demos. Unlike ``train.py``
+images are not shifted unless ``--shift`` (then the cue maps move with them), and the pose
+normaliser is fitted on these demos. ``--set "stage2_trainable=(*,)"`` trains every parameter
+and ``init_from`` may be a stage-2 run (continued with its injector): with both, a cue-aware
+pass on many demos between stage 1 and the few-shot stage 2 (``studies/device_vla.sh``'s
+``CUE_STEPS``). Unlike ``train.py``
 each step draws its batch with replacement on the device (:mod:`jaxemg.policy.device_train`).
 The run directory gets ``config.json`` and the final (EMA) weights as a policy checkpoint, the
 format ``studies/vla.py --method L=RUN`` and ``evaluate`` read.
@@ -44,6 +48,7 @@ def main(argv=None) -> dict:
     ap.add_argument("--config", default="configs/policy_eval_cpu.py", help="a policy training config")
     ap.add_argument("--set", action="append", default=[], help="config override (as train.py's --set)")
     ap.add_argument("--block", type=int, default=1000, help="steps per jitted scan block")
+    ap.add_argument("--shift", type=int, default=0, help="random image (and cue map) shift, pixels")
     ap.add_argument("--run-dir", required=True, help="the stage-2 run directory (created)")
     args = ap.parse_args(argv)
     try:
@@ -62,14 +67,20 @@ def main(argv=None) -> dict:
     C.save_json(cfg, os.path.join(args.run_dir, "config.json"), {"kind": "policy"})
     stats = TR.stage2_stats(cfg, stats, eps)
     demos = jax.device_put(DD.pack(pcfg, eps, cues=cfg.stage2_cues))
-    tx = M.stage2_optimizer(TR.base_optimizer(cfg), params)
+    tx = M.stage2_optimizer(TR.base_optimizer(cfg), params, cfg.stage2_trainable)
+    n_train = sum(int(x.size) for x, lab in zip(jax.tree_util.tree_leaves(params),
+                                                jax.tree_util.tree_leaves(M.stage2_labels(params, cfg.stage2_trainable)))
+                  if lab == "train")
     ts = init_train_state(params, tx)
     block = min(args.block, cfg.steps)
     if cfg.steps % block:
         raise SystemExit(f"error: steps {cfg.steps} is not a multiple of --block {block}")
-    loop = DT.make_train_loop(pcfg, tx, cfg.batch_size, block, 0, cfg.ema_decay, semantic=True)
+    if n_train == 0:
+        raise SystemExit(f"error: stage2_trainable {cfg.stage2_trainable} matches no parameter")
+    loop = DT.make_train_loop(pcfg, tx, cfg.batch_size, block, args.shift, cfg.ema_decay, semantic=True)
     print(f"stage 2: {len(eps)} episodes ({len(cfg.tasks)} tasks), {demos.size} samples, injected "
-          f"{pcfg.injector.injected}, {cfg.steps} steps x {cfg.batch_size} on {jax.devices()[0].device_kind}",
+          f"{pcfg.injector.injected}, {n_train:,} of {M.count_params(params):,} parameters trained, "
+          f"{cfg.steps} steps x {cfg.batch_size} on {jax.devices()[0].device_kind}",
           file=sys.stderr)
     losses, done, t1 = [], 0, time.time()
     while done < cfg.steps:

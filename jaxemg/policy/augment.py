@@ -21,3 +21,20 @@ def random_shift(images: jax.Array, key: jax.Array, pad: int) -> jax.Array:
     moved = jnp.moveaxis(images, 1, 3)                                                       # (B, H, W, F, C)
     out = moved[bi, rows[:, :, None], cols[:, None, :]]
     return jnp.moveaxis(out, 3, 1)
+
+
+def random_shift_cues(cues, key: jax.Array, pad: int):
+    """``cues`` (:class:`jaxemg.grounding.cues.Cues` of a batch: heatmap / occupancy / alpha
+    (B, H, W), pca (B, H, W, 3)) moved by the offsets :func:`random_shift` draws for the same
+    ``key`` and batch size, so that cue maps stay aligned with the frames they were rendered
+    with; r_t (pose) is unchanged. None or ``pad`` 0 returns ``cues`` unchanged."""
+    if cues is None or pad <= 0:
+        return cues
+
+    def move(x):
+        one = x[:, None, ..., None] if x.ndim == 3 else x[:, None]                         # (B, 1, H, W, C)
+        out = random_shift(one, key, pad)[:, 0]
+        return out[..., 0] if x.ndim == 3 else out
+
+    return cues.replace(heatmap=move(cues.heatmap), occupancy=move(cues.occupancy), pca=move(cues.pca),
+                        alpha=move(cues.alpha))

@@ -7,7 +7,7 @@ weights bitwise unchanged) in jitted ``lax.scan`` blocks with the demos on the d
 Each step draws ``batch`` sample indices uniformly (with replacement) from the packed demos
 (:func:`jaxemg.policy.device_data.gather`), moves every sample's frames by a random shift of at
 most ``shift_pad`` pixels (:func:`jaxemg.policy.augment.random_shift`; trials see the
-unshifted images), takes one optimizer step on the diffusion loss of
+unshifted images) and its cue maps by the same shift (stage 2), takes one optimizer step on the diffusion loss of
 :func:`jaxemg.policy.train.diffusion_loss` and updates the EMA weights
 (:func:`jaxemg.policy.train_state.advance`). The networks run at JAX's default matmul precision
 (TF32 on Hopper GPUs: networks, not geometry; jaxemg/policy/dit.py).
@@ -19,7 +19,7 @@ import jax.numpy as jnp
 import optax
 
 from jaxemg.policy.config import PolicyConfig
-from jaxemg.policy.augment import random_shift
+from jaxemg.policy.augment import random_shift, random_shift_cues
 from jaxemg.policy.device_data import DeviceDemos, gather
 from jaxemg.policy.model import PolicyStats
 from jaxemg.policy.train import diffusion_loss
@@ -33,7 +33,11 @@ def make_update(cfg: PolicyConfig, tx: optax.GradientTransformation, batch: int,
     def update(ts: TrainState, stats: PolicyStats, demos: DeviceDemos, key: jax.Array):
         k_i, k_s, k_l = jax.random.split(key, 3)
         b = gather(cfg, demos, jax.random.randint(k_i, (batch,), 0, demos.actions.shape[0]))
-        b = b.replace(obs=b.obs.replace(images=random_shift(b.obs.images, k_s, shift_pad)))
+        if shift_pad > 0 and b.cues is not None and b.cues.heatmap.shape[1:3] != b.obs.images.shape[2:4]:
+            raise ValueError(f"shift_pad {shift_pad}: the cue maps {b.cues.heatmap.shape[1:3]} are not at the "
+                             f"frames' size {b.obs.images.shape[2:4]}, so one pixel shift cannot move both")
+        b = b.replace(obs=b.obs.replace(images=random_shift(b.obs.images, k_s, shift_pad)),
+                      cues=random_shift_cues(b.cues, k_s, shift_pad))
         loss, grads = jax.value_and_grad(lambda p: diffusion_loss(cfg, semantic, p, stats, b, k_l))(ts.params)
         updates, opt_state = tx.update(grads, ts.opt_state, ts.params)
         return advance(ts, optax.apply_updates(ts.params, updates), opt_state, ema_decay), loss

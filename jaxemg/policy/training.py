@@ -129,6 +129,10 @@ class PolicyTrainConfig:
     image_shift: int = 0
     """Stage 1: random shift of every sample's frames, up to this many pixels
     (jaxemg.policy.augment); 0 = none. Stage 2 ignores it (its cue images stay aligned)."""
+    stage2_trainable: tuple[str, ...] = M.STAGE2_TRAINABLE
+    """Stage 2: path patterns (fnmatch, "/"-joined) of the parameters it trains; the rest stay
+    bitwise frozen. Default: the paper's injector + action head; ``("*",)`` trains every
+    parameter (a cue-aware pretraining pass on many demos, before the few-shot stage 2)."""
 
     def validate(self) -> "PolicyTrainConfig":
         require(self.stage in (1, 2), f"stage must be 1 or 2, got {self.stage}")
@@ -146,6 +150,8 @@ class PolicyTrainConfig:
         require(0.0 <= self.ema_decay < 1.0, f"ema_decay must be in [0, 1), got {self.ema_decay}")
         require(self.image_shift >= 0, f"image_shift must be >= 0, got {self.image_shift}")
         require(self.stage2_cues in CUE_SOURCES, f"stage2_cues: expected one of {CUE_SOURCES}, got {self.stage2_cues!r}")
+        require(len(self.stage2_trainable) >= 1 and all(isinstance(p, str) and p for p in self.stage2_trainable),
+                f"stage2_trainable: expected one or more path patterns, got {self.stage2_trainable!r}")
         return self
 
     def check_run(self) -> "PolicyTrainConfig":
@@ -193,8 +199,8 @@ def _optimizer_and_step(cfg: PolicyTrainConfig, pcfg: PolicyConfig, semantic: bo
     base = base_optimizer(cfg)
     if semantic:
         params = jax.tree_util.tree_unflatten(params_def, [0] * params_def.num_leaves)
-        labels = M.stage2_labels(params)
-        tx = M.stage2_optimizer(base, params)
+        labels = M.stage2_labels(params, cfg.stage2_trainable)
+        tx = M.stage2_optimizer(base, params, cfg.stage2_trainable)
     else:
         labels, tx = None, base
     return tx, labels, make_train_step(pcfg, semantic, tx, labels, 0 if semantic else cfg.image_shift)
@@ -228,11 +234,21 @@ def get_demos(cfg: PolicyTrainConfig, run_dir: str, progress: bool = True) -> li
 
 
 def stage2_start(cfg: PolicyTrainConfig, key):
-    """(policy config, params, stats) of stage 2 from the stage-1 checkpoint."""
+    """(policy config, params, stats) of stage 2 from ``init_from``: a stage-1 checkpoint (the
+    injector of this config added, zero-initialised) or a stage-2 one (continued as it is: its
+    injector must equal this config's; its r_t statistics are kept)."""
     step = None if cfg.init_step < 0 else cfg.init_step
     cfg1, stage, params1, stats, _ = PC.restore(cfg.init_from, step)
-    if stage != 1:
-        raise C.ConfigError(f"init_from {cfg.init_from!r} holds a stage-{stage} checkpoint; stage 2 needs stage 1")
+    if stage == 2:
+        if (stats.pose is not None) != cfg.normalize_pose:
+            raise C.ConfigError(f"init_from {cfg.init_from!r} was trained with normalize_pose="
+                                f"{stats.pose is not None}; set normalize_pose to match")
+        if cfg1.injector != cfg.policy.injector:
+            diff = [f.name for f in dataclasses.fields(cfg1.injector)
+                    if getattr(cfg1.injector, f.name) != getattr(cfg.policy.injector, f.name)]
+            raise C.ConfigError(f"init_from {cfg.init_from!r} holds a stage-2 checkpoint whose injector differs "
+                                f"from this config's in {diff} (set policy.injector.* to the checkpoint's)")
+        return cfg1, params1, stats
     pcfg = dataclasses.replace(cfg1, injector=cfg.policy.injector).validate()
     return pcfg, M.init_stage2(pcfg, key, params1), stats
 
@@ -240,6 +256,8 @@ def stage2_start(cfg: PolicyTrainConfig, key):
 def stage2_stats(cfg: PolicyTrainConfig, stats, episodes: list[dict]):
     """Stage 1's statistics ``stats`` with the pose normaliser of stage 2's ``episodes`` (the r_t
     of ``cfg.stage2_cues``; None without ``cfg.normalize_pose``)."""
+    if stats.pose is not None:   # continued from a stage-2 checkpoint: its E_pose learnt these
+        return stats
     key = "field_pose" if cfg.stage2_cues == "field" else "target_pose"
     return stats.replace(pose=fit_pose_stats(episodes, key) if cfg.normalize_pose else None)
 
