@@ -8,6 +8,7 @@ import numpy as np
 import optax
 import pytest
 
+from jaxemg.grounding.cues import Cues
 from jaxemg.policy import augment as AUG
 from jaxemg.policy import dataset as DS
 from jaxemg.policy import device_data as DD
@@ -128,6 +129,32 @@ def test_random_shift_matches_an_edge_padded_crop():
             padded = np.pad(imgs[b, f], ((pad, pad), (pad, pad), (0, 0)), mode="edge")
             np.testing.assert_array_equal(out[b, f], padded[pad + dy:pad + dy + 6, pad + dx:pad + dx + 7])
     np.testing.assert_array_equal(np.asarray(AUG.random_shift(jnp.asarray(imgs), key, 0)), imgs)
+
+
+def test_random_shift_cues_moves_the_cue_maps_with_the_frames():
+    """Cue maps shifted with the same key move by the frames' offsets (an edge-padded crop of
+    each map); r_t and a zero pad leave them unchanged."""
+    rng = np.random.default_rng(2)
+    b, h, w, pad, key = 3, 5, 6, 2, jax.random.PRNGKey(7)
+    maps = {k: rng.random((b, h, w)).astype(np.float32) for k in ("heatmap", "occupancy", "alpha")}
+    cues = Cues(pca=jnp.asarray(rng.random((b, h, w, 3)).astype(np.float32)),
+                pose=jnp.asarray(rng.random((b, 4)).astype(np.float32)), **{k: jnp.asarray(v) for k, v in maps.items()})
+    out = AUG.random_shift_cues(cues, key, pad)
+    off = np.asarray(jax.random.randint(key, (b, 2), -pad, pad + 1))
+    assert np.abs(off).max() > 0
+    for i in range(b):
+        dy, dx = off[i]
+        crop = lambda x: np.pad(x, ((pad, pad), (pad, pad)) + ((0, 0),) * (x.ndim - 2), mode="edge")[
+            pad + dy:pad + dy + h, pad + dx:pad + dx + w]
+        for k, v in maps.items():
+            np.testing.assert_array_equal(np.asarray(getattr(out, k))[i], crop(v[i]))
+        np.testing.assert_array_equal(np.asarray(out.pca)[i], crop(np.asarray(cues.pca)[i]))
+    np.testing.assert_array_equal(np.asarray(out.pose), np.asarray(cues.pose))
+    imgs = jnp.asarray(rng.random((b, 2, h, w, 3)).astype(np.float32))       # the frames move the same way
+    np.testing.assert_array_equal(np.asarray(AUG.random_shift(imgs, key, pad))[:, 0, ..., 0],
+                                  np.asarray(AUG.random_shift_cues(cues.replace(heatmap=imgs[:, 0, ..., 0]), key,
+                                                                   pad).heatmap))
+    assert AUG.random_shift_cues(cues, key, 0) is cues and AUG.random_shift_cues(None, key, pad) is None
 
 
 @pytest.fixture(scope="module")

@@ -254,6 +254,38 @@ def test_stage2_starts_equal_and_freezes_the_prior(stage1_run, episode):
 
 
 @pytest.mark.slow
+def test_stage2_trains_every_parameter_on_request_and_continues_a_stage2_run(stage1_run, episode):
+    """stage2_trainable=("*",) moves the stage-1 weights too; a stage 2 from that stage-2 run starts
+    from its parameters and r_t statistics unchanged and freezes as configured; a differing
+    injector or an empty pattern list is a ConfigError."""
+    _, _, run1 = stage1_run
+    tmp = os.path.dirname(run1)
+    cfg_a = _cfg(tmp, stage=2, init_from=run1, steps=10, log_every=5, checkpoint_every=10,
+                 stage2_trainable=("*",))
+    pcfg, p_init, _ = TR.stage2_start(cfg_a, jax.random.PRNGKey(0))
+    sa, run_a = TR.train(cfg_a, os.path.join(tmp, "s2_all"), progress=False, episodes=[episode])
+    default = jax.tree_util.tree_leaves(M.stage2_labels(p_init))
+    moved = [not np.array_equal(np.asarray(x), np.asarray(y))
+             for x, y in zip(jax.tree_util.tree_leaves(p_init), jax.tree_util.tree_leaves(sa["params"]))]
+    assert sum(m for m, lab in zip(moved, default) if lab == "freeze") > len(default) // 4
+    cfg_b = dataclasses.replace(cfg_a, init_from=run_a, stage2_trainable=M.STAGE2_TRAINABLE)
+    pcfg_b, p_b, stats_b = TR.stage2_start(cfg_b, jax.random.PRNGKey(1))
+    _, _, p_a, stats_a, _ = PC.restore(run_a)
+    assert pcfg_b == pcfg
+    for x, y in zip(jax.tree_util.tree_leaves((p_a, stats_a)), jax.tree_util.tree_leaves((p_b, stats_b))):
+        np.testing.assert_array_equal(np.asarray(x), np.asarray(y))
+    assert TR.stage2_stats(cfg_b, stats_b, [episode]) is stats_b        # r_t statistics kept
+    sb, _ = TR.train(cfg_b, os.path.join(tmp, "s2_cont"), progress=False, episodes=[episode])
+    pairs = zip(default, jax.tree_util.tree_leaves(p_b), jax.tree_util.tree_leaves(sb["params"]))
+    assert all(np.array_equal(np.asarray(x), np.asarray(y)) for lab, x, y in pairs if lab == "freeze")
+    other = dataclasses.replace(cfg_b.policy, injector=dataclasses.replace(cfg_b.policy.injector, injected="all"))
+    with pytest.raises(C.ConfigError, match="injector differs"):
+        TR.stage2_start(dataclasses.replace(cfg_b, policy=other), jax.random.PRNGKey(1))
+    with pytest.raises(C.ConfigError, match="stage2_trainable"):
+        dataclasses.replace(cfg_b, stage2_trainable=()).validate()
+
+
+@pytest.mark.slow
 def test_pose_statistics_round_trip_and_legacy_checkpoints(tmp_path, episode):
     """A checkpoint with r_t statistics restores them; one without (stage 1, normalize_pose=False,
     or written before the option existed: no "pose_stats" in its meta) restores ``pose=None``."""

@@ -176,6 +176,24 @@ def test_segmentation_cues_match_the_recorded_demo_cues():
                                   .repeat(int(tm.sum()), 0))
 
 
+@pytest.mark.slow
+def test_demo_cues_switch_to_the_next_pick_when_the_trials_do():
+    """The recorded cue follows current_pick(first_placed), as the trials' cue does: r_t jumps
+    from the placed toy to the banana at the step after the toy's first placement (released in
+    the bowl), not later when the expert's next plan starts."""
+    ep = E.run_episode("ordered_into_bowl", 0, E.ScriptedExpertConfig(image_size=(12, 16), record_cues=True),
+                       max_steps=170)
+    fp0 = ep.first_placed[0]
+    assert 0 < fp0 < 140, ep.first_placed
+    r = ep.cues["target_pose"][:, :3]
+    jumps = np.linalg.norm(np.diff(r, axis=0), axis=1)
+    assert int(np.argmax(jumps)) == fp0 and jumps[fp0] > 0.05, (fp0, int(np.argmax(jumps)), jumps.max())
+    banana, toy = (1 + SC.CUE_CLASSES.index(c) for c in ("banana", "plush_toy"))
+    for t in range(ep.length):
+        cls = ep.cues["class_map"][t][ep.cues["target_mask"][t] > 0]
+        assert np.all(cls == (toy if t <= fp0 else banana)), (t, fp0, np.unique(cls))
+
+
 def test_current_pick_follows_the_instruction_order():
     scene = TS.build_task_scene("ordered_into_bowl", 0)
     picks = [k for k, o in enumerate(scene.objects) if o.role == "pick"]

@@ -29,7 +29,8 @@ Recording (control rate ``fps``, default 30 Hz), per step t, *before* the step's
 Optional ground-truth cue recording (``ScriptedExpertConfig.record_cues``, default off; needs images),
 the training-data stand-in for the grounding cues (jaxemg.policy.dataset):
   ``target_mask`` (T, H, W) uint8  wrist-camera segmentation mask of the current pick object
-                  (the one being handled; the first before any, the last after all)
+                  (:func:`jaxemg.sim.oracle_cues.current_pick`: the first not yet placed and
+                  released, the last after all; the rule the closed-loop trials use)
   ``object_mask`` (T, H, W) uint8  mask of every other task object and the container
   ``class_map``   (T, H, W) uint8  per pixel 1 + index into :data:`CUE_CLASSES` (0 = none)
   ``target_pose`` (T, 4) float32   r_t = [current pick object's centre in the base footprint
@@ -360,16 +361,17 @@ def record_episode(scene: TK.TaskScene, d: mujoco.MjData, cfg: ScriptedExpertCon
     rec = {k: [] for k in ("images", "qpos", "qvel", "gripper", "actions", "object_poses", "pad_pos", "target_mask", "object_mask",
                            "class_map", "target_xyz")}
     seg = None
-    current = [next(k for k, o in enumerate(scene.objects) if o.role == "pick")]
     if cfg.record_cues and renderer is not None:
         seg = SC.SegmentationCues(scene, H, W)
 
     def record_cues():
-        tm, om, cm = seg.render(d, current[0])
+        # the trials' rule (jaxemg.trials.rollout): the first pick not yet placed and released
+        current = SC.current_pick(scene, tracker.first_placed)
+        tm, om, cm = seg.render(d, current)
         rec["target_mask"].append(tm)
         rec["object_mask"].append(om)
         rec["class_map"].append(cm)
-        rec["target_xyz"].append(scene.object_center(d, current[0]).astype(np.float32))
+        rec["target_xyz"].append(scene.object_center(d, current).astype(np.float32))
     q_cmd, g_cmd, steps = d.qpos[scene.arm_qpos].copy(), 1.0, 0
 
     def act(q_t, g_t) -> bool:
@@ -400,7 +402,6 @@ def record_episode(scene: TK.TaskScene, d: mujoco.MjData, cfg: ScriptedExpertCon
         for k, drop in zip(picks, drops):
             if not running:
                 break
-            current[0] = k
             for q, g, label in expert.plan_pick_place(d, k, drop, q_cmd):
                 noise.phase = label
                 hold = int(round(cfg.gripper_settle * scene.config.fps)) if label in ("grasp", "place") else 0
