@@ -27,6 +27,10 @@ with single-view semantics on one table:
   PYTHONPATH=. MUJOCO_GL=egl python studies/vla.py --cues gaussians \\
       --method last5=runs/s2_last5 --method last5_single=runs/s2_last5@gaussians_single ...
 
+A test-time channel ablation zeroes cue fields before the policy sees them,
+``LABEL=RUN_DIR[@CUES]~FIELD,...`` (fields: heatmap, occupancy, pca, alpha, pose), e.g.
+``--method noO=runs/s2_last5@gaussians~occupancy``.
+
 Each trial records its cue source (``cues``) and grounding wall time (``ground_s``).
 """
 from __future__ import annotations
@@ -48,12 +52,21 @@ from jaxemg.sim import tasks as TK  # noqa: E402
 
 
 def _spec(text: str) -> P.ActorSpec:
-    """``LABEL=RUN_DIR[@CUES]`` or ``hold`` -> the method's ActorSpec (SystemExit naming a bad one)."""
+    """``LABEL=RUN_DIR[@CUES][~FIELD,...]`` or ``hold`` -> the method's ActorSpec (SystemExit naming
+    a bad one)."""
     label, _, path = text.partition("=")
     if label == "hold" and not path:
         return P.ActorSpec(label)
     if not path:
-        raise SystemExit(f"--method {text!r}: expected LABEL=RUN_DIR[@CUES] (or 'hold')")
+        raise SystemExit(f"--method {text!r}: expected LABEL=RUN_DIR[@CUES][~FIELD,...] (or 'hold')")
+    drop = ()
+    head, tilde, tail = path.rpartition("~")
+    if tilde and not os.path.isdir(path):
+        try:
+            drop = R.check_drop_cues(f for f in tail.split(",") if f)
+        except ValueError as e:
+            raise SystemExit(f"--method {text!r}: {e}") from None
+        path = head
     cues = None
     head, at, tail = path.rpartition("@")
     if at and not os.path.isdir(path):
@@ -62,7 +75,7 @@ def _spec(text: str) -> P.ActorSpec:
         path, cues = head, tail
     if not os.path.isdir(path):
         raise SystemExit(f"--method {text!r}: no run directory {path}")
-    return P.ActorSpec(label, path, cues=cues)
+    return P.ActorSpec(label, path, cues=cues, drop_cues=drop)
 
 
 

@@ -110,3 +110,18 @@ def test_vla_stage2_names_a_config_it_cannot_train(tmp_path):
         vla_stage2.main(["--set", f"demos_dir={tmp_path}", "--set", "stage=2",
                          "--set", f"init_from={tmp_path / 'nowhere'}", "--run-dir", str(tmp_path / "s2")])
     assert not (tmp_path / "s2").exists()
+
+
+def test_vla_method_specs_parse_cues_and_dropped_fields(tmp_path):
+    from studies import vla
+    run = tmp_path / "run"
+    run.mkdir()
+    s = vla._spec(f"g={run}@gaussians~occupancy,pca")
+    assert (s.label, s.run_dir, s.cues, s.drop_cues) == ("g", str(run), "gaussians", ("occupancy", "pca"))
+    s = vla._spec(f"o={run}~alpha")
+    assert (s.run_dir, s.cues, s.drop_cues) == (str(run), None, ("alpha",))
+    assert vla._spec(f"p={run}").drop_cues == ()
+    with pytest.raises(SystemExit, match="depth"):
+        vla._spec(f"b={run}~depth")
+    with pytest.raises(SystemExit, match="no run directory"):
+        vla._spec(f"b={tmp_path / 'none'}~pca")

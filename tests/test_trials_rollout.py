@@ -147,6 +147,24 @@ def test_checkpoint_actor_is_deterministic_per_seed(tmp_path):
     a, ra = R.run_trial(actor, "banana_to_bowl", 5, rcfg, record=True)
     b, rb = R.run_trial(actor, "banana_to_bowl", 5, rcfg, record=True)
     np.testing.assert_array_equal(ra["actions"], rb["actions"])
+    # drop_cues: the policy sees zeros in those fields, exactly as if the cues held zeros there
+    rng = np.random.default_rng(3)
+    obs = {"images": rng.integers(0, 255, (cfg.obs.frames, 16, 16, 3)).astype(np.uint8),
+           "proprio": rng.standard_normal(7).astype(np.float32),
+           "cues": {"heatmap": rng.random((16, 16)), "occupancy": rng.random((16, 16)),
+                    "pca": rng.random((16, 16, 3)), "alpha": rng.random((16, 16)), "pose": rng.random(4)}}
+    zeroed = {**obs, "cues": {**obs["cues"], "occupancy": np.zeros((16, 16)), "pca": np.zeros((16, 16, 3))}}
+    scene = TS.build_task_scene("banana_to_bowl", 0)
+    dropper = R.CheckpointActor(str(tmp_path), drop_cues=("occupancy", "pca"))
+    out = []
+    for act, o in ((dropper, obs), (actor, zeroed), (actor, obs)):
+        act.seed = 0
+        act.reset(scene)
+        out.append(act.act(o))
+    np.testing.assert_array_equal(out[0], out[1])
+    assert np.abs(out[0] - out[2]).max() > 1e-4
+    with pytest.raises(ValueError, match="drop_cues"):
+        R.CheckpointActor(str(tmp_path), drop_cues=("depth",))
     assert a.chunks == 2 and a.method == "last5"
     c, rc = R.run_trial(actor, "banana_to_bowl", 6, rcfg, record=True)
     assert not np.array_equal(ra["actions"], rc["actions"])

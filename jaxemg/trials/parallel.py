@@ -29,15 +29,18 @@ from jaxemg.trials.summary import load_jsonl, trial_key
 class ActorSpec:
     """A method for worker processes: ``label`` in the results; ``run_dir`` a training run
     (empty: the hold baseline); ``step`` its checkpoint (None = latest); ``cues`` the actor's
-    cue source (None = the RolloutConfig's; :data:`jaxemg.trials.rollout.CUE_SOURCES`)."""
+    cue source (None = the RolloutConfig's; :data:`jaxemg.trials.rollout.CUE_SOURCES`); ``drop_cues``
+    the cue fields zeroed before the policy sees them (:class:`~jaxemg.trials.rollout.CheckpointActor`)."""
 
     label: str
     run_dir: str = ""
     step: int | None = None
     cues: str | None = None
+    drop_cues: tuple[str, ...] = ()
 
     def build(self):
-        actor = R.CheckpointActor(self.run_dir, self.step, label=self.label, cues=self.cues) if self.run_dir \
+        actor = R.CheckpointActor(self.run_dir, self.step, label=self.label, cues=self.cues,
+                                  drop_cues=self.drop_cues) if self.run_dir \
             else R.HoldActor()
         actor.label = self.label
         return actor

@@ -202,6 +202,19 @@ class ReplayActor:
         return self.actions[idx]
 
 
+CUE_FIELD_NAMES = ("heatmap", "occupancy", "pca", "alpha", "pose")
+"""The cue fields a policy reads (:class:`jaxemg.grounding.cues.Cues`)."""
+
+
+def check_drop_cues(names) -> tuple[str, ...]:
+    """``names`` as a tuple of :data:`CUE_FIELD_NAMES` (ValueError naming an unknown one)."""
+    names = tuple(names)
+    bad = [n for n in names if n not in CUE_FIELD_NAMES]
+    if bad:
+        raise ValueError(f"drop_cues: {bad} not among the cue fields {CUE_FIELD_NAMES}")
+    return names
+
+
 class CheckpointActor:
     """A trained policy run (``jaxemg.policy.checkpoint``): stage 1 ignores cues, stage 2 reads
     the sim cues. Chunk k of a trial is sampled with ``fold_in(PRNGKey(seed), k)``.
@@ -212,10 +225,12 @@ class CheckpointActor:
       label: method name in the results (default: the run's injection mode).
       cues: cue source of this actor (:data:`CUE_SOURCES`; None = the trial's
         :attr:`RolloutConfig.cues`).
+      drop_cues: cue fields (:data:`CUE_FIELD_NAMES`) replaced by zeros before the policy sees
+        them: a test-time ablation of one channel (e.g. ``("occupancy",)``: no O_t).
     """
 
     def __init__(self, run_dir: str, step: int | None = None, label: str | None = None,
-                 cues: str | None = None):
+                 cues: str | None = None, drop_cues: tuple[str, ...] = ()):
         import jax
 
         from jaxemg.policy import checkpoint as PC
@@ -223,6 +238,7 @@ class CheckpointActor:
 
         self.jax = jax
         self.cues = None if cues is None else check_cues(cues)
+        self.drop_cues = check_drop_cues(drop_cues)
         self.cfg, stage, self.params, self.stats, _ = PC.restore(run_dir, step)
         self.semantic = stage == 2
         self.needs_cues = self.semantic
@@ -254,7 +270,8 @@ class CheckpointActor:
             f = obs.get("cues")
             if f is None:
                 f = SC.cue_fields(obs["target_mask"], obs["object_mask"], obs["class_map"], obs["target_pose"])
-            cues = Cues(**{k: jnp.asarray(v)[None] for k, v in f.items()})
+            cues = Cues(**{k: jnp.zeros_like(jnp.asarray(v))[None] if k in self.drop_cues else jnp.asarray(v)[None]
+                           for k, v in f.items()})
         out = M.sample_actions(self.cfg, self.semantic, self.params, self.stats, o, cues,
                                self.jax.random.fold_in(self.key, self.k))
         self.k += 1
