@@ -7,8 +7,8 @@ weights bitwise unchanged) in jitted ``lax.scan`` blocks with the demos on the d
 Each step draws ``batch`` sample indices uniformly (with replacement) from the packed demos
 (:func:`jaxemg.policy.device_data.gather`), moves every sample's frames by a random shift of at
 most ``shift_pad`` pixels (:func:`jaxemg.policy.augment.random_shift`; trials see the
-unshifted images) and its cue maps by the same shift (stage 2), takes one optimizer step on the diffusion loss of
-:func:`jaxemg.policy.train.diffusion_loss` and updates the EMA weights
+unshifted images) and, in stage 2, its cue maps by the same shift, takes one optimizer step on
+the diffusion loss of :func:`jaxemg.policy.train.diffusion_loss` and updates the EMA weights
 (:func:`jaxemg.policy.train_state.advance`). The networks run at JAX's default matmul precision
 (TF32 on Hopper GPUs: networks, not geometry; jaxemg/policy/dit.py).
 """

@@ -83,7 +83,8 @@ class PolicyTrainConfig:
     stage: int = 1
     """1: pretrain encoder + expert (no semantic token); 2: train the injector on a frozen stage 1."""
     init_from: str = ""
-    """Stage 2: the stage-1 run directory (its checkpoint ``init_step``)."""
+    """Stage 2: the stage-1 run directory (its checkpoint ``init_step``), or a stage-2 run to
+    continue (with its injector)."""
     init_step: int = -1
     """Checkpoint step of init_from; -1 = latest."""
     policy: PolicyConfig = PolicyConfig()
