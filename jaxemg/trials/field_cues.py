@@ -16,11 +16,17 @@ Arrays added to the episode (T steps, H x W the demo's image size), float32:
 seconds and localization status). ``PolicyTrainConfig.stage2_cues="field"`` trains on them.
 
   python -m jaxemg.trials.field_cues DEMOS --tasks cluttered_banana_to_bowl --num 10
+
+``--source oracle_static`` writes the same arrays from the ground truth in the field's format
+(:mod:`jaxemg.trials.static_cues`: no fit, a render per step), for training on every demo;
+``--workers N`` runs the files in N processes.
 """
 from __future__ import annotations
 
 import argparse
+import contextlib
 import dataclasses
+import functools
 import json
 import os
 import pathlib
@@ -30,17 +36,27 @@ import mujoco
 import numpy as np
 
 from jaxemg import config as C
+from jaxemg.parallel import cpu_pool
 from jaxemg.policy.dataset import CUE_FIELDS, FIELD_ARRAYS
 from jaxemg.sim import oracle_cues as SC
 from jaxemg.sim import task_scene as TS
 from jaxemg.trials.gaussian_cues import VIEW_MODES, GaussianCueConfig, GaussianCueSource
+from jaxemg.trials.static_cues import StaticOracleCueSource
+
+SOURCES = ("gaussians", "oracle_static")
+"""What :func:`episode_field_cues` renders the field arrays from."""
 
 
 def episode_field_cues(ep: dict, config: GaussianCueConfig = GaussianCueConfig(),
-                       view_mode: str = "active") -> tuple[dict[str, np.ndarray], dict]:
+                       view_mode: str = "active", source: str = "gaussians") -> tuple[dict[str, np.ndarray], dict]:
     """(arrays ``field_<name>`` (module docstring), info) of episode ``ep`` (a
     :func:`jaxemg.sim.demos.load_episode` dict: meta task / seed / image_size, qpos (T, 6) rad,
-    first_placed). ``info``: view_mode, the config, ground_s, status per pick object."""
+    first_placed). ``source``: "gaussians" (a fitted field, ``config`` and ``view_mode``) or
+    "oracle_static" (the ground truth in the field's format,
+    :class:`jaxemg.trials.static_cues.StaticOracleCueSource`). ``info``: source, view_mode, the
+    config, ground_s, status per pick object."""
+    if source not in SOURCES:
+        raise ValueError(f"source: expected one of {SOURCES}, got {source!r}")
     meta = ep["meta"]
     scene = TS.build_task_scene(meta["task"], int(meta["seed"]))
     d = mujoco.MjData(scene.model)
@@ -49,7 +65,10 @@ def episode_field_cues(ep: dict, config: GaussianCueConfig = GaussianCueConfig()
     if q.ndim != 2 or q.shape[1] != 6:
         raise ValueError(f"qpos: expected (T, 6) arm joints, got {q.shape}")
     H, W = (int(x) for x in meta["image_size"])
-    src = GaussianCueSource(scene, d, q[0], (H, W), view_mode, config)
+    if source == "oracle_static":
+        src = StaticOracleCueSource(scene, d, q[0], (H, W))
+    else:
+        src = GaussianCueSource(scene, d, q[0], (H, W), view_mode, config)
     fp = [int(x) for x in np.asarray(ep.get("first_placed", []))]
     out = {k: [] for k in CUE_FIELDS}
     for t in range(len(q)):
@@ -57,25 +76,29 @@ def episode_field_cues(ep: dict, config: GaussianCueConfig = GaussianCueConfig()
         cues = src.render(q[t], SC.current_pick(scene, placed))
         for k in CUE_FIELDS:
             out[k].append(cues[k])
-    info = {"view_mode": view_mode, "config": C.to_dict(config), "ground_s": float(src.ground_s),
+    if source == "oracle_static":
+        src.close()
+    info = {"source": source, "view_mode": view_mode, "config": C.to_dict(config), "ground_s": float(src.ground_s),
             "status": {str(k): v for k, v in src.status.items()}}
     return {a: np.stack(out[k]).astype(np.float32) for k, a in zip(CUE_FIELDS, FIELD_ARRAYS)}, info
 
 
 def add_field_cues(path: str | os.PathLike, config: GaussianCueConfig = GaussianCueConfig(),
-                   view_mode: str = "active", force: bool = False) -> dict:
-    """Adds the field cues to the episode file ``path`` (rewritten atomically, every other array
-    kept); returns its ``field_cues`` meta. A file that already has them with the same config and
-    view mode is left as is unless ``force``."""
+                   view_mode: str = "active", force: bool = False, source: str = "gaussians") -> dict:
+    """Adds the field cues (of ``source``, :func:`episode_field_cues`) to the episode file
+    ``path`` (rewritten atomically, every other array kept); returns its ``field_cues`` meta. A
+    file that already has them with the same source, config and view mode is left as is unless
+    ``force``."""
     from jaxemg.sim import demos as DM
 
     path = pathlib.Path(path)
     ep = DM.load_episode(path)
-    want = {"view_mode": view_mode, "config": C.to_dict(config)}
+    want = {"source": source, "view_mode": view_mode, "config": C.to_dict(config)}
     old = ep["meta"].get("field_cues")
-    if old and not force and all(old.get(k) == v for k, v in want.items()) and "field_heatmap" in ep:
+    if old and not force and all(old.get(k, "gaussians" if k == "source" else None) == v for k, v in want.items()) \
+            and "field_heatmap" in ep:
         return old
-    arrays, info = episode_field_cues(ep, config, view_mode)
+    arrays, info = episode_field_cues(ep, config, view_mode, source)
     meta = {**ep["meta"], "field_cues": info}
     with np.load(path, allow_pickle=False) as z:
         keep = {k: z[k] for k in z.files if k != "meta" and not k.startswith("field_")}
@@ -94,6 +117,9 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--fit-size", default="", help="HxW of the grounding views (GaussianCueConfig.fit_size)")
     p.add_argument("--iterations", type=int, default=0, help="fit iterations (0: GaussianCueConfig's)")
     p.add_argument("--force", action="store_true", help="recompute files that already have field cues")
+    p.add_argument("--source", default="gaussians", choices=SOURCES,
+                   help="a fitted Gaussian field, or the ground truth in the field's format (oracle_static)")
+    p.add_argument("--workers", type=int, default=1, help="processes (spawned, JAX on the CPU; same files as 1)")
     args = p.parse_args(argv)
     cfg = GaussianCueConfig()
     if args.fit_size:
@@ -115,9 +141,15 @@ def main(argv: list[str] | None = None) -> int:
         if not fs:
             p.error(f"no demos of task {t!r} under {root / t}")
         files += fs[:args.num] if args.num else fs
-    for i, f in enumerate(files):
-        info = add_field_cues(f, cfg, args.view_mode, args.force)
-        print(f"[{i + 1}/{len(files)}] {f}: {info['ground_s']:.1f} s, {info['status']}", file=sys.stderr, flush=True)
+    if args.workers < 1:
+        p.error(f"--workers must be >= 1, got {args.workers}")
+    job = functools.partial(add_field_cues, config=cfg, view_mode=args.view_mode, force=args.force,
+                            source=args.source)
+    with contextlib.ExitStack() as stack:
+        ex = stack.enter_context(cpu_pool(args.workers)) if args.workers > 1 else None
+        for i, (f, info) in enumerate(zip(files, ex.map(job, files) if ex else map(job, files))):
+            print(f"[{i + 1}/{len(files)}] {f}: {info['ground_s']:.1f} s, {info['status']}", file=sys.stderr,
+                  flush=True)
     return 0
 
 

@@ -20,6 +20,9 @@ and at every control step (30 Hz), exactly as the demo recorder does:
        the first view + 3 active views, or the first view only), as ``obs["cues"]`` (the keys
        of :func:`jaxemg.sim.oracle_cues.cue_fields`); the grounding's wall time is
        :attr:`TrialResult.ground_s` (included in ``wall_s``);
+     * "oracle_static": the ground truth in the field's format (the scene at step 0, O_t by
+       distance, P_t from the scene's feature PCA, static r_t:
+       :class:`jaxemg.trials.static_cues.StaticOracleCueSource`), as ``obs["cues"]``;
   2. when the action queue is empty, ask the actor for a chunk (T, 7) and queue its first
      :attr:`RolloutConfig.execute` actions (receding horizon);
   3. apply the next action (6 arm joint targets, rad; gripper command clipped to [0, 1]),
@@ -71,7 +74,7 @@ from jaxemg.trials.gaussian_cues import GaussianCueConfig
 from jaxemg.trials.monitor import TrialMonitor
 from jaxemg.robot.arm_params import ARM
 
-CUE_SOURCES = ("oracle", "gaussians", "gaussians_single")
+CUE_SOURCES = ("oracle", "gaussians", "gaussians_single", "oracle_static")
 """Values of :attr:`RolloutConfig.cues` (module docstring)."""
 
 
@@ -287,6 +290,10 @@ def _open_cue_source(source: str, scene, d: mujoco.MjData, image_size: tuple[int
     H, W = image_size
     if source == "oracle":
         return SC.SegmentationCues(scene, H, W), None
+    if source == "oracle_static":
+        from jaxemg.trials.static_cues import StaticOracleCueSource
+
+        return None, StaticOracleCueSource(scene, d, d.qpos[scene.arm_qpos].copy(), (H, W))
     if source:
         from jaxemg.trials.gaussian_cues import GaussianCueSource
 
@@ -387,7 +394,7 @@ def run_in_scene(actor, scene: TK.TaskScene, d: mujoco.MjData, seed: int, cfg: R
     t_start = time.perf_counter()
     if cue_source is not None and actor.needs_cues:
         seg, gauss = None, cue_source
-        source = "gaussians_single" if cue_source.view_mode == "single" else "gaussians"
+        source = {"single": "gaussians_single", "static": "oracle_static"}.get(cue_source.view_mode, "gaussians")
     else:
         seg, gauss = _open_cue_source(source, scene, d, (H, W), cfg)
     ground_s = gauss.ground_s if gauss is not None else 0.0
@@ -437,6 +444,8 @@ def run_in_scene(actor, scene: TK.TaskScene, d: mujoco.MjData, seed: int, cfg: R
             renderer.close()
         if seg is not None:
             seg.close()
+        if gauss is not None and gauss is not cue_source and hasattr(gauss, "close"):
+            gauss.close()                                      # a source this trial opened
     fps = scene.config.fps
     failure = "" if tracker.success else (
         "missed grasp" if SC.current_pick(scene, tracker.first_placed) not in monitor.lifted else "not placed")
