@@ -27,7 +27,10 @@
 #   network from the stage-1 run), CUE_STEPS (a cue-aware pass between stage 1 and stage 2:
 #   studies/vla_stage2.py training every parameter with injection CUE_MODE (default last5) on the
 #   DEMOS demos per task with ground-truth cues, CUE_STEPS x BATCH, image + cue shift SHIFT, into
-#   $RUNS/s1c; stage 2 then continues from it, so MODES must be CUE_MODE).
+#   $RUNS/s1c; stage 2 then continues from it, so MODES must be CUE_MODE), TRAIN_CUES ("oracle":
+#   the cue pass and stage 2 train on the live ground-truth cues; "oracle_static": on the ground
+#   truth in the Gaussian field's format, added to the demos first by
+#   `python -m jaxemg.trials.field_cues --source oracle_static`, trained as stage2_cues=field).
 # The stage-1 and stage-2 run directories (no demos) come back as $OUT/runs.tgz (~3 MB each).
 set -o pipefail
 TASKS=${TASKS:-banana_to_bowl,cluttered_banana_to_bowl,bottle_to_basket,ordered_into_bowl}
@@ -56,6 +59,13 @@ else
         --action-noise 0.01 --workers 15 --out "$DEMOS_DIR" 2>&1 | quiet 8
 fi
 cp "$DEMOS_DIR/summary.json" "$OUT/demos_summary.json"
+S2_CUES=""
+if [ "${TRAIN_CUES:-oracle}" = oracle_static ]; then
+    stamp "static ground-truth cues in the field's format"
+    timeout "$(left)" python3 -m jaxemg.trials.field_cues "$DEMOS_DIR" --tasks "$TASKS" --source oracle_static \
+        --workers 15 2>&1 | tail -2
+    S2_CUES="--set stage2_cues=field"
+fi
 
 stamp "stage 1"
 [ -n "$REUSE$KEEP" ] && [ -d "$RUNS/s1/checkpoints" ] || { rm -rf "$RUNS/s1"; L=$(left); [ -n "$S1_LIMIT" ] && [ "$S1_LIMIT" -lt "$L" ] && L=$S1_LIMIT
@@ -72,7 +82,7 @@ if [ -n "$CUE_STEPS" ]; then
     timeout "$(left)" python3 studies/vla_stage2.py --config configs/policy_eval_cpu.py --set "demos_dir=$DEMOS_DIR" \
         --set stage=2 --set "init_from=$RUNS/s1" --set "tasks=($TASKS,)" --set "policy.injector.injected=${CUE_MODE:-last5}" \
         --set "stage2_demos=${DEMOS:-100}" --set "steps=$CUE_STEPS" --set "batch_size=${BATCH:-256}" \
-        --set "stage2_trainable=(*,)" --shift "${SHIFT:-4}" --block 2000 --run-dir "$RUNS/s1c" 2>&1 | quiet 8
+        --set "stage2_trainable=(*,)" $S2_CUES --shift "${SHIFT:-4}" --block 2000 --run-dir "$RUNS/s1c" 2>&1 | quiet 8
     cp "$RUNS/s1c/stage2.json" "$OUT/cue_pass.json" 2>/dev/null; }
 fi
 
@@ -86,7 +96,7 @@ for m in ${MODES-last5}; do
     rm -rf "$RUNS/s2_$m"
     timeout "$(left)" python3 studies/vla_stage2.py --config configs/policy_eval_cpu.py --set "demos_dir=$DEMOS_DIR" \
         --set stage=2 --set "init_from=$INIT" --set "tasks=($TASKS,)" --set "policy.injector.injected=$m" \
-        --set "stage2_demos=${STAGE2:-10}" --set "steps=${S2_STEPS:-5000}" --run-dir "$RUNS/s2_$m" 2>&1 | quiet 5
+        --set "stage2_demos=${STAGE2:-10}" --set "steps=${S2_STEPS:-5000}" $S2_CUES --run-dir "$RUNS/s2_$m" 2>&1 | quiet 5
 done
 # each run's latest checkpoint only (~3 MB a run; a file that comes back holds at most 16 MiB)
 for r in "$RUNS"/s1 "$RUNS"/s1c "$RUNS"/s2_*; do
