@@ -31,7 +31,8 @@
 #   the cue pass and stage 2 train on the live ground-truth cues; "oracle_static": on the ground
 #   truth in the Gaussian field's format, added to the demos first by
 #   `python -m jaxemg.trials.field_cues --source oracle_static`, trained as stage2_cues=field).
-# The stage-1 and stage-2 run directories (no demos) come back as $OUT/runs.tgz (~3 MB each).
+# The stage-1 and stage-2 run directories (no demos) come back as $OUT/runs.tgz (~3 MB each; in
+# 15 MiB parts runs.tgz.part_* when larger).
 set -o pipefail
 TASKS=${TASKS:-banana_to_bowl,cluttered_banana_to_bowl,bottle_to_basket,ordered_into_bowl}
 SIZE=${SIZE:-"(48,64)"}
@@ -103,6 +104,11 @@ for r in "$RUNS"/s1 "$RUNS"/s1c "$RUNS"/s2_*; do
     [ -d "$r/checkpoints" ] && ls "$r/checkpoints" | sort -n | head -n -1 | sed "s|^|$r/checkpoints/|" | xargs -r rm -rf
 done
 (cd "$RUNS" && tar czf "$OUT/runs.tgz" --exclude=demos s1 s1c s2_* 2>/dev/null)
+# a file that comes back holds at most 16 MiB: larger archives (a width-128 expert's) in 15 MiB
+# parts, joined here by `cat runs.tgz.part_* > runs.tgz`
+if [ "$(stat -c %s "$OUT/runs.tgz")" -gt 16000000 ]; then
+    split -b 15M "$OUT/runs.tgz" "$OUT/runs.tgz.part_" && rm "$OUT/runs.tgz"
+fi
 
 [ -n "$METHODS" ] && stamp "trials" && timeout "$(left)" python3 studies/vla.py $METHODS --tasks "${TRIAL_TASKS:-$TASKS}" --trials "${TRIALS:-100}" --seed0 "${SEED0:-500}" --workers 15 \
     ${GROUND_ARGS:-} --jsonl "$OUT/trials.jsonl" --json "$OUT/trials.json" 2>&1 | quiet 20
