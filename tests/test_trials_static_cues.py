@@ -126,3 +126,22 @@ def test_trials_take_oracle_static_cues():
     assert sorted(actor.seen[0]) == sorted(R.CUE_FIELD_NAMES)
     np.testing.assert_array_equal(rec["cues"]["pose"][0], rec["cues"]["pose"][-1])
     assert actor.seen[0]["heatmap"].shape == (H, W) and actor.seen[0]["heatmap"].sum() > 0
+
+
+def test_cue_agreement_scores():
+    import os
+    import sys
+
+    sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+    from studies.cue_agreement import agreement
+
+    rng = np.random.default_rng(0)
+    a = {"heatmap": (rng.random((6, 8)) > 0.5).astype(np.float32), "occupancy": np.zeros((6, 8), np.float32),
+         "alpha": np.ones((6, 8), np.float32), "pca": rng.random((6, 8, 3)).astype(np.float32),
+         "pose": np.asarray([0.3, 0.1, 0.3, 0.0], np.float32)}
+    same = agreement(a, a)
+    assert same["heatmap"] == 1.0 and same["alpha"] == 1.0 and same["pca"] == 0.0 and same["pose_m"] == 0.0
+    assert same["occupancy"] == 0.0                                   # both empty: no overlap to score
+    b = {**a, "heatmap": 1.0 - a["heatmap"], "pca": a["pca"] + 0.1, "pose": a["pose"] + [0.03, 0.04, 0.0, 0.0]}
+    other = agreement(a, b)
+    assert other["heatmap"] == 0.0 and abs(other["pca"] - 0.1) < 1e-6 and abs(other["pose_m"] - 0.05) < 1e-6
