@@ -9,9 +9,10 @@ from jaxemg.sim import expert as E
 from jaxemg.sim import oracle_cues as SC
 from jaxemg.sim import task_scene as TS
 from jaxemg.sim import task_views as TV
-from jaxemg.sim.render import arm_camera_pose, wrist_camera_K
+from jaxemg.sim.render import arm_camera_pose, wrist_camera_K, wrist_camera_poses
 from jaxemg.trials import field_cues as FC
 from jaxemg.trials import rollout as R
+from jaxemg.trials import static_cues as SO
 from jaxemg.trials.static_cues import StaticOracleCueSource
 
 H, W = 24, 32
@@ -54,11 +55,18 @@ def test_static_cues_follow_the_fields_definitions(scene_state):
     np.testing.assert_array_equal(c["occupancy"], occ)
     assert 0 < occ.sum() < (masks >= 0).sum()                  # near surfaces only, not the whole table
     np.testing.assert_array_equal(c["alpha"], (masks >= 0).astype(np.float32))
-    # P_t: the field's PCA (semantic_pca) of the first view's per-pixel CLIP vectors
+    # P_t: the field's PCA (semantic_pca) of the per-pixel CLIP vectors of the first view and of
+    # the ring of look-at views of the target, each pixel one row
+    ring = wrist_camera_poses(p, SO.RING_VIEWS, azimuth_span_deg=SO.RING_SPAN_DEG)
+    with TV.TaskViewRenderer(scene, W, H) as r:
+        r.sync(d)
+        ring_views = r.render([(wrist_camera_K(W, H), T) for T in ring])
     clip, _ = src.oracle.segment_vectors(views)
     segs = src.oracle.segments(views)[0]
+    rows = np.concatenate([segs.reshape(-1), src.oracle.segments(ring_views).reshape(-1)])
+    rows = rows[rows >= 0]
+    ref = np.asarray(GC.semantic_pca(clip[rows], np.ones(len(rows), np.float32)))[:int((segs >= 0).sum())]
     surf = segs >= 0
-    ref = np.asarray(GC.semantic_pca(clip[segs[surf]], np.ones(int(surf.sum()), np.float32)))
     np.testing.assert_allclose(c["pca"][surf], ref, atol=0.02)
     assert np.abs(src.colours[0] - src.colours[k + 1]).max() > 0.2      # table and banana differ
     # r_t: the grounded position in the footprint frame, h* stand on a 0.30 m table

@@ -23,8 +23,9 @@ as it was at grounding time (``data`` at construction, copied into a render-only
 the robot hidden, as the grounding views are: :class:`jaxemg.sim.task_views.TaskViewRenderer`),
 the object centres of that state as the grounded positions, and the oracle's CLIP vectors per
 segment (:class:`jaxemg.features.oracle.OracleFeatures`, the features the field is fitted on)
-for P_t, whose principal components are those of the first view's pixels
-(:func:`jaxemg.grounding.cues.semantic_pca`, the field's function; every segment of the scene
+for P_t, whose principal components are those of the pixels of the first view and of three
+look-at views of the target (the field's four views, approximately;
+:func:`jaxemg.grounding.cues.semantic_pca`, the field's function; every segment of the scene
 gets a colour, unseen ones with a negligible weight). What it leaves out of the field is the
 field's error: soft splat edges, holes, features blurred across boundaries, localization error.
 Training on these (``python -m jaxemg.trials.field_cues DEMOS --source oracle_static``) and
@@ -42,8 +43,11 @@ from jaxemg.features.oracle import CLIP_DIM, OracleConfig, OracleFeatures
 from jaxemg.grounding import cues as GC
 from jaxemg.grounding import pipeline as P
 from jaxemg.sim import task_views as TV
-from jaxemg.sim.render import arm_camera_pose, wrist_camera_K
+from jaxemg.sim.render import arm_camera_pose, wrist_camera_K, wrist_camera_poses
 
+RING_VIEWS, RING_SPAN_DEG = 3, 120.0
+"""The P_t weights' stand-in for the field's 3 active views: look-at views of the first pick on a
+ring arc of this span on the robot's side (:func:`jaxemg.sim.render.wrist_camera_poses`)."""
 UNSEEN_WEIGHT = 1e-4
 """Weight (fraction of the first view's surface pixels) of a segment the first view does not
 see in the P_t principal components: it gets a colour but does not move the components."""
@@ -55,7 +59,7 @@ class StaticOracleCueSource:
     Args:
       scene: the TaskScene; data: its MjData at grounding time (copied: later changes of
         ``data`` do not reach the cues); q0: (6,) arm joints of the first view, rad (the P_t
-        components); image_size: (H, W) of the policy's images; cue_config: the field's
+        components, with the ring views); image_size: (H, W) of the policy's images; cue_config: the field's
         :class:`jaxemg.grounding.cues.CueConfig` (``occupancy_radius``); clip_dim: CLIP width.
     Attributes (as GaussianCueSource's): picks, status ("found" for every pick), ground_s,
     view_mode ``"static"``; centres: per pick object its centre at grounding time (3,) world m;
@@ -82,17 +86,23 @@ class StaticOracleCueSource:
         self._crouch_below = P.PipelineConfig().crouch_below
         self._renderer = TV.TaskViewRenderer(scene, self.W, self.H, TV.TaskViewConfig(show_robot=False))
         self._renderer.sync(data)
-        first = self._views(q0)
-        clip, _ = self.oracle.segment_vectors(first)
-        seg = self.oracle.segments(first)[0]
+        # the field's Gaussians come from the first view and 3 views around the target: weight the
+        # segments by their pixels in the first view and in RING_VIEWS look-at views of the first pick
+        K = wrist_camera_K(self.W, self.H)
+        ring = wrist_camera_poses(self.centres[self.picks[0]], RING_VIEWS, azimuth_span_deg=RING_SPAN_DEG)
+        views = self._renderer.render([(K, self._camera(q0))] + [(K, T) for T in ring])
+        clip, _ = self.oracle.segment_vectors(views)
+        seg = self.oracle.segments(views)
         counts = np.bincount(seg[seg >= 0], minlength=len(clip)).astype(np.float64)
         w = counts + UNSEEN_WEIGHT * max(counts.sum(), 1.0)
         self.colours = np.asarray(GC.semantic_pca(clip, w, GC.CueConfig().pca_percentile), np.float32)
         self.ground_s = time.perf_counter() - t0
 
+    def _camera(self, q) -> np.ndarray:
+        return arm_camera_pose(np.asarray(q, np.float64), self.base_pos, self.base_quat)
+
     def _views(self, q):
-        K = wrist_camera_K(self.W, self.H)
-        return self._renderer.render([(K, arm_camera_pose(np.asarray(q, np.float64), self.base_pos, self.base_quat))])
+        return self._renderer.render([(wrist_camera_K(self.W, self.H), self._camera(q))])
 
     def move_base(self, base_pos, base_quat) -> None:
         """The base now stands at ``base_pos`` (3,) m / ``base_quat`` (4,) wxyz, world (as
