@@ -18,7 +18,8 @@ trials in N processes (``jaxemg.trials.parallel``; the same trials, in the same 
 Cues of the stage-2 methods (``jaxemg.trials.rollout.CUE_SOURCES``): ``--cues oracle`` (default,
 ground-truth segmentation), ``gaussians`` (rendered from the semantic Gaussian field fitted at
 the start of each trial from the first wrist view + 3 active views, the paper's) or
-``gaussians_single`` (the field of the first view only: the single-view-semantics ablation);
+``gaussians_single`` (the field of the first view only: the single-view-semantics ablation) or
+``oracle_static`` (the ground truth in the field's format, :mod:`jaxemg.trials.static_cues`);
 ``--ground-size HxW`` and ``--ground-iterations`` set the fit (``GaussianCueConfig``), and
 ``--ground-heatmap`` what H_t composites (default ``support``: binary, like the training masks). A method
 overrides ``--cues`` with ``LABEL=RUN_DIR@CUES``, e.g. the paper's "late five" with full and
