@@ -23,7 +23,6 @@ its manifest. Seeds: tuning seeds below 10000 (docs/decisions.md, "Seeds").
 from __future__ import annotations
 
 import argparse
-import json
 import math
 import os
 import sys
@@ -33,7 +32,7 @@ import numpy as np
 
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
-from bench._common import machine, machine_line  # noqa: E402
+from bench._common import machine, machine_line, write_json  # noqa: E402
 from jaxemg.robot.stance import stance_in_world  # noqa: E402
 from jaxemg.sim.expert import ExpertError  # noqa: E402
 from jaxemg.sim.geometry_np import yaw_quat  # noqa: E402
@@ -147,9 +146,7 @@ def main(argv=None) -> dict:
               f"| {s['trunk_in_table']} | {s['from_layout_m']:.2f} | {s['failures']} |")
     blob = {"machine": machine(), "task": args.task, "seed0": args.seed0, "args": vars(args), "summary": summary,
             "rows": rows}
-    if args.json:
-        with open(args.json, "w") as f:
-            json.dump(blob, f, indent=1)
+    write_json(args.json, blob)
     return blob
 
 
