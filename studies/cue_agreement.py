@@ -55,15 +55,11 @@ def scene_rows(task: str, seed: int, size: tuple[int, int], every: int, gcfg: Ga
     rows = []
     with SC.SegmentationCues(scene, *size) as seg:
         for t in range(0, ep.length, every):
-            placed = [f if 0 <= f < t else -1 for f in ep.first_placed] or [-1]
-            k = SC.current_pick(scene, placed)
+            k = SC.current_pick_at(scene, ep.first_placed, t)
             q = ep.qpos[t].astype(np.float64)
             d.qpos[scene.arm_qpos] = q                          # the recorded arm, the objects as at t
             for o, pose in zip(scene.objects, ep.object_poses[t]):
-                j = scene.model.body_jntadr[o.body_id]
-                if j >= 0 and scene.model.jnt_type[j] == mujoco.mjtJoint.mjJNT_FREE:
-                    adr = scene.model.jnt_qposadr[j]
-                    d.qpos[adr:adr + 7] = pose
+                d.qpos[o.qpos_adr:o.qpos_adr + 7] = pose        # free body: qpos = body position + wxyz
             mujoco.mj_kinematics(scene.model, d)
             ref = field.render(q, k)
             tm, om, cm = seg.render(d, k)
@@ -95,8 +91,7 @@ def main(argv=None) -> dict:
                 [[f] + [f"{m[k]:.2f}" for k in MASKS] + [f"{m['pca']:.2f}", f"{m['pose_m']:.3f}"]
                  for f, m in means.items()]))
     out = {"machine": mach, "args": vars(args) | {"size": list(args.size)}, "frames": len(rows), "means": means, "rows": rows}
-    if args.json:
-        write_json(args.json, out)
+    write_json(args.json, out)
     return out
 
 

@@ -218,6 +218,10 @@ def test_current_pick_follows_the_instruction_order():
     assert SC.current_pick(scene, [-1, -1, -1]) == picks[0]
     assert SC.current_pick(scene, [10, -1, -1]) == picks[1]
     assert SC.current_pick(scene, [10, 20, 30]) == picks[2]
+    # as recorded at step t: a placement at step f counts from step f + 1 on
+    assert [SC.current_pick_at(scene, [10, 20, -1], t) for t in (0, 10, 11, 20, 21, 99)] == \
+        [picks[0], picks[0], picks[1], picks[1], picks[2], picks[2]]
+    assert SC.current_pick_at(scene, [], 5) == picks[0]
 
 
 def test_summary_rates_intervals_and_resume(tmp_path):

@@ -5,6 +5,7 @@ import numpy as np
 import pytest
 
 from jaxemg.grounding import cues as GC
+from jaxemg.policy.dataset import CUE_FIELDS
 from jaxemg.sim import expert as E
 from jaxemg.sim import oracle_cues as SC
 from jaxemg.sim import task_scene as TS
@@ -131,7 +132,7 @@ def test_trials_take_oracle_static_cues():
     actor = _HoldWithCues()
     res, rec = R.run_trial(actor, "banana_to_bowl", 0, R.RolloutConfig(time_budget=0.6), record=True)
     assert res.cues == "oracle_static" and res.ground_status == "found" and len(actor.seen) >= 2
-    assert sorted(actor.seen[0]) == sorted(R.CUE_FIELD_NAMES)
+    assert sorted(actor.seen[0]) == sorted(CUE_FIELDS)
     np.testing.assert_array_equal(rec["cues"]["pose"][0], rec["cues"]["pose"][-1])
     assert actor.seen[0]["heatmap"].shape == (H, W) and actor.seen[0]["heatmap"].sum() > 0
 

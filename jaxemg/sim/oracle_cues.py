@@ -50,6 +50,13 @@ def current_pick(scene, first_placed) -> int:
     return picks[-1]
 
 
+def current_pick_at(scene, first_placed, t: int) -> int:
+    """:func:`current_pick` as recorded at step ``t`` of an episode whose final
+    ``first_placed`` steps are given: the placements of steps before ``t`` count (the cue of
+    step t is recorded before that step's physics, :mod:`jaxemg.sim.expert`)."""
+    return current_pick(scene, [f if 0 <= f < t else -1 for f in first_placed] or [-1])
+
+
 def target_pose(scene, xyz: np.ndarray) -> np.ndarray:
     """(T, 4) float32 r_t of world centres ``xyz`` (T, 3): [footprint-frame position (m), 0]."""
     from jaxemg.robot.stance import world_to_footprint

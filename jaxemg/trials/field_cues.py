@@ -72,12 +72,10 @@ def episode_field_cues(ep: dict, config: GaussianCueConfig = GaussianCueConfig()
     fp = [int(x) for x in np.asarray(ep.get("first_placed", []))]
     out = {k: [] for k in CUE_FIELDS}
     for t in range(len(q)):
-        placed = [f if 0 <= f < t else -1 for f in fp] or [-1]
-        cues = src.render(q[t], SC.current_pick(scene, placed))
+        cues = src.render(q[t], SC.current_pick_at(scene, fp, t))
         for k in CUE_FIELDS:
             out[k].append(cues[k])
-    if source == "oracle_static":
-        src.close()
+    src.close()
     info = {"source": source, "view_mode": view_mode, "config": C.to_dict(config), "ground_s": float(src.ground_s),
             "status": {str(k): v for k, v in src.status.items()}}
     return {a: np.stack(out[k]).astype(np.float32) for k, a in zip(CUE_FIELDS, FIELD_ARRAYS)}, info

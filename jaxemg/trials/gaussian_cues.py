@@ -230,6 +230,10 @@ class GaussianCueSource:
         self._base_pos32 = jnp.asarray(self.base_pos, jnp.float32)
         self._base_quat32 = jnp.asarray(self.base_quat, jnp.float32)
 
+    def close(self) -> None:
+        """Nothing to release (the grounding's renderer is closed after the fit); cue sources
+        share this method so that their callers close any of them alike."""
+
     def render(self, q, current: int, size: tuple[int, int] | None = None) -> dict[str, np.ndarray]:
         """Cue fields of the wrist camera at arm joints ``q`` (6,) rad, for pick object
         ``current``: heatmap, occupancy, alpha (H, W), pca (H, W, 3), pose (4,), float32

@@ -64,6 +64,7 @@ import time
 import mujoco
 import numpy as np
 
+from jaxemg.policy.dataset import CUE_FIELDS
 from jaxemg.sim import oracle_cues as SC
 from jaxemg.sim.expert import gripper_opening, object_poses, pad_position
 from jaxemg.sim.render import OffscreenRenderer
@@ -205,16 +206,13 @@ class ReplayActor:
         return self.actions[idx]
 
 
-CUE_FIELD_NAMES = ("heatmap", "occupancy", "pca", "alpha", "pose")
-"""The cue fields a policy reads (:class:`jaxemg.grounding.cues.Cues`)."""
-
-
 def check_drop_cues(names) -> tuple[str, ...]:
-    """``names`` as a tuple of :data:`CUE_FIELD_NAMES` (ValueError naming an unknown one)."""
+    """``names`` as a tuple of cue fields (:data:`jaxemg.policy.dataset.CUE_FIELDS`; ValueError
+    naming an unknown one)."""
     names = tuple(names)
-    bad = [n for n in names if n not in CUE_FIELD_NAMES]
+    bad = [n for n in names if n not in CUE_FIELDS]
     if bad:
-        raise ValueError(f"drop_cues: {bad} not among the cue fields {CUE_FIELD_NAMES}")
+        raise ValueError(f"drop_cues: {bad} not among the cue fields {CUE_FIELDS}")
     return names
 
 
@@ -228,7 +226,7 @@ class CheckpointActor:
       label: method name in the results (default: the run's injection mode).
       cues: cue source of this actor (:data:`CUE_SOURCES`; None = the trial's
         :attr:`RolloutConfig.cues`).
-      drop_cues: cue fields (:data:`CUE_FIELD_NAMES`) replaced by zeros before the policy sees
+      drop_cues: cue fields (:data:`jaxemg.policy.dataset.CUE_FIELDS`) replaced by zeros before the policy sees
         them: a test-time ablation of one channel (e.g. ``("occupancy",)``: no O_t).
     """
 
@@ -444,7 +442,7 @@ def run_in_scene(actor, scene: TK.TaskScene, d: mujoco.MjData, seed: int, cfg: R
             renderer.close()
         if seg is not None:
             seg.close()
-        if gauss is not None and gauss is not cue_source and hasattr(gauss, "close"):
+        if gauss is not None and gauss is not cue_source:
             gauss.close()                                      # a source this trial opened
     fps = scene.config.fps
     failure = "" if tracker.success else (

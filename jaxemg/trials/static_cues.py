@@ -49,8 +49,8 @@ RING_VIEWS, RING_SPAN_DEG = 3, 120.0
 """The P_t weights' stand-in for the field's 3 active views: look-at views of the first pick on a
 ring arc of this span on the robot's side (:func:`jaxemg.sim.render.wrist_camera_poses`)."""
 UNSEEN_WEIGHT = 1e-4
-"""Weight (fraction of the first view's surface pixels) of a segment the first view does not
-see in the P_t principal components: it gets a colour but does not move the components."""
+"""Weight (fraction of the surface pixels of the first and the ring views) of a segment none of
+those views sees, in the P_t principal components: it gets a colour but does not move them."""
 
 
 class StaticOracleCueSource:
