@@ -29,8 +29,9 @@
 #   DEMOS demos per task with ground-truth cues, CUE_STEPS x BATCH, image + cue shift SHIFT, into
 #   $RUNS/s1c; stage 2 then continues from it, so MODES must be CUE_MODE), TRAIN_CUES ("oracle":
 #   the cue pass and stage 2 train on the live ground-truth cues; "oracle_static": on the ground
-#   truth in the Gaussian field's format, added to the demos first by
-#   `python -m jaxemg.trials.field_cues --source oracle_static`, trained as stage2_cues=field).
+#   truth in the Gaussian field's format, added to the demos by
+#   `python -m jaxemg.trials.field_cues --source oracle_static` in STATIC_WORKERS (12) processes
+#   beside stage 1, log $OUT/static_cues.log; trained as stage2_cues=field).
 # The stage-1 and stage-2 run directories (no demos) come back as $OUT/runs.tgz (~3 MB each; in
 # 15 MiB parts runs.tgz.part_* when larger).
 set -o pipefail
@@ -61,12 +62,19 @@ else
 fi
 cp "$DEMOS_DIR/summary.json" "$OUT/demos_summary.json"
 S2_CUES=""
+STATIC_PID=""
 if [ "${TRAIN_CUES:-oracle}" = oracle_static ]; then
-    stamp "static ground-truth cues in the field's format"
-    timeout "$(left)" python3 -m jaxemg.trials.field_cues "$DEMOS_DIR" --tasks "$TASKS" --source oracle_static \
-        --workers 15 2>&1 | tail -2
+    # beside stage 1 (which trains on the images only, on the GPU): the field_cues workers render
+    # on the CPUs + EGL; the cue pass waits for them. Files are replaced atomically (a .tmp name
+    # that no *.npz glob sees), so stage 1 reads each demo whole, with or without the new arrays.
+    stamp "static ground-truth cues in the field's format (in the background)"
+    ( T1=$(date +%s); timeout "$(left)" python3 -m jaxemg.trials.field_cues "$DEMOS_DIR" --tasks "$TASKS" \
+        --source oracle_static --workers ${STATIC_WORKERS:-12} > "$OUT/static_cues.log" 2>&1
+      echo "static cues: rc $? in $(( $(date +%s) - T1 )) s" >> "$OUT/static_cues.log" ) &
+    STATIC_PID=$!
     S2_CUES="--set stage2_cues=field"
 fi
+wait_static() { [ -n "$STATIC_PID" ] && { stamp "waiting for the static cues"; wait "$STATIC_PID"; tail -1 "$OUT/static_cues.log"; STATIC_PID=""; }; }
 
 stamp "stage 1"
 [ -n "$REUSE$KEEP" ] && [ -d "$RUNS/s1/checkpoints" ] || { rm -rf "$RUNS/s1"; L=$(left); [ -n "$S1_LIMIT" ] && [ "$S1_LIMIT" -lt "$L" ] && L=$S1_LIMIT
@@ -76,6 +84,7 @@ stamp "stage 1"
     --seed0 "${SEED0:-500}" --workers 15 --run-dir "$RUNS/s1" --json "$OUT/stage1.json" 2>&1 | quiet 20; }
 
 INIT=$RUNS/s1
+wait_static
 if [ -n "$CUE_STEPS" ]; then
     stamp "cue pass"
     INIT=$RUNS/s1c

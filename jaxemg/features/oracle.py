@@ -141,12 +141,17 @@ class OracleFeatures:
 
     def segments(self, views) -> np.ndarray:
         """(V, H, W) int32 segment ids of step 1 (-1 = none)."""
+        return self.segment_ids(views.masks, np.asarray(views.points)[..., 2], len(views.class_ids))
+
+    def segment_ids(self, masks, z, num_instances: int) -> np.ndarray:
+        """:meth:`segments` from bare arrays: ``masks`` (..., H, W) instance ids (0 the
+        background, -1 none), ``z`` (..., H, W) world height of each pixel's point, m;
+        ``num_instances`` (len of the views' class_ids) is the floor's segment id."""
         cfg = self.config
-        masks = np.asarray(views.masks).astype(np.int32)
+        masks = np.asarray(masks).astype(np.int32)
         seg = masks.copy()
         if cfg.floor_z is not None:
-            z = np.asarray(views.points)[..., 2]
-            seg[(masks == 0) & (z <= cfg.floor_z + cfg.floor_tol)] = len(views.class_ids)
+            seg[(masks == 0) & (np.asarray(z) <= cfg.floor_z + cfg.floor_tol)] = int(num_instances)
         return seg
 
     def _clip_vector(self, name: str) -> np.ndarray:

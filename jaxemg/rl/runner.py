@@ -216,6 +216,9 @@ def train(cfg, env, run_dir: str | None = None, resume: bool = False, stop_after
         # no init compiled and run before a resume.
         like = jax.tree.map(lambda x: jax.ShapeDtypeStruct(x.shape, x.dtype, weak_type=x.weak_type,
                                                            sharding=key.sharding), jax.eval_shape(init, key))
+        if ckpt.steps(run_dir) and ckpt.restore_meta(run_dir, warn=None).get("slim"):
+            raise ValueError(f"{run_dir} is a policy-only copy (python -m jaxemg.rl.slim: no environment "
+                             f"state); it evaluates and exports but does not resume: resume the original run")
         # The newest checkpoint that reads: damaged newer ones are reported and moved aside (kept,
         # by process 0), so that this run saves their steps afresh (rl.checkpoint's docstring).
         state, saved = ckpt.restore(run_dir, like, warn=log, set_aside_damaged=primary)

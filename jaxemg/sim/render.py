@@ -262,10 +262,11 @@ class ViewRenderer:
     def _render(self, mode: str) -> np.ndarray:
         return self.offscreen.render(self.data, self.cam, mode)
 
-    def render_one(self, K, T_cw) -> dict[str, np.ndarray]:
-        """Arrays of one view: images (H,W,3), depth (H,W), masks (H,W) (module docstring)."""
+    def render_one(self, K, T_cw, rgb: bool = True) -> dict[str, np.ndarray]:
+        """Arrays of one view: images (H,W,3), depth (H,W), masks (H,W) (module docstring).
+        ``rgb=False`` skips the colour pass (a third of the GL work): depth and masks only."""
         self._set_camera(K, T_cw)
-        rgb = self._render("rgb")
+        images = self._render("rgb").astype(np.float32) / 255.0 if rgb else None
         depth = self._render("depth").astype(np.float32)
         seg = self._render("segmentation")
         objid, objtype = seg[..., 0], seg[..., 1]
@@ -274,7 +275,10 @@ class ViewRenderer:
         masks[is_geom] = self._geom_instance[objid[is_geom]]
         hit = masks >= 0
         depth = np.where(hit & np.isfinite(depth), depth, 0.0).astype(np.float32)
-        return {"images": rgb.astype(np.float32) / 255.0, "depth": depth, "masks": masks}
+        out = {"depth": depth, "masks": masks}
+        if images is not None:
+            out["images"] = images
+        return out
 
     def render(self, cameras, fovy: float | None = None) -> V.Views:
         """Views of ``cameras`` (see :func:`camera_list`), validated numpy :class:`Views`."""

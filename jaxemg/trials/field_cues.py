@@ -100,8 +100,11 @@ def add_field_cues(path: str | os.PathLike, config: GaussianCueConfig = Gaussian
     meta = {**ep["meta"], "field_cues": info}
     with np.load(path, allow_pickle=False) as z:
         keep = {k: z[k] for k in z.files if k != "meta" and not k.startswith("field_")}
-    tmp = path.with_name(path.name + ".tmp.npz")
-    np.savez_compressed(tmp, **keep, **arrays, meta=np.asarray(json.dumps(meta)))
+    # the temporary name does not end in .npz, so demo loaders globbing *.npz meanwhile (a stage 1
+    # training beside this) never see a half-written file
+    tmp = path.with_name(path.name + ".tmp")
+    with open(tmp, "wb") as f:
+        np.savez_compressed(f, **keep, **arrays, meta=np.asarray(json.dumps(meta)))
     os.replace(tmp, path)
     return info
 

@@ -44,6 +44,7 @@ from jaxemg.grounding import cues as GC
 from jaxemg.grounding import pipeline as P
 from jaxemg.sim import task_views as TV
 from jaxemg.sim.render import arm_camera_pose, wrist_camera_K, wrist_camera_poses
+from jaxemg import views as V
 
 RING_VIEWS, RING_SPAN_DEG = 3, 120.0
 """The P_t weights' stand-in for the field's 3 active views: look-at views of the first pick on a
@@ -86,6 +87,8 @@ class StaticOracleCueSource:
         self._crouch_below = P.PipelineConfig().crouch_below
         self._renderer = TV.TaskViewRenderer(scene, self.W, self.H, TV.TaskViewConfig(show_robot=False))
         self._renderer.sync(data)
+        self._num_instances = len(self._renderer.scene.class_ids)
+        self._pose_cache: dict = {}
         # the field's Gaussians come from the first view and 3 views around the target: weight the
         # segments by their pixels in the first view and in RING_VIEWS look-at views of the first pick
         K = wrist_camera_K(self.W, self.H)
@@ -101,8 +104,26 @@ class StaticOracleCueSource:
     def _camera(self, q) -> np.ndarray:
         return arm_camera_pose(np.asarray(q, np.float64), self.base_pos, self.base_quat)
 
-    def _views(self, q):
-        return self._renderer.render([(wrist_camera_K(self.W, self.H), self._camera(q))])
+    def _geometry(self, q) -> tuple[np.ndarray, np.ndarray]:
+        """(masks (H, W) int32 instance ids, points (H, W, 3) float32 world m) of the wrist view at
+        ``q``: depth and segmentation passes only (the cues need no colour), as
+        ``TaskViewRenderer.render`` would give them."""
+        K = np.asarray(wrist_camera_K(self.W, self.H), np.float32)
+        T = np.asarray(self._camera(q), np.float32)
+        v = self._renderer.render_one(K, T, rgb=False)
+        return v["masks"], V.unproject(v["depth"], K, T)
+
+    def _pose(self, current: int) -> np.ndarray:
+        """r_t (4,) of pick ``current`` from the base pose now (cached: it changes only with
+        :meth:`move_base`)."""
+        key = (current, self.base_pos.tobytes(), self.base_quat.tobytes())
+        if key not in self._pose_cache:
+            p = self.centres[current]
+            mode = np.float32(float(p[2]) < self._crouch_below)
+            self._pose_cache[key] = np.asarray(GC.target_pose_cue(
+                np.asarray(p, np.float32), mode, np.asarray(self.base_pos, np.float32),
+                np.asarray(self.base_quat, np.float32)), np.float32)
+        return self._pose_cache[key].copy()
 
     def move_base(self, base_pos, base_quat) -> None:
         """The base now stands at ``base_pos`` (3,) m / ``base_quat`` (4,) wxyz, world (as
@@ -116,19 +137,14 @@ class StaticOracleCueSource:
         float32 (the keys of :func:`jaxemg.sim.oracle_cues.cue_fields`)."""
         if current not in self.centres:
             raise ValueError(f"current: object {current} is not a pick object ({self.picks})")
-        views = self._views(q)
-        masks = np.asarray(views.masks)[0]
-        seg = self.oracle.segments(views)[0]
+        masks, points = self._geometry(q)
+        seg = self.oracle.segment_ids(masks, points[..., 2], self._num_instances)
         surface = masks >= 0
         target = masks == current + 1                      # TaskViewScene: objects[k] is instance k + 1
-        p = self.centres[current]
-        near = np.linalg.norm(np.asarray(views.points)[0] - p, axis=-1) <= self.cue_config.occupancy_radius
-        mode = np.float32(float(p[2]) < self._crouch_below)
-        pose = np.asarray(GC.target_pose_cue(np.asarray(p, np.float32), mode, np.asarray(self.base_pos, np.float32),
-                                             np.asarray(self.base_quat, np.float32)), np.float32)
+        near = np.linalg.norm(points - self.centres[current], axis=-1) <= self.cue_config.occupancy_radius
         pca = np.where(surface[..., None], self.colours[np.maximum(seg, 0)], 0.0).astype(np.float32)
         return {"heatmap": target.astype(np.float32), "occupancy": (surface & near & ~target).astype(np.float32),
-                "pca": pca, "alpha": surface.astype(np.float32), "pose": pose}
+                "pca": pca, "alpha": surface.astype(np.float32), "pose": self._pose(current)}
 
     def close(self) -> None:
         self._renderer.close()
