@@ -40,7 +40,7 @@ def test_slim_copy_is_the_same_policy_without_the_env_state(tiny_posture_run, tm
     assert b.step == 3 and b.config == a.config
     obs = np.random.default_rng(0).normal(size=(32, env.observation_size)).astype(np.float32)
     np.testing.assert_array_equal(np.asarray(jax.jit(b.policy)(obs)), np.asarray(jax.jit(a.policy)(obs)))
-    with pytest.raises(ValueError, match="is a policy-only copy .* does not resume"):
+    with pytest.raises(ckpt.CheckpointError, match="is a policy-only copy .* does not resume"):
         runner.train(cfg, env, run_dir=str(out), resume=True, log=lambda *_: None)
     assert ckpt.steps(out) == [2, 3]                   # the refused resume wrote nothing
 

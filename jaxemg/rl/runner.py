@@ -181,6 +181,15 @@ def compiled_steps(env, ppo_cfg, mesh) -> tuple[Any, Callable, Callable]:
     return trainer, jax.jit(trainer.init), update
 
 
+def _refuse_slim(run_dir) -> None:
+    """CheckpointError (train.py: one line, exit 2) when ``run_dir`` is a policy-only copy
+    (:mod:`jaxemg.rl.slim`): nothing to resume."""
+    if ckpt.steps(run_dir) and ckpt.restore_meta(run_dir, warn=None).get("slim"):
+        raise ckpt.CheckpointError(f"{run_dir} is a policy-only copy (python -m jaxemg.rl.slim: no "
+                                   f"environment state); it evaluates and exports but does not resume: "
+                                   f"resume the original run")
+
+
 def train(cfg, env, run_dir: str | None = None, resume: bool = False, stop_after: int | None = None,
           meta: dict | None = None, log: Callable[[str], None] = print, devices: str | int | None = "all",
           kind: str | None = None) -> tuple[Any, str]:
@@ -216,9 +225,7 @@ def train(cfg, env, run_dir: str | None = None, resume: bool = False, stop_after
         # no init compiled and run before a resume.
         like = jax.tree.map(lambda x: jax.ShapeDtypeStruct(x.shape, x.dtype, weak_type=x.weak_type,
                                                            sharding=key.sharding), jax.eval_shape(init, key))
-        if ckpt.steps(run_dir) and ckpt.restore_meta(run_dir, warn=None).get("slim"):
-            raise ValueError(f"{run_dir} is a policy-only copy (python -m jaxemg.rl.slim: no environment "
-                             f"state); it evaluates and exports but does not resume: resume the original run")
+        _refuse_slim(run_dir)
         # The newest checkpoint that reads: damaged newer ones are reported and moved aside (kept,
         # by process 0), so that this run saves their steps afresh (rl.checkpoint's docstring).
         state, saved = ckpt.restore(run_dir, like, warn=log, set_aside_damaged=primary)

@@ -1,7 +1,7 @@
 """A policy-only copy of a training run: every checkpoint without the environment state.
 
 A checkpoint holds the whole training state (:mod:`jaxemg.rl.checkpoint`), the state of every
-parallel environment included: for the GPU config's 8,192 MJX envs that is ~95 MiB of a ~98 MiB
+parallel environment included: for the GPU config's 8,192 MJX envs that is most of a ~98 MiB
 checkpoint, while the actor, critic, optimizer and normalizer are a few MiB. The slim copy keeps
 everything but the ``env_state.*`` leaves (parameters, optimizer state, normalizer statistics,
 rng, counters and the JSON meta with the resolved config), so ``evaluate.py``, ``python -m
