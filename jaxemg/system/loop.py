@@ -24,7 +24,9 @@
    returns to ``HOME_Q``, the VLA's start pose, meanwhile;
 5. **manipulate**: the VLA's closed-loop trial (:func:`jaxemg.trials.rollout.run_in_scene`) with
    the cues of the field fitted in step 2 (moved to the base's new pose), the posture controller
-   holding the base (:class:`~jaxemg.system.mobile_expert.BaseHold`).
+   holding the base (:class:`~jaxemg.system.mobile_expert.BaseHold`); with
+   :attr:`SystemConfig.control` "deployed", the deployed step at 50 Hz instead, legs and arm
+   from one jitted function (:func:`jaxemg.system.deployed_trial.run_deployed`).
 
 Returns the trial's record with the stages' wall-clock profile (the paper's runtime table:
 one-time grounding, per-chunk latency, the whole task) and the base's own outcomes (falls,
@@ -39,6 +41,7 @@ import mujoco
 import numpy as np
 
 from jaxemg.sim.mobile_scene import MobileSceneConfig, build_mobile_scene
+from jaxemg.system.deployed_trial import run_deployed
 from jaxemg.system.mobile_expert import hold_for, settle_base
 from jaxemg.system.posture_driver import PostureExport
 from jaxemg.system.stance_plan import StanceConfig, plan_stance
@@ -51,6 +54,7 @@ LOOK_Q: tuple[float, ...] = (0.0, -1.0, 1.2, 0.0, 0.45, 0.0)
 the table (``HOME_Q``'s camera looks almost straight down; from the waypoint it sees the floor).
 docs/decisions.md."""
 VIEW_MODES = ("active", "single")
+CONTROL_MODES = ("host", "deployed")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -66,6 +70,11 @@ class SystemConfig:
     gaussian: GaussianCueConfig = GaussianCueConfig(fit_size=(48, 64), iterations=60)
     """The field's fit (its views' size, iterations); the VLA's cue images are its own size."""
     rollout: RolloutConfig = RolloutConfig()
+    control: str = "host"
+    """Manipulation control: "host" - the trial loop at the VLA rate, the numpy posture driver
+    inside each step (:class:`~jaxemg.system.mobile_expert.BaseHold`); "deployed" - one jitted
+    deployed step per posture tick gives legs and arm (:mod:`jaxemg.system.deployed_trial`; the
+    export's numpy weights or the rule switch)."""
     settle: float = 1.0
     """Posture control after each placement (the waypoint, the stance), s."""
     walk: float = 4.0
@@ -84,6 +93,8 @@ class SystemConfig:
     def validate(self) -> "SystemConfig":
         if self.base not in BASE_MODES:
             raise ValueError(f"base must be one of {BASE_MODES}, got {self.base!r}")
+        if self.control not in CONTROL_MODES:
+            raise ValueError(f"control must be one of {CONTROL_MODES}, got {self.control!r}")
         if self.views not in VIEW_MODES:
             raise ValueError(f"views must be one of {VIEW_MODES}, got {self.views!r}")
         if self.settle <= 0 or self.walk <= 0:
@@ -144,6 +155,8 @@ def run_system_trial(actor, task: str, seed: int, posture: PostureExport,
     base's distance from (x*, y*); ``drift_m``: its largest move during manipulation) and
     ``timing`` (wall seconds per stage)."""
     cfg = cfg.validate()
+    if cfg.control == "deployed" and not hasattr(actor, "params"):
+        raise ValueError(f"control 'deployed' needs a trained VLA run (CheckpointActor), got {type(actor).__name__}")
     t = {"start": time.perf_counter()}
     ms = build_mobile_scene(task, seed, cfg.scene)
     d = mujoco.MjData(ms.model)
@@ -170,17 +183,25 @@ def run_system_trial(actor, task: str, seed: int, posture: PostureExport,
     t["stance"] = time.perf_counter()
     drift = [0.0]
 
-    def step(d_, arm_q, fingers, n):
-        hold(d_, arm_q, fingers, n)
+    def track(d_):
         drift[0] = max(drift[0], float(np.hypot(*(ms.base_pose(d_)[:2] - settled[:2]))))
 
-    res, _ = run_in_scene(actor, here, d, seed, cfg.rollout, step_fn=step, cue_source=src)
+    def step(d_, arm_q, fingers, n):
+        hold(d_, arm_q, fingers, n)
+        track(d_)
+
+    if cfg.control == "deployed":
+        res, info = run_deployed(actor, ms, here, d, seed, hold, cfg.rollout, src, on_tick=lambda d_: track(d_))
+        fell, posture_ms = hold.fell or info["fell"], info["step_ms"]
+    else:
+        res, _ = run_in_scene(actor, here, d, seed, cfg.rollout, step_fn=step, cue_source=src)
+        fell, posture_ms = hold.fell, 1e3 * hold.command_s / max(hold.commands, 1)
     t["manipulate"] = time.perf_counter()
     out = res.to_dict()
     out.update(rec, base=cfg.base, views=cfg.views, waypoint=ms.waypoint.tolist(), at_waypoint=at_waypoint.tolist(),
                stance=stance.tolist(), settled=settled.tolist(),
-               stance_error_m=float(np.hypot(*(settled[:2] - stance[:2]))), fell=bool(hold.fell), drift_m=drift[0],
-               ground_s=float(src.ground_s), posture_ms=1e3 * hold.command_s / max(hold.commands, 1),
+               stance_error_m=float(np.hypot(*(settled[:2] - stance[:2]))), fell=bool(fell), drift_m=drift[0],
+               ground_s=float(src.ground_s), posture_ms=posture_ms, control=cfg.control,
                timing={k: t[k] - t[p] for p, k in zip(("start", "navigate", "ground", "stance"),
                                                       ("navigate", "ground", "stance", "manipulate"))}
                | {"total": t["manipulate"] - t["start"]})

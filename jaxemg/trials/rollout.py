@@ -364,6 +364,26 @@ def servo_step(scene: TK.TaskScene):
     return step
 
 
+def trial_result(scene: TK.TaskScene, seed: int, method: str, tracker: SU.SuccessTracker, monitor: TrialMonitor,
+                 steps: int, rate: float, chunks: int, act_times, wall_s: float, cues: str = "",
+                 cue_source=None) -> TrialResult:
+    """The :class:`TrialResult` of a finished trial from its success tracker and monitor, updated
+    once per control step at ``rate`` Hz (``steps`` of them); ``act_times``: wall seconds of each
+    chunk; ``cue_source``: the Gaussian / static source (its ground_s, status), or None."""
+    failure = "" if tracker.success else (
+        "missed grasp" if SC.current_pick(scene, tracker.first_placed) not in monitor.lifted else "not placed")
+    g = cue_source
+    return TrialResult(task=scene.task.name, seed=int(seed), method=method, success=tracker.success,
+                       success_time=(tracker.success_step + 1) / rate if tracker.success else float("nan"),
+                       collision=bool(monitor.collision_with), collision_with=monitor.collision_with,
+                       false_grasp=bool(monitor.false_grasp_object), false_grasp_object=monitor.false_grasp_object,
+                       steps=steps, seconds=steps / rate, chunks=chunks,
+                       act_ms=1e3 * float(np.median(act_times)) if len(act_times) else 0.0, wall_s=float(wall_s),
+                       cues=cues, ground_s=float(g.ground_s) if g is not None else 0.0,
+                       ground_status=",".join(g.status[k] for k in g.picks) if g is not None else "",
+                       lifted=len(monitor.lifted), failure=failure, close_offset_cm=100.0 * monitor.close_offset)
+
+
 def run_in_scene(actor, scene: TK.TaskScene, d: mujoco.MjData, seed: int, cfg: RolloutConfig = RolloutConfig(),
                  image_size: tuple[int, int] | None = None, frames: int | None = None, record: bool = False,
                  step_fn=None, cue_source=None) -> tuple[TrialResult, dict | None]:
@@ -395,7 +415,6 @@ def run_in_scene(actor, scene: TK.TaskScene, d: mujoco.MjData, seed: int, cfg: R
         source = {"single": "gaussians_single", "static": "oracle_static"}.get(cue_source.view_mode, "gaussians")
     else:
         seg, gauss = _open_cue_source(source, scene, d, (H, W), cfg)
-    ground_s = gauss.ground_s if gauss is not None else 0.0
     tracker = SU.SuccessTracker(scene)
     monitor = TrialMonitor(scene, d, cfg)
     fmax = ARM.finger_range[1]
@@ -444,18 +463,8 @@ def run_in_scene(actor, scene: TK.TaskScene, d: mujoco.MjData, seed: int, cfg: R
             seg.close()
         if gauss is not None and gauss is not cue_source:
             gauss.close()                                      # a source this trial opened
-    fps = scene.config.fps
-    failure = "" if tracker.success else (
-        "missed grasp" if SC.current_pick(scene, tracker.first_placed) not in monitor.lifted else "not placed")
-    res = TrialResult(task=spec.name, seed=int(seed), method=getattr(actor, "label", type(actor).__name__),
-                      success=tracker.success, success_time=(tracker.success_step + 1) / fps if tracker.success
-                      else float("nan"), collision=bool(monitor.collision_with), collision_with=monitor.collision_with,
-                      false_grasp=bool(monitor.false_grasp_object), false_grasp_object=monitor.false_grasp_object,
-                      steps=steps, seconds=steps / fps, chunks=chunks,
-                      act_ms=1e3 * float(np.median(act_times)) if act_times else 0.0,
-                      wall_s=time.perf_counter() - t_start, cues=source, ground_s=float(ground_s),
-                      ground_status=",".join(gauss.status[k] for k in gauss.picks) if gauss is not None else "",
-                      lifted=len(monitor.lifted), failure=failure, close_offset_cm=100.0 * monitor.close_offset)
+    res = trial_result(scene, seed, getattr(actor, "label", type(actor).__name__), tracker, monitor, steps,
+                       scene.config.fps, chunks, act_times, time.perf_counter() - t_start, source, gauss)
     if rec is not None:
         rec = {k: np.stack(v) for k, v in rec.items()}
         if gauss is not None:
