@@ -90,12 +90,14 @@ def add_field_cues(path: str | os.PathLike, config: GaussianCueConfig = Gaussian
     from jaxemg.sim import demos as DM
 
     path = pathlib.Path(path)
-    ep = DM.load_episode(path)
     want = {"source": source, "view_mode": view_mode, "config": C.to_dict(config)}
-    old = ep["meta"].get("field_cues")
-    if old and not force and all(old.get(k, "gaussians" if k == "source" else None) == v for k, v in want.items()) \
-            and "field_heatmap" in ep:
+    with np.load(path, allow_pickle=False) as z:          # the meta alone first: a done file is not read whole
+        old = json.loads(str(z["meta"])).get("field_cues") if "meta" in z.files else None
+        done = "field_heatmap" in z.files
+    if old and not force and done and all(old.get(k, "gaussians" if k == "source" else None) == v
+                                          for k, v in want.items()):
         return old
+    ep = DM.load_episode(path)
     arrays, info = episode_field_cues(ep, config, view_mode, source)
     meta = {**ep["meta"], "field_cues": info}
     with np.load(path, allow_pickle=False) as z:
