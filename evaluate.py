@@ -21,6 +21,10 @@ methods, the very episodes of the evaluation, rendered offscreen by MuJoCo into 
 (MUJOCO_GL=egl, the default it sets: Debian/Ubuntu libegl1 + libgl1 with Mesa or the NVIDIA
 driver; or MUJOCO_GL=osmesa: libosmesa6); both are checked before the evaluation starts.
 
+``--robot-variants all|NAME,...`` evaluates instead on held-out Go2 + arm variants (joint damping,
+contact softness, gains, payload, ...: jaxemg/posture/robot_variants.py), each with the same
+episodes, and writes OUT/variants.json, variants.md (OUT defaults to RUN_DIR/eval_variants).
+
 Policy runs (RUN_DIR of ``train.py --config configs/policy_cpu.py``, config.json ``kind``
 "policy"): an offline metric only (closed-loop evaluation is issue 7 item 5):
 
@@ -71,6 +75,9 @@ def main(argv: list[str] | None = None) -> int:
                    help="with --video: methods filmed, comma-separated (default policy; e.g. policy,rule_switch)")
     p.add_argument("--fps", type=float, default=25.0, help="with --video: frames per second (default 25)")
     p.add_argument("--size", default="640x480", metavar="WxH", help="with --video: frame size (default 640x480)")
+    p.add_argument("--robot-variants", default=None, metavar="all|NAME,...",
+                   help="evaluate on held-out robot variants (jaxemg/posture/robot_variants.py) instead; "
+                        "writes OUT/variants.json, variants.md (OUT default RUN_DIR/eval_variants)")
     p.add_argument("--demos", default=None, metavar="DIR", help="policy runs: held-out demos for the offline metric")
     p.add_argument("--samples", type=int, default=64, help="policy runs: demo steps of the offline metric (default 64)")
     p.add_argument("--system", default=None, metavar="CONFIG", help="the whole system's tables: a configs/system*.py file")
@@ -131,6 +138,8 @@ def _evaluate_posture(args, argv: list[str]) -> int:
     ecfg = E.EvalConfig(episodes=args.episodes, seed=args.seed,
                         initial_mode=E.MODE_NAMES.index(args.initial_mode),
                         **({} if args.window is None else {"window": args.window}))
+    if args.robot_variants is not None:
+        return _evaluate_variants(args, argv, ecfg)
     try:
         blob = R.run_evaluation(args.run_dir, ecfg, checkpoint=args.checkpoint, out_dir=args.out,
                                 overrides=args.overrides, command=["evaluate.py", *argv])
@@ -153,6 +162,22 @@ def _evaluate_posture(args, argv: list[str]) -> int:
             t = ep["first_frame"] / info["fps"]
             verdict = f"success (settled after {ep['settle_time_s']:.2f} s)" if ep["success"] else "failure"
             print(f"  {t:6.1f} s  {ep['method']} {ep['setting']} episode {ep['episode']}: {verdict}")
+    return 0
+
+
+def _evaluate_variants(args, argv: list[str], ecfg) -> int:
+    """The posture run on held-out robot variants (jaxemg.posture.variant_eval)."""
+    from jaxemg.posture import policy_loading as PL
+    from jaxemg.posture import variant_eval as VE
+
+    try:
+        blob = VE.evaluate_variants(args.run_dir, args.robot_variants, ecfg, checkpoint=args.checkpoint,
+                                    out_dir=args.out, overrides=args.overrides, command=["evaluate.py", *argv])
+    except (ValueError, PL.RunError) as e:
+        print(f"evaluate.py: {e}", file=sys.stderr)
+        return 2
+    print(blob["markdown"])
+    print(f"wrote {blob['out_dir']}/variants.json, variants.md")
     return 0
 
 

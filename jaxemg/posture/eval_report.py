@@ -74,11 +74,12 @@ def markdown_report(results: dict, ecfg: EvalConfig, header: dict) -> str:
     return "\n".join(parts)
 
 
-def _jsonable(x):
+def jsonable(x):
+    """``x`` with numpy scalars as Python numbers and non-finite floats as None (strict JSON)."""
     if isinstance(x, dict):
-        return {str(k): _jsonable(v) for k, v in x.items()}
+        return {str(k): jsonable(v) for k, v in x.items()}
     if isinstance(x, (list, tuple)):
-        return [_jsonable(v) for v in x]
+        return [jsonable(v) for v in x]
     if isinstance(x, (np.floating, float)):
         return float(x) if math.isfinite(float(x)) else None
     if isinstance(x, (np.integer,)):
@@ -205,7 +206,7 @@ def run_evaluation(run_dir: str, ecfg: EvalConfig, checkpoint: int | None = None
         "files": {"markdown": "eval.md", "success_plot": "success.png",
                   "learning_curve": "learning_curve.png" if curve else None},
     }
-    blob = _jsonable(blob)
+    blob = jsonable(blob)
     with open(os.path.join(out_dir, "eval.json"), "w") as f:
         json.dump(blob, f, indent=1, allow_nan=False)
     with open(os.path.join(out_dir, "eval.md"), "w") as f:

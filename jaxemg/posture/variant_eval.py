@@ -1,0 +1,99 @@
+"""A posture run on the held-out robot variants (issue 33 item 1): ``evaluate.py RUN
+--robot-variants all|NAME,...``.
+
+Each variant (:mod:`jaxemg.posture.robot_variants`) edits the run's evaluation model and gets
+its own env (the run's env config, ``--set`` overrides and domain randomization included: the
+variant is the robot the randomization is drawn around); every method runs the protocol of
+:mod:`jaxemg.posture.evaluation` on the same episodes (same seed) on every variant. Per
+variant and setting: the policy's and the rule switch's success with Wilson intervals, falls,
+and the paired comparison of the two on shared episodes (policy-only / rule-only successes,
+exact McNemar p). Writes OUT/variants.json and OUT/variants.md (OUT defaults to
+RUN_DIR/eval_variants).
+"""
+from __future__ import annotations
+
+import json
+import os
+from typing import Callable, Sequence
+
+import numpy as np
+
+from jaxemg.posture import robot_variants as RV
+from jaxemg.posture.eval_report import config_summary, jsonable
+from jaxemg.posture.evaluation import EvalConfig, evaluate
+from jaxemg.posture.policy_loading import load_run
+from jaxemg.stats import format_rate, sign_test
+
+
+def paired(results: dict, setting: str, a: str = "policy", b: str = "rule_switch") -> dict:
+    """{a_only, b_only, p} of methods ``a`` and ``b`` on the shared episodes of ``setting``."""
+    x = np.asarray(results[a][setting]["per_episode"]["success"], bool)
+    y = np.asarray(results[b][setting]["per_episode"]["success"], bool)
+    w, lose = int((x & ~y).sum()), int((~x & y).sum())
+    return {f"{a}_only": w, f"{b}_only": lose, "p": sign_test(w, lose)}
+
+
+def variant_rows(name: str, results: dict, ecfg: EvalConfig) -> list[dict]:
+    """One row per setting of a variant's results (the JSON's ``rows``)."""
+    rows = []
+    for s in ecfg.settings:
+        r = {"variant": name, "setting": s.name}
+        for m in ecfg.methods:
+            r[m] = {"success": results[m][s.name]["success"], "fall": results[m][s.name]["fall"]}
+        if "policy" in ecfg.methods and "rule_switch" in ecfg.methods:
+            r["policy_vs_rule"] = paired(results, s.name)
+        rows.append(r)
+    return rows
+
+
+def markdown(rows: list[dict], ecfg: EvalConfig, header: str) -> str:
+    """The variants table (success % [95 % Wilson], falls, paired policy vs rule)."""
+    lines = [header, "",
+             "| variant | setting | policy | rule switch | policy falls | policy-only / rule-only (McNemar p) |",
+             "|---|---|---|---|---|---|"]
+    for r in rows:
+        pr = r.get("policy_vs_rule")
+        lines.append(f"| {r['variant']} | {r['setting']} cm | {format_rate(r['policy']['success'])} | "
+                     f"{format_rate(r['rule_switch']['success'])} | {r['policy']['fall']['k']}/{r['policy']['fall']['n']} | "
+                     + (f"{pr['policy_only']} / {pr['rule_switch_only']} ({pr['p']:.3g})" if pr else "") + " |")
+    return "\n".join(lines) + "\n"
+
+
+def evaluate_variants(run_dir: str, names: str, ecfg: EvalConfig, checkpoint: int | None = None,
+                      out_dir: str | None = None, overrides: Sequence[str] = (), command: Sequence[str] = (),
+                      log: Callable[[str], None] = print) -> dict:
+    """Evaluates the run on the variants ``names`` (:func:`jaxemg.posture.robot_variants.resolve`)
+    and writes OUT/variants.json, variants.md; returns the JSON content (``markdown`` added).
+    Raises ValueError for an unknown variant (before anything runs), RunError for a bad run."""
+    from jaxemg.posture.env import PostureEnv
+
+    variants = RV.resolve(names)
+    ecfg.validate()
+    saved, cfg, env, policy, step, meta = load_run(run_dir, checkpoint, overrides)
+    rows, per_variant = [], {}
+    for i, v in enumerate(variants):
+        log(f"[{i + 1}/{len(variants)}] robot variant {v.name}: {v.edits() or 'as built'}")
+        venv = PostureEnv(cfg.env, mj_model=RV.apply(v, env.mj_model))
+        results, _ = evaluate(venv, policy, ecfg)
+        per_variant[v.name] = {"edits": {k: list(x) if isinstance(x, tuple) else x for k, x in v.edits().items()},
+                               "beyond_training": RV.beyond_training(v, env.mj_model, cfg.env.randomization),
+                               "results": results}
+        rows += variant_rows(v.name, results, ecfg)
+    out_dir = out_dir or os.path.join(run_dir, "eval_variants")
+    os.makedirs(out_dir, exist_ok=True)
+    header = (f"# Posture run {run_dir} (checkpoint {step}) on robot variants\n\n{ecfg.episodes} episodes per "
+              f"cell, evaluation seed {ecfg.seed}, the same episodes for every method and variant; domain "
+              f"randomization {'on' if cfg.env.randomization.enabled else 'off'}; backend "
+              f"{cfg.env.physics.backend}. Variants: jaxemg/posture/robot_variants.py.")
+    md = markdown(rows, ecfg, header)
+    blob = {"command": list(command), "run_dir": os.path.abspath(run_dir), "checkpoint": step,
+            "overrides": list(overrides), "config": config_summary(cfg),
+            "protocol": {"episodes": ecfg.episodes, "seed": ecfg.seed, "window_s": ecfg.window,
+                         "initial_mode": ecfg.initial_mode, "intervals": "95% Wilson score",
+                         "paired": "exact McNemar (sign test on discordant episodes)"},
+            "variants": per_variant, "rows": rows}
+    with open(os.path.join(out_dir, "variants.json"), "w") as f:
+        json.dump(jsonable(blob), f, indent=1, allow_nan=False)
+    with open(os.path.join(out_dir, "variants.md"), "w") as f:
+        f.write(md)
+    return {**blob, "markdown": md, "out_dir": out_dir}
