@@ -7,7 +7,6 @@ policy, for runs with and without the actor entry in their checkpoint meta, and 
 checkpoints (policy.checkpoint) falling back alike.
 """
 import csv
-import importlib.util
 import json
 import os
 import shutil
@@ -20,6 +19,7 @@ import numpy as np
 import pytest
 
 from checkpoint_helpers import files_of, truncate_array_files
+from cli_helpers import evaluate_main
 from jaxemg.posture import eval_report as R
 from jaxemg.posture import evaluation as E
 from jaxemg.posture import policy_loading as PL
@@ -47,10 +47,7 @@ def _copy(run_dir, dest, damage=(3,)):
 
 
 def _cli():
-    spec = importlib.util.spec_from_file_location("evaluate_cli", os.path.join(ROOT, "evaluate.py"))
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
-    return mod.main
+    return evaluate_main()
 
 
 @pytest.mark.slow

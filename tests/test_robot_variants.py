@@ -2,19 +2,17 @@
 variant edits exactly the model fields it names, lies outside the training randomization, and
 `evaluate.py --robot-variants` runs the run's protocol on them: the nominal variant reproduces
 the plain evaluation episode for episode, a variant's physics really differ."""
-import importlib.util
 import json
-import os
 
 import mujoco
 import numpy as np
 import pytest
 
+from cli_helpers import evaluate_main
 from jaxemg.posture import robot_variants as RV
 from jaxemg.posture.config import RandomizationConfig
 from jaxemg.robot import builder
 
-ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 ATTRS = {"leg_damping": {"dof_damping"}, "leg_armature": {"dof_armature"}, "leg_frictionloss": {"dof_frictionloss"},
          "foot_solref": {"geom_solref"}, "foot_solimp": {"geom_solimp"}, "foot_condim": {"geom_condim"},
          "foot_margin": {"geom_margin"}, "foot_friction": {"geom_friction", "geom_priority"},
@@ -83,13 +81,6 @@ def test_variant_names_resolve_or_fail_in_one_line():
         RV.resolve(" , ")
 
 
-def _cli():
-    spec = importlib.util.spec_from_file_location("evaluate_cli", os.path.join(ROOT, "evaluate.py"))
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
-    return mod.main
-
-
 @pytest.mark.slow
 def test_evaluate_on_variants_nominal_reproduces_the_plain_evaluation(tiny_posture_run, tmp_path, capsys):
     from jaxemg.posture import evaluation as E
@@ -97,7 +88,7 @@ def test_evaluate_on_variants_nominal_reproduces_the_plain_evaluation(tiny_postu
 
     _, _, run_dir, _ = tiny_posture_run
     args = ["--episodes", "3", "--window", "0.4"]
-    assert _cli()([run_dir, "--robot-variants", "nominal,damping_menagerie", "--out", str(tmp_path), *args]) == 0
+    assert evaluate_main()([run_dir, "--robot-variants", "nominal,damping_menagerie", "--out", str(tmp_path), *args]) == 0
     blob = json.loads((tmp_path / "variants.json").read_text())
     assert (tmp_path / "variants.md").read_text().count("| damping_menagerie |") == 3
     assert [(r["variant"], r["setting"]) for r in blob["rows"]][:3] == [("nominal", s.name) for s in E.EvalConfig().settings]
@@ -115,6 +106,6 @@ def test_evaluate_on_variants_nominal_reproduces_the_plain_evaluation(tiny_postu
     assert any(dmp[m][s]["height_error_m"]["mean"] != pytest.approx(nom[m][s]["height_error_m"]["mean"], rel=1e-4)
                for m in nom for s in nom[m])
     capsys.readouterr()
-    assert _cli()([run_dir, "--robot-variants", "nominal,dampin", "--out", str(tmp_path / "bad"), *args]) == 2
+    assert evaluate_main()([run_dir, "--robot-variants", "nominal,dampin", "--out", str(tmp_path / "bad"), *args]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "unknown robot variant 'dampin'" in err[0] and not (tmp_path / "bad").exists()
