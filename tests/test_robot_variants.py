@@ -13,8 +13,10 @@ from jaxemg.posture import robot_variants as RV
 from jaxemg.posture.config import RandomizationConfig
 from jaxemg.robot import builder
 
+PRIORITY = {"geom_priority"}       # foot-contact edits give the feet priority 2 (the floor has 1)
 ATTRS = {"leg_damping": {"dof_damping"}, "leg_armature": {"dof_armature"}, "leg_frictionloss": {"dof_frictionloss"},
-         "foot_solref": {"geom_solref"}, "foot_solimp": {"geom_solimp"}, "foot_condim": {"geom_condim"},
+         "foot_solref": {"geom_solref"} | PRIORITY, "foot_solimp": {"geom_solimp"} | PRIORITY,
+         "foot_condim": {"geom_condim"} | PRIORITY,
          "foot_margin": {"geom_margin"}, "foot_friction": {"geom_friction", "geom_priority"},
          "foot_radius": {"geom_size", "geom_rbound"}, "force_scale": {"actuator_gainprm", "actuator_biasprm",
                                                                       "actuator_forcerange"},
@@ -52,6 +54,10 @@ def test_each_variant_edits_exactly_what_it_names(model):
             assert np.all(m.dof_damping[6:18] == v.leg_damping) and np.array_equal(m.dof_damping[:6], before["dof_damping"][:6])
         if v.foot_solimp is not None:
             np.testing.assert_allclose(m.geom_solimp[feet], np.broadcast_to(v.foot_solimp, (4, 5)))
+            floor = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_GEOM, "floor")
+            assert np.all(m.geom_priority[feet] == 2) and m.geom_priority[floor] == 1
+            np.testing.assert_array_equal(m.geom_friction[feet], np.broadcast_to(
+                v.foot_friction if v.foot_friction is not None else before["geom_friction"][floor], (4, 3)))
         if v.kp is not None:
             s = v.force_scale or 1.0
             assert np.allclose(m.actuator_gainprm[:12, 0], v.kp * s) and np.allclose(-m.actuator_biasprm[:12, 2], v.kd * s)

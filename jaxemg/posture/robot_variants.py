@@ -27,9 +27,11 @@ base centre of mass    as built                +3 cm x, +2 cm y    stress value
 foot radius            0.022 m                 0.025 m             stress value (worn / other feet)
 =====================  ======================  ==================  ==================================
 
-Floor-foot friction: the floor has contact priority 1 in the training model and the
-randomization writes its friction, so the foot variant raises the feet to priority 2 (their
-friction then decides). ``combined_menagerie`` is the Menagerie model's legs and feet (damping,
+Foot contacts: the floor has contact priority 1 in the training model (MuJoCo then takes
+condim, friction, solref and solimp from the floor) and the randomization writes its friction,
+so every foot-contact variant raises the feet to priority 2: their parameters then decide, with
+the nominal floor friction (0.8) unless the variant sets its own, and the randomized floor
+friction no longer reaches the feet (margin is the larger of the two geoms' in any case). ``combined_menagerie`` is the Menagerie model's legs and feet (damping,
 contact softness, PD gains), ``combined`` every edit at once. ``nominal`` changes nothing (the
 reference row). :func:`apply` returns an edited copy; :func:`beyond_training` names the edits
 outside a randomization config's ranges.
@@ -142,9 +144,13 @@ def apply(variant: RobotVariant, model: mujoco.MjModel) -> mujoco.MjModel:
                         ("foot_condim", "geom_condim"), ("foot_margin", "geom_margin")):
         if getattr(v, field) is not None:
             getattr(m, attr)[feet] = getattr(v, field)
-    if v.foot_friction is not None:
-        m.geom_friction[feet] = v.foot_friction
+    if any(x is not None for x in (v.foot_solref, v.foot_solimp, v.foot_condim, v.foot_friction)):
+        # the floor has priority 1: contact parameters come from the higher-priority geom, so the
+        # feet's own only count with priority 2 (their friction then too: the nominal floor's
+        # unless the variant sets it; the randomized floor friction no longer reaches the feet)
         m.geom_priority[feet] = 2
+        floor = _ids(m, mujoco.mjtObj.mjOBJ_GEOM, ("floor",))[0]
+        m.geom_friction[feet] = model.geom_friction[floor] if v.foot_friction is None else v.foot_friction
     if v.foot_radius is not None:
         m.geom_size[feet, 0] = v.foot_radius
         m.geom_rbound[feet] = v.foot_radius
