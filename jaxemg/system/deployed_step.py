@@ -192,7 +192,7 @@ def make_deployed_step(net: PostureNet, vla_cfg, semantic: bool, vla_params, vla
         legs = jnp.clip(net.targets[0] * (1 - blend) + net.targets[1] * blend + net.residual_scale * res,
                         net.lo, net.hi)
         # the arm: index of this tick's action in the chunk; a new chunk when the executed part is used
-        index = jnp.floor(jnp.maximum(state.tick, 0) / ticks_per_action + 1e-6).astype(jnp.int32)
+        index = action_index(state.tick, ticks_per_action, jnp)
         new = (state.tick < 0) | (index >= execute)
         key = jax.random.fold_in(state.key, state.chunks)
         chunk = jax.lax.cond(new, lambda: sample(arm, key), lambda: state.chunk)
@@ -206,6 +206,13 @@ def make_deployed_step(net: PostureNet, vla_cfg, semantic: bool, vla_params, vla
         return nxt, out
 
     return step
+
+
+def action_index(ticks, ticks_per_action: float, xp=np):
+    """Index of the chunk action at ``ticks`` posture ticks after the chunk was sampled
+    (``floor(ticks / ticks_per_action)``, negative ticks as 0), int32; ``xp`` numpy (the host) or
+    jax.numpy (inside the step): one rule for both."""
+    return xp.floor(xp.maximum(ticks, 0) / ticks_per_action + 1e-6).astype(xp.int32)
 
 
 def chunk_period(ctrl_dt: float, vla_dt: float, execute: int) -> int:

@@ -119,12 +119,13 @@ def run_deployed(actor, ms, scene, d: mujoco.MjData, seed: int, hold, cfg: Rollo
     try:
         for t in range(ticks):
             current = SC.current_pick(scene, tracker.first_placed)
-            if int(np.floor(t / per_action + 1e-6)) > vla_step:     # a VLA step begins: a new frame
-                vla_step = int(np.floor(t / per_action + 1e-6))
+            k = int(D.action_index(t, per_action))
+            if k > vla_step:                                   # a VLA step begins: a new frame
+                vla_step = k
                 img = renderer.render(d, scene.wrist_camera)
                 history = (history or [img] * actor.frames)[1:] + [img]
             tick = int(state.tick)
-            if tick < 0 or int(np.floor(tick / per_action + 1e-6)) >= cfg.execute:   # the step samples
+            if tick < 0 or int(D.action_index(tick, per_action)) >= cfg.execute:   # the step samples
                 proprio = np.r_[d.qpos[scene.arm_qpos], gripper_opening(scene, d)].astype(np.float32)
                 arm = _arm_obs(actor, history, proprio, cue_source, d.qpos[scene.arm_qpos].copy(), current)
             t0 = time.perf_counter()
