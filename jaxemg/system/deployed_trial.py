@@ -39,7 +39,7 @@ from jaxemg.sim.render import OffscreenRenderer
 from jaxemg.system import deployed_step as D
 from jaxemg.system.posture_driver import PostureExport
 from jaxemg.trials.monitor import TrialMonitor
-from jaxemg.trials.rollout import RolloutConfig, gripper_command, trial_result
+from jaxemg.trials.rollout import RolloutConfig, cue_source_name, gripper_command, trial_result
 
 
 def host_sensors(layout, data: mujoco.MjData, target_world, goal, stance_mode: float) -> D.Sensors:
@@ -150,8 +150,7 @@ def run_deployed(actor, ms, scene, d: mujoco.MjData, seed: int, hold, cfg: Rollo
                 break
     finally:
         renderer.close()
-    source = {"single": "gaussians_single", "static": "oracle_static"}.get(
-        getattr(cue_source, "view_mode", ""), "gaussians") if actor.semantic else ""
+    source = cue_source_name(cue_source) if actor.semantic else ""
     res = trial_result(scene, seed, actor.label, tracker, monitor, ticks_run, 1.0 / drv.ctrl_dt,
                        int(state.chunks), times[True], time.perf_counter() - t_start, source,
                        cue_source if actor.semantic else None)

@@ -364,6 +364,12 @@ def servo_step(scene: TK.TaskScene):
     return step
 
 
+def cue_source_name(cue_source) -> str:
+    """The :data:`CUE_SOURCES` name of a grounded cue source (Gaussian field or static oracle),
+    from its ``view_mode``."""
+    return {"single": "gaussians_single", "static": "oracle_static"}.get(cue_source.view_mode, "gaussians")
+
+
 def trial_result(scene: TK.TaskScene, seed: int, method: str, tracker: SU.SuccessTracker, monitor: TrialMonitor,
                  steps: int, rate: float, chunks: int, act_times, wall_s: float, cues: str = "",
                  cue_source=None) -> TrialResult:
@@ -412,7 +418,7 @@ def run_in_scene(actor, scene: TK.TaskScene, d: mujoco.MjData, seed: int, cfg: R
     t_start = time.perf_counter()
     if cue_source is not None and actor.needs_cues:
         seg, gauss = None, cue_source
-        source = {"single": "gaussians_single", "static": "oracle_static"}.get(cue_source.view_mode, "gaussians")
+        source = cue_source_name(cue_source)
     else:
         seg, gauss = _open_cue_source(source, scene, d, (H, W), cfg)
     tracker = SU.SuccessTracker(scene)
