@@ -6,6 +6,7 @@ Only ``test_env_matches_mjx`` compiles MJX (one jitted function of 16 envs x 50 
 called twice); everything else compiles in seconds because the physics is a callback.
 """
 import copy
+import dataclasses
 
 import jax
 import jax.numpy as jnp
@@ -37,9 +38,15 @@ def setup(model):
     return model, info
 
 
+# the defaults plus contact softness and a log-uniform damping range, so every written field varies
+DR_CFG = dataclasses.replace(RandomizationConfig(), contact_time_scale=(0.8, 2.0), contact_dmin_scale=(0.05, 1.0),
+                             contact_width_scale=(1.0, 20.0), damping_scale=(0.5, 10.0),
+                             log_uniform=("damping_scale", "contact_dmin_scale", "contact_width_scale"))
+
+
 def _sample_dr(info, nbody, n, seed):
     keys = jax.random.split(jax.random.PRNGKey(seed), n)
-    return jax.vmap(lambda k: randomization.sample(k, RandomizationConfig(), info, nbody, 0.02))(keys)
+    return jax.vmap(lambda k: randomization.sample(k, DR_CFG, info, nbody, 0.02))(keys)
 
 
 def _reference_model(model, info, p):
@@ -48,6 +55,9 @@ def _reference_model(model, info, p):
     p = jax.tree.map(lambda x: np.asarray(x, np.float64), p)
     g = info.gripper_body
     m.geom_friction[info.floor_geom, 0] = p.floor_friction
+    m.geom_solref[info.floor_geom, 0] = model.geom_solref[info.floor_geom, 0] * p.contact_time_scale
+    m.geom_solimp[info.floor_geom, 0] = model.geom_solimp[info.floor_geom, 0] * p.contact_dmin_scale
+    m.geom_solimp[info.floor_geom, 2] = model.geom_solimp[info.floor_geom, 2] * p.contact_width_scale
     m.body_mass[:] = model.body_mass * p.mass_scale
     m.body_inertia[:] = model.body_inertia * p.mass_scale[:, None]
     m0 = m.body_mass[g]

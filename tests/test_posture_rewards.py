@@ -18,7 +18,8 @@ def _ctx(stance_err):
         mode=jnp.asarray(0), rule_mode=jnp.asarray(0), stance_err=jnp.asarray(stance_err, jnp.float32),
         drift=jnp.zeros(2), gravity=z3, lin_vel=z3, ang_vel=z3, torque=z12, joint_vel=z12, joint_pos=z12,
         soft_lo=z12 - 1, soft_hi=z12 + 1, action=jnp.zeros(13), last_action=jnp.zeros(13),
-        foot_contact=jnp.zeros(4), foot_vel=jnp.zeros((4, 3)), switched=jnp.zeros(()), fell=jnp.zeros(()))
+        foot_contact=jnp.zeros(4), foot_vel=jnp.zeros((4, 3)), switched=jnp.zeros(()), fell=jnp.zeros(()),
+        switch_logit=jnp.zeros(()), target_height=jnp.asarray(0.5), crouch_below=jnp.asarray(0.3))
 
 
 def test_stance_kernels_match_numpy_and_the_fine_one_is_narrower():
@@ -59,3 +60,20 @@ def test_settle_is_the_fine_kernel_times_a_speed_kernel():
     still, moving = (float(R.settle(_ctx([0.0, 0.0, 0.0]).replace(lin_vel=jnp.asarray([s, 0.0, 0.0])), cfg))
                      for s in (0.05, 0.15))
     assert still > 0.75 and moving < 0.15  # at the stance: 5 cm/s vs the 15 cm/s success limit
+
+
+def test_switch_margin_rewards_the_rule_side_and_is_off_near_the_threshold():
+    cfg = RewardConfig()      # switch_margin 2.0 (logit), band 0.03 m around crouch_below 0.30 m
+    def term(logit, z):
+        rule = int(z < 0.3)
+        c = _ctx([0.0, 0.0, 0.0]).replace(switch_logit=jnp.asarray(logit, jnp.float32),
+                                          target_height=jnp.asarray(z, jnp.float32), rule_mode=jnp.asarray(rule))
+        return float(R.switch_margin(c, cfg))
+    # numpy reference: clip(side * logit / margin, -1, 1), 0 within the band
+    for logit in (-5.0, -1.0, -0.2, 0.0, 0.5, 3.0):
+        for z in (0.0, 0.1, 0.26, 0.28, 0.32, 0.35, 0.6, 0.75):
+            side = 1.0 if z < 0.3 else -1.0
+            ref = 0.0 if abs(z - 0.3) <= 0.03 else float(np.clip(side * logit / 2.0, -1, 1))
+            assert abs(term(logit, z) - ref) < 1e-6, (logit, z)
+    # a crouch logit of +0.5 for a 35 cm target (stand side) costs; -10 earns the cap
+    assert term(0.5, 0.35) < 0 and term(-10.0, 0.35) == 1.0

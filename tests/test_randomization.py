@@ -86,6 +86,45 @@ def test_apply_writes_model_fields(setup, model):
     assert total == pytest.approx(expect, rel=1e-5)
 
 
+@pytest.mark.slow
+def test_log_uniform_ranges_and_contact_softness_reach_the_floor(model):
+    """Fields in ``log_uniform`` are uniform in log space (median at the geometric mean, inside
+    the range); the contact scales multiply the floor's solref time constant and solimp dmin /
+    width and nothing else; a log-uniform field with a bound <= 0 or an unknown name is refused."""
+    info = model_info(model)
+    cfg = dataclasses.replace(RandomizationConfig(), damping_scale=(0.5, 32.0), contact_time_scale=(0.8, 2.0),
+                              contact_dmin_scale=(0.05, 1.0), contact_width_scale=(1.0, 20.0),
+                              log_uniform=("damping_scale", "contact_dmin_scale", "contact_width_scale"))
+    cfg.validate()
+    p = jax.jit(jax.vmap(lambda k: R.sample(k, cfg, info, model.nbody, 0.02)))(jax.random.split(jax.random.PRNGKey(2), 4096))
+    d = np.asarray(p.damping_scale)
+    assert d.min() >= 0.5 * (1 - 1e-6) and d.max() <= 32.0 * (1 + 1e-6)
+    assert np.median(d) == pytest.approx(4.0, rel=0.08)          # sqrt(0.5 * 32); uniform would give 16.25
+    assert np.mean(np.log(d) < np.log(2.0)) == pytest.approx(1 / 3, abs=0.03)
+    t = np.asarray(p.contact_time_scale)
+    assert np.median(t) == pytest.approx(1.4, rel=0.05)           # plain uniform
+    # the other fields' draws are those of the defaults' (their own keys)
+    p0 = jax.jit(jax.vmap(lambda k: R.sample(k, RandomizationConfig(), info, model.nbody, 0.02)))(
+        jax.random.split(jax.random.PRNGKey(2), 4096))
+    np.testing.assert_array_equal(np.asarray(p.kp_scale), np.asarray(p0.kp_scale))
+    np.testing.assert_array_equal(np.asarray(p0.contact_width_scale), 1.0)
+    mx = mjx.put_model(model, impl="jax")
+    one = jax.tree.map(lambda x: x[7], p)
+    out = R.apply(mx, one, info)
+    f = info.floor_geom
+    ref_solref, ref_solimp = model.geom_solref.copy(), model.geom_solimp.copy()
+    ref_solref[f, 0] *= float(one.contact_time_scale)
+    ref_solimp[f, 0] *= float(one.contact_dmin_scale)
+    ref_solimp[f, 2] *= float(one.contact_width_scale)
+    np.testing.assert_allclose(np.asarray(out.geom_solref), ref_solref, rtol=1e-6)
+    np.testing.assert_allclose(np.asarray(out.geom_solimp), ref_solimp, rtol=1e-6)
+    assert float(one.contact_width_scale) != 1.0 and float(one.contact_dmin_scale) != 1.0
+    for bad, msg in [(dict(log_uniform=("push_velocity",)), "not one of"),
+                     (dict(log_uniform=("damping_scale",), damping_scale=(0.0, 2.0)), "bounds > 0")]:
+        with pytest.raises(ValueError, match=msg):
+            dataclasses.replace(RandomizationConfig(), **bad).validate()
+
+
 def test_vector_summary_shape(setup):
     _, _, p = setup
     v = jax.vmap(R.as_vector)(p)

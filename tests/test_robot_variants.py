@@ -2,6 +2,7 @@
 variant edits exactly the model fields it names, lies outside the training randomization, and
 `evaluate.py --robot-variants` runs the run's protocol on them: the nominal variant reproduces
 the plain evaluation episode for episode, a variant's physics really differ."""
+import dataclasses
 import json
 
 import mujoco
@@ -76,6 +77,14 @@ def test_variants_lie_outside_the_training_randomization(model):
     assert RV.beyond_training(RV.RobotVariant("inside", leg_damping=0.15, kp=42.0, payload_mass=0.5), model, dr) == []
     assert RV.beyond_training(RV.RobotVariant("com", payload_mass=0.5, payload_com=(0.05, 0, 0)), model, dr) == \
         ["payload_mass"]
+    # foot contacts against the floor's randomized solref time constant and solimp dmin / width
+    wide = dataclasses.replace(dr, contact_time_scale=(0.75, 2.0), contact_dmin_scale=(0.05, 1.0),
+                               contact_width_scale=(1.0, 20.0))
+    soft = RV.RobotVariant("soft", foot_solref=(0.03, 1.0), foot_solimp=(0.45, 0.95, 0.01, 0.5, 2.0))
+    assert RV.beyond_training(soft, model, wide) == [] and RV.beyond_training(soft, model, dr) == ["foot_solref", "foot_solimp"]
+    assert RV.beyond_training(RV.VARIANTS["contact_menagerie"], model, wide) == list(RV.VARIANTS["contact_menagerie"].edits())
+    assert RV.beyond_training(dataclasses.replace(soft, foot_solimp=(0.45, 0.99, 0.01, 0.5, 2.0)), model, wide) == \
+        ["foot_solimp"]                             # dmax is not randomized
 
 
 def test_variant_names_resolve_or_fail_in_one_line():

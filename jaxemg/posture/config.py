@@ -154,6 +154,9 @@ class RewardScales:
     """sum of leg-joint excursions beyond the soft limits, rad."""
     foot_slip: float = -0.1
     """sum over feet in contact of |foot velocity_xy|^2."""
+    switch_margin: float = 0.0
+    """clip(+-switch logit / switch_margin, -1, 1) on the rule's side for targets farther than
+    switch_margin_band from the threshold: a switch decision with margin from the first step."""
     switch: float = -0.2
     """1 on a control step where the mode switches (discourages chattering)."""
     termination: float = -100.0
@@ -170,6 +173,12 @@ class RewardConfig:
     """Weights of the terms."""
     height_sigma: float = 0.04
     """Width of the mode-height kernel, m."""
+    switch_margin: float = 2.0
+    """Switch-action margin (logit units, around ``action.switch_threshold``) at which the
+    ``switch_margin`` term saturates."""
+    switch_margin_band: float = 0.03
+    """Targets within this height of the rule's threshold (``crouch_below``) get no switch_margin
+    term, m."""
     reach_softness: float = 0.03
     """Half-width of the reach ramp, m (reward saturates at this margin inside the shell); also the
     sigmoid softness of the logged ``reach_score``."""
@@ -230,6 +239,11 @@ class ObsNoiseConfig:
     """Target position in the base frame, m."""
 
 
+LOG_UNIFORM_FIELDS = ("floor_friction", "kp_scale", "kd_scale", "motor_strength", "damping_scale", "armature_scale",
+                      "contact_time_scale", "contact_dmin_scale", "contact_width_scale")
+"""Scale ranges that ``RandomizationConfig.log_uniform`` may name."""
+
+
 @dataclasses.dataclass(frozen=True)
 class RandomizationConfig:
     """Domain randomization ranges, sampled per env at every reset (see :mod:`jaxemg.posture.randomization`)."""
@@ -254,6 +268,17 @@ class RandomizationConfig:
     """Leg joint passive damping scale."""
     armature_scale: tuple[float, float] = (0.9, 1.2)
     """Leg joint armature scale."""
+    contact_time_scale: tuple[float, float] = (1.0, 1.0)
+    """Scale of the floor's contact solref time constant (0.02 s in the model); > 1 softer, slower.
+    The floor has contact priority 1, so its solref / solimp decide the foot contacts."""
+    contact_dmin_scale: tuple[float, float] = (1.0, 1.0)
+    """Scale of the floor's solimp dmin (0.9: the impedance at zero penetration); < 1 softer."""
+    contact_width_scale: tuple[float, float] = (1.0, 1.0)
+    """Scale of the floor's solimp width (0.001 m: the penetration over which the impedance reaches
+    dmax); > 1 softer, the feet sink deeper."""
+    log_uniform: tuple[str, ...] = ()
+    """Range fields drawn log-uniformly (uniform in log space; both bounds > 0), e.g.
+    ("damping_scale",): scale ranges spanning a decade or more."""
     joint_offset: tuple[float, float] = (-0.03, 0.03)
     """Leg joint zero (encoder) offset, rad, through qpos0."""
     init_joint_noise: float = 0.08
@@ -282,8 +307,13 @@ class RandomizationConfig:
 
     def validate(self) -> None:
         for name in ("floor_friction", "mass_scale", "payload_mass", "kp_scale", "kd_scale", "motor_strength",
-                     "damping_scale", "armature_scale", "push_interval", "push_velocity", "obs_noise_scale"):
+                     "damping_scale", "armature_scale", "push_interval", "push_velocity", "obs_noise_scale",
+                     *LOG_UNIFORM_FIELDS):
             check_range(f"randomization.{name}", getattr(self, name), lo=0.0)
+        for name in self.log_uniform:
+            require(name in LOG_UNIFORM_FIELDS,
+                    f"randomization.log_uniform: {name!r} is not one of {', '.join(LOG_UNIFORM_FIELDS)}")
+            require(min(getattr(self, name)) > 0, f"randomization.{name}: a log-uniform range needs bounds > 0")
         check_range("randomization.payload_com", self.payload_com)
         check_range("randomization.joint_offset", self.joint_offset)
         require(self.push_interval[0] > 0, "randomization.push_interval must be > 0 s")

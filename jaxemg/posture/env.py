@@ -304,7 +304,9 @@ class PostureEnv:
             joint_pos=ro.qpos[7:19], soft_lo=self._soft[0], soft_hi=self._soft[1], action=action,
             last_action=info.last_action, foot_contact=aux["contact"],
             foot_vel=(ro.foot_pos - info.prev_foot_pos) / self.dt,
-            switched=(mode != info.mode).astype(jnp.float32), fell=fell.astype(jnp.float32))
+            switched=(mode != info.mode).astype(jnp.float32), fell=fell.astype(jnp.float32),
+            switch_logit=action[12] - cfg.action.switch_threshold, target_height=aux["target"][2],
+            crouch_below=jnp.float32(cfg.crouch_below))
         reward, parts = rewards.total(ctx, cfg.reward, self.dt)
         sc = cfg.success
         conds = {"reachable": reach.reachable,

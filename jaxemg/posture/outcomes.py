@@ -52,7 +52,8 @@ def episode_outcomes(recs: dict, shift_step: int, ctrl_dt: float, height_tol: fl
     """Per-episode outcomes (B,): success (conditions hold at the last record), fell, settle_time
     (s after the shift from which they hold to the end; NaN if not at the end), height_error and
     speed_end (window means at the end), reachable_end, mode_ok_end, reachable_pre_shift,
-    mode_pre_shift, mode_end."""
+    mode_pre_shift, mode_end, switch_margin_first (the switch action's margin on the rule's side
+    at the first step that sees the shifted target; NaN without ``switch_margin`` records)."""
     r = {k: np.asarray(v) for k, v in recs.items()}
     first = shift_step - 1  # record index of the state at the shift step (record t = step t + 1)
     start = max(first, 0)   # shift at t = 0: the reset state itself is not judged
@@ -71,4 +72,6 @@ def episode_outcomes(recs: dict, shift_step: int, ctrl_dt: float, height_tol: fl
         "speed_end": trailing_mean(r["speed"], n, start)[-1],
         "reachable_end": r["reachable"][-1] & ~fell, "mode_ok_end": r["mode_ok"][-1], "mode_end": r["mode"][-1],
         "reachable_pre_shift": r["reachable"][pre] & ~r["fallen"][pre], "mode_pre_shift": r["mode"][pre],
+        "switch_margin_first": (r["switch_margin"][min(shift_step, len(r["fallen"]) - 1)] if "switch_margin" in r
+                                else np.full(success.shape, np.nan)),
     }

@@ -66,7 +66,7 @@ except ImportError:  # pragma: no cover - older mujoco: plain mj_step loop
 _LEGS_DOF = slice(6, 18)
 _LEGS_QPOS = slice(7, 19)
 # model fields written per env (randomization.apply writes the same set into mjx.Model)
-DR_FIELDS = ("geom_friction", "body_mass", "body_inertia", "body_ipos", "actuator_gainprm",
+DR_FIELDS = ("geom_friction", "geom_solref", "geom_solimp", "body_mass", "body_inertia", "body_ipos", "actuator_gainprm",
              "actuator_biasprm", "actuator_forcerange", "dof_damping", "dof_armature", "qpos0")
 
 
@@ -97,12 +97,18 @@ def param_vector(p: DRParams) -> jax.Array:
     f = lambda x: jnp.ravel(jnp.asarray(x, jnp.float32))  # noqa: E731
     return jnp.concatenate([f(p.floor_friction), f(p.mass_scale), f(p.payload_mass), f(p.payload_com),
                             f(p.kp_scale), f(p.kd_scale), f(p.motor_strength), f(p.damping_scale),
-                            f(p.armature_scale), f(p.joint_offset)])
+                            f(p.armature_scale), f(p.joint_offset), f(p.contact_time_scale),
+                            f(p.contact_dmin_scale), f(p.contact_width_scale)])
 
 
 def _param_cuts(nbody: int) -> np.ndarray:
     """Split points of :func:`param_vector`'s layout."""
-    return np.cumsum([1, nbody, 1, 3, 1, 1, 12, 12, 12])
+    return np.cumsum(_param_sizes(nbody)[:-1])
+
+
+def _param_sizes(nbody: int) -> list[int]:
+    """Sizes of :func:`param_vector`'s parts, in its order."""
+    return [1, nbody, 1, 3, 1, 1, 12, 12, 12, 12, 1, 1, 1]
 
 
 def write_dr_fields(nominal: dict[str, np.ndarray], params: np.ndarray, info: ModelInfo,
@@ -117,12 +123,18 @@ def write_dr_fields(nominal: dict[str, np.ndarray], params: np.ndarray, info: Mo
     """
     p = params.astype(np.float64)
     n = p.shape[0]
-    fric, ms, pm, pc, kp, kd, strength, damp, arm, off = np.split(p, _param_cuts(nbody), axis=1)
+    fric, ms, pm, pc, kp, kd, strength, damp, arm, off, c_time, c_dmin, c_width = np.split(
+        p, _param_cuts(nbody), axis=1)
     tile = lambda name: np.repeat(nominal[name][None], n, axis=0)  # noqa: E731
     g = info.gripper_body
     out = {}
     out["geom_friction"] = tile("geom_friction")
     out["geom_friction"][:, info.floor_geom, 0] = fric[:, 0]
+    out["geom_solref"] = tile("geom_solref")
+    out["geom_solref"][:, info.floor_geom, 0] *= c_time[:, 0]
+    out["geom_solimp"] = tile("geom_solimp")
+    out["geom_solimp"][:, info.floor_geom, 0] *= c_dmin[:, 0]
+    out["geom_solimp"][:, info.floor_geom, 2] *= c_width[:, 0]
     mass = nominal["body_mass"][None] * ms
     out["body_inertia"] = nominal["body_inertia"][None] * ms[:, :, None]
     m0, c0 = mass[:, g], nominal["body_ipos"][g][None]
@@ -232,7 +244,7 @@ class CMujocoPhysics:
         self._sizes = (1, nq, nv, na, nv)  # time, qpos, qvel, act, qacc_warmstart
         self._nx = sum(self._sizes)
         self._nominal = {k: np.array(getattr(m, k), np.float64) for k in DR_FIELDS}
-        self._nparam = int(_param_cuts(m.nbody)[-1]) + 12
+        self._nparam = sum(_param_sizes(m.nbody))
         self._feet = np.asarray(info.foot_sites)
         f32 = jnp.float32
         self._state_spec = CMujocoState(

@@ -7,6 +7,8 @@ its own physics parameters while the state carries only the small parameter stru
 """
 from __future__ import annotations
 
+import math
+
 import jax
 import jax.numpy as jnp
 from flax import struct
@@ -35,6 +37,10 @@ class DRParams:
       push_interval: () int32 control steps between pushes.
       push_velocity: () max horizontal velocity kick, m/s.
       obs_noise_scale: () multiplier of the observation-noise half-widths (0 = clean observations).
+      contact_time_scale: () scale of the floor's solref time constant (softer, slower contacts > 1).
+      contact_dmin_scale, contact_width_scale: () scales of the floor's solimp dmin (impedance at
+        zero penetration; < 1 softer) and width (penetration over which it reaches dmax, m; > 1
+        softer). The floor has contact priority 1, so its solref / solimp decide every foot contact.
     """
 
     floor_friction: jax.Array
@@ -51,6 +57,13 @@ class DRParams:
     push_interval: jax.Array
     push_velocity: jax.Array
     obs_noise_scale: jax.Array
+    contact_time_scale: jax.Array
+    contact_dmin_scale: jax.Array
+    contact_width_scale: jax.Array
+
+
+CONTACT_FIELDS = ("contact_time_scale", "contact_dmin_scale", "contact_width_scale")
+"""The contact-softness scales (drawn from their own key, so adding them left the other draws as they were)."""
 
 
 def nominal(info: ModelInfo, nbody: int, ctrl_dt: float, floor_friction: float = 0.8) -> DRParams:
@@ -63,6 +76,7 @@ def nominal(info: ModelInfo, nbody: int, ctrl_dt: float, floor_friction: float =
         damping_scale=jnp.ones(12, f32), armature_scale=jnp.ones(12, f32), joint_offset=jnp.zeros(12, f32),
         latency=jnp.zeros((), jnp.int32), push_interval=jnp.asarray(10**6, jnp.int32),
         push_velocity=jnp.zeros((), f32), obs_noise_scale=jnp.zeros((), f32),
+        **{name: jnp.ones((), f32) for name in CONTACT_FIELDS},
     )
 
 
@@ -76,10 +90,17 @@ def sample(key: jax.Array, cfg: RandomizationConfig, info: ModelInfo, nbody: int
               "payload_com": (3, (3,)), "kp_scale": (4, ()), "kd_scale": (5, ()), "motor_strength": (6, (12,)),
               "damping_scale": (7, (12,)), "armature_scale": (8, (12,)), "joint_offset": (9, (12,)),
               "push_velocity": (12, ()), "obs_noise_scale": (13, ())}
-    # one batched draw, the numbers of a jax.random.uniform per field with its key ks[i]
-    draws = uniform_many([ks[i] for i, _ in fields.values()],
-                         [(shape, *getattr(cfg, name)) for name, (_, shape) in fields.items()])
-    u = dict(zip(fields, draws))
+    # one batched draw, the numbers of a jax.random.uniform per field with its key ks[i]; the
+    # fields in cfg.log_uniform are drawn uniformly in log space (bounds > 0, validated)
+    def bounds(name):
+        lo, hi = getattr(cfg, name)
+        return (math.log(lo), math.log(hi)) if name in cfg.log_uniform else (lo, hi)
+
+    kc = jax.random.split(jax.random.fold_in(key, 1), len(CONTACT_FIELDS))
+    keys = [ks[i] for i, _ in fields.values()] + list(kc)
+    fields.update({name: (None, ()) for name in CONTACT_FIELDS})
+    draws = uniform_many(keys, [(shape, *bounds(name)) for name, (_, shape) in fields.items()])
+    u = {name: jnp.exp(d) if name in cfg.log_uniform else d for name, d in zip(fields, draws)}
     u["mass_scale"] = jnp.where(robot, u["mass_scale"], 1.0)
     lo = max(1, int(round(cfg.push_interval[0] / ctrl_dt)))
     hi = max(lo + 1, int(round(cfg.push_interval[1] / ctrl_dt)) + 1)
@@ -114,6 +135,9 @@ def apply(mx: mjx.Model, p: DRParams, info: ModelInfo) -> mjx.Model:
     forcerange = mx.actuator_forcerange.at[:12].set(jnp.stack([-limit, limit], -1))
     return mx.tree_replace({
         "geom_friction": mx.geom_friction.at[info.floor_geom, 0].set(p.floor_friction),
+        "geom_solref": mx.geom_solref.at[info.floor_geom, 0].multiply(p.contact_time_scale),
+        "geom_solimp": mx.geom_solimp.at[info.floor_geom, 0].multiply(p.contact_dmin_scale)
+                                     .at[info.floor_geom, 2].multiply(p.contact_width_scale),
         "body_mass": mass,
         "body_inertia": inertia,
         "body_ipos": ipos,
@@ -133,5 +157,6 @@ def as_vector(p: DRParams) -> jax.Array:
                    jnp.mean(p.motor_strength), jnp.mean(p.damping_scale), jnp.mean(p.armature_scale),
                    jnp.mean(p.mass_scale), p.latency.astype(jnp.float32), p.push_velocity]),
         p.payload_com * 10.0,
-        jnp.array([jnp.mean(p.joint_offset) * 10.0, jnp.std(p.joint_offset) * 10.0, 0.0]),
+        jnp.stack([jnp.mean(p.joint_offset) * 10.0, jnp.std(p.joint_offset) * 10.0,
+                   jnp.log(p.contact_width_scale / p.contact_dmin_scale) / 4.0]),
     ])

@@ -28,6 +28,9 @@ class RewardContext:
       soft_lo, soft_hi: (12,) soft joint limits, rad.
       action: (13,) this step's action.  last_action: (13,) previous action.
       foot_contact: (4,) float.  foot_vel: (4, 3) m/s.  switched: () float.  fell: () float.
+      switch_logit: () this step's switch action minus the switch threshold (> 0 commands crouch).
+      target_height: () the target's height above the floor, m (world z).  crouch_below: () the
+        rule's threshold on it, m.
     """
 
     reach_margin: jax.Array
@@ -51,6 +54,9 @@ class RewardContext:
     foot_vel: jax.Array
     switched: jax.Array
     fell: jax.Array
+    switch_logit: jax.Array
+    target_height: jax.Array
+    crouch_below: jax.Array
 
 
 def reach(c: RewardContext, cfg: RewardConfig) -> jax.Array:
@@ -128,6 +134,16 @@ def foot_slip(c: RewardContext, cfg: RewardConfig) -> jax.Array:
     return jnp.sum(c.foot_contact * jnp.sum(jnp.square(c.foot_vel[:, :2]), -1))
 
 
+def switch_margin(c: RewardContext, cfg: RewardConfig) -> jax.Array:
+    """The switch action's margin on the rule's side, clip(s * logit / switch_margin, -1, 1) with
+    s = +1 for a crouch target and -1 for a stand one; 0 for targets within switch_margin_band of
+    the threshold (where the measured height may fall on either side). Rewards a decision that
+    holds by itself, from this step on, instead of one the leg motion completes later."""
+    side = jnp.where(c.rule_mode == 1, 1.0, -1.0)
+    far = jnp.abs(c.target_height - c.crouch_below) > cfg.switch_margin_band
+    return jnp.where(far, jnp.clip(side * c.switch_logit / cfg.switch_margin, -1.0, 1.0), 0.0)
+
+
 def switch(c: RewardContext, cfg: RewardConfig) -> jax.Array:
     return c.switched
 
@@ -144,7 +160,8 @@ TERMS = {
     "reach": reach, "mode_height": mode_height, "mode_rule": mode_rule, "stance": stance, "stance_fine": stance_fine,
     "settle": settle, "drift": drift,
     "upright": upright, "lin_vel": lin_vel, "ang_vel": ang_vel, "torque": torque, "energy": energy,
-    "residual": residual, "action_rate": action_rate, "joint_limit": joint_limit, "foot_slip": foot_slip, "switch": switch,
+    "residual": residual, "action_rate": action_rate, "joint_limit": joint_limit, "foot_slip": foot_slip,
+    "switch_margin": switch_margin, "switch": switch,
     "termination": termination, "alive": alive,
 }
 """Term name -> function; names match the fields of ``RewardScales``."""

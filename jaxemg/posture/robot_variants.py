@@ -44,6 +44,7 @@ import dataclasses
 import mujoco
 import numpy as np
 
+from jaxemg.posture.model_info import model_info
 from jaxemg.robot.arm_params import ARM
 
 FEET = ("FL_foot", "FR_foot", "RL_foot", "RR_foot")
@@ -173,12 +174,15 @@ def apply(variant: RobotVariant, model: mujoco.MjModel) -> mujoco.MjModel:
 
 def beyond_training(variant: RobotVariant, model: mujoco.MjModel, dr) -> list[str]:
     """The edits of ``variant`` outside the ranges of ``dr`` (a RandomizationConfig) around the
-    training ``model``, or with no randomization at all (contact parameters, friction loss,
-    foot radius, base centre of mass)."""
+    training ``model``, or with no randomization at all (condim, margin, friction loss, foot
+    radius, base centre of mass). Foot solref / solimp are compared with the floor's, whose
+    time constant, dmin and width the training randomizes (the floor has contact priority 1)."""
     out = []
     d0, a0 = float(model.dof_damping[6]), float(model.dof_armature[6])
     kp0, kd0 = float(model.actuator_gainprm[0, 0]), float(-model.actuator_biasprm[0, 2])
-    out_of = lambda x, r: not r[0] <= x <= r[1]  # noqa: E731
+    floor = model_info(model).floor_geom
+    solref0, solimp0 = model.geom_solref[floor], model.geom_solimp[floor]
+    out_of = lambda x, r: not r[0] * (1 - 1e-9) <= x <= r[1] * (1 + 1e-9)  # noqa: E731
     for field, value in variant.edits().items():
         if field == "leg_damping":
             bad = out_of(value / d0, dr.damping_scale)
@@ -194,6 +198,12 @@ def beyond_training(variant: RobotVariant, model: mujoco.MjModel, dr) -> list[st
             bad = out_of(value, dr.payload_mass) or any(out_of(c, dr.payload_com) for c in variant.payload_com)
         elif field == "foot_friction":
             bad = out_of(value[0], dr.floor_friction)
+        elif field == "foot_solref":     # the training randomizes the floor's time constant only
+            bad = out_of(value[0] / solref0[0], dr.contact_time_scale) or value[1] != solref0[1]
+        elif field == "foot_solimp":     # ... and the floor's solimp dmin and width
+            bad = (out_of(value[0] / solimp0[0], dr.contact_dmin_scale)
+                   or out_of(value[2] / solimp0[2], dr.contact_width_scale)
+                   or not np.allclose([value[1], *value[3:]], [solimp0[1], *solimp0[3:]]))
         else:
             bad = True              # not randomized in training
         if bad:

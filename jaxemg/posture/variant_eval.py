@@ -39,23 +39,32 @@ def variant_rows(name: str, results: dict, ecfg: EvalConfig) -> list[dict]:
     for s in ecfg.settings:
         r = {"variant": name, "setting": s.name}
         for m in ecfg.methods:
-            r[m] = {"success": results[m][s.name]["success"], "fall": results[m][s.name]["fall"]}
+            r[m] = {"success": results[m][s.name]["success"], "fall": results[m][s.name]["fall"],
+                    "switch_margin_first": results[m][s.name].get("switch_margin_first")}
         if "policy" in ecfg.methods and "rule_switch" in ecfg.methods:
             r["policy_vs_rule"] = paired(results, s.name)
         rows.append(r)
     return rows
 
 
+def _margin(sm: dict | None) -> str:
+    if not sm or sm.get("median") is None:
+        return "n/a"
+    return f"{sm['median']:+.2f} / {sm['p05']:+.2f}"
+
+
 def markdown(rows: list[dict], ecfg: EvalConfig, header: str) -> str:
     """The variants table (success % [95 % Wilson], falls, paired policy vs rule)."""
     lines = [header, "",
-             "| variant | setting | policy | rule switch | policy falls | policy-only / rule-only (McNemar p) |",
-             "|---|---|---|---|---|---|"]
+             "| variant | setting | policy | rule switch | policy falls | policy-only / rule-only (McNemar p) "
+             "| policy switch margin, first step: median / p05 |",
+             "|---|---|---|---|---|---|---|"]
     for r in rows:
         pr = r.get("policy_vs_rule")
         lines.append(f"| {r['variant']} | {r['setting']} cm | {format_rate(r['policy']['success'])} | "
                      f"{format_rate(r['rule_switch']['success'])} | {r['policy']['fall']['k']}/{r['policy']['fall']['n']} | "
-                     + (f"{pr['policy_only']} / {pr['rule_switch_only']} ({pr['p']:.3g})" if pr else "") + " |")
+                     + (f"{pr['policy_only']} / {pr['rule_switch_only']} ({pr['p']:.3g})" if pr else "") + " | "
+                     + _margin(r["policy"].get("switch_margin_first")) + " |")
     return "\n".join(lines) + "\n"
 
 
