@@ -142,3 +142,41 @@ def test_observation_and_step_match_the_env(tiny):
         np.testing.assert_allclose(data.qvel, qv1, atol=1e-4, rtol=0, err_msg=f"step {k}")
         state = nxt
     assert fractional
+
+
+def test_variants_edit_the_simulated_model_and_pair_the_methods(tiny, tmp_path, monkeypatch, capsys):
+    """sim2sim_variants: the nominal variant gives exactly sim2sim's own results (same episodes);
+    a variant's edit reaches the model that is simulated (20x leg damping, priority-2 soft feet);
+    policy and rule switch share episodes (the paired counts match the per-episode flags); a bad
+    variant name is a one-line error (exit 2) before anything runs."""
+    from jaxemg.export import sim2sim_variants as SV
+
+    _, _, out = tiny
+    short = dict(episodes=2, seed=4)
+    seen = []
+    real = sim2sim._simulate
+
+    def spy(model, *a, **k):
+        seen.append((float(model.dof_damping[6]), int(model.geom_priority.max())))
+        return real(model, *a, **k)
+
+    monkeypatch.setattr(sim2sim, "_simulate", spy)
+    blob = SV.run_variants(out, "nominal,combined_menagerie", **short, log=lambda *_: None)
+    plain = sim2sim.run(out, **short, log=lambda *_: None)
+    assert blob["variants"]["nominal"]["results"]["policy"] == plain["results"]
+    d0 = seen[0][0]
+    assert [s[0] for s in seen] == [d0, d0, 2.0, 2.0, d0] and d0 != 2.0
+    assert [s[1] for s in seen] == [1, 1, 2, 2, 1]        # the floor's priority 1; Menagerie's feet 2
+    assert [r["variant"] for r in blob["rows"]] == ["nominal"] * 3 + ["combined_menagerie"] * 3
+    for r in blob["rows"]:
+        res = blob["variants"][r["variant"]]["results"]
+        x = np.asarray(res["policy"][r["setting"]]["per_episode"]["success"], bool)
+        y = np.asarray(res["rule_switch"][r["setting"]]["per_episode"]["success"], bool)
+        assert r["policy_vs_rule"]["policy_only"] == int((x & ~y).sum())
+        assert r["policy_vs_rule"]["rule_switch_only"] == int((~x & y).sum())
+    assert "| combined_menagerie | 0->75 cm |" in blob["markdown"]
+    assert SV.main([out, "--robot-variants", "nominal,no_such_robot", "--out", str(tmp_path)]) == 2
+    err = capsys.readouterr().err
+    assert "no_such_robot" in err and len(err.strip().splitlines()) == 1
+    assert not os.path.exists(tmp_path / "sim2sim_variants.json")
+

@@ -199,9 +199,11 @@ def _nanstat(x, fn) -> float | None:
 
 
 # ---------------------------------------------------------------------------- rollout
-def _load(export_dir: str, method: str, runtime: str, initial_mode: str | None, **protocol_args):
+def _load(export_dir: str, method: str, runtime: str, initial_mode: str | None,
+          edit_model: Callable[[mujoco.MjModel], mujoco.MjModel] | None = None, **protocol_args):
     """(manifest, protocol, model, policy or None, layout) of the export in ``export_dir``;
-    ``protocol_args``: the Protocol overrides (episodes, seed, window, shift_time)."""
+    ``edit_model``: applied to the loaded model.xml (e.g. a robot variant); ``protocol_args``: the
+    Protocol overrides (episodes, seed, window, shift_time)."""
     if method not in METHODS:
         raise Sim2SimError(f"method must be one of {METHODS}, got {method!r}")
     if not os.path.isdir(export_dir):
@@ -215,6 +217,8 @@ def _load(export_dir: str, method: str, runtime: str, initial_mode: str | None, 
     model = mujoco.MjModel.from_xml_path(os.path.join(export_dir, m.files["model_xml"]))
     if abs(model.opt.timestep - float(m.control["timestep"])) > 1e-12:
         raise Sim2SimError(f"model.xml timestep {model.opt.timestep} != control.timestep {m.control['timestep']}")
+    if edit_model is not None:
+        model = edit_model(model)
     policy = R.load_policy(export_dir, runtime, m) if method == "policy" else None
     layout = Layout.from_manifest(m)
     for name, sl, size in (("qpos", layout.arm_q, model.nq), ("qvel", layout.legs_v, model.nv),
@@ -345,10 +349,12 @@ def _setting_results(o: dict, p: Protocol, st: np.ndarray) -> dict:
 
 def run(export_dir: str, episodes: int | None = None, seed: int | None = None, runtime: str = "onnx",
         method: str = "policy", window: float | None = None, shift_time: float | None = None,
-        initial_mode: str | None = None, log: Callable[[str], None] = print) -> dict:
-    """Runs the protocol on the export in ``export_dir``; returns the JSON-ready result."""
-    m, p, model, policy, layout = _load(export_dir, method, runtime, initial_mode, episodes=episodes, seed=seed,
-                                        window=window, shift_time=shift_time)
+        initial_mode: str | None = None, log: Callable[[str], None] = print,
+        edit_model: Callable[[mujoco.MjModel], mujoco.MjModel] | None = None, robot: str = "nominal") -> dict:
+    """Runs the protocol on the export in ``export_dir``; returns the JSON-ready result.
+    ``edit_model`` changes the loaded model.xml (``robot`` names it in the result)."""
+    m, p, model, policy, layout = _load(export_dir, method, runtime, initial_mode, edit_model, episodes=episodes,
+                                        seed=seed, window=window, shift_time=shift_time)
     ctrl_dt, n_sub = float(m.control["ctrl_dt"]), int(m.control["n_substeps"])
     shift, total = p.steps(ctrl_dt)
     plan = _episodes(p, m, total)
@@ -358,7 +364,7 @@ def run(export_dir: str, episodes: int | None = None, seed: int | None = None, r
     blob = {
         "export_dir": os.path.abspath(export_dir),
         "source": {k: v for k, v in m.source.items() if k != "config"},
-        "method": method, "runtime": runtime if method == "policy" else None,
+        "method": method, "runtime": runtime if method == "policy" else None, "robot": robot,
         "protocol": dataclasses.asdict(p) | {"initial_mode": MODES[p.initial_mode], "shift_step": shift,
                                              "rollout_steps": total, "ctrl_dt": ctrl_dt, "n_substeps": n_sub,
                                              "episode_seeding": "numpy SeedSequence(seed).spawn(episodes)"},
@@ -382,7 +388,8 @@ def markdown_table(blob: dict) -> str:
     p = blob["protocol"]
     what = "exported policy" if blob["method"] == "policy" else "rule switch (zero residuals)"
     lines = [f"Sim-to-sim (plain C MuJoCo, {what}{', ' + blob['runtime'] if blob['runtime'] else ''}): "
-             f"{p['episodes']} episodes per setting, seed {p['seed']}, start {p['initial_mode']}, nominal robot.", "",
+             f"{p['episodes']} episodes per setting, seed {p['seed']}, start {p['initial_mode']}, "
+             f"{blob.get('robot', 'nominal')} robot.", "",
              "| setting | success % [95% CI] | fall % [95% CI] | reachable at end % | mode ok at end % "
              "| height error cm | settle s (settled) |",
              "|---|---|---|---|---|---|---|"]
@@ -395,11 +402,11 @@ def markdown_table(blob: dict) -> str:
     return "\n".join(lines)
 
 
-def _jsonable(x):
+def jsonable(x):
     if isinstance(x, dict):
-        return {str(k): _jsonable(v) for k, v in x.items()}
+        return {str(k): jsonable(v) for k, v in x.items()}
     if isinstance(x, (list, tuple)):
-        return [_jsonable(v) for v in x]
+        return [jsonable(v) for v in x]
     if isinstance(x, (float, np.floating)):
         return float(x) if math.isfinite(float(x)) else None
     if isinstance(x, np.integer):
@@ -434,7 +441,7 @@ def main(argv: list[str] | None = None) -> int:
     out = args.out or os.path.join(args.export_dir, "sim2sim.json")
     blob["command"] = ["python", "-m", "jaxemg.export.sim2sim", *argv]
     with open(out, "w") as f:
-        json.dump(_jsonable(blob), f, indent=1, allow_nan=False)
+        json.dump(jsonable(blob), f, indent=1, allow_nan=False)
     print(blob["markdown"])
     print(f"wrote {out}")
     return 0

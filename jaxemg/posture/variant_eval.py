@@ -16,56 +16,11 @@ import json
 import os
 from typing import Callable, Sequence
 
-import numpy as np
-
 from jaxemg.posture import robot_variants as RV
 from jaxemg.posture.eval_report import config_summary, jsonable
 from jaxemg.posture.evaluation import EvalConfig, evaluate
 from jaxemg.posture.policy_loading import load_run
-from jaxemg.stats import format_rate, sign_test
-
-
-def paired(results: dict, setting: str, a: str = "policy", b: str = "rule_switch") -> dict:
-    """{a_only, b_only, p} of methods ``a`` and ``b`` on the shared episodes of ``setting``."""
-    x = np.asarray(results[a][setting]["per_episode"]["success"], bool)
-    y = np.asarray(results[b][setting]["per_episode"]["success"], bool)
-    w, lose = int((x & ~y).sum()), int((~x & y).sum())
-    return {f"{a}_only": w, f"{b}_only": lose, "p": sign_test(w, lose)}
-
-
-def variant_rows(name: str, results: dict, ecfg: EvalConfig) -> list[dict]:
-    """One row per setting of a variant's results (the JSON's ``rows``)."""
-    rows = []
-    for s in ecfg.settings:
-        r = {"variant": name, "setting": s.name}
-        for m in ecfg.methods:
-            r[m] = {"success": results[m][s.name]["success"], "fall": results[m][s.name]["fall"],
-                    "switch_margin_first": results[m][s.name].get("switch_margin_first")}
-        if "policy" in ecfg.methods and "rule_switch" in ecfg.methods:
-            r["policy_vs_rule"] = paired(results, s.name)
-        rows.append(r)
-    return rows
-
-
-def _margin(sm: dict | None) -> str:
-    if not sm or sm.get("median") is None:
-        return "n/a"
-    return f"{sm['median']:+.2f} / {sm['p05']:+.2f}"
-
-
-def markdown(rows: list[dict], ecfg: EvalConfig, header: str) -> str:
-    """The variants table (success % [95 % Wilson], falls, paired policy vs rule)."""
-    lines = [header, "",
-             "| variant | setting | policy | rule switch | policy falls | policy-only / rule-only (McNemar p) "
-             "| policy switch margin, first step: median / p05 |",
-             "|---|---|---|---|---|---|---|"]
-    for r in rows:
-        pr = r.get("policy_vs_rule")
-        lines.append(f"| {r['variant']} | {r['setting']} cm | {format_rate(r['policy']['success'])} | "
-                     f"{format_rate(r['rule_switch']['success'])} | {r['policy']['fall']['k']}/{r['policy']['fall']['n']} | "
-                     + (f"{pr['policy_only']} / {pr['rule_switch_only']} ({pr['p']:.3g})" if pr else "") + " | "
-                     + _margin(r["policy"].get("switch_margin_first")) + " |")
-    return "\n".join(lines) + "\n"
+from jaxemg.posture.variant_table import markdown, variant_rows
 
 
 def evaluate_variants(run_dir: str, names: str, ecfg: EvalConfig, checkpoint: int | None = None,
@@ -87,14 +42,14 @@ def evaluate_variants(run_dir: str, names: str, ecfg: EvalConfig, checkpoint: in
         per_variant[v.name] = {"edits": {k: list(x) if isinstance(x, tuple) else x for k, x in v.edits().items()},
                                "beyond_training": RV.beyond_training(v, env.mj_model, cfg.env.randomization),
                                "results": results}
-        rows += variant_rows(v.name, results, ecfg)
+        rows += variant_rows(v.name, results, [s.name for s in ecfg.settings], ecfg.methods)
     out_dir = out_dir or os.path.join(run_dir, "eval_variants")
     os.makedirs(out_dir, exist_ok=True)
     header = (f"# Posture run {run_dir} (checkpoint {step}) on robot variants\n\n{ecfg.episodes} episodes per "
               f"cell, evaluation seed {ecfg.seed}, the same episodes for every method and variant; domain "
               f"randomization {'on' if cfg.env.randomization.enabled else 'off'}; backend "
               f"{cfg.env.physics.backend}. Variants: jaxemg/posture/robot_variants.py.")
-    md = markdown(rows, ecfg, header)
+    md = markdown(rows, header)
     blob = {"command": list(command), "run_dir": os.path.abspath(run_dir), "checkpoint": step,
             "overrides": list(overrides), "config": config_summary(cfg),
             "protocol": {"episodes": ecfg.episodes, "seed": ecfg.seed, "window_s": ecfg.window,
