@@ -12,6 +12,7 @@ import pytest
 from cli_helpers import evaluate_main
 from jaxemg.posture import robot_variants as RV
 from jaxemg.posture.config import RandomizationConfig
+from jaxemg.posture.model_info import model_info
 from jaxemg.robot import builder
 
 PRIORITY = {"geom_priority"}       # foot-contact edits give the feet priority 2 (the floor has 1)
@@ -85,6 +86,23 @@ def test_variants_lie_outside_the_training_randomization(model):
     assert RV.beyond_training(RV.VARIANTS["contact_menagerie"], model, wide) == list(RV.VARIANTS["contact_menagerie"].edits())
     assert RV.beyond_training(dataclasses.replace(soft, foot_solimp=(0.45, 0.99, 0.01, 0.5, 2.0)), model, wide) == \
         ["foot_solimp"]                             # dmax is not randomized
+
+
+def test_a_variant_fixes_the_randomization_of_what_it_edits(model):
+    dr = dataclasses.replace(RandomizationConfig(), damping_scale=(0.5, 10.0), log_uniform=("damping_scale",),
+                             contact_dmin_scale=(0.05, 1.0), contact_width_scale=(1.0, 20.0))
+    c = RV.fixed_randomization(RV.VARIANTS["combined"], dr, model)
+    assert (c.damping_scale, c.armature_scale, c.kp_scale, c.kd_scale, c.motor_strength) == ((1.0, 1.0),) * 5
+    assert c.payload_mass == (0.0, 0.0) and c.contact_dmin_scale == c.contact_width_scale == (1.0, 1.0)
+    f = float(model.geom_friction[model_info(model).floor_geom, 0])
+    assert c.floor_friction == (f, f) and dr.floor_friction != (f, f)
+    # what no variant edit fixes stays randomized
+    assert (c.mass_scale, c.push_velocity, c.max_latency, c.obs_noise_scale) == \
+        (dr.mass_scale, dr.push_velocity, dr.max_latency, dr.obs_noise_scale)
+    d = RV.fixed_randomization(RV.VARIANTS["damping_menagerie"], dr, model)
+    assert d.damping_scale == (1.0, 1.0) and d.kp_scale == dr.kp_scale and d.contact_dmin_scale == (0.05, 1.0)
+    assert RV.fixed_randomization(RV.VARIANTS["nominal"], dr, model) == dr
+    c.validate()
 
 
 def test_variant_names_resolve_or_fail_in_one_line():

@@ -172,6 +172,32 @@ def apply(variant: RobotVariant, model: mujoco.MjModel) -> mujoco.MjModel:
     return m
 
 
+FIXED_BY = {"leg_damping": ("damping_scale",), "leg_armature": ("armature_scale",), "kp": ("kp_scale",),
+            "kd": ("kd_scale",), "force_scale": ("motor_strength",), "payload_mass": ("payload_mass",),
+            "foot_solref": ("contact_time_scale",), "foot_solimp": ("contact_dmin_scale", "contact_width_scale"),
+            "foot_friction": ("floor_friction",)}
+"""Variant edit -> the randomization ranges it fixes (:func:`fixed_randomization`)."""
+
+
+def fixed_randomization(variant: RobotVariant, dr, model: mujoco.MjModel):
+    """``dr`` (a RandomizationConfig) with the ranges of what ``variant`` edits pinned to the
+    variant's value: scales to 1, the payload range to 0 kg, the floor friction to ``model``'s.
+    A variant is one robot: a 20x damping variant under a training range of up to 10x would
+    otherwise be evaluated at up to 200x; the other randomization (masses, pushes, noise,
+    latency, what the variant leaves as built) stays on."""
+    pinned = {}
+    for field in variant.edits():
+        for name in FIXED_BY.get(field, ()):
+            if name == "payload_mass":
+                pinned[name] = (0.0, 0.0)
+            elif name == "floor_friction":
+                f = float(model.geom_friction[model_info(model).floor_geom, 0])
+                pinned[name] = (f, f)
+            else:
+                pinned[name] = (1.0, 1.0)
+    return dataclasses.replace(dr, **pinned)
+
+
 def beyond_training(variant: RobotVariant, model: mujoco.MjModel, dr) -> list[str]:
     """The edits of ``variant`` outside the ranges of ``dr`` (a RandomizationConfig) around the
     training ``model``, or with no randomization at all (condim, margin, friction loss, foot

@@ -2,8 +2,9 @@
 --robot-variants all|NAME,...``.
 
 Each variant (:mod:`jaxemg.posture.robot_variants`) edits the run's evaluation model and gets
-its own env (the run's env config, ``--set`` overrides and domain randomization included: the
-variant is the robot the randomization is drawn around); every method runs the protocol of
+its own env (the run's env config, ``--set`` overrides and domain randomization included, except
+the ranges of what the variant edits, which it fixes: ``robot_variants.fixed_randomization``);
+every method runs the protocol of
 :mod:`jaxemg.posture.evaluation` on the same episodes (same seed) on every variant. Per
 variant and setting: the policy's and the rule switch's success with Wilson intervals, falls,
 and the paired comparison of the two on shared episodes (policy-only / rule-only successes,
@@ -12,6 +13,7 @@ RUN_DIR/eval_variants).
 """
 from __future__ import annotations
 
+import dataclasses
 import json
 import os
 from typing import Callable, Sequence
@@ -37,7 +39,8 @@ def evaluate_variants(run_dir: str, names: str, ecfg: EvalConfig, checkpoint: in
     rows, per_variant = [], {}
     for i, v in enumerate(variants):
         log(f"[{i + 1}/{len(variants)}] robot variant {v.name}: {v.edits() or 'as built'}")
-        venv = PostureEnv(cfg.env, mj_model=RV.apply(v, env.mj_model))
+        vcfg = dataclasses.replace(cfg.env, randomization=RV.fixed_randomization(v, cfg.env.randomization, env.mj_model))
+        venv = PostureEnv(vcfg, mj_model=RV.apply(v, env.mj_model))
         results, _ = evaluate(venv, policy, ecfg)
         per_variant[v.name] = {"edits": {k: list(x) if isinstance(x, tuple) else x for k, x in v.edits().items()},
                                "beyond_training": RV.beyond_training(v, env.mj_model, cfg.env.randomization),
@@ -47,7 +50,7 @@ def evaluate_variants(run_dir: str, names: str, ecfg: EvalConfig, checkpoint: in
     os.makedirs(out_dir, exist_ok=True)
     header = (f"# Posture run {run_dir} (checkpoint {step}) on robot variants\n\n{ecfg.episodes} episodes per "
               f"cell, evaluation seed {ecfg.seed}, the same episodes for every method and variant; domain "
-              f"randomization {'on' if cfg.env.randomization.enabled else 'off'}; backend "
+              f"randomization {'on (but for the ranges of what a variant edits, fixed on it)' if cfg.env.randomization.enabled else 'off'}; backend "
               f"{cfg.env.physics.backend}. Variants: jaxemg/posture/robot_variants.py.")
     md = markdown(rows, header)
     blob = {"command": list(command), "run_dir": os.path.abspath(run_dir), "checkpoint": step,
