@@ -13,6 +13,7 @@ from cli_helpers import evaluate_main
 from jaxemg.posture import robot_variants as RV
 from jaxemg.posture.config import RandomizationConfig
 from jaxemg.posture.model_info import model_info
+from jaxemg.posture.task_configs import posture_task, stance_task
 from jaxemg.robot import builder
 
 PRIORITY = {"geom_priority"}       # foot-contact edits give the feet priority 2 (the floor has 1)
@@ -71,10 +72,11 @@ def test_each_variant_edits_exactly_what_it_names(model):
 
 
 def test_variants_lie_outside_the_training_randomization(model):
+    for task in (posture_task, stance_task):       # what both configs train on
+        for v in RV.VARIANTS.values():
+            out = RV.beyond_training(v, model, task().randomization)
+            assert out == ([] if v.name == "nominal" else list(v.edits())), (task.__name__, v.name)
     dr = RandomizationConfig()
-    for v in RV.VARIANTS.values():
-        out = RV.beyond_training(v, model, dr)
-        assert out == ([] if v.name == "nominal" else list(v.edits())), v.name
     assert RV.beyond_training(RV.RobotVariant("inside", leg_damping=0.15, kp=42.0, payload_mass=0.5), model, dr) == []
     assert RV.beyond_training(RV.RobotVariant("com", payload_mass=0.5, payload_com=(0.05, 0, 0)), model, dr) == \
         ["payload_mass"]

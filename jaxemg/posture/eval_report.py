@@ -37,9 +37,8 @@ def markdown_table(results: dict, ecfg: EvalConfig, key: str = "success") -> str
                 cells.append(format_rate(c[key], 1))
             elif key == "height_error":
                 cells.append(_num(100 * c["height_error_m"]["mean"], ".2f"))
-            elif key == "switch_margin":
-                sm = c.get("switch_margin_first")
-                cells.append("n/a" if sm is None else f"{_num(sm['median'], '+.2f')} / {_num(sm['p05'], '+.2f')}")
+            elif key == "switch_first_right":
+                cells.append(format_rate(c[key], 1) if key in c else "n/a")
             elif key == "settle_time":
                 st = c["settle_time_s"]
                 cells.append(f"{_num(st['median'], '.2f')} ({st['settled']}/{c['episodes']})")
@@ -73,11 +72,10 @@ def markdown_report(results: dict, ecfg: EvalConfig, header: dict) -> str:
         markdown_table(results, ecfg, "height_error"), "",
         "## Settle time after the shift, s: median over settled episodes (settled / episodes)", "",
         markdown_table(results, ecfg, "settle_time"), "",
-        "## Switch margin at the first step that sees the shifted target: median / 5th percentile", "",
-        "The switch action minus the threshold, signed so that > 0 is the rule's side (the baselines' "
-        "fixed actions give +-1); a margin near 0 means the decision is completed by the leg motion "
-        "that follows, not by the target.", "",
-        markdown_table(results, ecfg, "switch_margin"), "",
+        "## Switch on the rule's side at the first step that sees the shifted target, %", "",
+        "Below 100 %: in the other episodes the first command after the shift keeps the old mode and the "
+        "switch comes later, with the leg motion that follows (issue 33's missing margin).", "",
+        markdown_table(results, ecfg, "switch_first_right"), "",
     ]
     return "\n".join(parts)
 

@@ -325,7 +325,8 @@ def make_rollout(env, policy: Callable[[jax.Array], jax.Array], n_steps: int, ec
     Record ``t`` describes the state after ``t + 1`` control steps: ``fallen`` (a fall at any step so far), ``reachable``, ``mode_ok`` (commanded
     mode = rule mode, blend finished), ``height_err`` (|base z - rule mode height|, m),
     ``speed`` (|base linear velocity|, m/s), ``mode`` (commanded), ``switch_margin`` (the step's switch
-    action minus the threshold, signed so that > 0 is the rule's side for the target after the step).
+    action minus the threshold, signed so that > 0 is the rule's side for the target after the step;
+    a deterministic policy commands +-1, so its sign is what carries information).
 
     A ``policy`` that is a ``jax.tree_util.Partial`` (as
     :func:`jaxemg.posture.policy_loading.load_run` returns) runs through :func:`compiled_rollout`,
@@ -375,9 +376,7 @@ def summarize(out: dict[str, np.ndarray], methods: np.ndarray, settings: np.ndar
                 "mode_ok_end": rate(o["mode_ok_end"]),
                 "reachable_pre_shift": rate(o["reachable_pre_shift"]),
                 "crouch_pre_shift": rate(o["mode_pre_shift"] == CROUCH),
-                "switch_margin_first": {"median": _nanstat(o["switch_margin_first"], np.median),
-                                        "p05": _nanstat(o["switch_margin_first"], lambda x: np.percentile(x, 5)),
-                                        "wrong_side": rate(o["switch_margin_first"] <= 0)},
+                "switch_first_right": rate(o["switch_margin_first"] > 0),
                 "per_episode": {"success": o["success"].astype(int).tolist(),
                                 "settle_time_s": [None if not np.isfinite(t) else round(float(t), 4)
                                                   for t in o["settle_time"]]},

@@ -30,29 +30,28 @@ def variant_rows(name: str, results: dict, settings: Sequence[str], methods: Seq
         r = {"variant": name, "setting": s}
         for m in methods:
             r[m] = {"success": results[m][s]["success"], "fall": results[m][s]["fall"],
-                    "switch_margin_first": results[m][s].get("switch_margin_first")}
+                    "switch_first_right": results[m][s].get("switch_first_right")}
         if "policy" in methods and "rule_switch" in methods:
             r["policy_vs_rule"] = paired(results, s)
         rows.append(r)
     return rows
 
 
-def _margin(sm: dict | None) -> str:
-    if not sm or sm.get("median") is None:
-        return "n/a"
-    return f"{sm['median']:+.2f} / {sm['p05']:+.2f}"
+def _first(r: dict | None) -> str:
+    return "n/a" if not r else format_rate(r)
 
 
 def markdown(rows: list[dict], header: str) -> str:
-    """The variants table (success % [95 % Wilson], falls, paired policy vs rule, switch margin)."""
+    """The variants table (success % [95 % Wilson], falls, paired policy vs rule, the policy's
+    first switch command after the shift on the rule's side)."""
     lines = [header, "",
              "| variant | setting | policy | rule switch | policy falls | policy-only / rule-only (McNemar p) "
-             "| policy switch margin, first step: median / p05 |",
+             "| policy switch right at the first step after the shift |",
              "|---|---|---|---|---|---|---|"]
     for r in rows:
         pr = r.get("policy_vs_rule")
         lines.append(f"| {r['variant']} | {r['setting']} cm | {format_rate(r['policy']['success'])} | "
                      f"{format_rate(r['rule_switch']['success'])} | {r['policy']['fall']['k']}/{r['policy']['fall']['n']} | "
                      + (f"{pr['policy_only']} / {pr['rule_switch_only']} ({pr['p']:.3g})" if pr else "") + " | "
-                     + _margin(r["policy"].get("switch_margin_first")) + " |")
+                     + _first(r["policy"].get("switch_first_right")) + " |")
     return "\n".join(lines) + "\n"
