@@ -154,13 +154,13 @@ def test_variants_edit_the_simulated_model_and_pair_the_methods(tiny, tmp_path, 
     _, _, out = tiny
     short = dict(episodes=2, seed=4)
     seen = []
-    real = sim2sim._simulate
+    real = sim2sim.simulate
 
     def spy(model, *a, **k):
         seen.append((float(model.dof_damping[6]), int(model.geom_priority.max())))
         return real(model, *a, **k)
 
-    monkeypatch.setattr(sim2sim, "_simulate", spy)
+    monkeypatch.setattr(sim2sim, "simulate", spy)
     blob = SV.run_variants(out, "nominal,combined_menagerie", **short, log=lambda *_: None)
     plain = sim2sim.run(out, **short, log=lambda *_: None)
     assert blob["variants"]["nominal"]["results"]["policy"] == plain["results"]

@@ -247,7 +247,7 @@ def _episodes(p: Protocol, m: Manifest, total: int):
     return rel, arm, ep, st, z0, z1
 
 
-def _simulate(model, m: Manifest, p: Protocol, policy, layout: Layout, method: str, plan, shift: int,
+def simulate(model, m: Manifest, p: Protocol, policy, layout: Layout, method: str, plan, shift: int,
               total: int) -> tuple[dict, float]:
     """Steps every rollout in C MuJoCo; (per-step records (total, B), wall seconds)."""
     rel, arm, ep, st, z0, z1 = plan
@@ -358,7 +358,7 @@ def run(export_dir: str, episodes: int | None = None, seed: int | None = None, r
     ctrl_dt, n_sub = float(m.control["ctrl_dt"]), int(m.control["n_substeps"])
     shift, total = p.steps(ctrl_dt)
     plan = _episodes(p, m, total)
-    rec, wall = _simulate(model, m, p, policy, layout, method, plan, shift, total)
+    rec, wall = simulate(model, m, p, policy, layout, method, plan, shift, total)
     B = len(plan[2])
     o = outcomes(rec, p, shift, ctrl_dt)
     blob = {
