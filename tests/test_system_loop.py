@@ -4,7 +4,8 @@ there (or stays where it was) and held, and a manipulation policy runs its trial
 scripted expert's actions from that stance, replayed through the loop, do the task. The tables'
 command (evaluate.py --system) runs end to end here too, once: its one trial (the hold arm, the base
 placed, the rule switch, the loop's default field fit and settle) is the placed trial the other
-tests check and compare with."""
+tests check and compare with. Every trial here grounds the same scene from the same settled state
+at the waypoint (before the base modes differ), so the field is fitted once (``one_grounding``)."""
 import dataclasses
 import importlib.util
 import json
@@ -22,6 +23,35 @@ from jaxemg.trials import rollout as R
 
 pytestmark = pytest.mark.slow
 TASK, SEED = "banana_to_bowl", 2          # a tuning seed
+
+
+@pytest.fixture(scope="module", autouse=True)
+def one_grounding():
+    """The loop's cue source, memoized on everything it is built from (the scene's model and state,
+    the first view's joints, image size, view mode, field config): the trials of this file fit the
+    field once (~45 s of CPU each) and later ones take a copy of that source (their own base pose:
+    ``move_base``). A trial whose grounding inputs differ fits its own. Yields the sources made."""
+    import copy
+
+    from jaxemg.system import loop
+
+    made, real = {}, loop.GaussianCueSource
+
+    def source(scene, data, q0, image_size, view_mode, config):
+        m = scene.model
+        key = (scene.task.name, scene.seed, repr(scene.config), m.geom_pos.tobytes(), m.geom_size.tobytes(),
+               m.body_pos.tobytes(), data.qpos.tobytes(), data.qvel.tobytes(), data.ctrl.tobytes(),
+               np.asarray(scene.base_pos, np.float64).tobytes(), np.asarray(scene.base_quat, np.float64).tobytes(),
+               np.asarray(q0, np.float64).tobytes(), tuple(image_size), view_mode, config)
+        if key not in made:
+            made[key] = real(scene, data, q0, image_size, view_mode, config)
+        src = copy.copy(made[key])
+        src.scene = scene
+        return src
+
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setattr(loop, "GaussianCueSource", source)
+        yield made
 
 
 @pytest.fixture(scope="module")
@@ -98,9 +128,10 @@ def test_the_expert_s_actions_from_the_loop_s_stance_do_the_task_through_the_loo
     assert out["success"] and not out["fell"] and out["stage"] == "", out["failure"]
 
 
-def test_without_base_repositioning_the_base_stays_at_the_waypoint(rule, placed):
+def test_without_base_repositioning_the_base_stays_at_the_waypoint(rule, placed, one_grounding):
     cfg = SystemConfig(base="none", rollout=R.RolloutConfig(time_budget=0.5))
     out = run_system_trial(R.HoldActor(), TASK, SEED, rule, cfg)
+    assert len(one_grounding) == 1                    # grounded from the placed trial's very inputs
     assert np.hypot(*(np.asarray(out["settled"][:2]) - out["at_waypoint"][:2])) < 0.03
     assert np.hypot(*(np.asarray(out["settled"][:2]) - placed["settled"][:2])) > 0.1   # not at the stance
     np.testing.assert_allclose(out["stance"], placed["stance"], atol=1e-6)          # same grounding
