@@ -23,8 +23,11 @@ from jaxemg.splat.gaussians import make_gaussians
 D = 512
 E_NEG = embed_phrases(lambda p: text_embedding(p, D), DEFAULT_NEGATIVES)
 TABLE_Z = 0.75
-PAD = 512
-"""Scenes are padded to a multiple of this many Gaussians (invalid rows), see _scene."""
+PAD = 1024
+"""Scenes are padded to a multiple of this many Gaussians (invalid rows), see _scene. 1024: all but
+the open box's scene (~2700 rows) then have one size, so a config's localize compile serves every
+test that uses it (with 512 the small tabletop scenes compiled the default and require_panel
+configs a second time)."""
 
 MEAN = GroundingConfig(experimental=ExperimentalConfig(position="mean"))
 """The paper's weighted-centroid estimator (the default is the support's box centre)."""
