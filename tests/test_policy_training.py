@@ -218,10 +218,10 @@ def test_stage2_starts_equal_and_freezes_the_prior(stage1_run, episode):
     cfg2 = _cfg(tmp, stage=2, init_from=run1, steps=10, log_every=5, checkpoint_every=10)
     pcfg, p2_init, stats = TR.stage2_start(cfg2, jax.random.split(jax.random.PRNGKey(cfg2.run.seed))[0])
     # with the r_t normaliser of the stage-2 demos, as train() starts stage 2 (Proj is zero, so
-    # the outputs still equal stage 1's), and committed like restored checkpoints:
-    # offline_action_mse / cue_reliance below reuse these compiles
+    # the outputs still equal stage 1's), and uncommitted arrays from numpy as restored checkpoints
+    # are (rl.checkpoint.subtrees): offline_action_mse / cue_reliance below reuse these compiles
     stats = stats.replace(pose=DS.fit_pose_stats([episode]))
-    p2_init, stats = jax.device_put((p2_init, stats), jax.devices()[0])
+    p2_init, stats = jax.tree.map(lambda x: jax.numpy.asarray(np.asarray(x)), (p2_init, stats))
     ds = DS.DemoDataset.build(pcfg, [episode], semantic=True)
     b = ds.samples([0, 10, 30])
     key = jax.random.PRNGKey(4)
