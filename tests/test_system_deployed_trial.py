@@ -3,20 +3,17 @@ with the base settled by the rule switch, a tiny stage-2 VLA (random weights, ac
 cm of the start pose) runs through one jitted step per 50 Hz tick. Its arm follows the chunk the
 trial actor samples from the same first observation and key, action floor(tick * 0.6) at each
 tick, a new chunk every 14 ticks; and the whole trial agrees with the host loop (the trial at
-30 Hz, the numpy posture driver inside each step) on where the arm and the base end up."""
+30 Hz, the numpy posture driver inside each step) on where the arm and the base end up. The whole
+system loop with the deployed step: tests/test_system_loop.py (it reuses that file's grounding)."""
 import mujoco
 import numpy as np
 import pytest
 
-from jaxemg.policy import checkpoint as PC
-from jaxemg.policy import model as M
-from jaxemg.policy import normalizer as N
-from jaxemg.policy.config import tiny_config
+from vla_helpers import random_stage2_actor
 from jaxemg.sim.expert import gripper_opening
 from jaxemg.sim.mobile_scene import MobileSceneConfig, build_mobile_scene
 from jaxemg.sim.render import OffscreenRenderer
 from jaxemg.system.deployed_trial import run_deployed
-from jaxemg.system.loop import SystemConfig, run_system_trial
 from jaxemg.sim.tasks import HOME_Q
 from jaxemg.system.mobile_expert import settle_base
 from jaxemg.system.posture_driver import PostureExport
@@ -31,20 +28,8 @@ BUDGET = 0.6                              # s: 30 posture ticks, 18 VLA steps
 @pytest.fixture(scope="module")
 def actor(tmp_path_factory):
     """A stage-2 CheckpointActor of random weights whose actions stay within ~3 cm / 0.03 rad of
-    HOME_Q (min-max action statistics of +-0.03 around it; the gripper open)."""
-    import jax
-
-    cfg = tiny_config()
-    leaves, tree = jax.tree_util.tree_flatten(M.param_shapes(cfg, True))
-    rng = np.random.default_rng(4)
-    params = jax.tree_util.tree_unflatten(tree, [(0.3 * rng.standard_normal(s.shape)).astype(s.dtype) for s in leaves])
-    centre = np.r_[HOME_Q, 1.0].astype(np.float32)
-    stats = M.identity_stats(cfg)
-    stats = M.PolicyStats(action=N.MinMaxStats(min=centre - 0.03, max=centre + 0.03, range_eps=stats.action.range_eps),
-                          proprio=stats.proprio, pose=None)
-    run = tmp_path_factory.mktemp("vla")
-    PC.save(run, 0, cfg, 2, params, stats, {"step": 0})
-    return R.CheckpointActor(str(run))
+    HOME_Q (tests/vla_helpers.py; 16 x 16 images)."""
+    return random_stage2_actor(tmp_path_factory.mktemp("vla"))
 
 
 def _settled(export):
@@ -102,15 +87,3 @@ def test_the_deployed_trial_ends_where_the_host_loop_does(actor, rule):
     assert np.abs(d.qpos[arm] - _settled(rule)[1].qpos[arm]).max() > 0.015     # the arm did move
     assert np.hypot(*(ms.base_pose(d)[:2] - ms2.base_pose(d2)[:2])) < 0.002
     assert abs(ms.base_pose(d)[2] - ms2.base_pose(d2)[2]) < 0.005            # yaw, rad
-
-
-def test_the_system_loop_runs_its_manipulation_through_the_deployed_step(actor, rule):
-    cfg = SystemConfig(control="deployed", views="single", rollout=R.RolloutConfig(time_budget=0.3))
-    out = run_system_trial(actor, TASK, SEED, rule, cfg)
-    assert out["control"] == "deployed" and out["steps"] == 15 and out["chunks"] == 2      # 50 Hz ticks
-    assert out["target_found"] and out["stance_error_m"] < 0.03 and not out["fell"]
-    assert out["posture_ms"] > 0 and out["cues"] == "gaussians_single" and out["stage"] == "missed grasp"
-    with pytest.raises(ValueError, match="control 'deployed' needs a trained VLA run"):
-        run_system_trial(R.HoldActor(), TASK, SEED, rule, cfg)
-    with pytest.raises(ValueError, match="control must be one of"):
-        run_system_trial(actor, TASK, SEED, rule, SystemConfig(control="robot"))

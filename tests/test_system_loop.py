@@ -14,6 +14,7 @@ import os
 import numpy as np
 import pytest
 
+from vla_helpers import random_stage2_actor
 from jaxemg.sim.mobile_scene import MobileSceneConfig
 from jaxemg.system.loop import SystemConfig, run_system_trial
 from jaxemg.system.mobile_expert import run_mobile_episode
@@ -136,6 +137,24 @@ def test_without_base_repositioning_the_base_stays_at_the_waypoint(rule, placed,
     assert np.hypot(*(np.asarray(out["settled"][:2]) - placed["settled"][:2])) > 0.1   # not at the stance
     np.testing.assert_allclose(out["stance"], placed["stance"], atol=1e-6)          # same grounding
     assert out["stage"] == "missed grasp"             # the retained stance is never "not reached"
+
+
+def test_the_system_loop_runs_its_manipulation_through_the_deployed_step(rule, placed, one_grounding, tmp_path):
+    """control "deployed" (tests/test_system_deployed_trial.py checks the deployed step itself): a
+    stage-2 VLA of random weights (tests/vla_helpers.py, the loop's 24 x 32 cue images) runs the
+    placed trial's manipulation through the deployed step at 50 Hz, on this file's grounding."""
+    actor = random_stage2_actor(tmp_path / "vla", image_size=(24, 32))
+    cfg = SystemConfig(control="deployed", rollout=R.RolloutConfig(time_budget=0.3))
+    out = run_system_trial(actor, TASK, SEED, rule, cfg)
+    assert len(one_grounding) == 1                    # the placed trial's grounding
+    assert out["control"] == "deployed" and out["steps"] == 15 and out["chunks"] == 2      # 50 Hz ticks
+    assert out["target_found"] and out["stance_error_m"] < 0.03 and not out["fell"]
+    assert out["posture_ms"] > 0 and out["cues"] == "gaussians" and out["stage"] == "missed grasp"
+    np.testing.assert_allclose(out["stance"], placed["stance"], atol=1e-6)
+    with pytest.raises(ValueError, match="control 'deployed' needs a trained VLA run"):
+        run_system_trial(R.HoldActor(), TASK, SEED, rule, cfg)
+    with pytest.raises(ValueError, match="control must be one of"):
+        run_system_trial(actor, TASK, SEED, rule, SystemConfig(control="robot"))
 
 
 def test_a_table_command_end_to_end_from_a_posture_run(table, placed):
