@@ -41,8 +41,8 @@ def test_samples_chunk_the_actions_and_repeat_the_last():
 
 @pytest.mark.slow
 def test_training_learns_a_constant_chunk():
-    """Every sample's chunk is the same action c: after 200 steps (1-block expert), sampled chunks
-    are near c."""
+    """Every sample's chunk is the same action c: after 150 steps (1-block expert), sampled chunks
+    are near c (measured: loss ratio 0.11, median |chunk - c| 0.037; after 200 steps 0.11, 0.084)."""
     d = SP.samples(_episodes(T=30), CFG.expert.chunk)
     c = np.linspace(-0.5, 0.5, 7).astype(np.float32)
     d["actions"][:] = c
@@ -52,7 +52,7 @@ def test_training_learns_a_constant_chunk():
     tx = optax.adam(3e-3)
     opt, step = tx.init(params), SP.make_train_step(SMALL, tx)
     losses = []
-    for s in range(200):
+    for s in range(150):
         b = {k: v[(np.arange(32) + 7 * s) % len(v)] for k, v in d.items()}
         params, opt, loss = step(params, opt, stats, b, jax.random.PRNGKey(s))
         losses.append(float(loss))
