@@ -144,6 +144,7 @@ def test_observation_and_step_match_the_env(tiny):
     assert fractional
 
 
+@pytest.mark.slow
 def test_variants_edit_the_simulated_model_and_pair_the_methods(tiny, tmp_path, monkeypatch, capsys):
     """sim2sim_variants: the nominal variant gives exactly sim2sim's own results (same episodes);
     a variant's edit reaches the model that is simulated (20x leg damping, priority-2 soft feet);
