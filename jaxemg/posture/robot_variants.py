@@ -44,7 +44,6 @@ import dataclasses
 import mujoco
 import numpy as np
 
-from jaxemg.posture.model_info import model_info
 from jaxemg.robot.arm_params import ARM
 
 FEET = ("FL_foot", "FR_foot", "RL_foot", "RR_foot")
@@ -179,6 +178,11 @@ FIXED_BY = {"leg_damping": ("damping_scale",), "leg_armature": ("armature_scale"
 """Variant edit -> the randomization ranges it fixes (:func:`fixed_randomization`)."""
 
 
+def _floor(model: mujoco.MjModel) -> int:
+    """The floor geom's id (what ``model_info`` names floor_geom; without its kinematics)."""
+    return _ids(model, mujoco.mjtObj.mjOBJ_GEOM, ("floor",))[0]
+
+
 def fixed_randomization(variant: RobotVariant, dr, model: mujoco.MjModel):
     """``dr`` (a RandomizationConfig) with the ranges of what ``variant`` edits pinned to the
     variant's value: scales to 1, the payload range to 0 kg, the floor friction to ``model``'s.
@@ -191,7 +195,7 @@ def fixed_randomization(variant: RobotVariant, dr, model: mujoco.MjModel):
             if name == "payload_mass":
                 pinned[name] = (0.0, 0.0)
             elif name == "floor_friction":
-                f = float(model.geom_friction[model_info(model).floor_geom, 0])
+                f = float(model.geom_friction[_floor(model), 0])
                 pinned[name] = (f, f)
             else:
                 pinned[name] = (1.0, 1.0)
@@ -206,7 +210,7 @@ def beyond_training(variant: RobotVariant, model: mujoco.MjModel, dr) -> list[st
     out = []
     d0, a0 = float(model.dof_damping[6]), float(model.dof_armature[6])
     kp0, kd0 = float(model.actuator_gainprm[0, 0]), float(-model.actuator_biasprm[0, 2])
-    floor = model_info(model).floor_geom
+    floor = _floor(model)
     solref0, solimp0 = model.geom_solref[floor], model.geom_solimp[floor]
     out_of = lambda x, r: not r[0] * (1 - 1e-9) <= x <= r[1] * (1 + 1e-9)  # noqa: E731
     for field, value in variant.edits().items():
