@@ -3,7 +3,8 @@
 Used by the sim-to-sim check (:mod:`jaxemg.export.sim2sim`, which must not import JAX) and
 meant to be the one home of the Wilson interval: :mod:`jaxemg.posture.evaluation` defines the
 same two functions (identical results, checked in tests/test_sim2sim.py) and can import them
-from here.
+from here. :func:`jsonable` makes the result dicts built from these rates strict JSON (the one
+copy for evaluate.py's reports, sim2sim and the variant tables).
 """
 from __future__ import annotations
 
@@ -53,3 +54,19 @@ def sign_test(wins: int, losses: int) -> float:
     k = min(wins, losses)
     p = sum(math.comb(n, i) for i in range(k + 1)) / 2.0 ** n
     return min(1.0, 2.0 * p)
+
+
+def jsonable(x):
+    """``x`` with numpy scalars as Python numbers and non-finite floats as None (strict JSON, as
+    the result files of evaluate.py, sim2sim and the variant tables are written)."""
+    if isinstance(x, dict):
+        return {str(k): jsonable(v) for k, v in x.items()}
+    if isinstance(x, (list, tuple)):
+        return [jsonable(v) for v in x]
+    if isinstance(x, (np.floating, float)):
+        return float(x) if math.isfinite(float(x)) else None
+    if isinstance(x, np.integer):
+        return int(x)
+    if isinstance(x, np.bool_):
+        return bool(x)
+    return x

@@ -49,7 +49,7 @@ import numpy as np
 from jaxemg.export import runtime as R
 from jaxemg.export.manifest import FILENAME, MODES, Manifest, ManifestError
 from jaxemg.posture import outcomes as O
-from jaxemg.stats import format_rate, rate
+from jaxemg.stats import format_rate, jsonable, rate
 
 METHODS = ("policy", "rule_switch")
 
@@ -400,20 +400,6 @@ def markdown_table(blob: dict) -> str:
                      f"| {100 * c['mode_ok_end']['rate']:.1f} | {_num(None if he is None else 100 * he, '.2f')} "
                      f"| {_num(stt['median'], '.2f')} ({stt['settled']}/{c['episodes']}) |")
     return "\n".join(lines)
-
-
-def jsonable(x):
-    if isinstance(x, dict):
-        return {str(k): jsonable(v) for k, v in x.items()}
-    if isinstance(x, (list, tuple)):
-        return [jsonable(v) for v in x]
-    if isinstance(x, (float, np.floating)):
-        return float(x) if math.isfinite(float(x)) else None
-    if isinstance(x, np.integer):
-        return int(x)
-    if isinstance(x, np.bool_):
-        return bool(x)
-    return x
 
 
 def main(argv: list[str] | None = None) -> int:

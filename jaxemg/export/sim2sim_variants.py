@@ -22,6 +22,7 @@ from typing import Callable
 from jaxemg.export import sim2sim as S
 from jaxemg.posture import robot_variants as RV
 from jaxemg.posture.variant_table import markdown, variant_rows
+from jaxemg.stats import jsonable
 
 METHODS = ("policy", "rule_switch")
 
@@ -40,7 +41,7 @@ def run_variants(export_dir: str, names: str, episodes: int | None = None, seed:
                          edit_model=lambda m, v=v: RV.apply(v, m), robot=v.name)
             results[method], protocol = blob["results"], blob["protocol"]
         settings = list(results["policy"])
-        per[v.name] = {"edits": {k: list(x) if isinstance(x, tuple) else x for k, x in v.edits().items()},
+        per[v.name] = {"edits": v.edits(),
                        "results": results}
         rows += variant_rows(v.name, results, settings, METHODS)
     header = (f"# Sim-to-sim on robot variants: {export_dir}\n\nPlain C MuJoCo (the export's model.xml edited "
@@ -73,7 +74,7 @@ def main(argv: list[str] | None = None) -> int:
     blob["command"] = ["python", "-m", "jaxemg.export.sim2sim_variants", *argv]
     md = blob.pop("markdown")
     with open(os.path.join(out, "sim2sim_variants.json"), "w") as f:
-        json.dump(S.jsonable(blob), f, indent=1, allow_nan=False)
+        json.dump(jsonable(blob), f, indent=1, allow_nan=False)
     with open(os.path.join(out, "sim2sim_variants.md"), "w") as f:
         f.write(md)
     print(md)

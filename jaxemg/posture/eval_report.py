@@ -16,7 +16,7 @@ import numpy as np
 
 from jaxemg.posture.evaluation import METHOD_LABELS, MODE_NAMES, EvalConfig, evaluate
 from jaxemg.posture.policy_loading import load_run
-from jaxemg.stats import format_rate
+from jaxemg.stats import format_rate, jsonable
 
 
 
@@ -78,21 +78,6 @@ def markdown_report(results: dict, ecfg: EvalConfig, header: dict) -> str:
         markdown_table(results, ecfg, "switch_first_right"), "",
     ]
     return "\n".join(parts)
-
-
-def jsonable(x):
-    """``x`` with numpy scalars as Python numbers and non-finite floats as None (strict JSON)."""
-    if isinstance(x, dict):
-        return {str(k): jsonable(v) for k, v in x.items()}
-    if isinstance(x, (list, tuple)):
-        return [jsonable(v) for v in x]
-    if isinstance(x, (np.floating, float)):
-        return float(x) if math.isfinite(float(x)) else None
-    if isinstance(x, (np.integer,)):
-        return int(x)
-    if isinstance(x, np.bool_):
-        return bool(x)
-    return x
 
 
 def plot_learning_curve(metrics_csv: str, path: str) -> bool:

@@ -19,10 +19,11 @@ import os
 from typing import Callable, Sequence
 
 from jaxemg.posture import robot_variants as RV
-from jaxemg.posture.eval_report import config_summary, jsonable
+from jaxemg.posture.eval_report import config_summary
 from jaxemg.posture.evaluation import EvalConfig, evaluate
 from jaxemg.posture.policy_loading import load_run
 from jaxemg.posture.variant_table import markdown, variant_rows
+from jaxemg.stats import jsonable
 
 
 def evaluate_variants(run_dir: str, names: str, ecfg: EvalConfig, checkpoint: int | None = None,
@@ -42,7 +43,7 @@ def evaluate_variants(run_dir: str, names: str, ecfg: EvalConfig, checkpoint: in
         vcfg = dataclasses.replace(cfg.env, randomization=RV.fixed_randomization(v, cfg.env.randomization, env.mj_model))
         venv = PostureEnv(vcfg, mj_model=RV.apply(v, env.mj_model))
         results, _ = evaluate(venv, policy, ecfg)
-        per_variant[v.name] = {"edits": {k: list(x) if isinstance(x, tuple) else x for k, x in v.edits().items()},
+        per_variant[v.name] = {"edits": v.edits(),
                                "beyond_training": RV.beyond_training(v, env.mj_model, cfg.env.randomization),
                                "results": results}
         rows += variant_rows(v.name, results, [s.name for s in ecfg.settings], ecfg.methods)
